@@ -1,0 +1,1 @@
+//! Fake backend (placeholder until the backbone lands).

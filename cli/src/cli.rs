@@ -1,0 +1,37 @@
+//! Command-line definitions (clap derive) — what the user typed, nothing resolved yet.
+//!
+//! Each subcommand's argument struct lives next to its behaviour in `commands/<name>.rs`; this
+//! file only lists them. The command surface is DESIGN.md §2: extend, don't rename.
+
+use clap::{Parser, Subcommand};
+
+use crate::commands;
+
+/// Predictive Safety Curricula: train, evaluate and compare quadruped locomotion curricula.
+#[derive(Debug, Parser)]
+#[command(name = "psc", version, about, long_about = None)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Train one run from a config file.
+    Train(commands::train::TrainArgs),
+    /// Continue a run from its last complete checkpoint.
+    Resume(commands::resume::ResumeArgs),
+    /// Evaluate a run on the six-condition grid (clean/noise × occupancy v ∈ {1,2,3}).
+    Eval(commands::eval::EvalArgs),
+    /// Train, evaluate and report a cohort of runs from a sweep spec.
+    Sweep(commands::sweep::SweepArgs),
+    /// Paper-style tables and figures from evaluated runs.
+    Report(commands::report::ReportArgs),
+    /// Inspect the curriculum offline.
+    #[command(subcommand)]
+    Curriculum(commands::curriculum::CurriculumCommand),
+    /// What a run directory holds and how far it got.
+    Info(commands::info::InfoArgs),
+    /// Render the terrain of a config as a PNG heatmap.
+    Terrain(commands::terrain::TerrainArgs),
+}

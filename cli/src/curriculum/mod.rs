@@ -1,0 +1,1 @@
+//! Curriculum bookkeeping (placeholder until its issue lands).

@@ -1,0 +1,15 @@
+//! PSC: the run orchestrator of Predictive Safety Curricula.
+//!
+//! The binary `psc` owns a run: config, the iteration loop, all curriculum bookkeeping,
+//! checkpoints and resume, logging, sweeps, evaluation and reports. The jitted JAX pipeline is
+//! reached through [`backend::Backend`]; only `backend::python` knows about pyo3.
+
+pub mod backend;
+pub mod cli;
+pub mod commands;
+pub mod curriculum;
+pub mod error;
+pub mod types;
+
+/// The Python API version this binary speaks (`jax_pipeline.api.API_VERSION` must match).
+pub const API_VERSION: u32 = 1;

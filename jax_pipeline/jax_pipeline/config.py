@@ -1,0 +1,287 @@
+"""The run config, as frozen dataclasses (DESIGN.md §3 rule 4: one config, parsed twice).
+
+Rust parses the TOML (unknown keys are errors there), writes ``config.resolved.toml`` and hands the
+complete resolved config to Python as JSON; :func:`from_json` parses it here. Defaults equal those of
+``configs/anymal_d_rough.toml`` (paper scale) so that tests can build a config from a partial dict.
+Unknown keys are rejected here too, so a schema drift between the two parsers fails loudly.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import tomllib
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    iterations: int = 3000
+    checkpoint_every: int = 100
+    episode_log: bool = True
+
+
+@dataclass(frozen=True)
+class RuntimeConfig:
+    platform: str = "auto"
+    preallocate: bool = True
+    mem_fraction: float = 0.75
+    compilation_cache: bool = True
+    cache_dir: str = ""
+    xla_flags: str = ""
+
+
+@dataclass(frozen=True)
+class TerrainConfig:
+    num_levels: int = 10
+    num_types: int = 20
+    tile_size: float = 8.0
+    horizontal_scale: float = 0.1
+    border_width: float = 20.0
+    seed: int = 0
+    # pyramid_stairs, pyramid_stairs_inv, boxes, random_rough, pyramid_slope, pyramid_slope_inv
+    proportions: tuple[float, ...] = (0.2, 0.2, 0.2, 0.2, 0.1, 0.1)
+    max_init_level: int = 5
+
+
+@dataclass(frozen=True)
+class CommandConfig:
+    resample_s: float = 10.0
+    lin_vel_x: tuple[float, float] = (-1.0, 1.0)
+    lin_vel_y: tuple[float, float] = (-1.0, 1.0)
+    ang_vel_z: tuple[float, float] = (-1.0, 1.0)
+    heading_stiffness: float = 0.5
+    standing_fraction: float = 0.02
+    num_buckets: int = 3
+    max_speed: float = 1.0
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Reward-term weights (per second: each term is multiplied by weight × dt)."""
+
+    track_lin_vel_xy: float = 1.0
+    track_ang_vel_z: float = 0.5
+    lin_vel_z: float = -2.0
+    ang_vel_xy: float = -0.05
+    joint_torques: float = -1.0e-5
+    joint_acc: float = -2.5e-7
+    action_rate: float = -0.01
+    feet_air_time: float = 0.125
+    undesired_contacts: float = -1.0
+    tracking_std: float = 0.5
+    feet_air_time_threshold: float = 0.5
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """Safety cost c_t = c_ori + c_dist + c_und (paper Sec. 3); never enters the reward."""
+
+    orientation: bool = True
+    distance: bool = True
+    contact: bool = True
+    discount: float = 0.99
+    d_nom: float = 0.35
+    contact_threshold: float = 1.0
+
+
+@dataclass(frozen=True)
+class EventConfig:
+    replayable: tuple[str, ...] = ("friction", "base_mass", "base_com", "push")
+    friction: tuple[float, float] = (0.4, 1.2)
+    base_mass: tuple[float, float] = (-5.0, 5.0)
+    base_com: tuple[float, float, float] = (0.05, 0.05, 0.01)
+    push_interval_s: tuple[float, float] = (10.0, 15.0)
+    push_velocity: float = 0.5
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    num_envs: int = 8192
+    sim_dt: float = 0.005
+    decimation: int = 4
+    episode_length_s: float = 20.0
+    action_scale: float = 0.5
+    kp: float = 80.0
+    kd: float = 2.0
+    effort_limit: float = 80.0
+    solver_iterations: int = 1
+    ls_iterations: int = 4
+    max_contact_points: int = 16
+    noise_scale: float = 1.0
+    terrain: TerrainConfig = field(default_factory=TerrainConfig)
+    commands: CommandConfig = field(default_factory=CommandConfig)
+    rewards: RewardConfig = field(default_factory=RewardConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    events: EventConfig = field(default_factory=EventConfig)
+
+    @property
+    def control_dt(self) -> float:
+        return self.sim_dt * self.decimation
+
+    @property
+    def episode_steps(self) -> int:
+        return int(round(self.episode_length_s / self.control_dt))
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    hidden: tuple[int, ...] = (512, 256, 128)
+    steps_per_env: int = 24
+    epochs: int = 5
+    minibatches: int = 4
+    learning_rate: float = 1.0e-3
+    schedule: str = "adaptive"
+    desired_kl: float = 0.01
+    lr_min: float = 1.0e-5
+    lr_max: float = 1.0e-2
+    clip: float = 0.2
+    clipped_value_loss: bool = True
+    value_coef: float = 1.0
+    entropy_coef: float = 0.005
+    gamma: float = 0.99
+    lam: float = 0.95
+    max_grad_norm: float = 1.0
+    init_std: float = 1.0
+    normalize_advantage: bool = True
+
+
+@dataclass(frozen=True)
+class SafetyCriticConfig:
+    enabled: bool = True
+    hidden: tuple[int, ...] = (512, 256, 128)
+    num_quantiles: int = 32
+    kappa: float = 1.0
+    polyak: float = 0.01
+    loss_coef: float = 1.0
+    alpha: float = 0.05
+
+
+@dataclass(frozen=True)
+class CurriculumConfig:
+    method: str = "psc"
+    epsilon: float = 0.3
+    lambda_score: float = 0.7
+    lambda_staleness: float = 0.2
+    lambda_coverage: float = 0.1
+    buffer_size: int = 128
+    plr_beta: float = 0.1
+    plr_rho: float = 0.1
+    lp_beta: float = 0.5
+    lp_stage_iterations: int = 50
+    event_buffer_size: int = 64
+    event_replay_prob: float = 0.4
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    num_envs: int = 1000
+    steps: int = 3000
+    timeout_s: float = 40.0
+    seed: int = 42
+    noise_multiplier: float = 2.0
+    occupancy: tuple[int, ...] = (1, 2, 3)
+    horizon: int = 100
+    commands: tuple[tuple[float, float, float], ...] = (
+        (0.0, 0.0, 0.0),
+        (0.5, 0.0, 0.0),
+        (1.0, 0.0, 0.0),
+        (0.5, 0.5, 0.0),
+        (0.5, 0.0, 0.5),
+    )
+
+
+@dataclass(frozen=True)
+class Config:
+    seed: int = 13
+    run: RunConfig = field(default_factory=RunConfig)
+    runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
+    env: EnvConfig = field(default_factory=EnvConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    safety_critic: SafetyCriticConfig = field(default_factory=SafetyCriticConfig)
+    curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+
+
+class ConfigError(ValueError):
+    """A key or value the config schema does not know."""
+
+
+def _convert(tp: Any, value: Any, path: str) -> Any:
+    """Convert a JSON value to the annotated type ``tp`` (dataclasses, tuples, scalars)."""
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise ConfigError(f"{path}: expected a table, got {value!r}")
+        return _build(tp, value, path)
+    origin = typing.get_origin(tp)
+    if origin is tuple:
+        args = typing.get_args(tp)
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{path}: expected an array, got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(args[0], v, f"{path}[{i}]") for i, v in enumerate(value))
+        if len(args) != len(value):
+            raise ConfigError(f"{path}: expected {len(args)} entries, got {len(value)}")
+        return tuple(_convert(a, v, f"{path}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{path}: expected a boolean, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{path}: expected an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{path}: expected a number, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{path}: expected a string, got {value!r}")
+        return value
+    raise ConfigError(f"{path}: unsupported type {tp}")
+
+
+def _build(cls: type, data: dict[str, Any], prefix: str) -> Any:
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        where = f"{prefix}." if prefix else ""
+        raise ConfigError(f"unknown config key {where}{unknown[0]}")
+    kwargs = {}
+    for name, value in data.items():
+        path = f"{prefix}.{name}" if prefix else name
+        kwargs[name] = _convert(hints[name], value, path)
+    return cls(**kwargs)
+
+
+def from_dict(data: dict[str, Any]) -> Config:
+    """Build a :class:`Config` from a (possibly partial) nested dict; missing keys keep defaults."""
+    return _build(Config, data, "")
+
+
+def from_json(text: str) -> Config:
+    """Parse the resolved config JSON that Rust hands over."""
+    return from_dict(json.loads(text))
+
+
+def from_toml(path: str | Path, overrides: dict[str, Any] | None = None) -> Config:
+    """Load a config TOML directly (tests and scripts; the CLI goes through Rust)."""
+    with open(path, "rb") as f:
+        data = tomllib.load(f)
+    for dotted, value in (overrides or {}).items():
+        node = data
+        *parents, leaf = dotted.split(".")
+        for p in parents:
+            node = node.setdefault(p, {})
+        node[leaf] = value
+    return from_dict(data)
+
+
+def to_dict(cfg: Any) -> dict[str, Any]:
+    """The config as plain JSON-able data (tuples become lists)."""
+    return json.loads(json.dumps(dataclasses.asdict(cfg)))
