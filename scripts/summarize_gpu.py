@@ -1,0 +1,113 @@
+"""Summarize a scripts/gpu_check.sh stage as a Markdown table (printed; the script tees it to $OUT).
+
+Reads what the stage left in its runs folder: the benchmark scripts' text output, the
+`metrics.jsonl` of each `psc train` run, and the sampled GPU memory. Only the standard library, so
+it runs anywhere.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import sys
+from pathlib import Path
+
+WARMUP = 3  # iterations dropped from timing: the first includes XLA compilation
+
+
+def load_jsonl(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    rows = []
+    for line in path.read_text().splitlines():
+        line = line.strip()
+        if line:
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError:
+                pass  # a line cut by a kill mid-write
+    return rows
+
+
+def metric(row: dict, name: str) -> float | None:
+    if name in row:
+        return row[name]
+    inner = row.get("metrics")
+    if isinstance(inner, dict):
+        return inner.get(name)
+    return None
+
+
+def train_row(path: Path) -> dict | None:
+    rows = load_jsonl(path)
+    timed = rows[WARMUP:] if len(rows) > WARMUP + 1 else rows[1:]
+    if not timed:
+        return None
+    it_s = statistics.median(r["iteration_seconds"] for r in timed)
+    py_s = statistics.median(r["python_seconds"] for r in timed)
+    rust_s = statistics.median(r["rust_seconds"] for r in timed)
+    steps = timed[-1]["env_steps"] - timed[-2]["env_steps"] if len(timed) > 1 else None
+    return {
+        "iterations": len(rows),
+        "steps_per_s": statistics.median(r["steps_per_s"] for r in timed),
+        "iteration_s": it_s,
+        "python_s": py_s,
+        "rust_s": rust_s,
+        "rust_pct": 100.0 * rust_s / it_s if it_s else float("nan"),
+        "steps_per_iteration": steps,
+    }
+
+
+def peak_mem(path: Path) -> str:
+    if not path.exists():
+        return "n/a"
+    vals = [int(v) for v in path.read_text().split() if v.strip().isdigit()]
+    return f"{max(vals)} MiB" if vals else "n/a"
+
+
+def bench(runs: Path) -> None:
+    for name in ("physics.txt", "iteration.txt", "brax_peer.txt"):
+        p = runs / name
+        print(f"### {name}\n```\n{p.read_text().strip() if p.exists() else 'missing'}\n```")
+    print("\n| method | envs | env steps/s | s/iteration | Python step s | Rust + transfer s | Rust % |")
+    print("|---|---|---|---|---|---|---|")
+    for method in ("baseline", "psc"):
+        for n in (4096, 8192):
+            r = train_row(runs / f"metrics_{method}_{n}.jsonl")
+            if r is None:
+                print(f"| {method} | {n} | missing | | | | |")
+                continue
+            print(f"| {method} | {n} | {r['steps_per_s']:,.0f} | {r['iteration_s']:.3f} | {r['python_s']:.3f} "
+                  f"| {r['rust_s']:.4f} | {r['rust_pct']:.2f} |")
+    print(f"\npeak GPU memory (nvidia-smi, whole stage): {peak_mem(runs / 'gpu_mem_bench.txt')}")
+
+
+def learn(runs: Path) -> None:
+    names = ("episode/terrain_level", "episode/tracking", "reward/track_lin_vel_xy", "episode/length",
+             "episode/return", "loss/safety")
+    for method in ("baseline", "psc"):
+        rows = load_jsonl(runs / f"learn_{method}.jsonl")
+        print(f"\n### {method}: {len(rows)} iterations, "
+              f"{rows[-1]['env_steps'] if rows else 0:,} env steps")
+        if not rows:
+            continue
+        print("| iteration | env steps | " + " | ".join(names) + " |")
+        print("|---" * (len(names) + 2) + "|")
+        k = max(1, len(rows) // 8)
+        for r in rows[::k] + ([rows[-1]] if (len(rows) - 1) % k else []):
+            vals = []
+            for n in names:
+                v = metric(r, n)
+                vals.append("" if v is None else f"{v:.4g}")
+            print(f"| {r['iteration']} | {r['env_steps']:,} | " + " | ".join(vals) + " |")
+    print(f"\npeak GPU memory (nvidia-smi, whole stage): {peak_mem(runs / 'gpu_mem_learn.txt')}")
+
+
+def main(argv: list[str]) -> int:
+    runs, stage = Path(argv[0]), argv[1]
+    {"bench": bench, "learn": learn}[stage](runs)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
