@@ -7,6 +7,7 @@
 pub mod backend;
 pub mod cli;
 pub mod commands;
+pub mod config;
 pub mod curriculum;
 pub mod error;
 pub mod types;

@@ -1,0 +1,877 @@
+//! The typed run config: load a TOML file, apply `--set key=value` overrides, validate, and hand
+//! the resolved config on (DESIGN.md §3 rule 4: one config, parsed twice).
+//!
+//! Loading happens in three passes over a `toml::Value`, so that every error names the full dotted
+//! key the user wrote:
+//! 1. `--set a.b=c` overrides are applied to the file's value tree (the value is parsed as TOML,
+//!    falling back to a plain string, so `--set curriculum.method=plr` needs no quotes). A key the
+//!    schema does not have is an error.
+//! 2. Every key of the tree is checked against the schema (the tree of the default config), so an
+//!    unknown key is reported as e.g. `env.terrain.num_levelz`, with the closest known key.
+//! 3. The tree is typed with serde (`deny_unknown_fields, default` on every section), tracking the
+//!    path so a wrong type is reported as e.g. `env.num_envs: invalid type: string "abc"`.
+//!
+//! The defaults below equal `configs/anymal_d_rough.toml` and `jax_pipeline/jax_pipeline/config.py`
+//! (tests check both). [`Config::to_toml_string`] writes the resolved config (all defaults filled)
+//! as `config.resolved.toml`; [`Config::to_json`] is what Python parses with `config.from_json`.
+
+use std::path::Path;
+
+use anyhow::Context as _;
+use serde::{Deserialize, Serialize};
+
+use crate::curriculum::CurriculumConfig;
+use crate::error::bad_input;
+use crate::types::{Dims, EventSpec};
+
+/// Payload length of each replayable event type (the random draws that fully determine a
+/// realization, DESIGN.md §4): friction coefficient; added base mass; CoM offset (x, y, z); push
+/// schedule and vectors (the env's encoding of up to three pushes per episode: time, Δv_x, Δv_y).
+pub const EVENT_PAYLOAD_SIZES: [(&str, usize); 4] =
+    [("friction", 1), ("base_mass", 1), ("base_com", 3), ("push", 9)];
+
+/// Payload length `P` of the plan tables: the longest payload of any known event type, so the
+/// shape does not depend on which events a config makes replayable.
+pub const MAX_PAYLOAD: usize = 9;
+
+/// The whole run config. Sections mirror the TOML tables.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// The run's seed (top level so sweeps can `--set seed=19`).
+    pub seed: u64,
+    pub run: RunConfig,
+    pub runtime: RuntimeConfig,
+    pub env: EnvConfig,
+    pub ppo: PpoConfig,
+    pub safety_critic: SafetyCriticConfig,
+    pub curriculum: CurriculumConfig,
+    pub eval: EvalConfig,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Config {
+            seed: 13,
+            run: RunConfig::default(),
+            runtime: RuntimeConfig::default(),
+            env: EnvConfig::default(),
+            ppo: PpoConfig::default(),
+            safety_critic: SafetyCriticConfig::default(),
+            curriculum: CurriculumConfig::default(),
+            eval: EvalConfig::default(),
+        }
+    }
+}
+
+/// `[run]`: length and cadence of the run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    /// PPO iterations.
+    pub iterations: u64,
+    /// Write a checkpoint every this many iterations (and always at the end).
+    pub checkpoint_every: u64,
+    /// Keep every completed episode in `RUN_DIR/episodes.jsonl`.
+    pub episode_log: bool,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        RunConfig { iterations: 3000, checkpoint_every: 100, episode_log: true }
+    }
+}
+
+/// Where JAX runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Platform {
+    /// GPU if JAX finds one, else CPU.
+    Auto,
+    Cpu,
+    Gpu,
+}
+
+/// `[runtime]`: JAX/XLA settings, applied as environment variables before the interpreter starts.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RuntimeConfig {
+    /// Becomes `JAX_PLATFORMS` (`auto` leaves JAX to choose).
+    pub platform: Platform,
+    /// `XLA_PYTHON_CLIENT_PREALLOCATE`.
+    pub preallocate: bool,
+    /// `XLA_CLIENT_MEM_FRACTION` (fraction of GPU memory JAX may take).
+    pub mem_fraction: f64,
+    /// Use JAX's persistent compilation cache.
+    pub compilation_cache: bool,
+    /// Its directory; "" = `~/.cache/psc/jax` (or `$PSC_JAX_CACHE_DIR` when set).
+    pub cache_dir: String,
+    /// Extra `XLA_FLAGS`.
+    pub xla_flags: String,
+}
+
+impl Default for RuntimeConfig {
+    fn default() -> Self {
+        RuntimeConfig {
+            platform: Platform::Auto,
+            preallocate: true,
+            mem_fraction: 0.75,
+            compilation_cache: true,
+            cache_dir: String::new(),
+            xla_flags: String::new(),
+        }
+    }
+}
+
+/// `[env]`: the MJX rough-terrain environment (DESIGN.md §4).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EnvConfig {
+    pub num_envs: usize,
+    /// Physics time step (s).
+    pub sim_dt: f64,
+    /// Physics substeps per control step.
+    pub decimation: u32,
+    pub episode_length_s: f64,
+    /// Joint targets = default pose + action_scale · a.
+    pub action_scale: f64,
+    pub kp: f64,
+    pub kd: f64,
+    pub effort_limit: f64,
+    pub solver_iterations: u32,
+    pub ls_iterations: u32,
+    pub max_contact_points: u32,
+    /// Multiplier on Isaac Lab's policy-observation noise ranges.
+    pub noise_scale: f64,
+    pub terrain: TerrainConfig,
+    pub commands: CommandConfig,
+    pub rewards: RewardConfig,
+    pub safety: SafetyConfig,
+    pub events: EventConfig,
+}
+
+impl Default for EnvConfig {
+    fn default() -> Self {
+        EnvConfig {
+            num_envs: 8192,
+            sim_dt: 0.005,
+            decimation: 4,
+            episode_length_s: 20.0,
+            action_scale: 0.5,
+            kp: 80.0,
+            kd: 2.0,
+            effort_limit: 80.0,
+            solver_iterations: 1,
+            ls_iterations: 4,
+            max_contact_points: 16,
+            noise_scale: 1.0,
+            terrain: TerrainConfig::default(),
+            commands: CommandConfig::default(),
+            rewards: RewardConfig::default(),
+            safety: SafetyConfig::default(),
+            events: EventConfig::default(),
+        }
+    }
+}
+
+/// `[env.terrain]`: the terrain grid (levels ℓ = rows, types τ = columns).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TerrainConfig {
+    /// Levels L (grid rows).
+    pub num_levels: usize,
+    /// Terrain types T (grid columns).
+    pub num_types: usize,
+    /// Tile edge (m).
+    pub tile_size: f64,
+    /// Heightfield resolution (m).
+    pub horizontal_scale: f64,
+    pub border_width: f64,
+    /// Seed of the terrain generator (independent of the run seed).
+    pub seed: u64,
+    /// Column proportions: pyramid_stairs, pyramid_stairs_inv, boxes, random_rough,
+    /// pyramid_slope, pyramid_slope_inv.
+    pub proportions: Vec<f64>,
+    /// Initial levels are drawn from U{0..max_init_level}.
+    pub max_init_level: usize,
+}
+
+impl Default for TerrainConfig {
+    fn default() -> Self {
+        TerrainConfig {
+            num_levels: 10,
+            num_types: 20,
+            tile_size: 8.0,
+            horizontal_scale: 0.1,
+            border_width: 20.0,
+            seed: 0,
+            proportions: vec![0.2, 0.2, 0.2, 0.2, 0.1, 0.1],
+            max_init_level: 5,
+        }
+    }
+}
+
+/// `[env.commands]`: velocity commands and their buckets b.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CommandConfig {
+    pub resample_s: f64,
+    pub lin_vel_x: [f64; 2],
+    pub lin_vel_y: [f64; 2],
+    pub ang_vel_z: [f64; 2],
+    pub heading_stiffness: f64,
+    pub standing_fraction: f64,
+    /// Command buckets B: bins of commanded planar speed in [0, max_speed].
+    pub num_buckets: usize,
+    pub max_speed: f64,
+}
+
+impl Default for CommandConfig {
+    fn default() -> Self {
+        CommandConfig {
+            resample_s: 10.0,
+            lin_vel_x: [-1.0, 1.0],
+            lin_vel_y: [-1.0, 1.0],
+            ang_vel_z: [-1.0, 1.0],
+            heading_stiffness: 0.5,
+            standing_fraction: 0.02,
+            num_buckets: 3,
+            max_speed: 1.0,
+        }
+    }
+}
+
+/// `[env.rewards]`: reward-term weights (per second; each term is multiplied by weight × dt).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RewardConfig {
+    pub track_lin_vel_xy: f64,
+    pub track_ang_vel_z: f64,
+    pub lin_vel_z: f64,
+    pub ang_vel_xy: f64,
+    pub joint_torques: f64,
+    pub joint_acc: f64,
+    pub action_rate: f64,
+    pub feet_air_time: f64,
+    pub undesired_contacts: f64,
+    pub tracking_std: f64,
+    pub feet_air_time_threshold: f64,
+}
+
+impl Default for RewardConfig {
+    fn default() -> Self {
+        RewardConfig {
+            track_lin_vel_xy: 1.0,
+            track_ang_vel_z: 0.5,
+            lin_vel_z: -2.0,
+            ang_vel_xy: -0.05,
+            joint_torques: -1.0e-5,
+            joint_acc: -2.5e-7,
+            action_rate: -0.01,
+            feet_air_time: 0.125,
+            undesired_contacts: -1.0,
+            tracking_std: 0.5,
+            feet_air_time_threshold: 0.5,
+        }
+    }
+}
+
+/// `[env.safety]`: the safety cost c_t = c_ori + c_dist + c_und (paper Sec. 3).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SafetyConfig {
+    pub orientation: bool,
+    pub distance: bool,
+    pub contact: bool,
+    /// γ_c.
+    pub discount: f64,
+    pub d_nom: f64,
+    /// Contact force (N) above which a thigh/shank contact counts.
+    pub contact_threshold: f64,
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        SafetyConfig {
+            orientation: true,
+            distance: true,
+            contact: true,
+            discount: 0.99,
+            d_nom: 0.35,
+            contact_threshold: 1.0,
+        }
+    }
+}
+
+/// `[env.events]`: randomized events; the replayable ones form the E axis, in this order.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EventConfig {
+    pub replayable: Vec<String>,
+    pub friction: [f64; 2],
+    pub base_mass: [f64; 2],
+    pub base_com: [f64; 3],
+    pub push_interval_s: [f64; 2],
+    pub push_velocity: f64,
+}
+
+impl Default for EventConfig {
+    fn default() -> Self {
+        EventConfig {
+            replayable: ["friction", "base_mass", "base_com", "push"].map(String::from).to_vec(),
+            friction: [0.4, 1.2],
+            base_mass: [-5.0, 5.0],
+            base_com: [0.05, 0.05, 0.01],
+            push_interval_s: [10.0, 15.0],
+            push_velocity: 0.5,
+        }
+    }
+}
+
+/// PPO learning-rate schedule.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LrSchedule {
+    /// RSL-RL's adaptive-KL rule (×1.5 / ÷1.5 around desired_kl).
+    Adaptive,
+    Fixed,
+}
+
+/// `[ppo]`: RSL-RL's ANYmal-D rough settings (DESIGN.md §5).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PpoConfig {
+    pub hidden: Vec<usize>,
+    pub steps_per_env: u64,
+    pub epochs: u32,
+    pub minibatches: u32,
+    pub learning_rate: f64,
+    pub schedule: LrSchedule,
+    pub desired_kl: f64,
+    pub lr_min: f64,
+    pub lr_max: f64,
+    pub clip: f64,
+    pub clipped_value_loss: bool,
+    pub value_coef: f64,
+    pub entropy_coef: f64,
+    pub gamma: f64,
+    pub lam: f64,
+    pub max_grad_norm: f64,
+    pub init_std: f64,
+    pub normalize_advantage: bool,
+}
+
+impl Default for PpoConfig {
+    fn default() -> Self {
+        PpoConfig {
+            hidden: vec![512, 256, 128],
+            steps_per_env: 24,
+            epochs: 5,
+            minibatches: 4,
+            learning_rate: 1.0e-3,
+            schedule: LrSchedule::Adaptive,
+            desired_kl: 0.01,
+            lr_min: 1.0e-5,
+            lr_max: 1.0e-2,
+            clip: 0.2,
+            clipped_value_loss: true,
+            value_coef: 1.0,
+            entropy_coef: 0.005,
+            gamma: 0.99,
+            lam: 0.95,
+            max_grad_norm: 1.0,
+            init_std: 1.0,
+            normalize_advantage: true,
+        }
+    }
+}
+
+/// `[safety_critic]`: the quantile safety critic (paper Sec. 2.2).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SafetyCriticConfig {
+    pub enabled: bool,
+    pub hidden: Vec<usize>,
+    /// K quantiles.
+    pub num_quantiles: u32,
+    /// Huber κ.
+    pub kappa: f64,
+    /// Polyak coefficient of the target net.
+    pub polyak: f64,
+    pub loss_coef: f64,
+    /// Upper-tail mass α of the CVaR readout.
+    pub alpha: f64,
+}
+
+impl Default for SafetyCriticConfig {
+    fn default() -> Self {
+        SafetyCriticConfig {
+            enabled: true,
+            hidden: vec![512, 256, 128],
+            num_quantiles: 32,
+            kappa: 1.0,
+            polyak: 0.01,
+            loss_coef: 1.0,
+            alpha: 0.05,
+        }
+    }
+}
+
+/// `[eval]`: the evaluation protocol (DESIGN.md §7).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EvalConfig {
+    pub num_envs: usize,
+    /// Control steps per evaluation rollout.
+    pub steps: u64,
+    pub timeout_s: f64,
+    pub seed: u64,
+    pub noise_multiplier: f64,
+    /// Level-occupancy exponents v of p_v(ℓ) ∝ (ℓ+1)^(v−1).
+    pub occupancy: Vec<u32>,
+    /// Prediction horizon H (steps) of the critic diagnostics.
+    pub horizon: u64,
+    /// Commands (v_x, v_y, ω_z) cycled over the eval envs.
+    pub commands: Vec<[f64; 3]>,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        EvalConfig {
+            num_envs: 1000,
+            steps: 3000,
+            timeout_s: 40.0,
+            seed: 42,
+            noise_multiplier: 2.0,
+            occupancy: vec![1, 2, 3],
+            horizon: 100,
+            commands: vec![
+                [0.0, 0.0, 0.0],
+                [0.5, 0.0, 0.0],
+                [1.0, 0.0, 0.0],
+                [0.5, 0.5, 0.0],
+                [0.5, 0.0, 0.5],
+            ],
+        }
+    }
+}
+
+impl Config {
+    /// Load `path`, apply `--set` overrides (`key=value`, dotted keys), check and type it.
+    /// Every failure is a [`crate::error::BadInput`] naming the file and the offending key.
+    pub fn load(path: &Path, overrides: &[String]) -> anyhow::Result<Config> {
+        let text = std::fs::read_to_string(path).map_err(|e| {
+            bad_input(format!("cannot read config file {}: {e}", path.display()))
+        })?;
+        Self::from_toml_str_with_overrides(&text, overrides)
+            .with_context(|| format!("in config file {}", path.display()))
+            .map_err(|e| bad_input(flatten(&e)))
+    }
+
+    /// Parse a config from TOML text (no overrides).
+    pub fn from_toml_str(text: &str) -> anyhow::Result<Config> {
+        Self::from_toml_str_with_overrides(text, &[])
+    }
+
+    /// Parse TOML text and apply `--set` overrides; errors are [`crate::error::BadInput`].
+    pub fn from_toml_str_with_overrides(text: &str, overrides: &[String]) -> anyhow::Result<Config> {
+        let table: toml::Table =
+            toml::from_str(text).map_err(|e| bad_input(format!("invalid TOML: {e}")))?;
+        let mut value = toml::Value::Table(table);
+        let schema = schema();
+        for ov in overrides {
+            apply_override(&mut value, &schema, ov)?;
+        }
+        check_keys(&value, &schema, "")?;
+        let cfg: Config = serde_path_to_error::deserialize(value).map_err(|e| {
+            let path = e.path().to_string();
+            bad_input(format!("config key `{path}`: {}", e.into_inner()))
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// The resolved config (every key, defaults filled) as TOML: `RUN_DIR/config.resolved.toml`.
+    pub fn to_toml_string(&self) -> anyhow::Result<String> {
+        let body = toml::to_string_pretty(self).context("serializing the resolved config")?;
+        Ok(format!(
+            "# Resolved PSC config: the file, its --set overrides and every default. \
+             `psc resume` reads this file.\n{body}"
+        ))
+    }
+
+    /// The resolved config as JSON, parsed on the Python side by `jax_pipeline.config.from_json`.
+    pub fn to_json(&self) -> anyhow::Result<String> {
+        serde_json::to_string(self).context("serializing the config to JSON")
+    }
+
+    /// Sizes of the context space and of the event-replay tables.
+    pub fn dims(&self) -> Dims {
+        Dims {
+            t: self.env.terrain.num_types,
+            l: self.env.terrain.num_levels,
+            b: self.env.commands.num_buckets,
+            e: self.env.events.replayable.len(),
+            r: self.curriculum.event_buffer_size,
+            p: MAX_PAYLOAD,
+        }
+    }
+
+    /// The replayable events in the order of the E axis, with their payload sizes.
+    pub fn event_specs(&self) -> Vec<EventSpec> {
+        self.env
+            .events
+            .replayable
+            .iter()
+            .map(|name| EventSpec { name: name.clone(), payload_size: payload_size(name).unwrap_or(0) })
+            .collect()
+    }
+
+    /// Env steps per PPO iteration (`num_envs × steps_per_env`).
+    pub fn steps_per_iteration(&self) -> u64 {
+        self.env.num_envs as u64 * self.ppo.steps_per_env
+    }
+
+    /// Range checks that serde types cannot express. Errors are [`crate::error::BadInput`].
+    pub fn validate(&self) -> anyhow::Result<()> {
+        let mut problems: Vec<String> = Vec::new();
+        let mut need = |ok: bool, msg: &str| {
+            if !ok {
+                problems.push(msg.to_string());
+            }
+        };
+        need(self.run.iterations >= 1, "run.iterations must be ≥ 1");
+        need(self.run.checkpoint_every >= 1, "run.checkpoint_every must be ≥ 1");
+        need(self.env.num_envs >= 1, "env.num_envs must be ≥ 1");
+        need(self.env.sim_dt > 0.0, "env.sim_dt must be > 0");
+        need(self.env.decimation >= 1, "env.decimation must be ≥ 1");
+        need(self.env.episode_length_s > 0.0, "env.episode_length_s must be > 0");
+        let tr = &self.env.terrain;
+        need(tr.num_levels >= 1, "env.terrain.num_levels must be ≥ 1");
+        need(tr.num_types >= 1, "env.terrain.num_types must be ≥ 1");
+        need(tr.proportions.len() == 6, "env.terrain.proportions must have 6 entries (one per terrain kind)");
+        need(
+            tr.proportions.iter().all(|p| *p >= 0.0) && tr.proportions.iter().sum::<f64>() > 0.0,
+            "env.terrain.proportions must be ≥ 0 with a positive sum",
+        );
+        need(
+            tr.max_init_level < tr.num_levels,
+            "env.terrain.max_init_level must be < env.terrain.num_levels",
+        );
+        need(self.env.commands.num_buckets >= 1, "env.commands.num_buckets must be ≥ 1");
+        need(
+            (0.0..=1.0).contains(&self.runtime.mem_fraction) && self.runtime.mem_fraction > 0.0,
+            "runtime.mem_fraction must be in (0, 1]",
+        );
+        need(self.ppo.steps_per_env >= 1, "ppo.steps_per_env must be ≥ 1");
+        need(self.ppo.minibatches >= 1, "ppo.minibatches must be ≥ 1");
+        need(self.ppo.epochs >= 1, "ppo.epochs must be ≥ 1");
+        need(self.safety_critic.num_quantiles >= 1, "safety_critic.num_quantiles must be ≥ 1");
+        need(
+            self.safety_critic.alpha > 0.0 && self.safety_critic.alpha <= 1.0,
+            "safety_critic.alpha must be in (0, 1]",
+        );
+        let cu = &self.curriculum;
+        need((0.0..=1.0).contains(&cu.epsilon), "curriculum.epsilon must be in [0, 1]");
+        need(
+            (0.0..=1.0).contains(&cu.event_replay_prob),
+            "curriculum.event_replay_prob must be in [0, 1]",
+        );
+        need(cu.buffer_size >= 1, "curriculum.buffer_size must be ≥ 1");
+        need(cu.event_buffer_size >= 1, "curriculum.event_buffer_size must be ≥ 1");
+        need(cu.lp_stage_iterations >= 1, "curriculum.lp_stage_iterations must be ≥ 1");
+        let mut seen = std::collections::BTreeSet::new();
+        for name in &self.env.events.replayable {
+            if payload_size(name).is_none() {
+                let known: Vec<&str> = EVENT_PAYLOAD_SIZES.iter().map(|(n, _)| *n).collect();
+                problems.push(format!(
+                    "env.events.replayable: unknown event `{name}` (known: {})",
+                    known.join(", ")
+                ));
+            }
+            if !seen.insert(name) {
+                problems.push(format!("env.events.replayable: `{name}` listed twice"));
+            }
+        }
+        if problems.is_empty() {
+            Ok(())
+        } else {
+            Err(bad_input(format!("invalid config: {}", problems.join("; "))))
+        }
+    }
+}
+
+/// Payload length of a replayable event type, `None` if the name is unknown.
+pub fn payload_size(name: &str) -> Option<usize> {
+    EVENT_PAYLOAD_SIZES.iter().find(|(n, _)| *n == name).map(|(_, s)| *s)
+}
+
+/// The schema as a value tree: the default config serialized to TOML values. Tables are
+/// sections; everything else is a leaf key.
+fn schema() -> toml::Value {
+    // Serializing plain structs of numbers, strings and arrays cannot fail.
+    toml::Value::try_from(Config::default()).unwrap_or_else(|_| toml::Value::Table(toml::Table::new()))
+}
+
+/// One error line from an error chain (the outer context first), so [`bad_input`] keeps it all.
+fn flatten(err: &anyhow::Error) -> String {
+    err.chain().map(|c| c.to_string()).collect::<Vec<_>>().join(": ")
+}
+
+/// Reject any key of `value` that the schema does not have, naming its full dotted path.
+fn check_keys(value: &toml::Value, schema: &toml::Value, prefix: &str) -> anyhow::Result<()> {
+    let (Some(table), Some(known)) = (value.as_table(), schema.as_table()) else {
+        // Type mismatches (a table where a number belongs…) are reported by the typing pass.
+        return Ok(());
+    };
+    for (key, sub) in table {
+        let path = if prefix.is_empty() { key.clone() } else { format!("{prefix}.{key}") };
+        match known.get(key) {
+            Some(sub_schema) => check_keys(sub, sub_schema, &path)?,
+            None => return Err(bad_input(unknown_key_message(&path, key, known, prefix))),
+        }
+    }
+    Ok(())
+}
+
+fn unknown_key_message(path: &str, key: &str, known: &toml::Table, prefix: &str) -> String {
+    let dotted = |k: &str| if prefix.is_empty() { k.to_string() } else { format!("{prefix}.{k}") };
+    let closest = known
+        .keys()
+        .map(|k| (edit_distance(k, key), k))
+        .min()
+        .filter(|(d, k)| *d <= 2.max(k.len() / 3));
+    match closest {
+        Some((_, k)) => format!("unknown config key `{path}` (did you mean `{}`?)", dotted(k)),
+        None => {
+            let keys: Vec<&str> = known.keys().map(String::as_str).collect();
+            let section = if prefix.is_empty() { "the top level".to_string() } else { format!("[{prefix}]") };
+            format!("unknown config key `{path}`; {section} has: {}", keys.join(", "))
+        }
+    }
+}
+
+/// Levenshtein distance (for "did you mean").
+fn edit_distance(a: &str, b: &str) -> usize {
+    let b: Vec<char> = b.chars().collect();
+    let mut prev: Vec<usize> = (0..=b.len()).collect();
+    for (i, ca) in a.chars().enumerate() {
+        let mut cur = vec![i + 1; b.len() + 1];
+        for (j, cb) in b.iter().enumerate() {
+            let sub = prev[j] + usize::from(ca != *cb);
+            cur[j + 1] = sub.min(prev[j + 1] + 1).min(cur[j] + 1);
+        }
+        prev = cur;
+    }
+    prev[b.len()]
+}
+
+/// Parse a `--set` value: as a TOML value if it is one (`3`, `0.5`, `true`, `[1, 2]`, `"x"`),
+/// else as a plain string (`plr`, `cpu`).
+pub fn parse_override_value(raw: &str) -> toml::Value {
+    let raw = raw.trim();
+    match toml::from_str::<toml::Table>(&format!("v = {raw}")) {
+        Ok(mut t) => t.remove("v").unwrap_or_else(|| toml::Value::String(raw.to_string())),
+        Err(_) => toml::Value::String(raw.to_string()),
+    }
+}
+
+/// Apply one `key=value` override to the value tree; the key must exist in the schema.
+fn apply_override(value: &mut toml::Value, schema: &toml::Value, ov: &str) -> anyhow::Result<()> {
+    let Some((key, raw)) = ov.split_once('=') else {
+        return Err(bad_input(format!("--set `{ov}`: expected KEY=VALUE (e.g. --set run.iterations=3)")));
+    };
+    let key = key.trim();
+    let parts: Vec<&str> = key.split('.').collect();
+    if parts.iter().any(|p| p.is_empty()) {
+        return Err(bad_input(format!("--set `{ov}`: `{key}` is not a dotted config key")));
+    }
+    // The key must name an existing entry of the schema.
+    let mut node = schema;
+    for (i, part) in parts.iter().enumerate() {
+        let prefix = parts[..i].join(".");
+        let Some(known) = node.as_table() else {
+            return Err(bad_input(format!(
+                "--set `{ov}`: `{prefix}` is a value, not a section, so `{key}` does not exist"
+            )));
+        };
+        match known.get(*part) {
+            Some(sub) => node = sub,
+            None => {
+                let msg = unknown_key_message(key, part, known, &prefix);
+                return Err(bad_input(format!("--set `{ov}`: {msg}")));
+            }
+        }
+    }
+    let new_value = parse_override_value(raw);
+    // Walk the user's tree, creating the sections the file left out.
+    let mut target = value;
+    for part in &parts[..parts.len() - 1] {
+        let table = target
+            .as_table_mut()
+            .ok_or_else(|| bad_input(format!("--set `{ov}`: the config file has a value where section `{part}` belongs")))?;
+        target = table.entry((*part).to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
+    }
+    let table = target
+        .as_table_mut()
+        .ok_or_else(|| bad_input(format!("--set `{ov}`: the config file has a value where a section belongs")))?;
+    table.insert(parts[parts.len() - 1].to_string(), new_value);
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::curriculum::Method;
+
+    fn repo_file(rel: &str) -> std::path::PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel)
+    }
+
+    fn err_text(r: anyhow::Result<Config>) -> String {
+        let e = r.expect_err("expected an error");
+        assert_eq!(crate::error::exit_code_for(&e), crate::error::EXIT_BAD_INPUT, "{e:#}");
+        format!("{e:#}")
+    }
+
+    #[test]
+    fn defaults_equal_anymal_d_rough_toml() {
+        let cfg = Config::load(&repo_file("configs/anymal_d_rough.toml"), &[]).expect("load");
+        assert_eq!(cfg, Config::default());
+    }
+
+    #[test]
+    fn anymal_d_rough_lists_every_key() {
+        // The paper config is the schema: every key of the default tree appears in it.
+        let text = std::fs::read_to_string(repo_file("configs/anymal_d_rough.toml")).expect("read");
+        let file: toml::Value = toml::Value::Table(toml::from_str(&text).expect("toml"));
+        fn walk(schema: &toml::Value, file: &toml::Value, prefix: &str) {
+            if let (Some(s), Some(f)) = (schema.as_table(), file.as_table()) {
+                for (k, v) in s {
+                    let path = format!("{prefix}{k}");
+                    let sub = f.get(k).unwrap_or_else(|| panic!("anymal_d_rough.toml lacks {path}"));
+                    walk(v, sub, &format!("{path}."));
+                }
+            }
+        }
+        walk(&schema(), &file, "");
+    }
+
+    #[test]
+    fn quickstart_loads() {
+        let cfg = Config::load(&repo_file("configs/quickstart.toml"), &[]).expect("load");
+        assert_eq!(cfg.env.num_envs, 32);
+        assert_eq!(cfg.env.terrain.num_levels, 3);
+        assert_eq!(cfg.env.terrain.num_types, 6);
+        assert_eq!(cfg.dims(), Dims { t: 6, l: 3, b: 3, e: 4, r: 8, p: 9 });
+        // Keys the quickstart does not list keep the paper defaults.
+        assert_eq!(cfg.ppo.learning_rate, 1.0e-3);
+        assert_eq!(cfg.curriculum.method, Method::Psc);
+    }
+
+    #[test]
+    fn unknown_key_names_full_dotted_path() {
+        let msg = err_text(Config::from_toml_str("[env.terrain]\nnum_levelz = 3\n"));
+        assert!(msg.contains("`env.terrain.num_levelz`"), "{msg}");
+        assert!(msg.contains("did you mean `env.terrain.num_levels`"), "{msg}");
+        let msg = err_text(Config::from_toml_str("[envv]\nnum_envs = 3\n"));
+        assert!(msg.contains("`envv`"), "{msg}");
+        let msg = err_text(Config::from_toml_str("zzzzzz = 1\n"));
+        assert!(msg.contains("`zzzzzz`") && msg.contains("the top level has"), "{msg}");
+    }
+
+    #[test]
+    fn wrong_type_names_key() {
+        let msg = err_text(Config::from_toml_str("[env]\nnum_envs = \"many\"\n"));
+        assert!(msg.contains("`env.num_envs`") && msg.contains("invalid type"), "{msg}");
+        let msg = err_text(Config::from_toml_str("[curriculum]\nmethod = \"pcs\"\n"));
+        assert!(msg.contains("`curriculum.method`") && msg.contains("pcs"), "{msg}");
+        let msg = err_text(Config::from_toml_str("[env.commands]\nlin_vel_x = [1.0]\n"));
+        assert!(msg.contains("env.commands.lin_vel_x"), "{msg}");
+        let msg = err_text(Config::from_toml_str("env = 3\n"));
+        assert!(msg.contains("`env`"), "{msg}");
+    }
+
+    #[test]
+    fn set_overrides() {
+        let ov: Vec<String> = [
+            "run.iterations=3",
+            "seed=19",
+            "curriculum.method=plr",
+            "env.terrain.proportions=[1, 0, 0, 0, 0, 0]",
+            "env.sim_dt=0.01",
+            "runtime.cache_dir=/tmp/x y",
+            "runtime.xla_flags=\"--a=b\"",
+        ]
+        .map(String::from)
+        .to_vec();
+        let cfg = Config::from_toml_str_with_overrides("[run]\niterations = 12\n", &ov).expect("cfg");
+        assert_eq!(cfg.run.iterations, 3);
+        assert_eq!(cfg.seed, 19);
+        assert_eq!(cfg.curriculum.method, Method::Plr);
+        assert_eq!(cfg.env.terrain.proportions, vec![1.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        assert_eq!(cfg.env.sim_dt, 0.01);
+        assert_eq!(cfg.runtime.cache_dir, "/tmp/x y");
+        assert_eq!(cfg.runtime.xla_flags, "--a=b");
+    }
+
+    #[test]
+    fn set_on_missing_key_is_bad_input() {
+        let bad = |ov: &str| err_text(Config::from_toml_str_with_overrides("", &[ov.to_string()]));
+        let msg = bad("run.iteration=3");
+        assert!(msg.contains("run.iteration") && msg.contains("did you mean `run.iterations`"), "{msg}");
+        let msg = bad("run.iterations.x=3");
+        assert!(msg.contains("not a section"), "{msg}");
+        let msg = bad("run.iterations");
+        assert!(msg.contains("KEY=VALUE"), "{msg}");
+        let msg = bad("run.iterations=many");
+        assert!(msg.contains("`run.iterations`") && msg.contains("invalid type"), "{msg}");
+    }
+
+    #[test]
+    fn validation_is_bad_input() {
+        let msg = err_text(Config::from_toml_str("[env.events]\nreplayable = [\"wind\"]\n"));
+        assert!(msg.contains("unknown event `wind`"), "{msg}");
+        let msg = err_text(Config::from_toml_str("[run]\ncheckpoint_every = 0\n"));
+        assert!(msg.contains("run.checkpoint_every"), "{msg}");
+    }
+
+    #[test]
+    fn missing_file_is_bad_input() {
+        let e = Config::load(Path::new("/nonexistent/psc.toml"), &[]).expect_err("missing");
+        assert_eq!(crate::error::exit_code_for(&e), crate::error::EXIT_BAD_INPUT);
+        assert!(format!("{e}").contains("/nonexistent/psc.toml"));
+    }
+
+    #[test]
+    fn resolved_toml_round_trips() {
+        let ov = vec!["seed=61".to_string(), "curriculum.method=empirical_cvar".to_string()];
+        let cfg = Config::load(&repo_file("configs/quickstart.toml"), &ov).expect("load");
+        let text = cfg.to_toml_string().expect("toml");
+        let back = Config::from_toml_str(&text).expect("reparse");
+        assert_eq!(back, cfg);
+        assert!(text.contains("method = \"empirical_cvar\""), "{text}");
+        let json: serde_json::Value = serde_json::from_str(&cfg.to_json().expect("json")).expect("parse");
+        assert_eq!(json["seed"], 61);
+        assert_eq!(json["env"]["terrain"]["num_types"], 6);
+        assert_eq!(json["runtime"]["platform"], "cpu");
+    }
+
+    #[test]
+    fn event_specs_follow_replayable_order() {
+        let cfg = Config::from_toml_str("[env.events]\nreplayable = [\"push\", \"friction\"]\n").expect("cfg");
+        let specs = cfg.event_specs();
+        assert_eq!(specs.len(), 2);
+        assert_eq!((specs[0].name.as_str(), specs[0].payload_size), ("push", 9));
+        assert_eq!((specs[1].name.as_str(), specs[1].payload_size), ("friction", 1));
+        assert_eq!(cfg.dims().e, 2);
+        assert_eq!(cfg.dims().p, MAX_PAYLOAD);
+    }
+
+    #[test]
+    fn edit_distance_hand_cases() {
+        assert_eq!(edit_distance("kitten", "sitting"), 3);
+        assert_eq!(edit_distance("num_levels", "num_levelz"), 1);
+        assert_eq!(edit_distance("", "abc"), 3);
+    }
+}
