@@ -3,9 +3,12 @@
 //! [`Backend`] is the whole interface between the Rust side and the jitted JAX pipeline. The real
 //! implementation embeds CPython (`python.rs`, the only module that touches pyo3); [`fake`] is a
 //! deterministic stand-in so the loop, checkpoints, curriculum and sweeps test without Python.
+//! [`create`] picks one: the fake when `PSC_BACKEND=fake` is set (a testing aid), else Python.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
+use crate::config::Config;
+use crate::error::bad_input;
 use crate::types::{Plan, Spec, StepResult};
 
 pub mod fake;
@@ -25,4 +28,54 @@ pub trait Backend {
     fn restore(&mut self, dir: &Path) -> anyhow::Result<()>;
     /// Write the policy alone (weights + normalizer + metadata) into `dir`.
     fn export_policy(&mut self, dir: &Path) -> anyhow::Result<()>;
+}
+
+/// Environment variable selecting the backend: `fake` (tests) or `python` (the default).
+pub const BACKEND_ENV: &str = "PSC_BACKEND";
+
+/// Which backend [`create`] builds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BackendKind {
+    Python,
+    Fake,
+}
+
+impl BackendKind {
+    /// From `PSC_BACKEND` (unset or empty → Python).
+    pub fn from_env() -> anyhow::Result<BackendKind> {
+        match std::env::var(BACKEND_ENV).unwrap_or_default().as_str() {
+            "" | "python" => Ok(BackendKind::Python),
+            "fake" => Ok(BackendKind::Fake),
+            other => Err(bad_input(format!("{BACKEND_ENV}={other}: expected `python` or `fake`"))),
+        }
+    }
+}
+
+/// Where to find Python, from the command line (`--venv DIR`).
+#[derive(Debug, Clone, Default)]
+pub struct PythonChoice {
+    pub venv: Option<PathBuf>,
+}
+
+/// Build the backend for a run: the fake one under `PSC_BACKEND=fake`, else an embedded Python
+/// `jax_pipeline.api.Session` built from the resolved config.
+pub fn create(cfg: &Config, python: &PythonChoice) -> anyhow::Result<Box<dyn Backend>> {
+    match BackendKind::from_env()? {
+        BackendKind::Fake => Ok(Box::new(fake::FakeBackend::new(cfg, fake::FakeOptions::from_env()?)?)),
+        BackendKind::Python => create_python(cfg, python),
+    }
+}
+
+#[cfg(feature = "python")]
+fn create_python(cfg: &Config, python: &PythonChoice) -> anyhow::Result<Box<dyn Backend>> {
+    let runtime = python::PythonRuntime::start(&python::RuntimeSettings::new(cfg, python.venv.as_deref())?)?;
+    Ok(Box::new(python::PythonSession::new(&runtime, cfg)?))
+}
+
+#[cfg(not(feature = "python"))]
+fn create_python(_cfg: &Config, _python: &PythonChoice) -> anyhow::Result<Box<dyn Backend>> {
+    Err(bad_input(
+        "this psc was built without the `python` feature; rebuild with `make build` \
+         (or set PSC_BACKEND=fake for the test backend)",
+    ))
 }
