@@ -34,4 +34,6 @@ pub enum Command {
     Info(commands::info::InfoArgs),
     /// Render the terrain of a config as a PNG heatmap.
     Terrain(commands::terrain::TerrainArgs),
+    /// Print the resolved config (file + --set overrides + defaults).
+    Config(commands::config::ConfigArgs),
 }

@@ -92,6 +92,17 @@ pub enum Platform {
     Gpu,
 }
 
+impl Platform {
+    /// The config spelling (`auto`, `cpu`, `gpu`).
+    pub fn name(&self) -> &'static str {
+        match self {
+            Platform::Auto => "auto",
+            Platform::Cpu => "cpu",
+            Platform::Gpu => "gpu",
+        }
+    }
+}
+
 /// `[runtime]`: JAX/XLA settings, applied as environment variables before the interpreter starts.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]

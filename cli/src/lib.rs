@@ -5,11 +5,15 @@
 //! reached through [`backend::Backend`]; only `backend::python` knows about pyo3.
 
 pub mod backend;
+pub mod checkpoint;
 pub mod cli;
 pub mod commands;
 pub mod config;
 pub mod curriculum;
 pub mod error;
+pub mod logging;
+pub mod run_dir;
+pub mod runner;
 pub mod types;
 
 /// The Python API version this binary speaks (`jax_pipeline.api.API_VERSION` must match).

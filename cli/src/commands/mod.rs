@@ -4,6 +4,7 @@ use std::process::ExitCode;
 
 use crate::cli::{Cli, Command};
 
+pub mod config;
 pub mod curriculum;
 pub mod eval;
 pub mod info;
@@ -24,5 +25,6 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Curriculum(cmd) => curriculum::run(cmd),
         Command::Info(args) => info::run(args),
         Command::Terrain(args) => terrain::run(args),
+        Command::Config(args) => config::run(args),
     }
 }

@@ -1,10 +1,44 @@
-//! `psc resume` (placeholder until its issue lands).
+//! `psc resume RUN_DIR [--venv DIR]`: continue exactly where the last complete checkpoint left off.
 
+use std::path::PathBuf;
 use std::process::ExitCode;
 
-#[derive(Debug, clap::Args)]
-pub struct ResumeArgs {}
+use crate::backend::{self, PythonChoice};
+use crate::config::Config;
+use crate::run_dir::RunDir;
+use crate::runner::{self, ResumePoint, Trainer};
 
-pub fn run(_args: ResumeArgs) -> anyhow::Result<ExitCode> {
-    anyhow::bail!("psc resume is not built yet")
+#[derive(Debug, clap::Args)]
+pub struct ResumeArgs {
+    /// The run directory (as given to `psc train --out`).
+    #[arg(value_name = "RUN_DIR")]
+    pub run_dir: PathBuf,
+    /// Python virtualenv holding jax_pipeline (default: $VIRTUAL_ENV, else ./.venv).
+    #[arg(long, value_name = "DIR")]
+    pub venv: Option<PathBuf>,
+}
+
+/// Verify the last checkpoint (nothing is touched if it fails), restore, and continue the loop.
+/// The run's own `config.resolved.toml` is its config.
+pub fn run(args: ResumeArgs) -> anyhow::Result<ExitCode> {
+    let run = RunDir::open(&args.run_dir)?;
+    let at = ResumePoint::load(&run)?;
+    let cfg = Config::load(&run.config_resolved(), &[])?;
+    if at.iteration() >= cfg.run.iterations {
+        #[allow(clippy::print_stderr)]
+        {
+            eprintln!(
+                "{}: already finished ({}/{} iterations); nothing to do",
+                run.root().display(),
+                at.iteration(),
+                cfg.run.iterations
+            );
+        }
+        return Ok(ExitCode::SUCCESS);
+    }
+    let backend = backend::create(&cfg, &PythonChoice { venv: args.venv.clone() })?;
+    let stop = runner::install_stop_flag()?;
+    let mut trainer = Trainer::resume(run, cfg, backend, at)?;
+    trainer.run(&stop)?;
+    Ok(ExitCode::SUCCESS)
 }

@@ -1,10 +1,47 @@
-//! `psc terrain` (placeholder until its issue lands).
+//! `psc terrain --config FILE [--set key=value]… --out PNG [--venv DIR]`: render a config's
+//! terrain grid as a PNG heatmap (through `jax_pipeline.api.render_terrain`).
 
+use std::path::PathBuf;
 use std::process::ExitCode;
 
-#[derive(Debug, clap::Args)]
-pub struct TerrainArgs {}
+use crate::config::Config;
 
-pub fn run(_args: TerrainArgs) -> anyhow::Result<ExitCode> {
-    anyhow::bail!("psc terrain is not built yet")
+#[derive(Debug, clap::Args)]
+pub struct TerrainArgs {
+    /// Run config (TOML).
+    #[arg(long, value_name = "FILE")]
+    pub config: PathBuf,
+    /// Override a config key (dotted path).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// The PNG to write.
+    #[arg(long, value_name = "PNG")]
+    pub out: PathBuf,
+    /// Python virtualenv holding jax_pipeline (default: $VIRTUAL_ENV, else ./.venv).
+    #[arg(long, value_name = "DIR")]
+    pub venv: Option<PathBuf>,
+}
+
+pub fn run(args: TerrainArgs) -> anyhow::Result<ExitCode> {
+    let cfg = Config::load(&args.config, &args.set)?;
+    render(&cfg, &args)?;
+    #[allow(clippy::print_stderr)]
+    {
+        eprintln!("wrote {}", args.out.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(feature = "python")]
+fn render(cfg: &Config, args: &TerrainArgs) -> anyhow::Result<()> {
+    use crate::backend::python::{PythonRuntime, RuntimeSettings};
+    let rt = PythonRuntime::start(&RuntimeSettings::new(cfg, args.venv.as_deref())?)?;
+    let out = args.out.to_string_lossy().into_owned();
+    rt.call_api("render_terrain", &[&cfg.to_json()?, &out])?;
+    Ok(())
+}
+
+#[cfg(not(feature = "python"))]
+fn render(_cfg: &Config, _args: &TerrainArgs) -> anyhow::Result<()> {
+    Err(crate::error::bad_input("this psc was built without the `python` feature; rebuild with `make build`"))
 }

@@ -1,0 +1,323 @@
+//! Checkpoints: `RUN_DIR/checkpoints/iter_NNNNNN/` written atomically, verified by sha256.
+//!
+//! A checkpoint holds everything needed to continue the run bitwise: `python/` (the backend's own
+//! state: params, optimizer, LR schedule, env state, RNG), `curriculum.json` (the whole curriculum
+//! state) and `manifest.json` (iteration, env steps, versions, the sha256 of every other file).
+//! It is assembled in a temp dir next to its final place and renamed into place, so a kill at any
+//! moment leaves either the previous checkpoint set or the new complete one; only then is
+//! `RUN_DIR/manifest.json` (atomically) pointed at it. [`verify`] recomputes every checksum; a
+//! mismatch is bad input (exit 2) and nothing is touched.
+
+use std::collections::BTreeMap;
+use std::io::Read as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::Context as _;
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+use crate::backend::Backend;
+use crate::error::bad_input;
+use crate::run_dir::{RunDir, checkpoint_name, sync_dir, unix_now, write_atomic};
+
+/// `checkpoints/iter_NNNNNN/manifest.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CheckpointManifest {
+    /// Completed iterations: the run continues with this 0-based iteration.
+    pub iteration: u64,
+    pub env_steps: u64,
+    pub api_version: u32,
+    pub psc_version: String,
+    pub git_revision: Option<String>,
+    pub created_unix: f64,
+    /// sha256 (hex) of every file in the checkpoint except this manifest, by relative path.
+    pub files: BTreeMap<String, String>,
+}
+
+/// Name of the curriculum state file in a checkpoint.
+pub const CURRICULUM_FILE: &str = "curriculum.json";
+/// Name of the backend's directory in a checkpoint.
+pub const BACKEND_DIR: &str = "python";
+/// Name of the manifest in a checkpoint.
+pub const MANIFEST_FILE: &str = "manifest.json";
+
+/// What a checkpoint records about the run's progress.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CheckpointMeta {
+    pub iteration: u64,
+    pub env_steps: u64,
+    pub git_revision: Option<String>,
+}
+
+/// Write the checkpoint after `meta.iteration` completed iterations and return its final path
+/// and the sha256 of its manifest. Does not touch `RUN_DIR/manifest.json` (the caller does, once
+/// this returned).
+pub fn write(
+    run: &RunDir,
+    meta: &CheckpointMeta,
+    backend: &mut dyn Backend,
+    curriculum_json: &str,
+) -> anyhow::Result<(PathBuf, String)> {
+    let final_dir = run.checkpoint(meta.iteration);
+    let parent = run.checkpoints_dir();
+    std::fs::create_dir_all(&parent).with_context(|| format!("creating {}", parent.display()))?;
+    let name = checkpoint_name(meta.iteration);
+    let tmp = parent.join(format!(".tmp-{name}-{}", std::process::id()));
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp).with_context(|| format!("removing stale {}", tmp.display()))?;
+    }
+    std::fs::create_dir_all(tmp.join(BACKEND_DIR)).with_context(|| format!("creating {}", tmp.display()))?;
+
+    backend
+        .save(&tmp.join(BACKEND_DIR))
+        .with_context(|| format!("saving the backend state for checkpoint {name}"))?;
+    write_atomic(&tmp.join(CURRICULUM_FILE), curriculum_json.as_bytes())?;
+
+    let mut files = BTreeMap::new();
+    for rel in list_files(&tmp)? {
+        let path = tmp.join(&rel);
+        // Make the backend's files durable too before the rename publishes them.
+        if let Ok(f) = std::fs::File::open(&path) {
+            let _ = f.sync_all();
+        }
+        files.insert(rel, sha256_file(&path)?);
+    }
+    let manifest = CheckpointManifest {
+        iteration: meta.iteration,
+        env_steps: meta.env_steps,
+        api_version: crate::API_VERSION,
+        psc_version: env!("CARGO_PKG_VERSION").to_string(),
+        git_revision: meta.git_revision.clone(),
+        created_unix: unix_now(),
+        files,
+    };
+    let text = format!("{}\n", serde_json::to_string_pretty(&manifest).context("serializing checkpoint manifest")?);
+    write_atomic(&tmp.join(MANIFEST_FILE), text.as_bytes())?;
+    sync_dir(&tmp);
+
+    // Publish: rename into place. A checkpoint of the same iteration can exist when a killed run
+    // got past this point but not past the run-manifest update; it is replaced.
+    if final_dir.exists() {
+        let old = parent.join(format!(".old-{name}-{}", std::process::id()));
+        std::fs::rename(&final_dir, &old).with_context(|| format!("moving aside {}", final_dir.display()))?;
+        std::fs::rename(&tmp, &final_dir).with_context(|| format!("publishing {}", final_dir.display()))?;
+        std::fs::remove_dir_all(&old).with_context(|| format!("removing {}", old.display()))?;
+    } else {
+        std::fs::rename(&tmp, &final_dir).with_context(|| format!("publishing {}", final_dir.display()))?;
+    }
+    sync_dir(&parent);
+    Ok((final_dir, sha256_bytes(text.as_bytes())))
+}
+
+/// Check a checkpoint dir: its manifest parses and every listed file has its recorded sha256.
+/// Any failure is [`bad_input`] (a corrupt checkpoint is the user's input to `psc resume`/`eval`).
+pub fn verify(dir: &Path) -> anyhow::Result<CheckpointManifest> {
+    let mpath = dir.join(MANIFEST_FILE);
+    let text = std::fs::read_to_string(&mpath)
+        .map_err(|e| bad_input(format!("checkpoint {}: cannot read {MANIFEST_FILE}: {e}", dir.display())))?;
+    let manifest: CheckpointManifest = serde_json::from_str(&text)
+        .map_err(|e| bad_input(format!("checkpoint {}: {MANIFEST_FILE} is corrupt: {e}", dir.display())))?;
+    for (rel, want) in &manifest.files {
+        let path = dir.join(rel);
+        let got = sha256_file(&path).map_err(|e| {
+            bad_input(format!("checkpoint {}: cannot read {rel}: {e:#}", dir.display()))
+        })?;
+        if &got != want {
+            return Err(bad_input(format!(
+                "checkpoint {} is corrupt: {rel} has sha256 {got}, its manifest records {want}; \
+                 restore the file or start from an earlier checkpoint",
+                dir.display()
+            )));
+        }
+    }
+    Ok(manifest)
+}
+
+/// Verify a checkpoint and also that its manifest is the one `RUN_DIR/manifest.json` points to.
+pub fn verify_with_digest(dir: &Path, manifest_sha256: Option<&str>) -> anyhow::Result<CheckpointManifest> {
+    if let Some(want) = manifest_sha256 {
+        let mpath = dir.join(MANIFEST_FILE);
+        let got = sha256_file(&mpath)
+            .map_err(|e| bad_input(format!("checkpoint {}: cannot read {MANIFEST_FILE}: {e:#}", dir.display())))?;
+        if got != want {
+            return Err(bad_input(format!(
+                "checkpoint {}: its {MANIFEST_FILE} has sha256 {got}, the run manifest records {want}",
+                dir.display()
+            )));
+        }
+    }
+    verify(dir)
+}
+
+/// Remove leftovers of interrupted checkpoint writes (`.tmp-*`, `.old-*`).
+pub fn remove_partial(run: &RunDir) -> anyhow::Result<()> {
+    let dir = run.checkpoints_dir();
+    let Ok(entries) = std::fs::read_dir(&dir) else { return Ok(()) };
+    for entry in entries {
+        let path = entry?.path();
+        let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        if name.starts_with(".tmp-") || name.starts_with(".old-") {
+            std::fs::remove_dir_all(&path).with_context(|| format!("removing {}", path.display()))?;
+        }
+    }
+    Ok(())
+}
+
+/// The complete checkpoints of a run (by iteration, ascending).
+pub fn list(run: &RunDir) -> Vec<(u64, PathBuf)> {
+    let mut out: Vec<(u64, PathBuf)> = std::fs::read_dir(run.checkpoints_dir())
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter_map(|e| {
+            let name = e.file_name().to_string_lossy().into_owned();
+            let it = name.strip_prefix("iter_")?.parse::<u64>().ok()?;
+            e.path().join(MANIFEST_FILE).is_file().then(|| (it, e.path()))
+        })
+        .collect();
+    out.sort();
+    out
+}
+
+/// Every regular file under `root`, as `/`-separated relative paths, sorted.
+fn list_files(root: &Path) -> anyhow::Result<Vec<String>> {
+    let mut out = Vec::new();
+    let mut stack = vec![root.to_path_buf()];
+    while let Some(dir) = stack.pop() {
+        for entry in std::fs::read_dir(&dir).with_context(|| format!("listing {}", dir.display()))? {
+            let entry = entry?;
+            let path = entry.path();
+            let ty = entry.file_type()?;
+            if ty.is_dir() {
+                stack.push(path);
+            } else if ty.is_file() {
+                let rel = path.strip_prefix(root).context("relative path")?;
+                let rel: Vec<String> = rel.components().map(|c| c.as_os_str().to_string_lossy().into_owned()).collect();
+                out.push(rel.join("/"));
+            }
+        }
+    }
+    out.sort();
+    Ok(out)
+}
+
+/// sha256 of a file, hex.
+pub fn sha256_file(path: &Path) -> anyhow::Result<String> {
+    let mut f = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
+    let mut hasher = Sha256::new();
+    let mut buf = vec![0u8; 1 << 16];
+    loop {
+        let n = f.read(&mut buf).with_context(|| format!("reading {}", path.display()))?;
+        if n == 0 {
+            break;
+        }
+        hasher.update(&buf[..n]);
+    }
+    Ok(hex(&hasher.finalize()))
+}
+
+/// sha256 of bytes, hex.
+pub fn sha256_bytes(bytes: &[u8]) -> String {
+    hex(&Sha256::digest(bytes))
+}
+
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::backend::fake::{FakeBackend, FakeOptions};
+    use crate::config::Config;
+
+    fn setup() -> (tempfile::TempDir, RunDir, FakeBackend) {
+        let tmp = tempfile::tempdir().expect("tmp");
+        let run = RunDir::create(&tmp.path().join("run"), false).expect("run");
+        let cfg = Config::from_toml_str("[env]\nnum_envs = 4\n[env.terrain]\nnum_levels = 2\nnum_types = 2\nmax_init_level = 1\n")
+            .expect("cfg");
+        let fb = FakeBackend::new(&cfg, FakeOptions::default()).expect("fake");
+        (tmp, run, fb)
+    }
+
+    #[test]
+    fn sha256_known_value() {
+        assert_eq!(sha256_bytes(b"abc"), "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad");
+    }
+
+    #[test]
+    fn write_then_verify() {
+        let (_tmp, run, mut fb) = setup();
+        let meta = CheckpointMeta { iteration: 4, env_steps: 96, git_revision: None };
+        let (dir, digest) = write(&run, &meta, &mut fb, "{\"x\": 1}").expect("write");
+        assert_eq!(dir, run.checkpoint(4));
+        let m = verify_with_digest(&dir, Some(&digest)).expect("verify");
+        assert_eq!(m.iteration, 4);
+        assert!(m.files.contains_key("curriculum.json"));
+        assert!(m.files.contains_key("python/fake_state.json"));
+        // Nothing but the checkpoint is left in checkpoints/.
+        let names: Vec<String> = std::fs::read_dir(run.checkpoints_dir())
+            .expect("ls")
+            .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+            .collect();
+        assert_eq!(names, vec!["iter_000004".to_string()]);
+        assert_eq!(list(&run), vec![(4, dir)]);
+    }
+
+    #[test]
+    fn corrupt_file_is_bad_input() {
+        let (_tmp, run, mut fb) = setup();
+        let meta = CheckpointMeta { iteration: 2, env_steps: 48, git_revision: None };
+        let (dir, _) = write(&run, &meta, &mut fb, "{}").expect("write");
+        std::fs::write(dir.join("curriculum.json"), "{\"tampered\": true}").expect("tamper");
+        let e = verify(&dir).expect_err("corrupt");
+        assert_eq!(crate::error::exit_code_for(&e), crate::error::EXIT_BAD_INPUT);
+        assert!(format!("{e}").contains("curriculum.json"), "{e}");
+        std::fs::remove_file(dir.join("python/fake_state.json")).expect("rm");
+        let e = verify(&dir).expect_err("missing");
+        assert_eq!(crate::error::exit_code_for(&e), crate::error::EXIT_BAD_INPUT);
+    }
+
+    #[test]
+    fn rewrite_same_iteration_replaces_atomically() {
+        let (_tmp, run, mut fb) = setup();
+        let meta = CheckpointMeta { iteration: 3, env_steps: 1, git_revision: None };
+        write(&run, &meta, &mut fb, "{\"v\": 1}").expect("first");
+        let (dir, _) = write(&run, &meta, &mut fb, "{\"v\": 2}").expect("second");
+        assert_eq!(std::fs::read_to_string(dir.join("curriculum.json")).expect("read"), "{\"v\": 2}");
+        verify(&dir).expect("verify");
+        assert_eq!(std::fs::read_dir(run.checkpoints_dir()).expect("ls").count(), 1);
+    }
+
+    #[test]
+    fn failing_save_leaves_previous_checkpoints() {
+        struct Failing;
+        impl Backend for Failing {
+            fn spec(&self) -> &crate::types::Spec {
+                unreachable!()
+            }
+            fn step(&mut self, _: &crate::types::Plan) -> anyhow::Result<crate::types::StepResult> {
+                unreachable!()
+            }
+            fn save(&mut self, dir: &Path) -> anyhow::Result<()> {
+                std::fs::write(dir.join("half"), "x")?;
+                anyhow::bail!("disk full")
+            }
+            fn restore(&mut self, _: &Path) -> anyhow::Result<()> {
+                Ok(())
+            }
+            fn export_policy(&mut self, _: &Path) -> anyhow::Result<()> {
+                Ok(())
+            }
+        }
+        let (_tmp, run, mut fb) = setup();
+        let m1 = CheckpointMeta { iteration: 1, env_steps: 1, git_revision: None };
+        write(&run, &m1, &mut fb, "{}").expect("good");
+        let m2 = CheckpointMeta { iteration: 2, env_steps: 2, git_revision: None };
+        assert!(write(&run, &m2, &mut Failing, "{}").is_err());
+        assert!(!run.checkpoint(2).exists(), "no half-written checkpoint published");
+        remove_partial(&run).expect("cleanup");
+        assert_eq!(list(&run).len(), 1);
+        assert_eq!(std::fs::read_dir(run.checkpoints_dir()).expect("ls").count(), 1);
+    }
+}

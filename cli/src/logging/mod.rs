@@ -1,0 +1,245 @@
+//! Everything a run writes while it trains: `metrics.jsonl`, `episodes.jsonl`, `allocation.jsonl`,
+//! TensorBoard scalars, and the progress shown to the user (bar on a TTY, plain lines otherwise,
+//! mirrored into `log.txt`). Formats are documented in docs/runs.md.
+//!
+//! Every JSONL line carries an `iteration` field and is flushed as it is written, so a killed run
+//! leaves whole lines (plus at most one partial last line), and [`truncate_jsonl`] can cut a log
+//! back to a checkpoint on resume.
+
+use std::fs::{File, OpenOptions};
+use std::io::{BufRead as _, BufReader, BufWriter, Write as _};
+use std::path::{Path, PathBuf};
+
+use anyhow::Context as _;
+use serde::Serialize;
+use serde::ser::SerializeMap as _;
+
+pub mod progress;
+pub mod tensorboard;
+
+/// Appends one JSON object per line and flushes each line.
+#[derive(Debug)]
+pub struct JsonlWriter {
+    path: PathBuf,
+    out: BufWriter<File>,
+}
+
+impl JsonlWriter {
+    /// Open `path` for appending (created if missing).
+    pub fn append(path: &Path) -> anyhow::Result<JsonlWriter> {
+        let file = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)
+            .with_context(|| format!("opening {}", path.display()))?;
+        Ok(JsonlWriter { path: path.to_path_buf(), out: BufWriter::new(file) })
+    }
+
+    /// Write one line.
+    pub fn write<T: Serialize>(&mut self, value: &T) -> anyhow::Result<()> {
+        serde_json::to_writer(&mut self.out, value).with_context(|| format!("writing {}", self.path.display()))?;
+        self.out.write_all(b"\n").with_context(|| format!("writing {}", self.path.display()))?;
+        self.out.flush().with_context(|| format!("writing {}", self.path.display()))
+    }
+}
+
+/// Keep only the whole lines of a JSONL log whose `iteration` is < `next_iteration` (a partial
+/// or unparsable line ends the kept part). Rewrites atomically; returns the number of lines kept.
+/// A missing file is fine (0).
+pub fn truncate_jsonl(path: &Path, next_iteration: u64) -> anyhow::Result<usize> {
+    let Ok(file) = File::open(path) else { return Ok(0) };
+    let mut kept = String::new();
+    let mut count = 0;
+    for line in BufReader::new(file).split(b'\n') {
+        let line = line.with_context(|| format!("reading {}", path.display()))?;
+        let Ok(value) = serde_json::from_slice::<serde_json::Value>(&line) else { break };
+        let Some(it) = value.get("iteration").and_then(|v| v.as_u64()) else { break };
+        if it >= next_iteration {
+            // Lines are in iteration order; everything after belongs to undone iterations too.
+            break;
+        }
+        kept.push_str(std::str::from_utf8(&line).context("utf-8")?);
+        kept.push('\n');
+        count += 1;
+    }
+    crate::run_dir::write_atomic(path, kept.as_bytes())?;
+    Ok(count)
+}
+
+/// One line of `metrics.jsonl`: the bookkeeping fields first, then every named metric in the
+/// backend's order.
+#[derive(Debug, Clone)]
+pub struct MetricsLine<'a> {
+    /// 0-based iteration.
+    pub iteration: u64,
+    /// Env steps after this iteration (cumulative).
+    pub env_steps: u64,
+    /// Unix time at the end of the iteration.
+    pub wall_time: f64,
+    /// Wall seconds of the whole iteration (backend step + Rust bookkeeping + logging).
+    pub iteration_seconds: f64,
+    /// Env steps per wall second of this iteration.
+    pub steps_per_s: f64,
+    /// Seconds inside Python (jitted step + device→host copy) as Python measured them.
+    pub python_seconds: f64,
+    /// The rest: crossing the boundary, curriculum bookkeeping, logging.
+    pub rust_seconds: f64,
+    pub names: &'a [String],
+    pub values: &'a [f32],
+}
+
+/// Fields of `metrics.jsonl` that measure time and so differ between otherwise identical runs.
+pub const TIMING_FIELDS: [&str; 5] = ["wall_time", "iteration_seconds", "steps_per_s", "python_seconds", "rust_seconds"];
+
+impl Serialize for MetricsLine<'_> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        let mut m = s.serialize_map(Some(7 + self.names.len()))?;
+        m.serialize_entry("iteration", &self.iteration)?;
+        m.serialize_entry("env_steps", &self.env_steps)?;
+        m.serialize_entry("wall_time", &self.wall_time)?;
+        m.serialize_entry("iteration_seconds", &self.iteration_seconds)?;
+        m.serialize_entry("steps_per_s", &self.steps_per_s)?;
+        m.serialize_entry("python_seconds", &self.python_seconds)?;
+        m.serialize_entry("rust_seconds", &self.rust_seconds)?;
+        // f32 values serialize as f32 (shortest round-trip form: 0.1, not 0.10000000149).
+        for (name, value) in self.names.iter().zip(self.values) {
+            m.serialize_entry(name, value)?;
+        }
+        m.end()
+    }
+}
+
+/// One line of `allocation.jsonl`: where the iteration's env steps went, per context.
+#[derive(Debug, Clone, Serialize)]
+pub struct AllocationLine {
+    pub iteration: u64,
+    /// `[T][L][B]` env steps per context.
+    pub occupancy: Vec<Vec<Vec<f32>>>,
+    /// `[T][L][B]` episode starts per context.
+    pub resets: Vec<Vec<Vec<i32>>>,
+    /// `[T][L][B]` the plan's p^ctx(ℓ, b | τ) used during the iteration.
+    pub ctx_probs: Vec<Vec<Vec<f32>>>,
+}
+
+/// `[T][L][B]` nested lists (ndarray's own serde form is {v, dim, data}).
+pub fn nested3<T: Copy + Serialize>(a: &ndarray::Array3<T>) -> Vec<Vec<Vec<T>>> {
+    a.outer_iter().map(|m| m.outer_iter().map(|r| r.to_vec()).collect()).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn metrics_line_format() {
+        let names = vec!["loss/value".to_string(), "episode/return".to_string()];
+        let values = vec![0.1f32, -2.5];
+        let line = MetricsLine {
+            iteration: 3,
+            env_steps: 96,
+            wall_time: 10.0,
+            iteration_seconds: 0.5,
+            steps_per_s: 192.0,
+            python_seconds: 0.4,
+            rust_seconds: 0.1,
+            names: &names,
+            values: &values,
+        };
+        let text = serde_json::to_string(&line).expect("json");
+        assert!(text.starts_with("{\"iteration\":3,\"env_steps\":96,"), "{text}");
+        assert!(text.ends_with("\"loss/value\":0.1,\"episode/return\":-2.5}"), "{text}");
+    }
+
+    #[test]
+    fn truncate_keeps_done_iterations_and_drops_partial_line() {
+        let tmp = tempfile::tempdir().expect("tmp");
+        let p = tmp.path().join("m.jsonl");
+        std::fs::write(&p, "{\"iteration\":0}\n{\"iteration\":1,\"x\":1}\n{\"iteration\":1,\"x\":2}\n{\"iteration\":2}\n{\"iter").expect("w");
+        assert_eq!(truncate_jsonl(&p, 2).expect("t"), 3);
+        assert_eq!(
+            std::fs::read_to_string(&p).expect("r"),
+            "{\"iteration\":0}\n{\"iteration\":1,\"x\":1}\n{\"iteration\":1,\"x\":2}\n"
+        );
+        assert_eq!(truncate_jsonl(&p, 0).expect("t"), 0);
+        assert_eq!(std::fs::read_to_string(&p).expect("r"), "");
+        assert_eq!(truncate_jsonl(&tmp.path().join("missing"), 5).expect("t"), 0);
+    }
+
+    #[test]
+    fn nested3_layout() {
+        let a = ndarray::Array3::from_shape_fn((2, 1, 3), |(t, l, b)| (t * 10 + l * 3 + b) as i32);
+        assert_eq!(nested3(&a), vec![vec![vec![0, 1, 2]], vec![vec![10, 11, 12]]]);
+        let tmp = tempfile::tempdir().expect("tmp");
+        let mut w = JsonlWriter::append(&tmp.path().join("a.jsonl")).expect("open");
+        w.write(&serde_json::json!({"iteration": 0})).expect("w");
+        w.write(&serde_json::json!({"iteration": 1})).expect("w");
+        assert_eq!(std::fs::read_to_string(tmp.path().join("a.jsonl")).expect("r").lines().count(), 2);
+    }
+}
+
+/// All per-iteration logs of a run, opened for appending.
+#[derive(Debug)]
+pub struct RunLogs {
+    metrics: JsonlWriter,
+    episodes: Option<JsonlWriter>,
+    allocation: JsonlWriter,
+    tb: tensorboard::EventWriter,
+}
+
+/// What one iteration produced, as the logs see it.
+#[derive(Debug)]
+pub struct IterationRecord<'a> {
+    pub metrics: MetricsLine<'a>,
+    pub episodes: &'a [crate::types::EpisodeRecord],
+    pub occupancy: &'a ndarray::Array3<f32>,
+    pub resets: &'a ndarray::Array3<i32>,
+    pub ctx_probs: &'a ndarray::Array3<f32>,
+}
+
+impl RunLogs {
+    /// Open the logs of `run`. When resuming at `resume_at` (the next iteration), the JSONL logs
+    /// are first cut back to the iterations before it and the new TensorBoard file starts with a
+    /// SessionLog START there.
+    pub fn open(run: &crate::run_dir::RunDir, episode_log: bool, resume_at: Option<u64>) -> anyhow::Result<RunLogs> {
+        if let Some(next) = resume_at {
+            for path in [run.metrics(), run.episodes(), run.allocation()] {
+                truncate_jsonl(&path, next)?;
+            }
+        }
+        let mut tb = tensorboard::EventWriter::create(&run.tb_dir())?;
+        if let Some(next) = resume_at {
+            tb.session_start(next as i64, crate::run_dir::unix_now())?;
+            tb.flush()?;
+        }
+        Ok(RunLogs {
+            metrics: JsonlWriter::append(&run.metrics())?,
+            episodes: if episode_log { Some(JsonlWriter::append(&run.episodes())?) } else { None },
+            allocation: JsonlWriter::append(&run.allocation())?,
+            tb,
+        })
+    }
+
+    /// Write one iteration to every log.
+    pub fn write(&mut self, rec: &IterationRecord<'_>) -> anyhow::Result<()> {
+        let m = &rec.metrics;
+        self.metrics.write(m)?;
+        if let Some(w) = &mut self.episodes {
+            for ep in rec.episodes {
+                w.write(ep)?;
+            }
+        }
+        self.allocation.write(&AllocationLine {
+            iteration: m.iteration,
+            occupancy: nested3(rec.occupancy),
+            resets: nested3(rec.resets),
+            ctx_probs: nested3(rec.ctx_probs),
+        })?;
+        let mut scalars: Vec<(&str, f32)> = m.names.iter().map(String::as_str).zip(m.values.iter().copied()).collect();
+        scalars.push(("perf/steps_per_s", m.steps_per_s as f32));
+        scalars.push(("perf/python_seconds", m.python_seconds as f32));
+        scalars.push(("perf/rust_seconds", m.rust_seconds as f32));
+        scalars.push(("perf/episodes", rec.episodes.len() as f32));
+        self.tb.add_scalars(m.iteration as i64, m.wall_time, &scalars)?;
+        self.tb.flush()
+    }
+}

@@ -1,0 +1,212 @@
+//! What the user sees while a run trains (the single printer of the run loop).
+//!
+//! On a terminal: an indicatif bar with iteration, env steps/s, ETA and the key metrics (return,
+//! terrain level, safety-critic loss). Otherwise (CI, Slurm, pipes): one plain line every
+//! `max(1, iterations / 50)` iterations, plus the first and last. Either way the plain lines and
+//! every message also go to `RUN_DIR/log.txt`. `PSC_PROGRESS=plain` forces plain lines.
+
+use std::fs::{File, OpenOptions};
+use std::io::{IsTerminal as _, Write as _};
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use anyhow::Context as _;
+use indicatif::{ProgressBar, ProgressStyle};
+
+/// Which metrics the progress display shows, found by name in the backend's metric list.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct KeyMetrics {
+    pub ret: Option<usize>,
+    pub level: Option<usize>,
+    pub safety_loss: Option<usize>,
+}
+
+impl KeyMetrics {
+    /// Look the key metrics up by their usual names, then by what the name contains.
+    pub fn find(names: &[String]) -> KeyMetrics {
+        let by = |exact: &[&str], contains: &dyn Fn(&str) -> bool| {
+            exact
+                .iter()
+                .find_map(|want| names.iter().position(|n| n == want))
+                .or_else(|| names.iter().position(|n| contains(n)))
+        };
+        KeyMetrics {
+            ret: by(&["episode/return", "train/return", "return", "mean_return"], &|n| {
+                n.contains("return") && !n.contains("safety")
+            }),
+            level: by(&["terrain/level", "terrain/mean_level", "mean_level", "level"], &|n| n.contains("level")),
+            safety_loss: by(&["loss/safety", "loss/safety_critic", "safety/loss", "safety_loss"], &|n| {
+                n.contains("safety") && n.contains("loss")
+            }),
+        }
+    }
+
+    /// `return 3.21  level 2.10  safety loss 0.123` for the metrics present.
+    pub fn describe(&self, values: &[f32]) -> String {
+        let mut parts = Vec::new();
+        let mut add = |label: &str, idx: Option<usize>| {
+            if let Some(v) = idx.and_then(|i| values.get(i)) {
+                parts.push(format!("{label} {v:.3}"));
+            }
+        };
+        add("return", self.ret);
+        add("level", self.level);
+        add("safety loss", self.safety_loss);
+        parts.join("  ")
+    }
+}
+
+/// The run's progress display.
+#[derive(Debug)]
+pub struct Progress {
+    bar: Option<ProgressBar>,
+    log: Option<File>,
+    total: u64,
+    plain_every: u64,
+    started: Instant,
+    start_iteration: u64,
+}
+
+impl Progress {
+    /// A display for iterations `start..total`; `log_txt` receives the plain lines.
+    pub fn new(total: u64, start: u64, log_txt: &Path) -> anyhow::Result<Progress> {
+        let log = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(log_txt)
+            .with_context(|| format!("opening {}", log_txt.display()))?;
+        let plain = std::env::var("PSC_PROGRESS").is_ok_and(|v| v == "plain");
+        let bar = (!plain && std::io::stderr().is_terminal()).then(|| {
+            let bar = ProgressBar::new(total);
+            let style = ProgressStyle::with_template(
+                "{spinner} [{elapsed_precise}] {bar:30.cyan/blue} {pos}/{len} it  ETA {eta}  {msg}",
+            )
+            .unwrap_or_else(|_| ProgressStyle::default_bar());
+            bar.set_style(style);
+            bar.set_position(start);
+            bar.reset_eta();
+            bar
+        });
+        Ok(Progress {
+            bar,
+            log: Some(log),
+            total,
+            plain_every: (total / 50).max(1),
+            started: Instant::now(),
+            start_iteration: start,
+        })
+    }
+
+    /// Show that `done` iterations are complete.
+    pub fn update(&mut self, done: u64, env_steps: u64, steps_per_s: f64, key: &str) {
+        let eta = self.eta(done);
+        let line = format!(
+            "iter {done}/{}  env steps {}  {:.0} steps/s  ETA {}  {key}",
+            self.total,
+            human_count(env_steps),
+            steps_per_s,
+            human_duration(eta)
+        );
+        let plain_due = done == self.start_iteration + 1 || done == self.total || done % self.plain_every == 0;
+        match &self.bar {
+            Some(bar) => {
+                bar.set_position(done);
+                bar.set_message(format!("{steps_per_s:.0} steps/s  {key}"));
+                if plain_due {
+                    self.log_only(&line);
+                }
+            }
+            None if plain_due => self.println(&line),
+            None => {}
+        }
+    }
+
+    /// A message for the user (above the bar, or on stderr) and for `log.txt`.
+    pub fn println(&mut self, msg: &str) {
+        match &self.bar {
+            Some(bar) => bar.println(msg),
+            None => {
+                #[allow(clippy::print_stderr)]
+                {
+                    eprintln!("{msg}");
+                }
+            }
+        }
+        self.log_only(msg);
+    }
+
+    /// Stop drawing the bar (leave the final state on screen).
+    pub fn finish(&mut self) {
+        if let Some(bar) = self.bar.take() {
+            bar.abandon();
+        }
+    }
+
+    fn log_only(&mut self, msg: &str) {
+        if let Some(f) = &mut self.log {
+            // log.txt is a convenience copy; failing to write it must not stop the run.
+            if writeln!(f, "{msg}").is_err() {
+                self.log = None;
+            }
+        }
+    }
+
+    fn eta(&self, done: u64) -> Duration {
+        let ran = done.saturating_sub(self.start_iteration);
+        if ran == 0 {
+            return Duration::ZERO;
+        }
+        let per = self.started.elapsed().as_secs_f64() / ran as f64;
+        Duration::from_secs_f64(per * self.total.saturating_sub(done) as f64)
+    }
+}
+
+/// 1234 → "1.2k", 589824000 → "589.8M".
+pub fn human_count(n: u64) -> String {
+    match n {
+        0..1_000 => n.to_string(),
+        1_000..1_000_000 => format!("{:.1}k", n as f64 / 1e3),
+        1_000_000..1_000_000_000 => format!("{:.1}M", n as f64 / 1e6),
+        _ => format!("{:.2}G", n as f64 / 1e9),
+    }
+}
+
+/// 3725 s → "1h02m", 75 s → "1m15s", 9 s → "9s".
+pub fn human_duration(d: Duration) -> String {
+    let s = d.as_secs();
+    if s >= 3600 {
+        format!("{}h{:02}m", s / 3600, (s % 3600) / 60)
+    } else if s >= 60 {
+        format!("{}m{:02}s", s / 60, s % 60)
+    } else {
+        format!("{s}s")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn finds_key_metrics() {
+        let names: Vec<String> = ["loss/policy", "loss/safety", "episode/safety_return", "episode/return", "terrain/level"]
+            .map(String::from)
+            .to_vec();
+        let k = KeyMetrics::find(&names);
+        assert_eq!(k, KeyMetrics { ret: Some(3), level: Some(4), safety_loss: Some(1) });
+        assert_eq!(k.describe(&[0.0, 0.25, 9.0, 3.5, 1.0]), "return 3.500  level 1.000  safety loss 0.250");
+        let other: Vec<String> = ["mean_task_return", "safety_critic_loss"].map(String::from).to_vec();
+        let k = KeyMetrics::find(&other);
+        assert_eq!(k, KeyMetrics { ret: Some(0), level: None, safety_loss: Some(1) });
+    }
+
+    #[test]
+    fn human_formats() {
+        assert_eq!(human_count(999), "999");
+        assert_eq!(human_count(1234), "1.2k");
+        assert_eq!(human_count(589_824_000), "589.8M");
+        assert_eq!(human_duration(Duration::from_secs(3725)), "1h02m");
+        assert_eq!(human_duration(Duration::from_secs(75)), "1m15s");
+        assert_eq!(human_duration(Duration::from_secs(9)), "9s");
+    }
+}

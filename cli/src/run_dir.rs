@@ -1,0 +1,280 @@
+//! The run directory: where each file of a run lives (DESIGN.md §8, docs/runs.md), how a run dir
+//! is created or reopened, the run manifest, and atomic file writes.
+//!
+//! ```text
+//! RUN_DIR/config.resolved.toml   the config the run uses (file + --set + defaults)
+//! RUN_DIR/manifest.json          RunManifest: progress, last complete checkpoint, versions
+//! RUN_DIR/metrics.jsonl          one object per iteration
+//! RUN_DIR/episodes.jsonl         one object per completed episode (run.episode_log)
+//! RUN_DIR/allocation.jsonl       per iteration: occupancy, resets, ctx_probs per context
+//! RUN_DIR/tb/events.out.tfevents.*
+//! RUN_DIR/log.txt                the plain progress lines and errors
+//! RUN_DIR/checkpoints/iter_NNNNNN/{python/, curriculum.json, manifest.json}
+//! RUN_DIR/eval/                  written by `psc eval`
+//! ```
+
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::Context as _;
+use serde::{Deserialize, Serialize};
+
+use crate::error::bad_input;
+
+/// Paths of one run directory.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RunDir {
+    root: PathBuf,
+}
+
+/// Version of the run-directory layout (bumped when files change meaning).
+pub const RUN_FORMAT: u32 = 1;
+
+impl RunDir {
+    /// A run dir at `root` (nothing is checked or created).
+    pub fn at(root: impl Into<PathBuf>) -> RunDir {
+        RunDir { root: root.into() }
+    }
+
+    /// Check, without touching anything, that `root` can hold a new run: it does not exist, is
+    /// an empty directory, or `overwrite` is set. Otherwise [`bad_input`].
+    pub fn check_new(root: &Path, overwrite: bool) -> anyhow::Result<()> {
+        if !root.exists() {
+            return Ok(());
+        }
+        if !root.is_dir() {
+            return Err(bad_input(format!("--out {}: exists and is not a directory", root.display())));
+        }
+        let non_empty = std::fs::read_dir(root)
+            .with_context(|| format!("reading {}", root.display()))?
+            .next()
+            .is_some();
+        if non_empty && !overwrite {
+            return Err(bad_input(format!(
+                "run directory {} already exists; pass --overwrite to replace it, \
+                 or `psc resume {}` to continue it",
+                root.display(),
+                root.display()
+            )));
+        }
+        Ok(())
+    }
+
+    /// Prepare `root` for a new run (see [`RunDir::check_new`]); with `overwrite`, the contents
+    /// of an existing directory are removed first.
+    pub fn create(root: &Path, overwrite: bool) -> anyhow::Result<RunDir> {
+        Self::check_new(root, overwrite)?;
+        if root.is_dir() {
+            for entry in std::fs::read_dir(root).with_context(|| format!("reading {}", root.display()))? {
+                let path = entry?.path();
+                if path.is_dir() {
+                    std::fs::remove_dir_all(&path)
+                } else {
+                    std::fs::remove_file(&path)
+                }
+                .with_context(|| format!("removing {}", path.display()))?;
+            }
+        }
+        std::fs::create_dir_all(root).with_context(|| format!("creating run directory {}", root.display()))?;
+        let run = RunDir::at(root);
+        std::fs::create_dir_all(run.checkpoints_dir())?;
+        std::fs::create_dir_all(run.tb_dir())?;
+        Ok(run)
+    }
+
+    /// Reopen an existing run dir (for resume, info, eval); [`bad_input`] if it is not one.
+    pub fn open(root: &Path) -> anyhow::Result<RunDir> {
+        let run = RunDir::at(root);
+        if !root.is_dir() {
+            return Err(bad_input(format!("{} is not a directory", root.display())));
+        }
+        if !run.config_resolved().is_file() || !run.manifest().is_file() {
+            return Err(bad_input(format!(
+                "{} is not a PSC run directory (no config.resolved.toml / manifest.json); \
+                 start one with `psc train --config FILE --out {}`",
+                root.display(),
+                root.display()
+            )));
+        }
+        Ok(run)
+    }
+
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+    pub fn config_resolved(&self) -> PathBuf {
+        self.root.join("config.resolved.toml")
+    }
+    pub fn manifest(&self) -> PathBuf {
+        self.root.join("manifest.json")
+    }
+    pub fn metrics(&self) -> PathBuf {
+        self.root.join("metrics.jsonl")
+    }
+    pub fn episodes(&self) -> PathBuf {
+        self.root.join("episodes.jsonl")
+    }
+    pub fn allocation(&self) -> PathBuf {
+        self.root.join("allocation.jsonl")
+    }
+    pub fn tb_dir(&self) -> PathBuf {
+        self.root.join("tb")
+    }
+    pub fn log_txt(&self) -> PathBuf {
+        self.root.join("log.txt")
+    }
+    pub fn checkpoints_dir(&self) -> PathBuf {
+        self.root.join("checkpoints")
+    }
+    /// `checkpoints/iter_NNNNNN`: the state after `iteration` completed iterations.
+    pub fn checkpoint(&self, iteration: u64) -> PathBuf {
+        self.checkpoints_dir().join(checkpoint_name(iteration))
+    }
+    pub fn eval_dir(&self) -> PathBuf {
+        self.root.join("eval")
+    }
+
+    /// Read `manifest.json`; a missing or unreadable one is [`bad_input`].
+    pub fn read_manifest(&self) -> anyhow::Result<RunManifest> {
+        let path = self.manifest();
+        let text = std::fs::read_to_string(&path)
+            .map_err(|e| bad_input(format!("cannot read {}: {e}", path.display())))?;
+        serde_json::from_str(&text).map_err(|e| bad_input(format!("{} is corrupt: {e}", path.display())))
+    }
+
+    /// Replace `manifest.json` atomically.
+    pub fn write_manifest(&self, m: &RunManifest) -> anyhow::Result<()> {
+        let text = serde_json::to_string_pretty(m).context("serializing the run manifest")?;
+        write_atomic(&self.manifest(), format!("{text}\n").as_bytes())
+    }
+}
+
+/// `iter_NNNNNN` (six digits, zero-padded).
+pub fn checkpoint_name(iteration: u64) -> String {
+    format!("iter_{iteration:06}")
+}
+
+/// `RUN_DIR/manifest.json`: what the run is and how far it got.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunManifest {
+    /// [`RUN_FORMAT`].
+    pub format: u32,
+    /// The Python API version the run was trained with.
+    pub api_version: u32,
+    /// The `psc` version that last wrote the run.
+    pub psc_version: String,
+    /// `git rev-parse HEAD` of the source tree (with `-dirty` for uncommitted changes), if known.
+    pub git_revision: Option<String>,
+    /// sha256 of `config.resolved.toml` (resume refuses an edited config).
+    pub config_sha256: String,
+    pub method: String,
+    pub seed: u64,
+    /// `run.iterations`.
+    pub iterations_total: u64,
+    /// Completed iterations as of the last complete checkpoint (0 before the first one).
+    pub iteration: u64,
+    /// Env steps as of the last complete checkpoint.
+    pub env_steps: u64,
+    /// The last complete checkpoint, relative to the run dir (`checkpoints/iter_NNNNNN`).
+    pub last_checkpoint: Option<String>,
+    /// sha256 of that checkpoint's `manifest.json` (which holds the sha256 of every file).
+    pub last_checkpoint_sha256: Option<String>,
+    /// Every iteration is done and checkpointed.
+    pub finished: bool,
+    /// Unix time of the last update.
+    pub updated_unix: f64,
+}
+
+/// Write `bytes` to `path` atomically: a temp file in the same directory, fsync, rename.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
+    let dir = path.parent().unwrap_or_else(|| Path::new("."));
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
+    {
+        let mut f = std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+        f.write_all(bytes).with_context(|| format!("writing {}", tmp.display()))?;
+        f.sync_all().with_context(|| format!("syncing {}", tmp.display()))?;
+    }
+    std::fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
+    sync_dir(dir);
+    Ok(())
+}
+
+/// fsync a directory so a rename inside it is durable (best effort: not all filesystems allow it).
+pub fn sync_dir(dir: &Path) {
+    if let Ok(f) = std::fs::File::open(dir) {
+        let _ = f.sync_all();
+    }
+}
+
+/// Seconds since the Unix epoch.
+pub fn unix_now() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs_f64())
+        .unwrap_or(0.0)
+}
+
+/// The git revision of the source tree `psc` was built from, if it is still there.
+pub fn git_revision() -> Option<String> {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let out = std::process::Command::new("git")
+        .arg("-C")
+        .arg(src)
+        .args(["rev-parse", "HEAD"])
+        .stderr(std::process::Stdio::null())
+        .output()
+        .ok()?;
+    if !out.status.success() {
+        return None;
+    }
+    let rev = String::from_utf8_lossy(&out.stdout).trim().to_string();
+    let dirty = std::process::Command::new("git")
+        .arg("-C")
+        .arg(src)
+        .args(["status", "--porcelain", "--untracked-files=no"])
+        .stderr(std::process::Stdio::null())
+        .output()
+        .map(|o| !o.stdout.is_empty())
+        .unwrap_or(false);
+    Some(if dirty { format!("{rev}-dirty") } else { rev })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn create_refuses_existing_without_overwrite() {
+        let tmp = tempfile::tempdir().expect("tmp");
+        let root = tmp.path().join("run");
+        RunDir::create(&root, false).expect("fresh");
+        std::fs::write(root.join("keep.txt"), "x").expect("write");
+        let e = RunDir::create(&root, false).expect_err("exists");
+        assert_eq!(crate::error::exit_code_for(&e), crate::error::EXIT_BAD_INPUT);
+        assert!(root.join("keep.txt").exists(), "nothing overwritten");
+        RunDir::create(&root, true).expect("overwrite");
+        assert!(!root.join("keep.txt").exists());
+        assert!(root.join("checkpoints").is_dir());
+    }
+
+    #[test]
+    fn open_requires_a_run_dir() {
+        let tmp = tempfile::tempdir().expect("tmp");
+        let e = RunDir::open(tmp.path()).expect_err("not a run");
+        assert_eq!(crate::error::exit_code_for(&e), crate::error::EXIT_BAD_INPUT);
+        assert!(format!("{e}").contains("not a PSC run directory"));
+    }
+
+    #[test]
+    fn write_atomic_replaces() {
+        let tmp = tempfile::tempdir().expect("tmp");
+        let p = tmp.path().join("m.json");
+        write_atomic(&p, b"one").expect("w1");
+        write_atomic(&p, b"two").expect("w2");
+        assert_eq!(std::fs::read_to_string(&p).expect("read"), "two");
+        let leftovers: Vec<_> = std::fs::read_dir(tmp.path()).expect("ls").collect();
+        assert_eq!(leftovers.len(), 1, "no temp files left behind");
+        assert_eq!(checkpoint_name(42), "iter_000042");
+    }
+}

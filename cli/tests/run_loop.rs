@@ -1,0 +1,325 @@
+//! The run loop end to end through the real `psc` binary with the fake backend
+//! (`PSC_BACKEND=fake`): checkpoint cadence, NaN stop, SIGTERM, kill + resume, bad input.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+const CONFIG: &str = r#"
+seed = 7
+[run]
+iterations = 10
+checkpoint_every = 3
+[runtime]
+platform = "cpu"
+[env]
+num_envs = 8
+[env.terrain]
+num_levels = 3
+num_types = 2
+max_init_level = 1
+[curriculum]
+event_buffer_size = 4
+"#;
+
+struct Sandbox {
+    dir: tempfile::TempDir,
+}
+
+impl Sandbox {
+    fn new() -> Sandbox {
+        let dir = tempfile::tempdir().expect("tmp");
+        std::fs::write(dir.path().join("cfg.toml"), CONFIG).expect("write cfg");
+        Sandbox { dir }
+    }
+    fn path(&self, rel: &str) -> PathBuf {
+        self.dir.path().join(rel)
+    }
+    fn cmd(&self, args: &[&str]) -> Command {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_psc"));
+        c.args(args)
+            .current_dir(self.dir.path())
+            .env("PSC_BACKEND", "fake")
+            .env("PSC_PROGRESS", "plain")
+            .env_remove("PSC_FAKE_NAN_AT")
+            .env_remove("PSC_FAKE_SLEEP_MS");
+        c
+    }
+    fn train(&self, out: &str, extra: &[&str]) -> Output {
+        let mut args = vec!["train", "--config", "cfg.toml", "--out", out];
+        args.extend_from_slice(extra);
+        self.cmd(&args).output().expect("run psc")
+    }
+}
+
+fn code(o: &Output) -> i32 {
+    o.status.code().unwrap_or(-1)
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// metrics.jsonl without the fields that measure time.
+fn metrics_without_timing(run: &Path) -> Vec<serde_json::Value> {
+    let text = std::fs::read_to_string(run.join("metrics.jsonl")).expect("metrics");
+    text.lines()
+        .map(|l| {
+            let mut v: serde_json::Value = serde_json::from_str(l).expect("json line");
+            let obj = v.as_object_mut().expect("object");
+            for k in psc::logging::TIMING_FIELDS {
+                assert!(obj.remove(k).is_some(), "metrics line lacks {k}");
+            }
+            v
+        })
+        .collect()
+}
+
+fn manifest(run: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(run.join("manifest.json")).expect("manifest")).expect("json")
+}
+
+fn checkpoint_iters(run: &Path) -> Vec<u64> {
+    let mut v: Vec<u64> = std::fs::read_dir(run.join("checkpoints"))
+        .expect("ls")
+        .filter_map(|e| e.ok()?.file_name().to_string_lossy().strip_prefix("iter_")?.parse().ok())
+        .collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn checkpoints_at_cadence_and_end() {
+    let sb = Sandbox::new();
+    let o = sb.train("run", &[]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let run = sb.path("run");
+    assert_eq!(checkpoint_iters(&run), vec![3, 6, 9, 10]);
+    let m = manifest(&run);
+    assert_eq!(m["finished"], true);
+    assert_eq!(m["iteration"], 10);
+    assert_eq!(m["env_steps"], 10 * 8 * 24);
+    assert_eq!(m["last_checkpoint"], "checkpoints/iter_000010");
+    let metrics = metrics_without_timing(&run);
+    assert_eq!(metrics.len(), 10);
+    for (i, line) in metrics.iter().enumerate() {
+        assert_eq!(line["iteration"], i as u64);
+        assert_eq!(line["env_steps"], (i as u64 + 1) * 8 * 24);
+        assert!(line["loss/value"].is_number());
+    }
+    // Resolved config, logs, TensorBoard.
+    assert!(run.join("config.resolved.toml").is_file());
+    let alloc = std::fs::read_to_string(run.join("allocation.jsonl")).expect("alloc");
+    assert_eq!(alloc.lines().count(), 10);
+    let first: serde_json::Value = serde_json::from_str(alloc.lines().next().expect("line")).expect("json");
+    assert_eq!(first["occupancy"].as_array().expect("T").len(), 2);
+    let episodes = std::fs::read_to_string(run.join("episodes.jsonl")).expect("episodes");
+    assert!(episodes.lines().count() > 0);
+    let tb: Vec<_> = std::fs::read_dir(run.join("tb")).expect("tb").collect();
+    assert_eq!(tb.len(), 1);
+    assert!(std::fs::read_to_string(run.join("log.txt")).expect("log").contains("iter 10/10"));
+    // Resuming a finished run says so and succeeds.
+    let o = sb.cmd(&["resume", "run"]).output().expect("resume");
+    assert_eq!(code(&o), 0);
+    assert!(stderr(&o).contains("already finished"), "{}", stderr(&o));
+    // info reads it.
+    let o = sb.cmd(&["info", "run"]).output().expect("info");
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains("10/10 iterations") && out.contains("checksums ok"), "{out}");
+}
+
+#[test]
+fn nan_stops_keeps_last_good_checkpoint() {
+    let sb = Sandbox::new();
+    let o = sb.cmd(&["train", "--config", "cfg.toml", "--out", "run"]).env("PSC_FAKE_NAN_AT", "7").output().expect("run");
+    assert_eq!(code(&o), 1, "{}", stderr(&o));
+    let err = stderr(&o);
+    assert!(err.contains("iteration 7") && err.contains("`loss/value`") && err.contains("NaN"), "{err}");
+    assert!(err.contains("iter_000006"), "{err}");
+    let run = sb.path("run");
+    assert_eq!(checkpoint_iters(&run), vec![3, 6]);
+    assert_eq!(manifest(&run)["last_checkpoint"], "checkpoints/iter_000006");
+    assert_eq!(manifest(&run)["finished"], false);
+    // The bad iteration is not logged.
+    assert_eq!(metrics_without_timing(&run).len(), 7);
+    assert!(std::fs::read_to_string(run.join("log.txt")).expect("log").contains("iteration 7"));
+}
+
+fn wait_for_lines(path: &Path, n: usize, child: &mut Child) {
+    let t0 = Instant::now();
+    loop {
+        let lines = std::fs::read_to_string(path).map(|t| t.lines().count()).unwrap_or(0);
+        if lines >= n {
+            return;
+        }
+        if let Ok(Some(status)) = child.try_wait() {
+            panic!("psc exited early with {status}");
+        }
+        assert!(t0.elapsed() < Duration::from_secs(60), "timed out waiting for {n} lines in {}", path.display());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn signal(child: &Child, sig: i32) {
+    let rc = unsafe { libc::kill(child.id() as i32, sig) };
+    assert_eq!(rc, 0, "kill failed");
+}
+
+#[test]
+fn sigterm_checkpoints_and_exits_130_then_resume_matches() {
+    let sb = Sandbox::new();
+    let mut child = sb
+        .cmd(&["train", "--config", "cfg.toml", "--out", "run"])
+        .env("PSC_FAKE_SLEEP_MS", "150")
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn");
+    let run = sb.path("run");
+    wait_for_lines(&run.join("metrics.jsonl"), 4, &mut child);
+    signal(&child, libc::SIGTERM);
+    let o = child.wait_with_output().expect("wait");
+    assert_eq!(code(&o), 130, "{}", stderr(&o));
+    let m = manifest(&run);
+    let done = m["iteration"].as_u64().expect("iteration");
+    assert!((4..10).contains(&done), "stopped at {done}");
+    // The checkpoint covers every logged iteration: nothing is lost.
+    assert_eq!(metrics_without_timing(&run).len() as u64, done);
+    assert!(checkpoint_iters(&run).contains(&done));
+    assert!(stderr(&o).contains("psc resume"), "{}", stderr(&o));
+
+    let o = sb.cmd(&["resume", "run"]).output().expect("resume");
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let o = sb.train("straight", &[]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert_eq!(metrics_without_timing(&run), metrics_without_timing(&sb.path("straight")));
+    assert_eq!(
+        std::fs::read_to_string(run.join("episodes.jsonl")).expect("ep"),
+        std::fs::read_to_string(sb.path("straight/episodes.jsonl")).expect("ep")
+    );
+}
+
+#[test]
+fn sigkill_then_resume_matches_uninterrupted_run() {
+    let sb = Sandbox::new();
+    let mut child = sb
+        .cmd(&["train", "--config", "cfg.toml", "--out", "run"])
+        .env("PSC_FAKE_SLEEP_MS", "100")
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("spawn");
+    let run = sb.path("run");
+    // Past the checkpoint at 3, before the one at 6: iterations 4.. are logged but not checkpointed.
+    wait_for_lines(&run.join("metrics.jsonl"), 5, &mut child);
+    signal(&child, libc::SIGKILL);
+    let _ = child.wait();
+    let before = metrics_without_timing(&run).len();
+    assert!(before >= 5);
+    let o = sb.cmd(&["resume", "run"]).output().expect("resume");
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert!(stderr(&o).contains("resuming"), "{}", stderr(&o));
+    let o = sb.train("straight", &[]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert_eq!(metrics_without_timing(&run), metrics_without_timing(&sb.path("straight")));
+    for f in ["episodes.jsonl", "allocation.jsonl"] {
+        assert_eq!(
+            std::fs::read_to_string(run.join(f)).expect("log"),
+            std::fs::read_to_string(sb.path("straight").join(f)).expect("log"),
+            "{f}"
+        );
+    }
+    // The resumed run wrote a second event file.
+    assert_eq!(std::fs::read_dir(run.join("tb")).expect("tb").count(), 2);
+}
+
+#[test]
+fn bad_input_exits_2_and_overwrites_nothing() {
+    let sb = Sandbox::new();
+    std::fs::write(sb.path("typo.toml"), "[env.terrain]\nnum_levelz = 3\n").expect("w");
+    let o = sb.cmd(&["train", "--config", "typo.toml", "--out", "r1"]).output().expect("run");
+    assert_eq!(code(&o), 2);
+    assert!(stderr(&o).contains("env.terrain.num_levelz"), "{}", stderr(&o));
+    assert!(!sb.path("r1").exists());
+
+    let o = sb.cmd(&["train", "--config", "missing.toml", "--out", "r1"]).output().expect("run");
+    assert_eq!(code(&o), 2);
+    assert!(stderr(&o).contains("missing.toml"), "{}", stderr(&o));
+
+    let o = sb.train("r1", &["--set", "run.iteratons=3"]);
+    assert_eq!(code(&o), 2);
+    assert!(stderr(&o).contains("run.iteratons"), "{}", stderr(&o));
+
+    let o = sb.train("r1", &["--set", "env.num_envs=many"]);
+    assert_eq!(code(&o), 2);
+    assert!(stderr(&o).contains("env.num_envs"), "{}", stderr(&o));
+
+    // An existing run dir is not touched without --overwrite.
+    assert_eq!(code(&sb.train("r1", &["--set", "run.iterations=2"])), 0);
+    let before = std::fs::read_to_string(sb.path("r1/metrics.jsonl")).expect("metrics");
+    let o = sb.train("r1", &["--set", "run.iterations=3"]);
+    assert_eq!(code(&o), 2);
+    assert!(stderr(&o).contains("--overwrite"), "{}", stderr(&o));
+    assert_eq!(std::fs::read_to_string(sb.path("r1/metrics.jsonl")).expect("metrics"), before);
+    assert_eq!(code(&sb.train("r1", &["--set", "run.iterations=3", "--overwrite"])), 0);
+    assert_eq!(metrics_without_timing(&sb.path("r1")).len(), 3);
+
+    // Resume of something that is not a run dir.
+    std::fs::create_dir_all(sb.path("empty")).expect("mkdir");
+    let o = sb.cmd(&["resume", "empty"]).output().expect("run");
+    assert_eq!(code(&o), 2);
+    assert!(stderr(&o).contains("not a PSC run directory"), "{}", stderr(&o));
+    let o = sb.cmd(&["info", "empty"]).output().expect("run");
+    assert_eq!(code(&o), 2);
+}
+
+#[test]
+fn corrupt_checkpoint_refuses_resume() {
+    let sb = Sandbox::new();
+    let mut child = sb
+        .cmd(&["train", "--config", "cfg.toml", "--out", "run"])
+        .env("PSC_FAKE_SLEEP_MS", "100")
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("spawn");
+    let run = sb.path("run");
+    wait_for_lines(&run.join("metrics.jsonl"), 4, &mut child);
+    signal(&child, libc::SIGKILL);
+    let _ = child.wait();
+    let ckpt = run.join(manifest(&run)["last_checkpoint"].as_str().expect("ckpt"));
+    let state = ckpt.join("python/fake_state.json");
+    let mut bytes = std::fs::read(&state).expect("read");
+    bytes[10] ^= 1;
+    std::fs::write(&state, &bytes).expect("tamper");
+    let metrics_before = std::fs::read_to_string(run.join("metrics.jsonl")).expect("m");
+    let o = sb.cmd(&["resume", "run"]).output().expect("resume");
+    assert_eq!(code(&o), 2, "{}", stderr(&o));
+    assert!(stderr(&o).contains("corrupt") && stderr(&o).contains("python/fake_state.json"), "{}", stderr(&o));
+    // Nothing was touched: logs are not truncated, the tampered file is still there.
+    assert_eq!(std::fs::read_to_string(run.join("metrics.jsonl")).expect("m"), metrics_before);
+    assert_eq!(std::fs::read(&state).expect("read"), bytes);
+    let o = sb.cmd(&["info", "run"]).output().expect("info");
+    assert!(String::from_utf8_lossy(&o.stdout).contains("CORRUPT"));
+
+    // An edited config is refused as well.
+    bytes[10] ^= 1;
+    std::fs::write(&state, &bytes).expect("untamper");
+    let cfg = run.join("config.resolved.toml");
+    let text = std::fs::read_to_string(&cfg).expect("cfg");
+    std::fs::write(&cfg, text.replace("num_envs = 8", "num_envs = 16")).expect("edit");
+    let o = sb.cmd(&["resume", "run"]).output().expect("resume");
+    assert_eq!(code(&o), 2, "{}", stderr(&o));
+    assert!(stderr(&o).contains("was edited"), "{}", stderr(&o));
+}
+
+#[test]
+fn config_command_prints_resolved() {
+    let sb = Sandbox::new();
+    let o = sb.cmd(&["config", "cfg.toml", "--set", "seed=19", "--json"]).output().expect("run");
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+    assert_eq!(v["seed"], 19);
+    assert_eq!(v["ppo"]["steps_per_env"], 24);
+    let o = sb.cmd(&["config", "cfg.toml"]).output().expect("run");
+    let back = psc::config::Config::from_toml_str(&String::from_utf8_lossy(&o.stdout)).expect("reparse");
+    assert_eq!(back.env.num_envs, 8);
+}
