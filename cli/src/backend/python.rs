@@ -1,0 +1,631 @@
+//! The embedded Python backend — the ONLY module that uses pyo3.
+//!
+//! Responsibilities, in start-up order ([`PythonRuntime::start`]):
+//! 1. find the virtualenv (`--venv` > `$VIRTUAL_ENV` > `./.venv`) and ask its interpreter for its
+//!    version and site-packages (a subprocess: the embedded interpreter does not see a venv);
+//! 2. set the JAX/XLA environment variables *before* the interpreter starts (JAX reads them at
+//!    import): `JAX_PLATFORMS`, `XLA_PYTHON_CLIENT_PREALLOCATE`, `XLA_CLIENT_MEM_FRACTION`,
+//!    `JAX_COMPILATION_CACHE_DIR`, `XLA_FLAGS`;
+//! 3. start the interpreter (`Python::initialize`, no signal handlers), `site.addsitedir` the
+//!    venv, add the repo's `jax_pipeline/` if the package is not installed;
+//! 4. import `jax_pipeline.api`, refuse a different `API_VERSION` (bad input, with the fix);
+//! 5. reset Python's SIGINT handler to SIG_DFL, so that the Rust handler installed afterwards
+//!    (`runner::install_stop_flag`) owns Ctrl-C and Python never turns it into KeyboardInterrupt.
+//!
+//! Arrays cross the boundary as raw little-endian bytes: Rust hands `bytes` + shape, a small
+//! Python bridge (below) wraps them with `numpy.frombuffer` and returns results as `tobytes()`
+//! blobs with a JSON header (docs/architecture.md) — so the binary needs only pyo3's stable ABI
+//! (abi3-py311), not the numpy C API. Every `PyErr` becomes an `anyhow::Error` carrying the
+//! Python traceback in [`py_error`].
+//!
+//! The libpython the binary loads must be the one of the venv's base interpreter: `build.rs`
+//! adds an rpath to the libpython found at build time (`PYO3_PYTHON`); elsewhere put that
+//! interpreter's `lib/` on `LD_LIBRARY_PATH`. A version mismatch is detected and explained.
+
+use std::collections::BTreeMap;
+use std::ffi::CString;
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+use anyhow::Context as _;
+use ndarray::{Array3, ArrayD, IxDyn};
+use pyo3::prelude::*;
+use pyo3::types::{PyBytes, PyList, PyTuple};
+use serde::Deserialize;
+
+use crate::backend::Backend;
+use crate::config::{Config, Platform};
+use crate::error::bad_input;
+use crate::types::{EpisodeRecord, EventRealization, Plan, Spec, StepResult};
+
+/// How to start the interpreter: which venv, and the JAX/XLA settings of `[runtime]`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RuntimeSettings {
+    /// The virtualenv (contains `bin/python`).
+    pub venv: PathBuf,
+    pub platform: Platform,
+    pub preallocate: bool,
+    pub mem_fraction: f64,
+    /// `None`: no persistent compilation cache.
+    pub cache_dir: Option<PathBuf>,
+    pub xla_flags: String,
+}
+
+impl RuntimeSettings {
+    /// From a config's `[runtime]` section and the `--venv` flag.
+    pub fn new(cfg: &Config, venv_flag: Option<&Path>) -> anyhow::Result<RuntimeSettings> {
+        let rt = &cfg.runtime;
+        Ok(RuntimeSettings {
+            venv: find_venv(venv_flag)?,
+            platform: rt.platform,
+            preallocate: rt.preallocate,
+            mem_fraction: rt.mem_fraction,
+            cache_dir: rt.compilation_cache.then(|| compilation_cache_dir(&rt.cache_dir)),
+            xla_flags: rt.xla_flags.clone(),
+        })
+    }
+}
+
+/// The venv to use: `--venv` > `$VIRTUAL_ENV` > `./.venv`. Bad input if none holds `bin/python`.
+pub fn find_venv(flag: Option<&Path>) -> anyhow::Result<PathBuf> {
+    let mut tried = Vec::new();
+    let candidates: Vec<(String, PathBuf)> = match flag {
+        Some(p) => vec![("--venv".to_string(), p.to_path_buf())],
+        None => {
+            let mut c = Vec::new();
+            if let Ok(v) = std::env::var("VIRTUAL_ENV") {
+                if !v.is_empty() {
+                    c.push(("$VIRTUAL_ENV".to_string(), PathBuf::from(v)));
+                }
+            }
+            c.push(("./.venv".to_string(), PathBuf::from(".venv")));
+            c
+        }
+    };
+    for (source, dir) in candidates {
+        if dir.join("bin").join("python").exists() {
+            return Ok(std::path::absolute(&dir).unwrap_or(dir));
+        }
+        tried.push(format!("{source} = {}", dir.display()));
+    }
+    Err(bad_input(format!(
+        "Python environment not found; run `make venv` (or pass --venv DIR / set VIRTUAL_ENV). Tried: {}",
+        tried.join(", ")
+    )))
+}
+
+/// `[runtime].cache_dir` if set, else `$JAX_COMPILATION_CACHE_DIR`, else `~/.cache/psc/jax`.
+fn compilation_cache_dir(configured: &str) -> PathBuf {
+    if !configured.is_empty() {
+        return PathBuf::from(configured);
+    }
+    if let Ok(dir) = std::env::var("JAX_COMPILATION_CACHE_DIR") {
+        if !dir.is_empty() {
+            return PathBuf::from(dir);
+        }
+    }
+    let home = std::env::var("HOME").unwrap_or_else(|_| ".".to_string());
+    PathBuf::from(home).join(".cache").join("psc").join("jax")
+}
+
+/// What the venv's own interpreter says about itself.
+#[derive(Debug, Clone, Deserialize)]
+struct VenvInfo {
+    version: (u32, u32),
+    site_dirs: Vec<String>,
+    prefix: String,
+}
+
+fn query_venv(venv: &Path) -> anyhow::Result<VenvInfo> {
+    let python = venv.join("bin").join("python");
+    let code = "import sys, sysconfig, json; p = sysconfig.get_paths(); \
+                print(json.dumps({'version': list(sys.version_info[:2]), \
+                'site_dirs': list(dict.fromkeys([p['purelib'], p['platlib']])), 'prefix': sys.prefix}))";
+    let out = std::process::Command::new(&python)
+        .args(["-c", code])
+        .output()
+        .map_err(|e| bad_input(format!("cannot run {}: {e}; run `make venv`", python.display())))?;
+    if !out.status.success() {
+        return Err(bad_input(format!(
+            "{} failed: {}; run `make venv`",
+            python.display(),
+            String::from_utf8_lossy(&out.stderr).trim()
+        )));
+    }
+    serde_json::from_slice(&out.stdout).with_context(|| format!("parsing what {} reported", python.display()))
+}
+
+/// Set a variable for the interpreter about to start.
+fn set_env(key: &str, value: &str) {
+    // SAFETY: called only in `PythonRuntime::start` before the interpreter (and any thread of
+    // ours that reads the environment) exists; the CLI is single-threaded at that point.
+    unsafe { std::env::set_var(key, value) };
+}
+
+/// The JAX/XLA environment of `s`, applied before `Python::initialize`. Variables the user set
+/// explicitly are kept where the config has no opinion (`platform = "auto"`, empty `xla_flags`).
+fn apply_jax_env(s: &RuntimeSettings) -> anyhow::Result<()> {
+    match s.platform {
+        Platform::Auto => {}
+        Platform::Cpu => set_env("JAX_PLATFORMS", "cpu"),
+        Platform::Gpu => set_env("JAX_PLATFORMS", "cuda"),
+    }
+    set_env("XLA_PYTHON_CLIENT_PREALLOCATE", if s.preallocate { "true" } else { "false" });
+    let frac = format!("{}", s.mem_fraction);
+    set_env("XLA_CLIENT_MEM_FRACTION", &frac);
+    set_env("XLA_PYTHON_CLIENT_MEM_FRACTION", &frac);
+    if let Some(dir) = &s.cache_dir {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating the JAX cache dir {}", dir.display()))?;
+        set_env("JAX_COMPILATION_CACHE_DIR", &dir.to_string_lossy());
+        // Cache every compiled program, including the quick ones of small CPU configs.
+        if std::env::var_os("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS").is_none() {
+            set_env("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0");
+        }
+    }
+    if !s.xla_flags.is_empty() {
+        let existing = std::env::var("XLA_FLAGS").unwrap_or_default();
+        let flags = if existing.is_empty() { s.xla_flags.clone() } else { format!("{existing} {}", s.xla_flags) };
+        set_env("XLA_FLAGS", &flags);
+    }
+    Ok(())
+}
+
+/// Python helpers that do the numpy side of the byte-level array exchange.
+const BRIDGE: &str = r#"
+# numpy is imported inside the functions: this module is loaded before `setup` puts the venv's
+# site-packages on sys.path.
+import json, sys
+
+def setup(site_dirs, pipeline_dir, force):
+    import importlib, importlib.util, site
+    for d in site_dirs:
+        site.addsitedir(d)
+    found = importlib.util.find_spec("jax_pipeline")
+    # A spec without origin is a namespace package (e.g. the project dir itself), not the package.
+    if pipeline_dir and (force or found is None or found.origin is None):
+        sys.path.insert(0, pipeline_dir)
+        sys.modules.pop("jax_pipeline", None)
+        importlib.invalidate_caches()
+
+def reset_sigint():
+    import signal, threading
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+def spec_json(session):
+    return json.dumps(session.spec())
+
+def call_api(api, name, *args):
+    return json.dumps(getattr(api, name)(*args))
+
+def _arr(buf, dtype, shape):
+    import numpy as np
+    return np.frombuffer(buf, dtype=dtype).reshape(shape)
+
+def step(session, ctx, ctx_shape, payload, payload_shape, probs, probs_shape, replay_prob):
+    import numpy as np
+    plan = {
+        "ctx_probs": _arr(ctx, "<f4", ctx_shape),
+        "evt_payload": _arr(payload, "<f4", payload_shape),
+        "evt_probs": _arr(probs, "<f4", probs_shape),
+        "evt_replay_prob": np.float32(replay_prob),
+    }
+    out = session.step(plan)
+    header = {"python_seconds": float(out["python_seconds"]), "arrays": []}
+    blobs = []
+    def put(name, value):
+        a = np.asarray(value)
+        if a.dtype == np.bool_:
+            dtype = "|u1"
+        elif np.issubdtype(a.dtype, np.integer):
+            dtype = "<i4"
+        else:
+            dtype = "<f4"
+        a = np.ascontiguousarray(a, dtype=dtype)
+        header["arrays"].append({"name": name, "dtype": dtype, "shape": list(a.shape)})
+        blobs.append(a.tobytes())
+    put("metrics", out["metrics"])
+    put("occupancy", out["occupancy"])
+    put("resets", out["resets"])
+    for key, value in out["episodes"].items():
+        put("episodes/" + key, value)
+    return json.dumps(header), blobs
+"#;
+
+/// Settings of the interpreter this process started (there is only one per process).
+static STARTED: Mutex<Option<RuntimeSettings>> = Mutex::new(None);
+
+/// The embedded interpreter with `jax_pipeline.api` imported.
+pub struct PythonRuntime {
+    api: Py<PyModule>,
+    bridge: Py<PyModule>,
+}
+
+impl std::fmt::Debug for PythonRuntime {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("PythonRuntime")
+    }
+}
+
+impl PythonRuntime {
+    /// Start the interpreter (once per process; later calls reuse it and must ask for the same
+    /// settings) and import `jax_pipeline.api`, checking its `API_VERSION`.
+    pub fn start(settings: &RuntimeSettings) -> anyhow::Result<PythonRuntime> {
+        let mut started = STARTED.lock().map_err(|_| anyhow::anyhow!("Python start-up lock poisoned"))?;
+        let info = query_venv(&settings.venv)?;
+        match &*started {
+            Some(first) if first != settings => {
+                anyhow::bail!("Python was already started in this process with other settings ({first:?})")
+            }
+            Some(_) => {}
+            None => {
+                apply_jax_env(settings)?;
+                Python::initialize();
+            }
+        }
+        let rt = Python::attach(|py| -> anyhow::Result<PythonRuntime> {
+            let embedded: (u32, u32) = py_result(py, (|| -> PyResult<(u32, u32)> {
+                let v = py.import("sys")?.getattr("version_info")?;
+                Ok((v.getattr("major")?.extract()?, v.getattr("minor")?.extract()?))
+            })())?;
+            if embedded != info.version {
+                return Err(bad_input(format!(
+                    "the venv {} is Python {}.{}, but this psc embeds Python {}.{}; rebuild with \
+                     `make build` (PYO3_PYTHON={}/bin/python) or put the venv's base interpreter's \
+                     lib/ first on LD_LIBRARY_PATH",
+                    info.prefix, info.version.0, info.version.1, embedded.0, embedded.1,
+                    settings.venv.display()
+                )));
+            }
+            let bridge = py_result(py, PyModule::from_code(py, &cstring(BRIDGE)?, c"psc_bridge.py", c"psc_bridge"))?;
+            let (pipeline_dir, force) = match repo_pipeline_dir() {
+                Some((dir, force)) => (dir.to_string_lossy().into_owned(), force),
+                None => (String::new(), false),
+            };
+            py_result(py, bridge.getattr("setup").and_then(|f| f.call1((info.site_dirs.clone(), pipeline_dir, force))))?;
+            let api = py.import("jax_pipeline.api").map_err(|e| {
+                bad_input(format!(
+                    "cannot import jax_pipeline.api from the venv {}: {}; run `make venv`",
+                    settings.venv.display(),
+                    py_error(py, e)
+                ))
+            })?;
+            let version: u32 = py_result(py, api.getattr("API_VERSION").and_then(|v| v.extract()))?;
+            if version != crate::API_VERSION {
+                return Err(bad_input(format!(
+                    "jax_pipeline.api speaks API version {version}, this psc speaks {}; install the \
+                     jax_pipeline that belongs to this psc (`make venv`) or rebuild psc (`make build`)",
+                    crate::API_VERSION
+                )));
+            }
+            // After every import (importing `signal` installs Python's SIGINT handler).
+            py_result(py, bridge.getattr("reset_sigint").and_then(|f| f.call0()))?;
+            Ok(PythonRuntime { api: api.unbind(), bridge: bridge.unbind() })
+        })?;
+        *started = Some(settings.clone());
+        Ok(rt)
+    }
+
+    /// `json.dumps(jax_pipeline.api.<name>(*args))` with string arguments, e.g.
+    /// `call_api("render_terrain", &[config_json, out_png])`. Python exceptions become errors
+    /// carrying the traceback.
+    pub fn call_api(&self, name: &str, args: &[&str]) -> anyhow::Result<String> {
+        Python::attach(|py| {
+            let mut items: Vec<Py<PyAny>> = vec![self.api.clone_ref(py).into_any(), name.into_pyobject(py)?.into_any().unbind()];
+            for a in args {
+                items.push(a.into_pyobject(py)?.into_any().unbind());
+            }
+            let tuple = PyTuple::new(py, items)?;
+            let out = self.bridge.bind(py).getattr("call_api")?.call1(tuple)?;
+            out.extract::<String>()
+        })
+        .map_err(|e| Python::attach(|py| py_error(py, e)))
+        .with_context(|| format!("jax_pipeline.api.{name} failed"))
+    }
+}
+
+/// `PyResult` → `anyhow::Result`, keeping the Python traceback.
+fn py_result<T>(py: Python<'_>, r: PyResult<T>) -> anyhow::Result<T> {
+    r.map_err(|e| py_error(py, e))
+}
+
+/// The one place a Python exception becomes a Rust error: its formatted traceback.
+pub fn py_error(py: Python<'_>, err: PyErr) -> anyhow::Error {
+    let formatted = (|| -> PyResult<String> {
+        let tb = py.import("traceback")?;
+        // (type, value, traceback): on Python 3.11 the traceback is not attached to the value.
+        let lines = tb
+            .getattr("format_exception")?
+            .call1((err.get_type(py), err.value(py), err.traceback(py)))?;
+        let lines: Vec<String> = lines.extract()?;
+        Ok(lines.concat())
+    })();
+    match formatted {
+        Ok(text) => anyhow::anyhow!("Python error:\n{}", text.trim_end()),
+        Err(_) => anyhow::anyhow!("Python error: {err}"),
+    }
+}
+
+fn cstring(s: &str) -> anyhow::Result<CString> {
+    CString::new(s).context("Python source contains a NUL byte")
+}
+
+/// The `jax_pipeline/` project dir to put on `sys.path`, and whether it takes precedence over an
+/// installed package: `$PSC_JAX_PIPELINE` (precedence: a developer's override), else — only when
+/// the package is not installed — the one next to the sources psc was built from, or
+/// `./jax_pipeline`.
+fn repo_pipeline_dir() -> Option<(PathBuf, bool)> {
+    if let Ok(p) = std::env::var("PSC_JAX_PIPELINE") {
+        if !p.is_empty() {
+            return Some((PathBuf::from(p), true));
+        }
+    }
+    [Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join("jax_pipeline"), PathBuf::from("jax_pipeline")]
+        .into_iter()
+        .find(|p| p.join("jax_pipeline").join("__init__.py").is_file())
+        .map(|p| (std::path::absolute(&p).unwrap_or(p), false))
+}
+
+/// Header of the arrays the bridge returns from `step`.
+#[derive(Debug, Deserialize)]
+struct StepHeader {
+    python_seconds: f64,
+    arrays: Vec<ArrayHeader>,
+}
+
+#[derive(Debug, Deserialize)]
+struct ArrayHeader {
+    name: String,
+    dtype: String,
+    shape: Vec<usize>,
+}
+
+/// A decoded array of the step result.
+#[derive(Debug, Clone)]
+enum Blob {
+    F32(ArrayD<f32>),
+    I32(ArrayD<i32>),
+    Bool(ArrayD<bool>),
+}
+
+fn decode(h: &ArrayHeader, bytes: &[u8]) -> anyhow::Result<Blob> {
+    let n: usize = h.shape.iter().product();
+    let shape = IxDyn(&h.shape);
+    let width = if h.dtype == "|u1" { 1 } else { 4 };
+    anyhow::ensure!(
+        bytes.len() == n * width,
+        "`{}`: {} bytes for shape {:?} of {}",
+        h.name,
+        bytes.len(),
+        h.shape,
+        h.dtype
+    );
+    let four = |c: &[u8]| [c[0], c[1], c[2], c[3]];
+    Ok(match h.dtype.as_str() {
+        "<f4" => Blob::F32(ArrayD::from_shape_vec(shape, bytes.chunks_exact(4).map(|c| f32::from_le_bytes(four(c))).collect())?),
+        "<i4" => Blob::I32(ArrayD::from_shape_vec(shape, bytes.chunks_exact(4).map(|c| i32::from_le_bytes(four(c))).collect())?),
+        "|u1" => Blob::Bool(ArrayD::from_shape_vec(shape, bytes.iter().map(|b| *b != 0).collect())?),
+        other => anyhow::bail!("`{}`: unexpected dtype {other}", h.name),
+    })
+}
+
+/// The arrays of one step result by name, with typed accessors that name what is wrong.
+struct Blobs(BTreeMap<String, Blob>);
+
+impl Blobs {
+    fn get(&self, name: &str) -> anyhow::Result<&Blob> {
+        self.0.get(name).with_context(|| format!("Session.step() result lacks `{name}`"))
+    }
+    fn f32(&self, name: &str) -> anyhow::Result<&ArrayD<f32>> {
+        match self.get(name)? {
+            Blob::F32(a) => Ok(a),
+            _ => anyhow::bail!("`{name}` must be a float array"),
+        }
+    }
+    fn i32(&self, name: &str) -> anyhow::Result<&ArrayD<i32>> {
+        match self.get(name)? {
+            Blob::I32(a) => Ok(a),
+            _ => anyhow::bail!("`{name}` must be an integer array"),
+        }
+    }
+    fn bool(&self, name: &str) -> anyhow::Result<&ArrayD<bool>> {
+        match self.get(name)? {
+            Blob::Bool(a) => Ok(a),
+            _ => anyhow::bail!("`{name}` must be a boolean array"),
+        }
+    }
+}
+
+/// `jax_pipeline.api.Session`: one training session living on the device.
+pub struct PythonSession {
+    session: Py<PyAny>,
+    bridge: Py<PyModule>,
+    spec: Spec,
+}
+
+impl std::fmt::Debug for PythonSession {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PythonSession").field("spec", &self.spec).finish()
+    }
+}
+
+impl PythonSession {
+    /// `api.Session(config_json)` and its `spec()`.
+    pub fn new(rt: &PythonRuntime, cfg: &Config) -> anyhow::Result<PythonSession> {
+        let json = cfg.to_json()?;
+        let (session, spec_json) = Python::attach(|py| -> PyResult<(Py<PyAny>, String)> {
+            let session = rt.api.bind(py).getattr("Session")?.call1((json,))?;
+            let spec: String = rt.bridge.bind(py).getattr("spec_json")?.call1((&session,))?.extract()?;
+            Ok((session.unbind(), spec))
+        })
+        .map_err(|e| Python::attach(|py| py_error(py, e)))
+        .context("creating jax_pipeline.api.Session")?;
+        let spec: Spec = serde_json::from_str(&spec_json).with_context(|| format!("Session.spec() returned {spec_json}"))?;
+        Ok(PythonSession { session, bridge: rt.bridge.clone_ref_attached(), spec })
+    }
+
+    fn call_path(&self, method: &str, dir: &Path) -> anyhow::Result<()> {
+        let path = dir.to_string_lossy().into_owned();
+        Python::attach(|py| self.session.bind(py).call_method1(method, (path,)).map(|_| ()))
+            .map_err(|e| Python::attach(|py| py_error(py, e)))
+            .with_context(|| format!("Session.{method}({})", dir.display()))
+    }
+
+    fn episodes(&self, blobs: &Blobs) -> anyhow::Result<Vec<EpisodeRecord>> {
+        let f = |k: &str| blobs.f32(&format!("episodes/{k}"));
+        let i = |k: &str| blobs.i32(&format!("episodes/{k}"));
+        let b = |k: &str| blobs.bool(&format!("episodes/{k}"));
+        let env = i("env")?;
+        let n = env.len();
+        let (terrain_type, level, bucket, length) = (i("terrain_type")?, i("level")?, i("bucket")?, i("length")?);
+        let (ret, distance, safety_return) = (f("return")?, f("distance")?, f("safety_return")?);
+        let (score_cvar, score_mean, abs_gae) = (f("score_cvar")?, f("score_mean")?, f("abs_gae")?);
+        let (collisions, contacts) = (i("collisions")?, i("contacts")?);
+        let (terminated, graduated) = (b("terminated")?, b("graduated")?);
+        let command = f("command")?;
+        let payload = f("payload")?;
+        let replayed = i("replayed_slot")?;
+        let e = self.spec.events.len();
+        let p = self.spec.dims.p;
+        for (name, shape) in [
+            ("command", command.shape().to_vec()),
+            ("payload", payload.shape().to_vec()),
+            ("replayed_slot", replayed.shape().to_vec()),
+        ] {
+            let want: Vec<usize> = match name {
+                "command" => vec![n, 3],
+                "payload" => vec![n, e, p],
+                _ => vec![n, e],
+            };
+            anyhow::ensure!(shape == want, "episodes/{name} has shape {shape:?}, expected {want:?}");
+        }
+        for (name, a) in [("terrain_type", terrain_type.len()), ("return", ret.len()), ("terminated", terminated.len())] {
+            anyhow::ensure!(a == n, "episodes/{name} has {a} entries, episodes/env {n}");
+        }
+        let u = |v: i32, what: &str| -> anyhow::Result<u32> {
+            u32::try_from(v).map_err(|_| anyhow::anyhow!("episodes/{what} = {v} is negative"))
+        };
+        let mut out = Vec::with_capacity(n);
+        for k in 0..n {
+            let mut events = BTreeMap::new();
+            for (ei, ev) in self.spec.events.iter().enumerate() {
+                let slot = replayed[[k, ei]];
+                events.insert(
+                    ev.name.clone(),
+                    EventRealization {
+                        payload: (0..ev.payload_size).map(|j| payload[[k, ei, j]]).collect(),
+                        replayed_slot: u32::try_from(slot).ok(),
+                    },
+                );
+            }
+            out.push(EpisodeRecord {
+                iteration: 0, // stamped by the run loop
+                env: u(env[k], "env")?,
+                terrain_type: u(terrain_type[k], "terrain_type")?,
+                level: u(level[k], "level")?,
+                bucket: u(bucket[k], "bucket")?,
+                length: u(length[k], "length")?,
+                ret: ret[k],
+                terminated: terminated[k],
+                distance: distance[k],
+                command: [command[[k, 0]], command[[k, 1]], command[[k, 2]]],
+                safety_return: safety_return[k],
+                score_cvar: score_cvar[k],
+                score_mean: score_mean[k],
+                abs_gae: abs_gae[k],
+                collisions: u(collisions[k], "collisions")?,
+                contacts: u(contacts[k], "contacts")?,
+                graduated: graduated[k],
+                events,
+            });
+        }
+        Ok(out)
+    }
+}
+
+/// `clone_ref` without holding a `Python` token at the call site.
+trait CloneRefAttached {
+    fn clone_ref_attached(&self) -> Self;
+}
+
+impl<T> CloneRefAttached for Py<T> {
+    fn clone_ref_attached(&self) -> Self {
+        Python::attach(|py| self.clone_ref(py))
+    }
+}
+
+fn as_le_bytes(values: impl Iterator<Item = f32>) -> Vec<u8> {
+    values.flat_map(f32::to_le_bytes).collect()
+}
+
+impl Backend for PythonSession {
+    fn spec(&self) -> &Spec {
+        &self.spec
+    }
+
+    fn step(&mut self, plan: &Plan) -> anyhow::Result<StepResult> {
+        let ctx = as_le_bytes(plan.ctx_probs.iter().copied());
+        let payload = as_le_bytes(plan.evt_payload.iter().copied());
+        let probs = as_le_bytes(plan.evt_probs.iter().copied());
+        let (header, blobs) = Python::attach(|py| -> PyResult<(String, Vec<Vec<u8>>)> {
+            let args = (
+                self.session.bind(py),
+                PyBytes::new(py, &ctx),
+                plan.ctx_probs.shape().to_vec(),
+                PyBytes::new(py, &payload),
+                plan.evt_payload.shape().to_vec(),
+                PyBytes::new(py, &probs),
+                plan.evt_probs.shape().to_vec(),
+                plan.evt_replay_prob,
+            );
+            let out = self.bridge.bind(py).getattr("step")?.call1(args)?;
+            let header: String = out.get_item(0)?.extract()?;
+            let list = out.get_item(1)?.cast_into::<PyList>()?;
+            let mut blobs = Vec::with_capacity(list.len());
+            for item in list.iter() {
+                blobs.push(item.cast::<PyBytes>()?.as_bytes().to_vec());
+            }
+            Ok((header, blobs))
+        })
+        .map_err(|e| Python::attach(|py| py_error(py, e)))
+        .context("Session.step")?;
+        let header: StepHeader = serde_json::from_str(&header).context("parsing the step header")?;
+        anyhow::ensure!(header.arrays.len() == blobs.len(), "step header lists {} arrays, got {}", header.arrays.len(), blobs.len());
+        let mut map = BTreeMap::new();
+        for (h, bytes) in header.arrays.iter().zip(&blobs) {
+            map.insert(h.name.clone(), decode(h, bytes)?);
+        }
+        let blobs = Blobs(map);
+        let d = self.spec.dims;
+        let grid = |a: &ArrayD<f32>| -> anyhow::Result<Array3<f32>> {
+            a.clone().into_dimensionality().with_context(|| format!("occupancy has shape {:?}", a.shape()))
+        };
+        let occupancy = grid(blobs.f32("occupancy")?)?;
+        let resets: Array3<i32> = blobs
+            .i32("resets")?
+            .clone()
+            .into_dimensionality()
+            .context("resets must be [T, L, B]")?;
+        anyhow::ensure!(occupancy.shape() == [d.t, d.l, d.b], "occupancy has shape {:?}", occupancy.shape());
+        anyhow::ensure!(resets.shape() == [d.t, d.l, d.b], "resets has shape {:?}", resets.shape());
+        Ok(StepResult {
+            metrics: blobs.f32("metrics")?.iter().copied().collect(),
+            episodes: self.episodes(&blobs)?,
+            occupancy,
+            resets,
+            python_seconds: header.python_seconds,
+        })
+    }
+
+    fn save(&mut self, dir: &Path) -> anyhow::Result<()> {
+        self.call_path("save", dir)
+    }
+
+    fn restore(&mut self, dir: &Path) -> anyhow::Result<()> {
+        self.call_path("restore", dir)
+    }
+
+    fn export_policy(&mut self, dir: &Path) -> anyhow::Result<()> {
+        self.call_path("export_policy", dir)
+    }
+}

@@ -1,0 +1,337 @@
+//! The embedded-Python backend through the real `psc` binary, against a tiny throwaway
+//! `jax_pipeline` (numpy only) written to a temp dir and selected with `PSC_JAX_PIPELINE`: venv
+//! discovery, API_VERSION check, the byte-level array exchange in both directions, Python
+//! tracebacks as errors, save/restore through Python, and `call_api` (via `psc terrain`).
+//!
+//! Needs a venv with numpy: `$PSC_TEST_VENV`, else `<repo>/.venv`, else `$VIRTUAL_ENV`. Without
+//! one the tests are skipped with a message, unless `PSC_REQUIRE_PYTHON_TESTS=1` (set by
+//! `make test`), where that is a failure.
+#![cfg(feature = "python")]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+const API: &str = r#"
+"""Throwaway jax_pipeline.api for psc's Rust tests: honours the contract with numpy only."""
+import json, os
+import numpy as np
+
+API_VERSION = int(os.environ.get("FAKE_PIPELINE_API_VERSION", "1"))
+SIZES = {"friction": 1, "base_mass": 1, "base_com": 3, "push": 9}
+
+class Session:
+    def __init__(self, config_json):
+        cfg = json.loads(config_json)
+        self.events = cfg["env"]["events"]["replayable"]
+        self.t = cfg["env"]["terrain"]["num_types"]
+        self.l = cfg["env"]["terrain"]["num_levels"]
+        self.b = cfg["env"]["commands"]["num_buckets"]
+        self.r = cfg["curriculum"]["event_buffer_size"]
+        self.n = cfg["env"]["num_envs"]
+        self.steps = cfg["ppo"]["steps_per_env"]
+        self.rng = np.random.default_rng(cfg["seed"])
+        self.iteration = 0
+
+    def spec(self):
+        return {
+            "api_version": API_VERSION,
+            "metric_names": ["loss/value", "debug/iteration", "debug/ctx_sum", "debug/payload_sum"],
+            "dims": {"t": self.t, "l": self.l, "b": self.b, "e": len(self.events), "r": self.r, "p": 9},
+            "events": [{"name": e, "payload_size": SIZES[e]} for e in self.events],
+            "num_envs": self.n,
+            "steps_per_iteration": self.n * self.steps,
+        }
+
+    def step(self, plan):
+        e = len(self.events)
+        assert plan["ctx_probs"].dtype == np.float32
+        assert plan["ctx_probs"].shape == (self.t, self.l, self.b)
+        assert plan["evt_payload"].shape == (self.t, self.l, self.b, e, self.r, 9)
+        assert plan["evt_probs"].shape == (self.t, self.l, self.b, e, self.r)
+        assert np.allclose(plan["ctx_probs"].sum(axis=(1, 2)), 1.0)
+        if os.environ.get("FAKE_PIPELINE_SLEEP"):
+            import signal, time
+            signal.getsignal(signal.SIGINT)  # importing `signal` used to arm KeyboardInterrupt
+            time.sleep(float(os.environ["FAKE_PIPELINE_SLEEP"]))
+        if os.environ.get("FAKE_PIPELINE_RAISE_AT") == str(self.iteration):
+            raise ValueError(f"boom at iteration {self.iteration}")
+        k = 3
+        payload = np.zeros((k, e, 9), np.float32)
+        for j, name in enumerate(self.events):
+            payload[:, j, :SIZES[name]] = self.rng.uniform(-1, 1, (k, SIZES[name]))
+        replayed = np.full((k, e), -1, np.int32)
+        replayed[1, 0] = 2
+        episodes = {
+            "env": np.array([0, 1, self.n - 1], np.int32),
+            "terrain_type": np.array([0, 0, self.t - 1], np.int32),
+            "level": np.array([0, 1, self.l - 1], np.int32),
+            "bucket": np.array([0, self.b - 1, 1], np.int32),
+            "length": np.array([10, 20, 30], np.int32),
+            "return": self.rng.normal(size=k).astype(np.float32),
+            "terminated": np.array([True, False, True]),
+            "distance": np.array([0.5, 4.5, 1.25], np.float32),
+            "command": np.array([[0.5, 0, 0], [1, 0, 0.5], [0, 0, 0]], np.float32),
+            "safety_return": np.array([0.25, 0.0, 2.0], np.float32),
+            "score_cvar": np.array([0.5, 0.125, 3.0], np.float32),
+            "score_mean": np.array([0.25, 0.0625, 1.5], np.float32),
+            "abs_gae": np.array([1.0, 2.0, 3.0], np.float32),
+            "collisions": np.array([1, 0, 1], np.int32),
+            "contacts": np.array([0, 2, 5], np.int32),
+            "graduated": np.array([False, True, False]),
+            "payload": payload,
+            "replayed_slot": replayed,
+        }
+        occupancy = np.zeros((self.t, self.l, self.b), np.float32)
+        occupancy[0, 0, 0] = self.n * self.steps
+        resets = np.zeros((self.t, self.l, self.b), np.int32)
+        resets[self.t - 1, self.l - 1, self.b - 1] = k
+        metrics = np.array([self.rng.normal(), self.iteration, plan["ctx_probs"].sum(),
+                            plan["evt_payload"].sum()], np.float32)
+        self.iteration += 1
+        return {"metrics": metrics, "episodes": episodes, "occupancy": occupancy,
+                "resets": resets, "python_seconds": 0.001}
+
+    def save(self, path):
+        with open(os.path.join(path, "state.json"), "w") as f:
+            json.dump({"iteration": self.iteration, "rng": self.rng.bit_generator.state}, f)
+
+    def restore(self, path):
+        with open(os.path.join(path, "state.json")) as f:
+            state = json.load(f)
+        self.iteration = state["iteration"]
+        self.rng.bit_generator.state = state["rng"]
+
+    def export_policy(self, path):
+        open(os.path.join(path, "policy.json"), "w").write("{}")
+
+def render_terrain(config_json, out_png):
+    cfg = json.loads(config_json)
+    with open(out_png, "wb") as f:
+        f.write(b"\x89PNG fake " + str(cfg["env"]["terrain"]["num_types"]).encode())
+    return None
+"#;
+
+const CONFIG: &str = r#"
+seed = 3
+[run]
+iterations = 5
+checkpoint_every = 2
+[runtime]
+platform = "cpu"
+compilation_cache = false
+[env]
+num_envs = 6
+[env.terrain]
+num_levels = 2
+num_types = 3
+max_init_level = 1
+[curriculum]
+event_buffer_size = 4
+"#;
+
+fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn test_venv() -> Option<PathBuf> {
+    let candidates = [
+        std::env::var("PSC_TEST_VENV").ok().map(PathBuf::from),
+        Some(repo_root().join(".venv")),
+        std::env::var("VIRTUAL_ENV").ok().map(PathBuf::from),
+    ];
+    let found = candidates.into_iter().flatten().find(|v| v.join("bin/python").exists());
+    if found.is_none() {
+        let required = std::env::var("PSC_REQUIRE_PYTHON_TESTS").is_ok_and(|v| v == "1");
+        assert!(!required, "no Python venv for the python-backend tests: run `make venv` or set PSC_TEST_VENV");
+        eprintln!("SKIPPED: no Python venv (set PSC_TEST_VENV or run `make venv`)");
+    }
+    found
+}
+
+struct Sandbox {
+    dir: tempfile::TempDir,
+    venv: PathBuf,
+}
+
+impl Sandbox {
+    fn new() -> Option<Sandbox> {
+        let venv = test_venv()?;
+        let dir = tempfile::tempdir().expect("tmp");
+        let pkg = dir.path().join("pipeline/jax_pipeline");
+        std::fs::create_dir_all(&pkg).expect("mkdir");
+        std::fs::write(pkg.join("__init__.py"), "").expect("init");
+        std::fs::write(pkg.join("api.py"), API).expect("api");
+        std::fs::write(dir.path().join("cfg.toml"), CONFIG).expect("cfg");
+        Some(Sandbox { dir, venv })
+    }
+    fn path(&self, rel: &str) -> PathBuf {
+        self.dir.path().join(rel)
+    }
+    fn cmd(&self, args: &[&str]) -> Command {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_psc"));
+        c.args(args)
+            .arg("--venv")
+            .arg(&self.venv)
+            .current_dir(self.dir.path())
+            .env("PSC_JAX_PIPELINE", self.path("pipeline"))
+            .env("PSC_PROGRESS", "plain")
+            .env_remove("PSC_BACKEND")
+            .env_remove("FAKE_PIPELINE_RAISE_AT")
+            .env_remove("FAKE_PIPELINE_SLEEP")
+            .env_remove("FAKE_PIPELINE_API_VERSION");
+        c
+    }
+}
+
+fn code(o: &Output) -> i32 {
+    o.status.code().unwrap_or(-1)
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn lines(path: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(path)
+        .expect("read")
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("json"))
+        .collect()
+}
+
+fn strip_timing(mut v: Vec<serde_json::Value>) -> Vec<serde_json::Value> {
+    for line in &mut v {
+        for k in psc::logging::TIMING_FIELDS {
+            line.as_object_mut().expect("obj").remove(k);
+        }
+    }
+    v
+}
+
+#[test]
+fn trains_through_python_and_decodes_arrays() {
+    let Some(sb) = Sandbox::new() else { return };
+    let o = sb.cmd(&["train", "--config", "cfg.toml", "--out", "run"]).output().expect("run");
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let metrics = lines(&sb.path("run/metrics.jsonl"));
+    assert_eq!(metrics.len(), 5);
+    for (i, m) in metrics.iter().enumerate() {
+        assert_eq!(m["debug/iteration"], i as f64);
+        // Rust's uniform plan: each of the 3 [L, B] slices sums to 1.
+        assert!((m["debug/ctx_sum"].as_f64().expect("f") - 3.0).abs() < 1e-5, "{m}");
+        assert_eq!(m["python_seconds"], 0.001);
+    }
+    let eps = lines(&sb.path("run/episodes.jsonl"));
+    assert_eq!(eps.len(), 15);
+    let e1 = &eps[1];
+    assert_eq!(e1["iteration"], 0);
+    assert_eq!(e1["env"], 1);
+    assert_eq!(e1["level"], 1);
+    assert_eq!(e1["bucket"], 2);
+    assert_eq!(e1["length"], 20);
+    assert_eq!(e1["terminated"], false);
+    assert_eq!(e1["graduated"], true);
+    assert_eq!(e1["distance"], 4.5);
+    assert_eq!(e1["command"], serde_json::json!([1.0, 0.0, 0.5]));
+    assert_eq!(e1["score_cvar"], 0.125);
+    assert_eq!(e1["contacts"], 2);
+    assert_eq!(e1["events"]["friction"]["replayed_slot"], 2);
+    assert_eq!(e1["events"]["push"]["replayed_slot"], serde_json::Value::Null);
+    assert_eq!(e1["events"]["push"]["payload"].as_array().expect("payload").len(), 9);
+    assert_eq!(e1["events"]["base_com"]["payload"].as_array().expect("payload").len(), 3);
+    assert_eq!(eps[2]["env"], 5);
+    let alloc = lines(&sb.path("run/allocation.jsonl"));
+    assert_eq!(alloc[0]["occupancy"][0][0][0], 6.0 * 24.0);
+    assert_eq!(alloc[0]["resets"][2][1][2], 3);
+    assert!(sb.path("run/checkpoints/iter_000004/python/state.json").is_file());
+    assert!(sb.path("run/checkpoints/iter_000005/python/state.json").is_file());
+}
+
+#[test]
+fn python_exception_is_a_run_failure_with_traceback_then_resume_matches() {
+    let Some(sb) = Sandbox::new() else { return };
+    let o = sb
+        .cmd(&["train", "--config", "cfg.toml", "--out", "run"])
+        .env("FAKE_PIPELINE_RAISE_AT", "3")
+        .output()
+        .expect("run");
+    assert_eq!(code(&o), 1, "{}", stderr(&o));
+    let err = stderr(&o);
+    assert!(err.contains("Traceback") && err.contains("ValueError: boom at iteration 3"), "{err}");
+    assert!(err.contains("iteration 3"), "{err}");
+    // Resume from iter_000002 (the Python RNG state comes back through save/restore).
+    let o = sb.cmd(&["resume", "run"]).output().expect("resume");
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let o = sb.cmd(&["train", "--config", "cfg.toml", "--out", "straight"]).output().expect("run");
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert_eq!(
+        strip_timing(lines(&sb.path("run/metrics.jsonl"))),
+        strip_timing(lines(&sb.path("straight/metrics.jsonl")))
+    );
+    assert_eq!(
+        std::fs::read_to_string(sb.path("run/episodes.jsonl")).expect("ep"),
+        std::fs::read_to_string(sb.path("straight/episodes.jsonl")).expect("ep")
+    );
+}
+
+#[test]
+fn api_version_mismatch_and_missing_venv_are_bad_input() {
+    let Some(sb) = Sandbox::new() else { return };
+    let o = sb
+        .cmd(&["train", "--config", "cfg.toml", "--out", "run"])
+        .env("FAKE_PIPELINE_API_VERSION", "99")
+        .output()
+        .expect("run");
+    assert_eq!(code(&o), 2, "{}", stderr(&o));
+    assert!(stderr(&o).contains("API version 99"), "{}", stderr(&o));
+    assert!(!sb.path("run").exists(), "nothing written on bad input");
+
+    let mut c = Command::new(env!("CARGO_BIN_EXE_psc"));
+    let o = c
+        .args(["train", "--config", "cfg.toml", "--out", "run", "--venv", "/nonexistent/venv"])
+        .current_dir(sb.dir.path())
+        .env_remove("PSC_BACKEND")
+        .output()
+        .expect("run");
+    assert_eq!(code(&o), 2, "{}", stderr(&o));
+    assert!(stderr(&o).contains("Python environment not found; run `make venv`"), "{}", stderr(&o));
+}
+
+#[test]
+fn terrain_goes_through_call_api() {
+    let Some(sb) = Sandbox::new() else { return };
+    let o = sb
+        .cmd(&["terrain", "--config", "cfg.toml", "--set", "env.terrain.num_types=7", "--out", "t.png"])
+        .output()
+        .expect("run");
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert_eq!(std::fs::read(sb.path("t.png")).expect("png"), b"\x89PNG fake 7");
+}
+
+#[test]
+fn sigint_during_a_python_step_finishes_it_checkpoints_and_exits_130() {
+    let Some(sb) = Sandbox::new() else { return };
+    let child = sb
+        .cmd(&["train", "--config", "cfg.toml", "--out", "run"])
+        .env("FAKE_PIPELINE_SLEEP", "0.4")
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawn");
+    let metrics = sb.path("run/metrics.jsonl");
+    let t0 = std::time::Instant::now();
+    while std::fs::read_to_string(&metrics).map(|t| t.lines().count()).unwrap_or(0) < 1 {
+        assert!(t0.elapsed().as_secs() < 60, "no iteration finished");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    // Python is (very likely) inside time.sleep in the next step now.
+    std::thread::sleep(std::time::Duration::from_millis(100));
+    assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGINT) }, 0);
+    let o = child.wait_with_output().expect("wait");
+    assert_eq!(code(&o), 130, "{}", stderr(&o));
+    assert!(!stderr(&o).contains("KeyboardInterrupt"), "{}", stderr(&o));
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(sb.path("run/manifest.json")).expect("m")).expect("json");
+    let done = m["iteration"].as_u64().expect("it");
+    assert!(done >= 2, "the step in flight was finished: {done}");
+    assert_eq!(lines(&metrics).len() as u64, done);
+}
