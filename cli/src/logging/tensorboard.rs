@@ -6,7 +6,8 @@
 //! `tensorboard.Event`: `double wall_time = 1; int64 step = 2;` and one of
 //! `string file_version = 3` (the first record: "brain.Event:2"), `Summary summary = 5`
 //! (`repeated Value value = 1`, `Value{string tag = 1; float simple_value = 2}`) or
-//! `SessionLog session_log = 6` (`status = 1`, START = 1). The protobuf is encoded by hand.
+//! `SessionLog session_log = 7` (`status = 1`, START = 1; field 6 is the deprecated
+//! `log_message`). The protobuf is encoded by hand.
 //!
 //! A resumed run writes a new file that opens with a SessionLog START at the resumed step, so
 //! TensorBoard drops the points the killed run logged after its last checkpoint.
@@ -125,8 +126,8 @@ pub fn encode_event(wall_time: f64, step: i64, body: EventBody<'_>) -> Vec<u8> {
             put_bytes(&mut out, 5, &summary);
         }
         EventBody::SessionStart => {
-            // SessionLog { status = START (1) }.
-            put_bytes(&mut out, 6, &[0x08, 0x01]);
+            // session_log (field 7) = SessionLog { status (field 1) = START (1) }.
+            put_bytes(&mut out, 7, &[0x08, 0x01]);
         }
     }
     out
@@ -200,6 +201,12 @@ mod tests {
         want.extend_from_slice(&[0x2a, 10, 0x0a, 8]);
         want.extend_from_slice(&value);
         assert_eq!(e, want);
+    }
+
+    #[test]
+    fn session_start_bytes() {
+        let e = encode_event(0.0, 5, EventBody::SessionStart);
+        assert_eq!(&e[9..], &[0x10, 0x05, 0x3a, 0x02, 0x08, 0x01]);
     }
 
     #[test]

@@ -1,0 +1,62 @@
+"""Shared fixtures for the cross-language integration tests: the `psc` binary and the repo.
+
+The binary is `$PSC_BIN` if set (the Makefile sets it), else the newest of
+`$CARGO_TARGET_DIR|target/{release,debug}/psc`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+
+# Fields of metrics.jsonl that measure time (they differ between otherwise identical runs).
+TIMING_FIELDS = ("wall_time", "iteration_seconds", "steps_per_s", "python_seconds", "rust_seconds")
+
+
+def find_psc() -> Path:
+    if os.environ.get("PSC_BIN"):
+        return Path(os.environ["PSC_BIN"])
+    target = Path(os.environ.get("CARGO_TARGET_DIR", REPO / "target"))
+    found = [p for p in (target / "release" / "psc", target / "debug" / "psc") if p.is_file()]
+    if not found:
+        raise RuntimeError(f"no psc binary under {target}; run `make build` or set PSC_BIN")
+    return max(found, key=lambda p: p.stat().st_mtime)
+
+
+@pytest.fixture(scope="session")
+def psc() -> Path:
+    return find_psc()
+
+
+@pytest.fixture(scope="session")
+def repo() -> Path:
+    return REPO
+
+
+def run_psc(psc: Path, *args: str, cwd: Path | None = None, env: dict | None = None,
+            check_code: int | None = 0, timeout: float = 600) -> subprocess.CompletedProcess:
+    """Run psc; assert its exit code (unless check_code is None)."""
+    full_env = dict(os.environ)
+    full_env.setdefault("PSC_PROGRESS", "plain")
+    full_env.update(env or {})
+    proc = subprocess.run([str(psc), *args], cwd=cwd, env=full_env, capture_output=True, text=True,
+                          timeout=timeout)
+    if check_code is not None:
+        assert proc.returncode == check_code, (
+            f"psc {' '.join(args)} exited {proc.returncode}, expected {check_code}\n"
+            f"stdout:\n{proc.stdout}\nstderr:\n{proc.stderr}")
+    return proc
+
+
+def read_jsonl(path: Path) -> list[dict]:
+    return [json.loads(line) for line in path.read_text().splitlines()]
+
+
+def without_timing(lines: list[dict]) -> list[dict]:
+    return [{k: v for k, v in line.items() if k not in TIMING_FIELDS} for line in lines]

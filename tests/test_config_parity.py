@@ -1,0 +1,46 @@
+"""One config, parsed twice: Rust's resolved config is exactly what Python's schema expects.
+
+`psc config FILE --json` prints what `psc train` hands to `jax_pipeline.config.from_json`.
+"""
+
+from __future__ import annotations
+
+import json
+
+from conftest import run_psc
+
+from jax_pipeline import config as pyconfig
+
+
+def resolved_json(psc, repo, *args):
+    return run_psc(psc, "config", "--json", *args, cwd=repo).stdout
+
+
+def test_rust_defaults_equal_python_defaults(psc, repo, tmp_path):
+    empty = tmp_path / "empty.toml"
+    empty.write_text("")
+    from_rust = pyconfig.from_json(resolved_json(psc, repo, str(empty)))
+    assert from_rust == pyconfig.Config()
+    # And Rust's JSON has exactly the keys of Python's schema (no silent extras on either side).
+    assert json.loads(resolved_json(psc, repo, str(empty))) == pyconfig.to_dict(pyconfig.Config())
+
+
+def test_paper_config_is_the_default(psc, repo):
+    out = resolved_json(psc, repo, "configs/anymal_d_rough.toml")
+    assert pyconfig.from_json(out) == pyconfig.Config()
+    assert pyconfig.from_toml(repo / "configs/anymal_d_rough.toml") == pyconfig.Config()
+
+
+def test_quickstart_and_overrides_agree(psc, repo):
+    out = resolved_json(psc, repo, "configs/quickstart.toml", "--set", "seed=19",
+                        "--set", "curriculum.method=plr", "--set", "env.sim_dt=0.01")
+    want = pyconfig.from_toml(repo / "configs/quickstart.toml",
+                              {"seed": 19, "curriculum.method": "plr", "env.sim_dt": 0.01})
+    assert pyconfig.from_json(out) == want
+
+
+def test_resolved_toml_parses_in_python(psc, repo, tmp_path):
+    toml_text = run_psc(psc, "config", "configs/quickstart.toml", cwd=repo).stdout
+    resolved = tmp_path / "config.resolved.toml"
+    resolved.write_text(toml_text)
+    assert pyconfig.from_toml(resolved) == pyconfig.from_toml(repo / "configs/quickstart.toml")
