@@ -1,0 +1,245 @@
+//! The `[curriculum]` section of the run config and the six curriculum methods.
+//!
+//! Defaults are the paper's (configs/anymal_d_rough.toml, DESIGN.md §6). A method is fully
+//! described by two things (see [`Method::episode_score`] and `super::priority::Transform`):
+//! which per-episode signal it buffers per context, and how the context priorities become the
+//! table p_j^ctx(ℓ, b | τ). Everything else (support, staleness, coverage, event replay) is
+//! shared bookkeeping.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::bad_input;
+use crate::types::EpisodeRecord;
+
+/// Which curriculum decides the context table and the event-replay priorities.
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum,
+)]
+#[serde(rename_all = "snake_case")]
+#[value(rename_all = "snake_case")]
+pub enum Method {
+    /// Isaac Lab terrain progression only: graduates go to a uniformly random level; no replay.
+    Baseline,
+    /// Prioritized Level Replay: rank transform of mean |GAE| mixed with staleness.
+    Plr,
+    /// Learning progress (Li, Li & Hutter 2026): softmax of the signed change of episodic return.
+    Lp,
+    /// Predictive Safety Curricula: episode-mean CVaR readout of the safety critic (Eq. 7–10).
+    #[default]
+    Psc,
+    /// Ablation: PSC with the critic's mean readout μ̂ instead of the CVaR readout.
+    QcMean,
+    /// Ablation: PSC with the empirical upper-tail mean of realized safety returns G_0^c.
+    EmpiricalCvar,
+}
+
+impl Method {
+    /// The config spelling (`curriculum.method`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Method::Baseline => "baseline",
+            Method::Plr => "plr",
+            Method::Lp => "lp",
+            Method::Psc => "psc",
+            Method::QcMean => "qc_mean",
+            Method::EmpiricalCvar => "empirical_cvar",
+        }
+    }
+
+    /// The per-episode value kept in the context's score buffer B_j(z) (Eq. 8):
+    /// s̄_e with s = R̂_α^disc (PSC), s = μ̂ (QC-mean), the realized G_0^c (empirical CVaR),
+    /// mean |GAE| (PLR), the undiscounted task return (LP's R_j); the Baseline buffers nothing.
+    pub fn episode_score(self, record: &EpisodeRecord) -> Option<f32> {
+        match self {
+            Method::Baseline => None,
+            Method::Plr => Some(record.abs_gae),
+            Method::Lp => Some(record.ret),
+            Method::Psc => Some(record.score_cvar),
+            Method::QcMean => Some(record.score_mean),
+            Method::EmpiricalCvar => Some(record.safety_return),
+        }
+    }
+
+    /// The score attached to every event realization of the episode (Sec. 2.5). LP has no
+    /// per-episode priority (its signal is a difference between stages), so it replays uniformly;
+    /// the Baseline never replays.
+    pub fn event_score(self, record: &EpisodeRecord) -> Option<f32> {
+        match self {
+            Method::Baseline | Method::Lp => None,
+            _ => self.episode_score(record),
+        }
+    }
+
+    /// Whether the method uses the event-replay pathway at all.
+    pub fn replays_events(self) -> bool {
+        self != Method::Baseline
+    }
+}
+
+impl std::fmt::Display for Method {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// The `[curriculum]` section of the run config; defaults = configs/anymal_d_rough.toml.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CurriculumConfig {
+    /// baseline | plr | lp | psc | qc_mean | empirical_cvar.
+    pub method: Method,
+    /// ε of Eq. 9: mass of the uniform distribution over the admissible support.
+    pub epsilon: f64,
+    /// λ_S, λ_a, λ_u of Eq. 10 (score, staleness, coverage).
+    pub lambda_score: f64,
+    pub lambda_staleness: f64,
+    pub lambda_coverage: f64,
+    /// N: episode scores kept per context (B_j(z) of Eq. 8).
+    pub buffer_size: usize,
+    /// PLR rank temperature β (h = rank^(−1/β)) and staleness mixing ρ.
+    pub plr_beta: f64,
+    pub plr_rho: f64,
+    /// LP softmax temperature β (in units of episodic task return) and stage length.
+    pub lp_beta: f64,
+    pub lp_stage_iterations: u64,
+    /// Realizations kept per (context, event) (R of the plan tables).
+    pub event_buffer_size: usize,
+    /// Probability that an event draw of a context-matched env reuses a buffered realization.
+    pub event_replay_prob: f64,
+}
+
+impl Default for CurriculumConfig {
+    fn default() -> Self {
+        CurriculumConfig {
+            method: Method::Psc,
+            epsilon: 0.3,
+            lambda_score: 0.7,
+            lambda_staleness: 0.2,
+            lambda_coverage: 0.1,
+            buffer_size: 128,
+            plr_beta: 0.1,
+            plr_rho: 0.1,
+            lp_beta: 0.5,
+            lp_stage_iterations: 50,
+            event_buffer_size: 64,
+            event_replay_prob: 0.4,
+        }
+    }
+}
+
+impl CurriculumConfig {
+    /// Reject values the formulas cannot use; the message names the config key.
+    pub fn validate(&self) -> anyhow::Result<()> {
+        let unit = |key: &str, v: f64| -> anyhow::Result<()> {
+            if v.is_finite() && (0.0..=1.0).contains(&v) {
+                Ok(())
+            } else {
+                Err(bad_input(format!(
+                    "curriculum.{key} = {v} must lie in [0, 1]"
+                )))
+            }
+        };
+        let positive = |key: &str, v: f64| -> anyhow::Result<()> {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(bad_input(format!(
+                    "curriculum.{key} = {v} must be a positive number"
+                )))
+            }
+        };
+        let weight = |key: &str, v: f64| -> anyhow::Result<()> {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err(bad_input(format!(
+                    "curriculum.{key} = {v} must be a finite number ≥ 0"
+                )))
+            }
+        };
+        unit("epsilon", self.epsilon)?;
+        weight("lambda_score", self.lambda_score)?;
+        weight("lambda_staleness", self.lambda_staleness)?;
+        weight("lambda_coverage", self.lambda_coverage)?;
+        positive("plr_beta", self.plr_beta)?;
+        unit("plr_rho", self.plr_rho)?;
+        positive("lp_beta", self.lp_beta)?;
+        unit("event_replay_prob", self.event_replay_prob)?;
+        if self.buffer_size == 0 {
+            return Err(bad_input(
+                "curriculum.buffer_size must be ≥ 1 (episode scores kept per context)",
+            ));
+        }
+        if self.event_buffer_size == 0 {
+            return Err(bad_input(
+                "curriculum.event_buffer_size must be ≥ 1 (realizations kept per context and event)",
+            ));
+        }
+        if self.lp_stage_iterations == 0 {
+            return Err(bad_input("curriculum.lp_stage_iterations must be ≥ 1"));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_match_the_paper_config() -> anyhow::Result<()> {
+        let text = std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../configs/anymal_d_rough.toml"
+        ))?;
+        let table: toml::Table = toml::from_str(&text)?;
+        let section = table
+            .get("curriculum")
+            .ok_or_else(|| anyhow::anyhow!("no [curriculum] in the paper config"))?;
+        let cfg: CurriculumConfig = section.clone().try_into()?;
+        assert_eq!(cfg, CurriculumConfig::default());
+        cfg.validate()
+    }
+
+    #[test]
+    fn method_names_round_trip_and_unknown_keys_are_rejected() -> anyhow::Result<()> {
+        for m in [
+            Method::Baseline,
+            Method::Plr,
+            Method::Lp,
+            Method::Psc,
+            Method::QcMean,
+            Method::EmpiricalCvar,
+        ] {
+            let cfg: CurriculumConfig = toml::from_str(&format!("method = \"{m}\""))?;
+            assert_eq!(cfg.method, m);
+        }
+        assert!(toml::from_str::<CurriculumConfig>("methd = \"psc\"").is_err());
+        assert!(toml::from_str::<CurriculumConfig>("method = \"qc-mean\"").is_err());
+        Ok(())
+    }
+
+    #[test]
+    fn invalid_values_name_their_key() {
+        let cfg = CurriculumConfig {
+            epsilon: 1.5,
+            ..Default::default()
+        };
+        let err = cfg.validate().expect_err("epsilon 1.5 must be rejected");
+        assert!(err.to_string().contains("curriculum.epsilon"), "{err}");
+        assert_eq!(
+            crate::error::exit_code_for(&err),
+            crate::error::EXIT_BAD_INPUT
+        );
+        let cfg = CurriculumConfig {
+            plr_beta: 0.0,
+            ..Default::default()
+        };
+        assert!(cfg.validate().is_err());
+        let cfg = CurriculumConfig {
+            buffer_size: 0,
+            ..Default::default()
+        };
+        assert!(cfg.validate().is_err());
+    }
+}
