@@ -34,7 +34,7 @@ impl KeyMetrics {
             ret: by(&["episode/return", "train/return", "return", "mean_return"], &|n| {
                 n.contains("return") && !n.contains("safety")
             }),
-            level: by(&["terrain/level", "terrain/mean_level", "mean_level", "level"], &|n| n.contains("level")),
+            level: by(&["episode/terrain_level", "terrain/level", "terrain/mean_level", "mean_level", "level"], &|n| n.contains("level")),
             safety_loss: by(&["loss/safety", "loss/safety_critic", "safety/loss", "safety_loss"], &|n| {
                 n.contains("safety") && n.contains("loss")
             }),
