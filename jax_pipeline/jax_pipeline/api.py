@@ -1,0 +1,288 @@
+"""The module the Rust CLI imports (docs/architecture.md, "Python API"; DESIGN.md §3).
+
+`Session` owns one run's device-resident TrainingState behind an opaque handle: Rust calls
+`step(plan)` once per PPO iteration with the curriculum's sampling tables as numpy arrays and gets
+back the metrics vector, the completed episodes, occupancy and resets. Params and env state never
+cross the boundary; `save`/`restore` serialize them to the directory Rust names.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import time
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jax_pipeline import config as config_lib
+from jax_pipeline.env.types import PlanArrays
+from jax_pipeline.learner import checkpoint
+from jax_pipeline.learner import episodes as episodes_lib
+from jax_pipeline.learner import metrics as metrics_lib
+from jax_pipeline.learner import networks as nets
+from jax_pipeline.learner.iteration import make_iteration
+from jax_pipeline.learner.state import init_training_state
+
+API_VERSION: int = 1
+
+# dtype of every episode field on the host side (docs/architecture.md, "Episode fields").
+EPISODE_DTYPES = {
+    "env": np.int32,
+    "terrain_type": np.int32,
+    "level": np.int32,
+    "bucket": np.int32,
+    "length": np.int32,
+    "return": np.float32,
+    "terminated": np.bool_,
+    "distance": np.float32,
+    "command": np.float32,
+    "safety_return": np.float32,
+    "score_cvar": np.float32,
+    "score_mean": np.float32,
+    "abs_gae": np.float32,
+    "collisions": np.int32,
+    "contacts": np.int32,
+    "graduated": np.bool_,
+    "payload": np.float32,
+    "replayed_slot": np.int32,
+}
+
+PLAN_KEYS = ("ctx_probs", "evt_payload", "evt_probs", "evt_replay_prob")
+
+
+def validate_config(cfg: config_lib.Config) -> None:
+    """Reject configs the learner cannot run, with the key to change."""
+    batch = cfg.env.num_envs * cfg.ppo.steps_per_env
+    if cfg.ppo.minibatches < 1 or batch % cfg.ppo.minibatches:
+        raise config_lib.ConfigError(
+            f"env.num_envs × ppo.steps_per_env = {batch} must be divisible by ppo.minibatches "
+            f"= {cfg.ppo.minibatches}"
+        )
+    if cfg.ppo.epochs < 1 or cfg.ppo.steps_per_env < 1:
+        raise config_lib.ConfigError("ppo.epochs and ppo.steps_per_env must be at least 1")
+    if cfg.ppo.schedule not in ("adaptive", "fixed"):
+        raise config_lib.ConfigError(f'ppo.schedule must be "adaptive" or "fixed", got "{cfg.ppo.schedule}"')
+    if cfg.ppo.init_std <= 0.0:
+        raise config_lib.ConfigError(f"ppo.init_std must be positive, got {cfg.ppo.init_std}")
+    if cfg.safety_critic.num_quantiles < 1:
+        raise config_lib.ConfigError("safety_critic.num_quantiles must be at least 1")
+    if not 0.0 < cfg.safety_critic.alpha <= 1.0:
+        raise config_lib.ConfigError(f"safety_critic.alpha must lie in (0, 1], got {cfg.safety_critic.alpha}")
+    if cfg.safety_critic.kappa <= 0.0:
+        raise config_lib.ConfigError(f"safety_critic.kappa must be positive, got {cfg.safety_critic.kappa}")
+
+
+def uniform_plan(dims) -> PlanArrays:
+    """The plan of a run that has seen nothing: uniform contexts, empty event buffers, no replay
+    (Rust's `Plan::uniform`). Used by env.init at construction, before Rust sent any plan."""
+    t, l, b, e, r, p = dims
+    return PlanArrays(
+        ctx_probs=jnp.full((t, l, b), 1.0 / (l * b), jnp.float32),
+        evt_payload=jnp.zeros((t, l, b, e, r, p), jnp.float32),
+        evt_probs=jnp.zeros((t, l, b, e, r), jnp.float32),
+        evt_replay_prob=jnp.zeros((), jnp.float32),
+    )
+
+
+def _make_env(cfg: config_lib.Config):
+    from jax_pipeline.env import RoughTerrainEnv  # imported late: MJX import is slow
+
+    return RoughTerrainEnv(cfg)
+
+
+class _Program:
+    """Env, networks and the jitted iteration for one config (shared by Sessions of that config)."""
+
+    def __init__(self, cfg: config_lib.Config, env: Any):
+        self.cfg = cfg
+        self.env = env
+        self.networks = nets.make_networks(cfg, env.obs_size, env.critic_obs_size, env.action_size)
+        # Donating the state lets XLA update it in place; CPU does not implement donation.
+        donate = () if jax.default_backend() == "cpu" else (0,)
+        self.iteration = jax.jit(make_iteration(cfg, env, self.networks), donate_argnums=donate)
+
+
+@functools.lru_cache(maxsize=4)
+def _program_for(canonical_config_json: str) -> _Program:
+    cfg = config_lib.from_json(canonical_config_json)
+    return _Program(cfg, _make_env(cfg))
+
+
+class Session:
+    """One training run on the device: env + networks + TrainingState (docs/architecture.md)."""
+
+    def __init__(self, config_json: str, *, env: Any = None) -> None:
+        """Build env, networks and the TrainingState from cfg.seed; the iteration compiles at the
+        first `step`. `env` (keyword-only) lets tests inject a stand-in with the env interface.
+
+        Sessions of one config in one process share the env object and the compiled iteration
+        (neither holds run state), so a restore into a fresh Session does not recompile.
+        """
+        cfg = config_lib.from_json(config_json)
+        validate_config(cfg)
+        if env is None:
+            program = _program_for(json.dumps(config_lib.to_dict(cfg), sort_keys=True))
+        else:
+            program = _Program(cfg, env)
+        self.cfg = cfg
+        self._program = program
+        self.env = program.env
+        self.networks = program.networks
+        self.dims = tuple(int(d) for d in self.env.dims)
+        if self.dims[4] != cfg.curriculum.event_buffer_size:
+            raise config_lib.ConfigError(
+                f"the env's replay-slot count R = {self.dims[4]} differs from "
+                f"curriculum.event_buffer_size = {cfg.curriculum.event_buffer_size}"
+            )
+        self.metric_names = metrics_lib.metric_names(self.env.reward_names, self.env.cost_names)
+        self.capacity = episodes_lib.episode_capacity(self.env.num_envs, cfg.ppo.steps_per_env)
+        self.steps_per_iteration = self.env.num_envs * cfg.ppo.steps_per_env
+        self._state = init_training_state(cfg, self.env, self.networks, uniform_plan(self.dims))
+
+    # --- the contract ----------------------------------------------------------------------------
+
+    def spec(self) -> dict:
+        t, l, b, e, r, p = self.dims
+        return {
+            "api_version": API_VERSION,
+            "metric_names": list(self.metric_names),
+            "dims": {"t": t, "l": l, "b": b, "e": e, "r": r, "p": p},
+            "events": [
+                {"name": n, "payload_size": int(s)}
+                for n, s in zip(self.env.event_names, self.env.payload_sizes)
+            ],
+            "num_envs": int(self.env.num_envs),
+            "steps_per_iteration": int(self.steps_per_iteration),
+        }
+
+    def step(self, plan: dict[str, np.ndarray]) -> dict:
+        """One PPO iteration under `plan`; blocks once, copies once to the host."""
+        start = time.perf_counter()
+        plan_arrays = self.plan_arrays(plan)
+        self._state, out = self._program.iteration(self._state, plan_arrays)
+        host = jax.device_get(out)  # the one synchronization and device→host copy
+        count = int(host.episode_count)
+        n = min(count, self.capacity)
+        episodes = {
+            k: np.asarray(v[:n], dtype=EPISODE_DTYPES[k]) for k, v in host.episodes.items()
+        }
+        seconds = time.perf_counter() - start
+        metrics = np.concatenate(
+            [np.asarray(host.metrics, np.float32),
+             np.asarray([seconds, self.steps_per_iteration / seconds], np.float32)]
+        )
+        return {
+            "metrics": metrics,
+            "episodes": episodes,
+            "occupancy": np.asarray(host.occupancy, np.float32),
+            "resets": np.asarray(host.resets, np.int32),
+            "python_seconds": seconds,
+        }
+
+    def save(self, path: str) -> None:
+        """Write the full TrainingState into the existing, empty directory `path`."""
+        checkpoint.save_state(
+            self._state,
+            path,
+            extra={
+                "api_version": API_VERSION,
+                "iteration": int(self._state.iteration),
+                "num_envs": int(self.env.num_envs),
+                "seed": self.cfg.seed,
+            },
+        )
+
+    def restore(self, path: str) -> None:
+        """Inverse of `save`; the run then continues bitwise identically (on CPU)."""
+        self._state = checkpoint.restore_state(self._state, path)
+
+    def export_policy(self, path: str) -> None:
+        """policy.msgpack + policy.json into directory `path` (see learner.checkpoint)."""
+        params = self._state.params["policy"]
+        log_std = np.asarray(params["params"]["log_std"])
+        meta = {
+            "obs_size": int(self.env.obs_size),
+            "action_size": int(self.env.action_size),
+            "hidden": list(self.cfg.ppo.hidden),
+            "activation": "elu",
+            "output": "Gaussian mean; deterministic action = mean, std = exp(log_std)",
+            "log_std": log_std.tolist(),
+            "action_scale": self.cfg.env.action_scale,
+            "joint_targets": "default_joint_pos + action_scale * action",
+            "control_dt": self.cfg.env.control_dt,
+            "observation_normalization": None,
+            "iteration": int(self._state.iteration),
+            **_env_export_meta(self.env),
+        }
+        checkpoint.export_policy(params, path, meta)
+
+    # --- helpers -------------------------------------------------------------------------------
+
+    @property
+    def state(self):
+        """The device-resident TrainingState (read-only use: evaluation, tests)."""
+        return self._state
+
+    def plan_arrays(self, plan: dict[str, np.ndarray]) -> PlanArrays:
+        """Validate the plan's keys, shapes and values against the dims and move it to the device."""
+        if not isinstance(plan, dict):
+            raise TypeError(f"plan must be a dict of numpy arrays, got {type(plan).__name__}")
+        missing = [k for k in PLAN_KEYS if k not in plan]
+        unknown = sorted(set(plan) - set(PLAN_KEYS))
+        if missing or unknown:
+            raise ValueError(f"plan: missing keys {missing}, unknown keys {unknown}; expected {list(PLAN_KEYS)}")
+        t, l, b, e, r, p = self.dims
+        shapes = {
+            "ctx_probs": ((t, l, b), "[T, L, B]"),
+            "evt_payload": ((t, l, b, e, r, p), "[T, L, B, E, R, P]"),
+            "evt_probs": ((t, l, b, e, r), "[T, L, B, E, R]"),
+            "evt_replay_prob": ((), "[] (a scalar)"),
+        }
+        arrays = {}
+        for key, (shape, named) in shapes.items():
+            arr = np.asarray(plan[key])
+            if arr.dtype.kind not in "fiu":
+                raise ValueError(f"plan['{key}'] has dtype {arr.dtype}; expected float32")
+            if arr.shape != shape:
+                raise ValueError(
+                    f"plan['{key}'] has shape {arr.shape}; expected {named} = {shape} "
+                    f"(dims t={t} l={l} b={b} e={e} r={r} p={p} from spec())"
+                )
+            arr = arr.astype(np.float32, copy=False)
+            if not np.all(np.isfinite(arr)):
+                raise ValueError(f"plan['{key}'] contains NaN or Inf")
+            if key != "evt_payload" and np.any(arr < 0.0):
+                raise ValueError(f"plan['{key}'] contains negative probabilities")
+            arrays[key] = jnp.asarray(arr)
+        if arrays["evt_replay_prob"] > 1.0:
+            raise ValueError(f"plan['evt_replay_prob'] = {float(arrays['evt_replay_prob'])} exceeds 1")
+        return PlanArrays(**arrays)
+
+
+def _env_export_meta(env: Any) -> dict:
+    """What the env knows about the policy's interface (default pose, joint order, obs layout)."""
+    meta = {}
+    for name in ("default_joint_pos", "joint_names", "obs_layout"):
+        if hasattr(env, name):
+            value = getattr(env, name)
+            meta[name] = np.asarray(value).tolist() if isinstance(value, (np.ndarray, jax.Array)) else value
+    return meta
+
+
+# --- evaluation and figures -------------------------------------------------------------------
+# The functions below belong to the contract (docs/architecture.md) and are added by other
+# branches; keep their signatures:
+#
+#   def evaluate(config_json: str, checkpoint_dir: str, out_dir: str, checkpoint_id: str) -> dict
+#       -- evaluation grid (DESIGN.md §7): added by the `evalrep` branch.
+#   def report_figures(data_json: str, out_dir: str) -> list[str]
+#       -- matplotlib figures for `psc report`: added by the `evalrep` branch.
+#   def render_terrain(config_json: str, out_png: str) -> None
+#       -- terrain preview for `psc terrain`: added by the branch that owns the terrain.
+#
+# EVALUATE_PLACEHOLDER
+# REPORT_FIGURES_PLACEHOLDER
+# RENDER_TERRAIN_PLACEHOLDER

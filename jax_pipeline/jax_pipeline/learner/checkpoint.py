@@ -1,0 +1,130 @@
+"""Serializing the TrainingState and exporting the policy (docs/learner.md, "Checkpoint format").
+
+A checkpoint directory (the `python/` part of RUN_DIR/checkpoints/iter_NNNNNN/) holds
+- `state.msgpack`: flax.serialization msgpack of {"0": leaf_0, "1": leaf_1, ...}, the leaves of the
+  whole TrainingState pytree in `jax.tree_util` flatten order (params, Adam states, learning rate,
+  env state incl. its RNG and physics, episode accumulators, iteration, learner RNG) — exact bytes,
+  so a restored run continues bitwise;
+- `state.json`: format tag, API version, iteration, the treedef as text and every leaf's shape and
+  dtype, checked against the restoring session before any byte is used.
+
+Flattening instead of `flax.serialization.to_state_dict` keeps this independent of which pytree
+classes the env state uses (mjx.Data etc.); typed PRNG keys are stored as their key data.
+
+An exported policy directory holds `policy.msgpack` (flax.serialization.to_bytes of the policy's
+variables {"params": {"mlp": {"hidden_i": {kernel, bias}, "output": ...}, "log_std": f32[A]}}) and
+`policy.json` (sizes, activation, action scale, default pose, observation layout).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import serialization
+
+STATE_FORMAT = "psc-training-state-v1"
+POLICY_FORMAT = "psc-policy-v1"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that is missing, corrupt or written for a different configuration."""
+
+
+def _is_key(x: Any) -> bool:
+    return isinstance(x, jax.Array) and jnp.issubdtype(x.dtype, jax.dtypes.prng_key)
+
+
+def _leaf_meta(x: Any) -> dict:
+    if _is_key(x):
+        data = jax.random.key_data(x)
+        return {"shape": list(data.shape), "dtype": str(data.dtype), "key_impl": str(jax.random.key_impl(x))}
+    arr = np.asarray(x)
+    return {"shape": list(arr.shape), "dtype": str(arr.dtype)}
+
+
+def save_state(state: Any, path: str | Path, extra: dict | None = None) -> None:
+    """Write `state` into the (existing, empty) directory `path`."""
+    path = Path(path)
+    if not path.is_dir():
+        raise CheckpointError(f"save: {path} is not an existing directory")
+    if any(path.iterdir()):
+        raise CheckpointError(f"save: {path} is not empty; give an empty directory")
+    leaves, treedef = jax.tree_util.tree_flatten(state)
+    host = jax.device_get([jax.random.key_data(x) if _is_key(x) else x for x in leaves])
+    payload = {str(i): np.asarray(x) for i, x in enumerate(host)}
+    meta = {
+        "format": STATE_FORMAT,
+        "treedef": str(treedef),
+        "leaves": [_leaf_meta(x) for x in leaves],
+        **(extra or {}),
+    }
+    (path / "state.msgpack").write_bytes(serialization.msgpack_serialize(payload))
+    (path / "state.json").write_text(json.dumps(meta, indent=1) + "\n")
+
+
+def restore_state(template: Any, path: str | Path) -> Any:
+    """Read a state written by `save_state`; `template` is a state of the same configuration (its
+    structure, shapes and dtypes must match exactly)."""
+    path = Path(path)
+    meta_file, data_file = path / "state.json", path / "state.msgpack"
+    for f in (meta_file, data_file):
+        if not f.is_file():
+            raise CheckpointError(f"restore: {f} is missing (not a learner checkpoint directory?)")
+    try:
+        meta = json.loads(meta_file.read_text())
+    except json.JSONDecodeError as e:
+        raise CheckpointError(f"restore: {meta_file} is not valid JSON ({e})") from e
+    if meta.get("format") != STATE_FORMAT:
+        raise CheckpointError(
+            f"restore: {meta_file} has format {meta.get('format')!r}, expected {STATE_FORMAT!r}"
+        )
+    leaves, treedef = jax.tree_util.tree_flatten(template)
+    if meta["treedef"] != str(treedef) or len(meta["leaves"]) != len(leaves):
+        raise CheckpointError(
+            f"restore: {path} holds a state of a different structure ({len(meta['leaves'])} leaves, "
+            f"this session has {len(leaves)}); was it written with another config or version?"
+        )
+    expected = [_leaf_meta(x) for x in leaves]
+    for i, (want, got) in enumerate(zip(expected, meta["leaves"])):
+        if want != got:
+            raise CheckpointError(
+                f"restore: leaf {i} is {got} in the checkpoint but {want} in this session "
+                "(different config: num_envs, network sizes, ...?)"
+            )
+    try:
+        payload = serialization.msgpack_restore(data_file.read_bytes())
+    except Exception as e:  # msgpack raises several unrelated types on corrupt input
+        raise CheckpointError(f"restore: {data_file} is corrupt ({type(e).__name__}: {e})") from e
+    restored = []
+    for i, (leaf, want) in enumerate(zip(leaves, expected)):
+        arr = payload.get(str(i))
+        if arr is None or list(np.shape(arr)) != want["shape"] or str(np.asarray(arr).dtype) != want["dtype"]:
+            raise CheckpointError(f"restore: {data_file} leaf {i} is missing or malformed")
+        if _is_key(leaf):
+            restored.append(jax.random.wrap_key_data(jnp.asarray(arr), impl=jax.random.key_impl(leaf)))
+        else:
+            restored.append(jnp.asarray(arr))
+    return jax.tree_util.tree_unflatten(treedef, restored)
+
+
+def export_policy(policy_params: dict, path: str | Path, meta: dict) -> None:
+    """Write policy.msgpack + policy.json into directory `path` (created if missing)."""
+    path = Path(path)
+    path.mkdir(parents=True, exist_ok=True)
+    host = jax.device_get(policy_params)
+    (path / "policy.msgpack").write_bytes(serialization.to_bytes(host))
+    (path / "policy.json").write_text(json.dumps({"format": POLICY_FORMAT, **meta}, indent=1) + "\n")
+
+
+def load_policy(path: str | Path) -> tuple[dict, dict]:
+    """(policy variables, metadata) from an exported policy directory; apply them with
+    `learner.policy_apply(params, obs, deterministic=True)`."""
+    path = Path(path)
+    meta = json.loads((path / "policy.json").read_text())
+    params = serialization.msgpack_restore((path / "policy.msgpack").read_bytes())
+    return jax.tree.map(jnp.asarray, params), meta

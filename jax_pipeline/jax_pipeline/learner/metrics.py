@@ -1,0 +1,114 @@
+"""The per-iteration metrics vector (DESIGN.md §3 rule 3): fixed names, fixed order.
+
+`metric_names(reward_names, cost_names)` is announced once by Session.spec(); the jitted iteration
+fills the device part in exactly that order (`device_metric_names`), and Session.step appends the
+host-side timings (HOST_METRICS). Means "per step" are over all N·T env steps of the iteration;
+"episode/*" means are over the episodes completed in this iteration (0 when none completed —
+episode/count says how many); loss and ppo values are means over the epochs × minibatches updates.
+
+| name | meaning |
+|---|---|
+| loss/policy, loss/value | PPO clipped surrogate, clipped value loss |
+| loss/entropy | mean policy entropy H[π] (nats, summed over actions) |
+| loss/safety | quantile-Huber loss of the safety critic (before loss_coef) |
+| ppo/kl | mean KL(π_old ‖ π) per minibatch (the adaptive-KL signal) |
+| ppo/lr | learning rate after the iteration's last minibatch |
+| ppo/entropy | same as loss/entropy (RSL-RL logs it under both names) |
+| ppo/action_std | mean policy std after the update |
+| ppo/clip_fraction | fraction of samples with |ratio − 1| > clip |
+| ppo/grad_norm, safety/grad_norm | global gradient norms before clipping |
+| ppo/value_mean, ppo/return_mean | mean V(x_t) and mean GAE return target |
+| ppo/advantage_abs | mean |Â_t| before normalization |
+| reward/<term>, reward/total | task reward per env step (terms already × weight × dt) |
+| cost/<term>, cost/total | safety cost c_t per env step |
+| episode/count, episode/overflow | completed episodes; how many did not fit the record buffer |
+| episode/return, episode/length | undiscounted return; length in control steps |
+| episode/terminated | fraction of completed episodes that ended by base contact |
+| episode/distance | planar distance from spawn at the end (m) |
+| episode/safety_return | realized G_0^c |
+| episode/tracking | Σ_t track_lin_vel_xy term / episode seconds (= weight × mean exp-kernel) |
+| episode/score_cvar, episode/score_mean, episode/abs_gae | episode-mean readouts and |GAE| |
+| episode/terrain_level | mean current terrain level over all env steps |
+| safety/cvar_mean, safety/mean_readout | mean CVaR / mean readout over visited states |
+| safety/target_mean | mean one-step target y_{t,k} in the critic updates |
+| safety/collision_rate, safety/contact_rate | fraction of env steps with base / thigh-shank contact |
+| time/step_seconds | host wall time of Session.step (jitted call + device→host copy) |
+| time/env_steps_per_second | N·T / time/step_seconds |
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import jax
+import jax.numpy as jnp
+
+HEAD_METRICS = (
+    "loss/policy",
+    "loss/value",
+    "loss/entropy",
+    "loss/safety",
+    "ppo/kl",
+    "ppo/lr",
+    "ppo/entropy",
+    "ppo/action_std",
+    "ppo/clip_fraction",
+    "ppo/grad_norm",
+    "ppo/value_mean",
+    "ppo/return_mean",
+    "ppo/advantage_abs",
+)
+
+TAIL_METRICS = (
+    "episode/count",
+    "episode/overflow",
+    "episode/return",
+    "episode/length",
+    "episode/terminated",
+    "episode/distance",
+    "episode/safety_return",
+    "episode/tracking",
+    "episode/score_cvar",
+    "episode/score_mean",
+    "episode/abs_gae",
+    "episode/terrain_level",
+    "safety/cvar_mean",
+    "safety/mean_readout",
+    "safety/target_mean",
+    "safety/grad_norm",
+    "safety/collision_rate",
+    "safety/contact_rate",
+)
+
+HOST_METRICS = ("time/step_seconds", "time/env_steps_per_second")
+
+
+def device_metric_names(reward_names: Sequence[str], cost_names: Sequence[str]) -> tuple[str, ...]:
+    return (
+        HEAD_METRICS
+        + tuple(f"reward/{n}" for n in reward_names)
+        + ("reward/total",)
+        + tuple(f"cost/{n}" for n in cost_names)
+        + ("cost/total",)
+        + TAIL_METRICS
+    )
+
+
+def metric_names(reward_names: Sequence[str], cost_names: Sequence[str]) -> tuple[str, ...]:
+    return device_metric_names(reward_names, cost_names) + HOST_METRICS
+
+
+def masked_mean(x: jax.Array, mask: jax.Array) -> jax.Array:
+    """Mean of x over mask (0 when the mask is empty); x, mask of equal leading shape."""
+    mask = mask.astype(jnp.float32)
+    while mask.ndim < x.ndim:
+        mask = mask[..., None]
+    return jnp.sum(x * mask) / jnp.maximum(jnp.sum(mask), 1.0)
+
+
+def assemble(values: dict, names: Sequence[str]) -> jax.Array:
+    """The metrics vector f32[M] in `names` order; every name must have a value."""
+    missing = [n for n in names if n not in values]
+    if missing:
+        raise KeyError(f"metrics without a value: {missing}")
+    return jnp.stack([jnp.asarray(values[n], jnp.float32) for n in names])
