@@ -24,7 +24,7 @@ from jax_pipeline.learner import episodes as episodes_lib
 from jax_pipeline.learner import metrics as metrics_lib
 from jax_pipeline.learner import networks as nets
 from jax_pipeline.learner.iteration import make_iteration
-from jax_pipeline.learner.state import init_training_state
+from jax_pipeline.learner.state import init_training_state, strip_weak_types
 
 API_VERSION: int = 1
 
@@ -103,12 +103,17 @@ class _Program:
         # Donating the state lets XLA update it in place; CPU does not implement donation.
         donate = () if jax.default_backend() == "cpu" else (0,)
         self.iteration = jax.jit(make_iteration(cfg, env, self.networks), donate_argnums=donate)
+        self.init = jax.jit(functools.partial(init_training_state, cfg, env, self.networks))
 
 
 @functools.lru_cache(maxsize=4)
-def _program_for(canonical_config_json: str) -> _Program:
+def _program_for(canonical_config_json: str, env: Any = None) -> _Program:
+    """One program per (config, env object): Sessions of one config in one process share the env
+    and the compiled iteration (neither holds run state), so e.g. a restore into a fresh Session
+    does not compile again. The key leaves out `seed`, which only enters through the init key.
+    `env` None builds the real RoughTerrainEnv."""
     cfg = config_lib.from_json(canonical_config_json)
-    return _Program(cfg, _make_env(cfg))
+    return _Program(cfg, _make_env(cfg) if env is None else env)
 
 
 class Session:
@@ -117,16 +122,11 @@ class Session:
     def __init__(self, config_json: str, *, env: Any = None) -> None:
         """Build env, networks and the TrainingState from cfg.seed; the iteration compiles at the
         first `step`. `env` (keyword-only) lets tests inject a stand-in with the env interface.
-
-        Sessions of one config in one process share the env object and the compiled iteration
-        (neither holds run state), so a restore into a fresh Session does not recompile.
         """
         cfg = config_lib.from_json(config_json)
         validate_config(cfg)
-        if env is None:
-            program = _program_for(json.dumps(config_lib.to_dict(cfg), sort_keys=True))
-        else:
-            program = _Program(cfg, env)
+        structure = {**config_lib.to_dict(cfg), "seed": 0}
+        program = _program_for(json.dumps(structure, sort_keys=True), env)
         self.cfg = cfg
         self._program = program
         self.env = program.env
@@ -140,7 +140,9 @@ class Session:
         self.metric_names = metrics_lib.metric_names(self.env.reward_names, self.env.cost_names)
         self.capacity = episodes_lib.episode_capacity(self.env.num_envs, cfg.ppo.steps_per_env)
         self.steps_per_iteration = self.env.num_envs * cfg.ppo.steps_per_env
-        self._state = init_training_state(cfg, self.env, self.networks, uniform_plan(self.dims))
+        self._state = strip_weak_types(
+            program.init(uniform_plan(self.dims), jax.random.PRNGKey(cfg.seed))
+        )
 
     # --- the contract ----------------------------------------------------------------------------
 

@@ -45,23 +45,21 @@ def strip_weak_types(tree):
 
 
 def init_training_state(
-    cfg: config_lib.Config, env: Any, networks: nets.Networks, plan: Any
+    cfg: config_lib.Config, env: Any, networks: nets.Networks, plan: Any, rng: jax.Array
 ) -> TrainingState:
-    """A fresh state from cfg.seed: initial params, zero Adam moments, lr = cfg.ppo.learning_rate,
-    every env reset by env.init under `plan`."""
-    rng = jax.random.PRNGKey(cfg.seed)
+    """A fresh state from the key `rng` (= PRNGKey(cfg.seed)): initial params, zero Adam moments,
+    lr = cfg.ppo.learning_rate, every env reset by env.init under `plan`. Jittable."""
     rng, k_net, k_env = jax.random.split(rng, 3)
     params = nets.init_params(networks, k_net)
     optimizer = update_lib.make_optimizer(cfg.ppo.max_grad_norm)
     opt_state = optimizer.init({"policy": params["policy"], "value": params["value"]})
     safety_opt_state = optimizer.init(params["safety"]) if networks.safety is not None else None
-    env_state = jax.jit(env.init)(k_env, plan)
     state = TrainingState(
         params=params,
         opt_state=opt_state,
         safety_opt_state=safety_opt_state,
         learning_rate=jnp.asarray(cfg.ppo.learning_rate, jnp.float32),
-        env_state=env_state,
+        env_state=env.init(k_env, plan),
         accumulators=episodes_lib.init_accumulators(env.num_envs),
         iteration=jnp.asarray(0, jnp.int32),
         rng=rng,

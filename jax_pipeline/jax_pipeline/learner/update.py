@@ -89,7 +89,7 @@ def safety_update(
     updates, opt_state = optimizer.update(grads, opt_state)
     safety_params = apply_step(safety_params, updates, lr)
     target_params = sc.polyak_update(target_params, safety_params, cfg.safety_critic.polyak)
-    metrics["safety_grad_norm"] = optax.global_norm(grads)
+    metrics["safety_grad_norm"] = optax.tree.norm(grads)
     return safety_params, target_params, opt_state, metrics
 
 
@@ -117,7 +117,7 @@ def minibatch_step(
     lr = ppo.adaptive_learning_rate(carry.learning_rate, metrics["kl"], cfg.ppo)
     updates, opt_state = optimizer.update(grads, carry.opt_state)
     ac_params = apply_step(ac_params, updates, lr)
-    metrics["grad_norm"] = optax.global_norm(grads)
+    metrics["grad_norm"] = optax.tree.norm(grads)
     new_params = {**params, **ac_params}
 
     safety_opt_state = carry.safety_opt_state
