@@ -258,10 +258,10 @@ class Session:
                 raise ValueError(f"plan['{key}'] contains NaN or Inf")
             if key != "evt_payload" and np.any(arr < 0.0):
                 raise ValueError(f"plan['{key}'] contains negative probabilities")
-            arrays[key] = jnp.asarray(arr)
+            arrays[key] = arr
         if arrays["evt_replay_prob"] > 1.0:
             raise ValueError(f"plan['evt_replay_prob'] = {float(arrays['evt_replay_prob'])} exceeds 1")
-        return PlanArrays(**arrays)
+        return PlanArrays(**jax.device_put(arrays))
 
 
 def _env_export_meta(env: Any) -> dict:

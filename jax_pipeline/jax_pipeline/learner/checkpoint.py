@@ -19,6 +19,7 @@ variables {"params": {"mlp": {"hidden_i": {kernel, bias}, "output": ...}, "log_s
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +38,12 @@ class CheckpointError(ValueError):
 
 def _is_key(x: Any) -> bool:
     return isinstance(x, jax.Array) and jnp.issubdtype(x.dtype, jax.dtypes.prng_key)
+
+
+def _treedef_text(treedef: Any) -> str:
+    """The treedef as text without object addresses (static pytree metadata such as MJX's
+    array-hash wrappers prints as `<... object at 0x...>`, which differs between processes)."""
+    return re.sub(r" at 0x[0-9a-fA-F]+", "", str(treedef))
 
 
 def _leaf_meta(x: Any) -> dict:
@@ -59,7 +66,7 @@ def save_state(state: Any, path: str | Path, extra: dict | None = None) -> None:
     payload = {str(i): np.asarray(x) for i, x in enumerate(host)}
     meta = {
         "format": STATE_FORMAT,
-        "treedef": str(treedef),
+        "treedef": _treedef_text(treedef),
         "leaves": [_leaf_meta(x) for x in leaves],
         **(extra or {}),
     }
@@ -84,7 +91,7 @@ def restore_state(template: Any, path: str | Path) -> Any:
             f"restore: {meta_file} has format {meta.get('format')!r}, expected {STATE_FORMAT!r}"
         )
     leaves, treedef = jax.tree_util.tree_flatten(template)
-    if meta["treedef"] != str(treedef) or len(meta["leaves"]) != len(leaves):
+    if meta["treedef"] != _treedef_text(treedef) or len(meta["leaves"]) != len(leaves):
         raise CheckpointError(
             f"restore: {path} holds a state of a different structure ({len(meta['leaves'])} leaves, "
             f"this session has {len(leaves)}); was it written with another config or version?"

@@ -1,0 +1,152 @@
+"""The Session API on the real quickstart env (configs/quickstart.toml, MJX on CPU).
+
+One program (env + compiled iteration) serves every Session of this file: the iteration compiles
+once. Checks: spec contract, one iteration changes the parameters and keeps every metric finite,
+episode fields follow the contract, same seed → bitwise identical, save/restore → bitwise
+continuation, policy export round trip.
+"""
+
+import json
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from jax_pipeline import api
+from jax_pipeline import config as config_lib
+from jax_pipeline.learner import checkpoint, networks
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _plan(session):
+    t, l, b, e, r, p = session.dims
+    return {
+        "ctx_probs": np.full((t, l, b), 1.0 / (l * b), np.float32),
+        "evt_payload": np.zeros((t, l, b, e, r, p), np.float32),
+        "evt_probs": np.zeros((t, l, b, e, r), np.float32),
+        "evt_replay_prob": np.float32(0.0),
+    }
+
+
+def _leaves(session):
+    return [np.asarray(x) for x in jax.tree.leaves(session.state)]
+
+
+@pytest.fixture(scope="module")
+def config_json():
+    cfg = config_lib.from_toml(ROOT / "configs" / "quickstart.toml")
+    return json.dumps(config_lib.to_dict(cfg))
+
+
+@pytest.fixture(scope="module")
+def run(config_json, tmp_path_factory):
+    """A session that ran 2 iterations, with a checkpoint written after the first."""
+    session = api.Session(config_json)
+    initial = [np.asarray(x) for x in jax.tree.leaves(session.state.params)]
+    plan = _plan(session)
+    first = session.step(plan)
+    ckpt = tmp_path_factory.mktemp("ckpt")
+    session.save(str(ckpt))
+    second = session.step(plan)
+    return {"session": session, "initial": initial, "results": [first, second], "ckpt": ckpt}
+
+
+def _device_metrics(session, result):
+    return result["metrics"][: len(session.metric_names) - len(api.metrics_lib.HOST_METRICS)]
+
+
+def test_spec_contract(run):
+    session = run["session"]
+    spec = session.spec()
+    assert spec["api_version"] == api.API_VERSION == 1
+    assert set(spec["dims"]) == {"t", "l", "b", "e", "r", "p"}
+    assert tuple(spec["dims"].values()) == session.dims
+    assert spec["dims"]["r"] == session.cfg.curriculum.event_buffer_size
+    assert [e["name"] for e in spec["events"]] == list(session.env.event_names)
+    assert all(e["payload_size"] <= spec["dims"]["p"] for e in spec["events"])
+    assert spec["num_envs"] == 32 and spec["steps_per_iteration"] == 32 * 24
+    names = spec["metric_names"]
+    assert len(names) == len(set(names))
+    for required in ("loss/policy", "loss/safety", "ppo/kl", "ppo/lr", "episode/count",
+                     "episode/overflow", "safety/cvar_mean", "cost/total", "reward/track_lin_vel_xy"):
+        assert required in names
+
+
+def test_one_iteration_changes_params_and_metrics_are_finite(run):
+    session, result = run["session"], run["results"][0]
+    assert result["metrics"].dtype == np.float32
+    assert result["metrics"].shape == (len(session.metric_names),)
+    bad = [n for n, v in zip(session.metric_names, result["metrics"]) if not np.isfinite(v)]
+    assert not bad, bad
+    after = [np.asarray(x) for x in jax.tree.leaves(session.state.params)]
+    changed = [not np.array_equal(a, b) for a, b in zip(run["initial"], after)]
+    assert all(changed)  # every weight of policy, value, safety and target moved
+    assert result["python_seconds"] > 0
+    m = dict(zip(session.metric_names, result["metrics"]))
+    assert m["loss/safety"] > 0 and m["ppo/lr"] > 0
+
+
+def test_outputs_follow_the_contract(run):
+    session, result = run["session"], run["results"][1]
+    t, l, b, e, r, p = session.dims
+    assert result["occupancy"].shape == (t, l, b) and result["occupancy"].dtype == np.float32
+    assert result["resets"].shape == (t, l, b) and result["resets"].dtype == np.int32
+    assert result["occupancy"].sum() == session.steps_per_iteration
+    ep = result["episodes"]
+    n = len(ep["env"])
+    m = dict(zip(session.metric_names, result["metrics"]))
+    assert n == m["episode/count"] - m["episode/overflow"]
+    assert result["resets"].sum() == m["episode/count"]
+    assert set(ep) == set(api.EPISODE_DTYPES)
+    for key, dtype in api.EPISODE_DTYPES.items():
+        assert ep[key].dtype == dtype and ep[key].shape[0] == n, key
+    assert ep["command"].shape == (n, 3)
+    assert ep["payload"].shape == (n, e, p) and ep["replayed_slot"].shape == (n, e)
+    if n:
+        assert np.all((ep["env"] >= 0) & (ep["env"] < session.env.num_envs))
+        assert np.all(ep["length"] >= 1) and np.all(np.isfinite(ep["score_cvar"]))
+        assert np.all(ep["score_cvar"] >= ep["score_mean"] - 1e-5)
+
+
+def test_same_seed_is_bitwise_reproducible(config_json, run):
+    other = api.Session(config_json)
+    res = other.step(_plan(other))
+    session = run["session"]
+    np.testing.assert_array_equal(_device_metrics(other, res), _device_metrics(session, run["results"][0]))
+    for k, v in res["episodes"].items():
+        np.testing.assert_array_equal(v, run["results"][0]["episodes"][k])
+
+
+def test_restore_continues_bitwise(config_json, run):
+    restored = api.Session(config_json)
+    restored.restore(str(run["ckpt"]))
+    assert int(restored.state.iteration) == 1
+    res = restored.step(_plan(restored))
+    session = run["session"]
+    np.testing.assert_array_equal(_device_metrics(restored, res), _device_metrics(session, run["results"][1]))
+    for a, b in zip(jax.tree.leaves(restored.state), jax.tree.leaves(session.state)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_export_policy_round_trip(run, tmp_path):
+    session = run["session"]
+    session.export_policy(str(tmp_path / "policy"))
+    params, meta = checkpoint.load_policy(tmp_path / "policy")
+    assert meta["obs_size"] == session.env.obs_size and meta["action_size"] == 12
+    assert meta["action_scale"] == session.cfg.env.action_scale
+    assert len(meta["default_joint_pos"]) == 12 and len(meta["joint_names"]) == 12
+    assert sum(size for _, size in meta["obs_layout"]) == session.env.obs_size
+    obs = session.state.env_state.obs
+    exported = networks.policy_apply(params, obs, deterministic=True)
+    mean, _ = session.networks.policy.apply(session.state.params["policy"], obs)
+    np.testing.assert_array_equal(np.asarray(exported), np.asarray(mean))
+
+
+def test_plan_shape_errors_name_the_dims(run):
+    session = run["session"]
+    plan = _plan(session)
+    plan["evt_probs"] = plan["evt_probs"][..., :-1]
+    with pytest.raises(ValueError, match=r"evt_probs.*\[T, L, B, E, R\]"):
+        session.step(plan)
