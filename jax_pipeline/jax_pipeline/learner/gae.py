@@ -3,7 +3,8 @@
 Conventions (shapes [T, N]: T rollout steps, N envs; step t is the transition x_t → x_{t+1}):
 - a *truncated* step (timeout) is bootstrapped by folding γ·V(x_{t+1}^final) into its reward, where
   x^final is the reached state before the auto-reset (StepOutput.final_critic_obs); this is
-  RSL-RL's "bootstrapping on time outs", with the correct pre-reset state;
+  RSL-RL's "bootstrapping on time outs", except that RSL-RL uses V(x_t) of the state *before*
+  the step (the reached state is gone after its auto-reset) and we have the reached state itself;
 - every done step (terminated or truncated) then cuts the GAE recursion, because x_{t+1} in the
   rollout belongs to the next episode:
 
