@@ -197,16 +197,25 @@ def test_plan_validation_messages(cfg, toy):
         session.plan_arrays({**plan, "evt_replay_prob": np.float32(1.5)})
 
 
-def test_safety_critic_disabled(toy):
+def test_safety_critic_disabled_and_never_touches_the_policy(three_iterations):
+    # The paper's premise: the critic changes what is trained on, never the PPO loss. With the
+    # same seed and plan, a run without the critic trains exactly the same policy and value.
+    session, results = three_iterations
     cfg = _config(**{"safety_critic.enabled": False})
-    session = Session(_json(cfg), env=ToyEnv(cfg, episode_steps=7))
-    assert session.state.params["safety"] is None and session.state.safety_opt_state is None
-    res = session.step(uniform_plan(session))
-    m = dict(zip(session.metric_names, res["metrics"]))
-    assert np.all(np.isfinite(res["metrics"]))
-    assert m["loss/safety"] == 0 and m["safety/cvar_mean"] == 0
-    np.testing.assert_array_equal(res["episodes"]["score_cvar"], 0.0)
-    assert m["loss/value"] > 0
+    other = Session(_json(cfg), env=ToyEnv(cfg, episode_steps=7, box=1e9))
+    assert other.state.params["safety"] is None and other.state.safety_opt_state is None
+    plan = uniform_plan(other)
+    off = [other.step(plan) for _ in range(3)]
+    m = dict(zip(other.metric_names, off[-1]["metrics"]))
+    assert np.all(np.isfinite(off[-1]["metrics"]))
+    assert m["loss/safety"] == 0 and m["safety/cvar_mean"] == 0 and m["safety/grad_norm"] == 0
+    np.testing.assert_array_equal(off[-1]["episodes"]["score_cvar"], 0.0)
+    on = dict(zip(session.metric_names, results[-1]["metrics"]))
+    for name in ("loss/policy", "loss/value", "ppo/kl", "ppo/lr", "episode/return"):
+        assert m[name] == on[name], name
+    for name in ("policy", "value"):
+        for a, b in zip(jax.tree.leaves(other.state.params[name]), jax.tree.leaves(session.state.params[name])):
+            np.testing.assert_array_equal(a, b)
 
 
 def test_config_validation():
