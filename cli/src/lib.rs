@@ -9,6 +9,8 @@ pub mod cli;
 pub mod commands;
 pub mod curriculum;
 pub mod error;
+pub mod report;
+pub mod sweep;
 pub mod types;
 
 /// The Python API version this binary speaks (`jax_pipeline.api.API_VERSION` must match).

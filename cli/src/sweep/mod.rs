@@ -1,0 +1,344 @@
+//! `psc sweep`: a cohort of runs from one spec — expansion, skip-done/resume, local scheduling on
+//! GPUs or CPU cores, Slurm scripts, and the report at the end (DESIGN.md §1, §8, §9).
+//!
+//! - [`spec`]: the sweep spec TOML (methods, axes, seeds, overrides).
+//! - [`plan`]: expansion into runs `<out>/<name>/<label>/seed_<s>/` with their overrides.
+//! - [`status`]: what a run dir says about a run (new / resumable / trained / done).
+//! - [`devices`]: worker slots (one per GPU, or CPU cores split between `--jobs`).
+//! - [`exec`]: one step (train / resume / eval) as a child process of this binary, logged.
+//! - [`schedule`]: the local scheduler loop, failures and interruption.
+//! - [`slurm`]: the job array and aggregation job for clusters.
+//! - [`progress`]: the printer and progress bars.
+//!
+//! Each run is a separate `psc` process (one process trains one run on one device), so a sweep
+//! is exactly as reproducible as its runs, and a crash of one run cannot take the others with it.
+
+pub mod devices;
+pub mod exec;
+pub mod plan;
+pub mod progress;
+pub mod schedule;
+pub mod slurm;
+pub mod spec;
+pub mod status;
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::Context;
+
+use crate::error::{EXIT_OK, EXIT_RUN_FAILURE, Interrupted, bad_input};
+use crate::report::{self, FigureRenderer, ReportOptions};
+use devices::Slot;
+use plan::SweepPlan;
+use progress::Printer;
+use schedule::{Outcome, SweepOutcome};
+use spec::{Override, SweepSpec};
+
+/// What the user asked `psc sweep` to do (resolved from the command line).
+#[derive(Debug, Clone)]
+pub struct SweepOptions {
+    pub spec: PathBuf,
+    pub out: PathBuf,
+    pub jobs: Option<usize>,
+    pub dry_run: bool,
+    pub slurm: bool,
+    /// `--gpus`, parsed; `None` = auto-detect.
+    pub gpus: Option<Vec<String>>,
+    pub overrides: Vec<Override>,
+    pub only_index: Option<usize>,
+    pub no_report: bool,
+}
+
+/// Validates the cohort's configs before anything runs, so that a bad override fails the whole
+/// sweep with exit code 2 instead of failing every run. Implemented by the run-config loader.
+pub type ConfigCheck<'a> = &'a dyn Fn(&Path, &[String]) -> anyhow::Result<()>;
+
+/// Run `psc sweep`.
+pub fn run(
+    opts: &SweepOptions,
+    check_config: ConfigCheck<'_>,
+    figures: &dyn FigureRenderer,
+) -> anyhow::Result<ExitCode> {
+    let spec = SweepSpec::load(&opts.spec)?;
+    let plan = plan::expand(&spec, &opts.out, &opts.overrides)?;
+    // One config per condition (the seed changes nothing a loader could reject).
+    for cond in &spec.conditions {
+        if let Some(run) = plan.runs.iter().find(|r| r.label == cond.label) {
+            check_config(&spec.base, &run.train_set_args())
+                .with_context(|| format!("run {:?} of sweep {:?}", run.label, spec.name))?;
+        }
+    }
+    let mut printer = Printer::new();
+    let program = std::env::current_exe().context("cannot locate the psc binary")?;
+
+    if opts.dry_run {
+        printer.result(&plan_table(&plan));
+        return Ok(ExitCode::from(EXIT_OK));
+    }
+    if opts.slurm {
+        return run_slurm(&plan, &program, &opts.out, &printer);
+    }
+
+    let gpus = match &opts.gpus {
+        Some(g) => g.clone(),
+        None => devices::detect_gpus(
+            std::env::var("CUDA_VISIBLE_DEVICES").ok().as_deref(),
+            devices::nvidia_smi_list,
+        ),
+    };
+    if let Some(i) = opts.only_index {
+        if i >= plan.runs.len() {
+            return Err(bad_input(format!(
+                "--only-index {i}: sweep {:?} has {} runs (0..{})",
+                spec.name,
+                plan.runs.len(),
+                plan.runs.len().saturating_sub(1)
+            )));
+        }
+        let slots = devices::make_slots(&gpus, Some(1), &devices::allowed_cpus());
+        let stop = schedule::install_stop_flag()?;
+        let outcome = schedule::execute(&program, &plan, &[i], &slots, &mut printer, &stop);
+        printer.result(&summary_table(&outcome));
+        return finish(&outcome);
+    }
+
+    std::fs::create_dir_all(&plan.sweep_dir)
+        .with_context(|| format!("cannot create {}", plan.sweep_dir.display()))?;
+    let _lock = SweepLock::acquire(&plan.sweep_dir)?;
+    let slots = devices::make_slots(&gpus, opts.jobs, &devices::allowed_cpus());
+    printer.status(&format!(
+        "sweep {}: {} runs in {} on {}",
+        spec.name,
+        plan.runs.len(),
+        plan.sweep_dir.display(),
+        slots
+            .iter()
+            .map(Slot::device)
+            .collect::<Vec<_>>()
+            .join(", ")
+    ));
+    let stop = schedule::install_stop_flag()?;
+    let all: Vec<usize> = (0..plan.runs.len()).collect();
+    let outcome = schedule::execute(&program, &plan, &all, &slots, &mut printer, &stop);
+    write_summary(&plan, &slots, &outcome)?;
+    printer.result(&summary_table(&outcome));
+
+    if !outcome.interrupted && !opts.no_report {
+        let dirs = report_dirs(&plan, &opts.out);
+        let ropts = ReportOptions {
+            dirs,
+            out: plan.sweep_dir.join("report"),
+        };
+        match report::generate(&ropts, figures) {
+            Ok(rep) => {
+                for w in &rep.warnings {
+                    printer.status(&format!("report: {w}"));
+                }
+                printer.result(&format!("report: {}", rep.report_md.display()));
+            }
+            Err(e) => printer.status(&format!("report failed: {e:#}")),
+        }
+    }
+    finish(&outcome)
+}
+
+/// The sweep dir and those of its `report_with` siblings.
+fn report_dirs(plan: &SweepPlan, out: &Path) -> Vec<PathBuf> {
+    let out = std::path::absolute(out).unwrap_or_else(|_| out.to_path_buf());
+    let mut dirs = vec![plan.sweep_dir.clone()];
+    dirs.extend(plan.spec.report_with.iter().map(|n| out.join(n)));
+    dirs
+}
+
+fn finish(outcome: &SweepOutcome) -> anyhow::Result<ExitCode> {
+    if outcome.interrupted {
+        return Err(anyhow::Error::new(Interrupted(
+            "sweep stopped; running runs checkpointed — re-run the same command to continue".into(),
+        )));
+    }
+    let failed = outcome.records.iter().any(|r| r.outcome.is_failure());
+    Ok(ExitCode::from(if failed {
+        EXIT_RUN_FAILURE
+    } else {
+        EXIT_OK
+    }))
+}
+
+fn run_slurm(
+    plan: &SweepPlan,
+    program: &Path,
+    out: &Path,
+    printer: &Printer,
+) -> anyhow::Result<ExitCode> {
+    let pending: Vec<usize> = plan
+        .runs
+        .iter()
+        .filter(|r| !status::inspect(r, plan.spec.eval).is_done())
+        .map(|r| r.index)
+        .collect();
+    let out = std::path::absolute(out).unwrap_or_else(|_| out.to_path_buf());
+    let scripts = slurm::write_scripts(plan, &pending, program, &out, &report_dirs(plan, &out))?;
+    printer.result(&format!(
+        "{} of {} runs to do; scripts in {}",
+        pending.len(),
+        plan.runs.len(),
+        scripts.dir.display()
+    ));
+    if slurm::sbatch_available() {
+        let ids = slurm::submit(&scripts)?;
+        if let Some(a) = &ids.array_job {
+            printer.result(&format!(
+                "submitted array job {a} ({} tasks)",
+                pending.len()
+            ));
+        }
+        printer.result(&format!(
+            "submitted report job {} (afterok)",
+            ids.report_job
+        ));
+    } else {
+        printer.result(&format!(
+            "sbatch is not on PATH here; on the cluster's login node run:\n  bash {}\n\
+             (it submits {} and then {} with --dependency=afterok:<array job id>)",
+            scripts.submit.display(),
+            scripts
+                .array
+                .as_ref()
+                .map(|p| p.display().to_string())
+                .unwrap_or_else(|| "no array (all runs done)".into()),
+            scripts.report.display()
+        ));
+    }
+    Ok(ExitCode::from(EXIT_OK))
+}
+
+/// The `--dry-run` table: every run with its status and overrides.
+pub fn plan_table(plan: &SweepPlan) -> String {
+    let mut t = format!(
+        "sweep {} ({} runs; base {}; eval {})\n",
+        plan.spec.name,
+        plan.runs.len(),
+        plan.spec.base.display(),
+        if plan.spec.eval { "on" } else { "off" }
+    );
+    t.push_str("index  run                            status                          run dir\n");
+    for r in &plan.runs {
+        let st = status::inspect(r, plan.spec.eval);
+        t.push_str(&format!(
+            "{:<6} {:<30} {:<31} {}\n       method {} seed {} iterations {}; --set {}\n",
+            r.index,
+            r.name(),
+            st.describe(),
+            r.run_dir.display(),
+            r.method,
+            r.seed,
+            r.iterations,
+            r.train_set_args().join(" ")
+        ));
+    }
+    let todo = plan
+        .runs
+        .iter()
+        .filter(|r| !status::inspect(r, plan.spec.eval).is_done())
+        .count();
+    t.push_str(&format!("{todo} of {} runs to do", plan.runs.len()));
+    t
+}
+
+/// The end-of-sweep table: every run, what happened, on which device, where its log is.
+pub fn summary_table(outcome: &SweepOutcome) -> String {
+    let mut t = String::new();
+    let mut failures = Vec::new();
+    for r in &outcome.records {
+        let what = match &r.outcome {
+            Outcome::AlreadyDone => "already done".to_string(),
+            Outcome::Completed => "completed".to_string(),
+            Outcome::Failed { reason, .. } => {
+                failures.push(r);
+                format!("FAILED: {reason}")
+            }
+            Outcome::Interrupted { step } => format!("interrupted during {step}"),
+            Outcome::NotStarted => "not started".to_string(),
+        };
+        t.push_str(&format!(
+            "{:<32} {:<16} {}\n",
+            format!("{}/seed_{}", r.label, r.seed),
+            r.devices(),
+            what
+        ));
+    }
+    let n = outcome.records.len();
+    let done = outcome
+        .records
+        .iter()
+        .filter(|r| matches!(r.outcome, Outcome::AlreadyDone | Outcome::Completed))
+        .count();
+    t.push_str(&format!(
+        "{done} of {n} runs done, {} failed",
+        failures.len()
+    ));
+    if outcome.interrupted {
+        t.push_str(" — interrupted: re-run the same command to continue");
+    }
+    for r in failures {
+        t.push_str(&format!(
+            "\nfailed: {}/seed_{} — log {}",
+            r.label,
+            r.seed,
+            r.log.display()
+        ));
+    }
+    t
+}
+
+/// `<sweep dir>/sweep_summary.json`: the plan, the slots and what happened to each run.
+fn write_summary(plan: &SweepPlan, slots: &[Slot], outcome: &SweepOutcome) -> anyhow::Result<()> {
+    let v = serde_json::json!({
+        "sweep": plan.spec.name,
+        "spec": plan.spec.path,
+        "base": plan.spec.base,
+        "finished_at": exec::utc_now(),
+        "interrupted": outcome.interrupted,
+        "slots": slots.iter().map(Slot::device).collect::<Vec<_>>(),
+        "runs": outcome.records,
+    });
+    let path = plan.sweep_dir.join("sweep_summary.json");
+    let tmp = path.with_extension("json.tmp");
+    std::fs::write(&tmp, serde_json::to_string_pretty(&v)?)
+        .with_context(|| format!("cannot write {}", tmp.display()))?;
+    std::fs::rename(&tmp, &path).with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(())
+}
+
+/// `<sweep dir>/.sweep.lock`: one local sweep per sweep dir at a time (two would train the same
+/// runs twice). Holds the pid; a stale lock (its process gone) is taken over.
+struct SweepLock {
+    path: PathBuf,
+}
+
+impl SweepLock {
+    fn acquire(sweep_dir: &Path) -> anyhow::Result<SweepLock> {
+        let path = sweep_dir.join(".sweep.lock");
+        if let Ok(text) = std::fs::read_to_string(&path)
+            && let Ok(pid) = text.trim().parse::<libc::pid_t>()
+            && pid != std::process::id() as libc::pid_t
+            // SAFETY: kill with signal 0 only checks whether the process exists.
+            && unsafe { libc::kill(pid, 0) } == 0
+        {
+            return Err(bad_input(format!(
+                "another psc sweep (pid {pid}) is running in {}; wait for it or stop it first",
+                sweep_dir.display()
+            )));
+        }
+        std::fs::write(&path, std::process::id().to_string())
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        Ok(SweepLock { path })
+    }
+}
+
+impl Drop for SweepLock {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.path);
+    }
+}

@@ -1,0 +1,221 @@
+//! How far a planned run got, read from its run directory (docs/architecture.md "Run directory"):
+//! `manifest.json` (`iteration` = PPO iterations completed), `checkpoints/iter_NNNNNN/` (complete
+//! once it holds its `manifest.json`: checkpoints are written to a temp dir and renamed) and
+//! `eval/summary.json`. This decides what a (re-)run of the sweep does with each run.
+
+use std::path::{Path, PathBuf};
+
+use crate::sweep::plan::{PlannedRun, lookup, same_value};
+
+/// What the sweep will do with a run.
+#[derive(Debug, Clone, PartialEq)]
+pub enum RunStatus {
+    /// No run directory yet: `psc train`.
+    New,
+    /// A run directory without a complete checkpoint (killed before its first one): train again
+    /// from scratch (the old log is kept at the top of the new one).
+    Restart { reason: String },
+    /// Interrupted after a complete checkpoint: `psc resume`.
+    Resumable { checkpoint: u64 },
+    /// Trained to the configured iteration count but not evaluated: `psc eval`.
+    Trained { iteration: u64 },
+    /// Trained and (when the sweep evaluates) evaluated: skipped.
+    Done { iteration: u64 },
+    /// The run directory belongs to a different config than the spec asks for: refused, since
+    /// resuming it would silently mix two experiments.
+    Conflict { reason: String },
+}
+
+impl RunStatus {
+    /// One word or phrase for the plan table.
+    pub fn describe(&self) -> String {
+        match self {
+            RunStatus::New => "new".into(),
+            RunStatus::Restart { reason } => format!("restart ({reason})"),
+            RunStatus::Resumable { checkpoint } => format!("resumable at iteration {checkpoint}"),
+            RunStatus::Trained { iteration } => format!("trained ({iteration} it.), needs eval"),
+            RunStatus::Done { iteration } => format!("done ({iteration} it.)"),
+            RunStatus::Conflict { reason } => format!("CONFLICT: {reason}"),
+        }
+    }
+
+    pub fn is_done(&self) -> bool {
+        matches!(self, RunStatus::Done { .. })
+    }
+}
+
+/// Completed iterations recorded in `RUN_DIR/manifest.json` (`iteration`), if readable.
+pub fn manifest_iteration(run_dir: &Path) -> Option<u64> {
+    let text = std::fs::read_to_string(run_dir.join("manifest.json")).ok()?;
+    let v: serde_json::Value = serde_json::from_str(&text).ok()?;
+    v.get("iteration").and_then(serde_json::Value::as_u64)
+}
+
+/// The iteration of the latest complete checkpoint (`checkpoints/iter_NNNNNN/manifest.json`).
+pub fn latest_checkpoint(run_dir: &Path) -> Option<u64> {
+    let entries = std::fs::read_dir(run_dir.join("checkpoints")).ok()?;
+    entries
+        .filter_map(Result::ok)
+        .filter_map(|e| {
+            let name = e.file_name().into_string().ok()?;
+            let it: u64 = name.strip_prefix("iter_")?.parse().ok()?;
+            e.path().join("manifest.json").is_file().then_some(it)
+        })
+        .max()
+}
+
+/// `RUN_DIR/eval/summary.json`.
+pub fn eval_summary_path(run_dir: &Path) -> PathBuf {
+    run_dir.join("eval").join("summary.json")
+}
+
+/// Whether the run has a readable evaluation summary.
+pub fn is_evaluated(run_dir: &Path) -> bool {
+    std::fs::read_to_string(eval_summary_path(run_dir))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .is_some_and(|v| v.is_object())
+}
+
+/// Inspect a planned run's directory.
+pub fn inspect(run: &PlannedRun, eval: bool) -> RunStatus {
+    let dir = &run.run_dir;
+    if !dir.exists() {
+        return RunStatus::New;
+    }
+    if let Some(reason) = config_conflict(run) {
+        return RunStatus::Conflict { reason };
+    }
+    let trained_to = manifest_iteration(dir)
+        .unwrap_or(0)
+        .max(latest_checkpoint(dir).unwrap_or(0));
+    if trained_to >= run.iterations {
+        return if eval && !is_evaluated(dir) {
+            RunStatus::Trained {
+                iteration: trained_to,
+            }
+        } else {
+            RunStatus::Done {
+                iteration: trained_to,
+            }
+        };
+    }
+    match latest_checkpoint(dir) {
+        Some(checkpoint) => RunStatus::Resumable { checkpoint },
+        None => RunStatus::Restart {
+            reason: "no complete checkpoint".into(),
+        },
+    }
+}
+
+/// If the run dir's `config.resolved.toml` disagrees with the spec on the seed or on any key the
+/// sweep overrides, say which.
+fn config_conflict(run: &PlannedRun) -> Option<String> {
+    let text = std::fs::read_to_string(run.run_dir.join("config.resolved.toml")).ok()?;
+    let Ok(resolved) = text.parse::<toml::Table>() else {
+        return Some("config.resolved.toml is not valid TOML".into());
+    };
+    if let Some(seed) = resolved.get("seed").and_then(toml::Value::as_integer)
+        && seed as u64 != run.seed
+    {
+        return Some(format!(
+            "its config has seed {seed}, the sweep asks for {}",
+            run.seed
+        ));
+    }
+    // The last override of a key is the one in force.
+    let mut seen = std::collections::BTreeSet::new();
+    for o in run.overrides.iter().rev() {
+        if !seen.insert(o.key.as_str()) {
+            continue;
+        }
+        match lookup(&resolved, &o.key) {
+            Some(v) if same_value(v, &o.value) => {}
+            Some(v) => {
+                return Some(format!(
+                    "its config has {} = {}, the sweep asks for {}",
+                    o.key,
+                    crate::sweep::spec::toml_inline(v),
+                    crate::sweep::spec::toml_inline(&o.value)
+                ));
+            }
+            None => return Some(format!("its config has no key {}", o.key)),
+        }
+    }
+    None
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use crate::sweep::spec::Override;
+
+    fn run(dir: &Path) -> PlannedRun {
+        PlannedRun {
+            index: 0,
+            label: "psc".into(),
+            method: "psc".into(),
+            seed: 13,
+            run_dir: dir.join("psc/seed_13"),
+            overrides: vec![Override::parse_cli("curriculum.method=psc").unwrap()],
+            iterations: 8,
+        }
+    }
+
+    fn write(p: &Path, text: &str) {
+        std::fs::create_dir_all(p.parent().unwrap()).unwrap();
+        std::fs::write(p, text).unwrap();
+    }
+
+    #[test]
+    fn walks_through_the_life_of_a_run() {
+        let d = tempfile::tempdir().unwrap();
+        let r = run(d.path());
+        assert_eq!(inspect(&r, true), RunStatus::New);
+        std::fs::create_dir_all(&r.run_dir).unwrap();
+        assert!(matches!(inspect(&r, true), RunStatus::Restart { .. }));
+        write(
+            &r.run_dir.join("config.resolved.toml"),
+            "seed = 13\n[curriculum]\nmethod = \"psc\"\n",
+        );
+        write(&r.run_dir.join("manifest.json"), r#"{"iteration": 5}"#);
+        // A checkpoint being written (no manifest yet) does not count.
+        std::fs::create_dir_all(r.run_dir.join("checkpoints/iter_000006")).unwrap();
+        write(
+            &r.run_dir.join("checkpoints/iter_000004/manifest.json"),
+            "{}",
+        );
+        assert_eq!(inspect(&r, true), RunStatus::Resumable { checkpoint: 4 });
+        write(&r.run_dir.join("manifest.json"), r#"{"iteration": 8}"#);
+        assert_eq!(inspect(&r, true), RunStatus::Trained { iteration: 8 });
+        assert_eq!(inspect(&r, false), RunStatus::Done { iteration: 8 });
+        write(
+            &r.run_dir.join("eval/summary.json"),
+            r#"{"checkpoint_id": "iter_000008"}"#,
+        );
+        assert_eq!(inspect(&r, true), RunStatus::Done { iteration: 8 });
+    }
+
+    #[test]
+    fn a_run_dir_of_another_config_is_a_conflict() {
+        let d = tempfile::tempdir().unwrap();
+        let r = run(d.path());
+        write(
+            &r.run_dir.join("config.resolved.toml"),
+            "seed = 13\n[curriculum]\nmethod = \"lp\"\n",
+        );
+        let s = inspect(&r, true);
+        assert!(
+            matches!(&s, RunStatus::Conflict { reason } if reason.contains("curriculum.method")),
+            "{s:?}"
+        );
+        write(
+            &r.run_dir.join("config.resolved.toml"),
+            "seed = 19\n[curriculum]\nmethod = \"psc\"\n",
+        );
+        assert!(
+            matches!(inspect(&r, true), RunStatus::Conflict { reason } if reason.contains("seed"))
+        );
+    }
+}
