@@ -5,11 +5,16 @@
 //! reached through [`backend::Backend`]; only `backend::python` knows about pyo3.
 
 pub mod backend;
+pub mod checkpoint;
 pub mod cli;
 pub mod commands;
+pub mod config;
 pub mod curriculum;
 pub mod error;
+pub mod logging;
 pub mod report;
+pub mod run_dir;
+pub mod runner;
 pub mod sweep;
 pub mod types;
 
