@@ -12,6 +12,7 @@ use crate::error::bad_input;
 use crate::types::{Plan, Spec, StepResult};
 
 pub mod fake;
+pub mod fake_eval;
 #[cfg(feature = "python")]
 pub mod python;
 

@@ -64,15 +64,5 @@ pub fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
         only_index: args.only_index,
         no_report: args.no_report,
     };
-    sweep::run(
-        &opts,
-        &check_config,
-        super::report::figure_renderer().as_ref(),
-    )
-}
-
-/// Validate one run's config (base file + `--set` overrides) the way `psc train` will.
-fn check_config(_base: &std::path::Path, _overrides: &[String]) -> anyhow::Result<()> {
-    // TODO(backbone): `crate::config::Config::load(base, overrides).map(|_| ())` once config.rs lands.
-    Ok(())
+    sweep::run(&opts, super::report::figure_renderer().as_ref())
 }

@@ -75,6 +75,9 @@ impl Progress {
             .append(true)
             .open(log_txt)
             .with_context(|| format!("opening {}", log_txt.display()))?;
+        // Under `psc sweep` stderr already is RUN_DIR/log.txt: mirroring would write every
+        // line twice (sweep/exec.rs).
+        let log = (!same_file_as_stderr(&log)).then_some(log);
         let plain = std::env::var("PSC_PROGRESS").is_ok_and(|v| v == "plain");
         let bar = (!plain && std::io::stderr().is_terminal()).then(|| {
             let bar = ProgressBar::new(total);
@@ -89,7 +92,7 @@ impl Progress {
         });
         Ok(Progress {
             bar,
-            log: Some(log),
+            log,
             total,
             plain_every: (total / 50).max(1),
             started: Instant::now(),
@@ -208,5 +211,16 @@ mod tests {
         assert_eq!(human_duration(Duration::from_secs(3725)), "1h02m");
         assert_eq!(human_duration(Duration::from_secs(75)), "1m15s");
         assert_eq!(human_duration(Duration::from_secs(9)), "9s");
+    }
+}
+
+/// Whether `f` is the file stderr writes to (same device and inode).
+fn same_file_as_stderr(f: &File) -> bool {
+    use std::os::fd::AsFd as _;
+    use std::os::unix::fs::MetadataExt as _;
+    let Ok(err) = std::io::stderr().as_fd().try_clone_to_owned() else { return false };
+    match (File::from(err).metadata(), f.metadata()) {
+        (Ok(a), Ok(b)) => a.dev() == b.dev() && a.ino() == b.ino(),
+        _ => false,
     }
 }

@@ -404,10 +404,16 @@ impl Cohort {
         t
     }
 
-    /// One seed's value of a diagnostic: the mean over the clean conditions where it is defined.
-    /// `Err(reason)` when the run has it undefined everywhere; `None` when it has none at all.
+    /// One seed's value of a diagnostic: the evaluator's value pooled over the clean conditions
+    /// (`diagnostics.clean_pooled`) when the summary has it, else the mean over the clean
+    /// conditions where it is defined. `Err(reason)` when undefined; `None` when absent.
     fn seed_diagnostic(&self, label: &str, seed: u64, key: &str) -> Option<Result<f64, String>> {
         let eval = self.runs.get(&(label.to_string(), seed))?.eval.as_ref()?;
+        match eval.pooled.get(key) {
+            Some(Diagnostic::Value(v)) => return Some(Ok(*v)),
+            Some(Diagnostic::Undefined { reason }) => return Some(Err(format!("clean_pooled: {reason}"))),
+            None => {}
+        }
         let mut values = Vec::new();
         let mut reason = None;
         for c in CLEAN_CONDITIONS {
@@ -429,7 +435,7 @@ impl Cohort {
         let n = self.seeds.len();
         let mut rows = Vec::new();
         let mut notes = vec![
-            "Each seed's value is the mean over the clean conditions (v = 1, 2, 3) where the diagnostic is defined; the 95 % interval is mean ± t_{0.975, n−1}·s/√n.".to_string(),
+            "Each seed's value is the diagnostic pooled over the three clean conditions (the evaluator's `clean_pooled`; where a summary lacks it, the mean over the clean conditions where it is defined); the 95 % interval is mean ± t_{0.975, n−1}·s/√n.".to_string(),
         ];
         let mut with_diag = Vec::new();
         for l in &self.labels {
@@ -549,6 +555,7 @@ mod tests {
             eval: Some(EvalSummary {
                 checkpoint_id: Some(ckpt.into()),
                 conditions,
+                ..Default::default()
             }),
             eval_problem: None,
         }
@@ -679,6 +686,19 @@ mod tests {
             md.contains("PSC Collision AUPRC gain undefined for seed 13 (clean_v3: no collisions)"),
             "{md}"
         );
+    }
+
+    #[test]
+    fn pooled_diagnostics_take_precedence() {
+        let mut r = run("psc", 13, flat(93.0), "iter_000010", "h");
+        let e = r.eval.as_mut().unwrap();
+        e.conditions.get_mut("clean_v1").unwrap().diagnostics.insert("spearman".into(), Diagnostic::Value(0.1));
+        e.pooled.insert("spearman".into(), Diagnostic::Value(0.6));
+        let mut r2 = run("psc", 19, flat(93.0), "iter_000010", "h");
+        r2.eval.as_mut().unwrap().pooled.insert("spearman".into(), Diagnostic::Value(0.8));
+        let md = Cohort::new(vec![r, r2]).diagnostics_table().markdown();
+        // mean 0.7, s = √0.02 = 0.141; 12.7062·0.141421/√2 = 1.27062 → [−0.571, 1.971].
+        assert!(md.contains("| PSC | Spearman(μ̂, G_t^c) | 0.700 ± 0.141 | [-0.571, 1.971] |"), "{md}");
     }
 
     #[test]

@@ -50,61 +50,98 @@ pub struct ConditionResult {
 /// A run's `eval/summary.json`.
 #[derive(Debug, Clone, PartialEq, Default, Serialize)]
 pub struct EvalSummary {
+    /// `checkpoint.id` (`iter_003000`).
     pub checkpoint_id: Option<String>,
+    /// `checkpoint.iteration`, when the summary gives it.
+    pub checkpoint_iteration: Option<u64>,
+    /// `backend` (`"fake"` for the test stand-in's summaries).
+    pub backend: Option<String>,
     pub conditions: BTreeMap<String, ConditionResult>,
+    /// `diagnostics.clean_pooled`: the diagnostics pooled over the three clean conditions, the
+    /// one value per seed that Table 3 aggregates.
+    pub pooled: BTreeMap<String, Diagnostic>,
+}
+
+/// Where each diagnostic sits in a diagnostics object: `spearman_mean_return`,
+/// `collision.auprc_gain`, … (docs/evaluation.md §5), or the flat key itself.
+fn diagnostic_paths(key: &str) -> [&str; 2] {
+    match key {
+        "spearman" => ["spearman_mean_return", "spearman"],
+        "collision_auprc_gain" => ["collision.auprc_gain", key],
+        "collision_top_decile_lift" => ["collision.top_decile_lift", key],
+        "contact_auprc_gain" => ["contact.auprc_gain", key],
+        "contact_top_decile_lift" => ["contact.top_decile_lift", key],
+        _ => [key, key],
+    }
+}
+
+/// A diagnostics object → the five diagnostics it has. Each metric is a number, `null`, or
+/// `{"value": number|null, "reason": …}`.
+fn parse_diagnostics(d: &serde_json::Value) -> BTreeMap<String, Diagnostic> {
+    let mut out = BTreeMap::new();
+    for (key, _, _) in DIAGNOSTICS {
+        let found = diagnostic_paths(key).iter().find_map(|path| {
+            path.split('.').try_fold(d, |node, seg| node.get(seg))
+        });
+        let diag = match found {
+            Some(serde_json::Value::Number(n)) => n.as_f64().map(Diagnostic::Value),
+            Some(serde_json::Value::Null) => Some(Diagnostic::Undefined { reason: "null".into() }),
+            Some(serde_json::Value::Object(o)) => match o.get("value").and_then(serde_json::Value::as_f64) {
+                Some(val) => Some(Diagnostic::Value(val)),
+                None => Some(Diagnostic::Undefined {
+                    reason: o
+                        .get("reason")
+                        .and_then(serde_json::Value::as_str)
+                        .unwrap_or("no reason given")
+                        .to_string(),
+                }),
+            },
+            _ => None,
+        };
+        if let Some(diag) = diag {
+            out.insert(key.to_string(), diag);
+        }
+    }
+    out
 }
 
 impl EvalSummary {
-    /// Parse the summary leniently: every field may be absent; wrong types count as absent.
+    /// Parse the summary leniently (docs/evaluation.md §5): every field may be absent; wrong
+    /// types count as absent. Also accepts the flat form (conditions at the top level,
+    /// `checkpoint_id`, diagnostics keyed `collision_auprc_gain`).
     pub fn from_json(v: &serde_json::Value) -> EvalSummary {
-        let mut s = EvalSummary {
-            checkpoint_id: v.get("checkpoint_id").and_then(|c| match c {
+        let id = v
+            .get("checkpoint")
+            .and_then(|c| c.get("id"))
+            .or_else(|| v.get("checkpoint_id"))
+            .and_then(|c| match c {
                 serde_json::Value::String(s) => Some(s.clone()),
                 serde_json::Value::Number(n) => Some(n.to_string()),
                 _ => None,
-            }),
+            });
+        let mut s = EvalSummary {
+            checkpoint_id: id,
+            checkpoint_iteration: v.get("checkpoint").and_then(|c| c.get("iteration")).and_then(serde_json::Value::as_u64),
+            backend: v.get("backend").and_then(serde_json::Value::as_str).map(str::to_string),
             conditions: BTreeMap::new(),
+            pooled: v
+                .get("diagnostics")
+                .and_then(|d| d.get("clean_pooled"))
+                .map(parse_diagnostics)
+                .unwrap_or_default(),
         };
-        // Conditions may sit at the top level or under "conditions".
         let holder = v.get("conditions").filter(|c| c.is_object()).unwrap_or(v);
         for name in CONDITIONS {
             let Some(c) = holder.get(name) else { continue };
-            let mut r = ConditionResult {
+            let r = ConditionResult {
                 success_pct: c.get("success_pct").and_then(serde_json::Value::as_f64),
                 episodes: c.get("episodes").and_then(serde_json::Value::as_u64),
                 assignment_sha256: c
                     .get("assignment_sha256")
                     .and_then(serde_json::Value::as_str)
                     .map(str::to_string),
-                diagnostics: BTreeMap::new(),
+                diagnostics: c.get("diagnostics").map(parse_diagnostics).unwrap_or_default(),
             };
-            if let Some(d) = c.get("diagnostics").and_then(serde_json::Value::as_object) {
-                for (key, _, _) in DIAGNOSTICS {
-                    let Some(x) = d.get(key) else { continue };
-                    let diag = match x {
-                        serde_json::Value::Number(n) => n.as_f64().map(Diagnostic::Value),
-                        serde_json::Value::Null => Some(Diagnostic::Undefined {
-                            reason: "null".into(),
-                        }),
-                        serde_json::Value::Object(o) => {
-                            match o.get("value").and_then(serde_json::Value::as_f64) {
-                                Some(val) => Some(Diagnostic::Value(val)),
-                                None => Some(Diagnostic::Undefined {
-                                    reason: o
-                                        .get("reason")
-                                        .and_then(serde_json::Value::as_str)
-                                        .unwrap_or("no reason given")
-                                        .to_string(),
-                                }),
-                            }
-                        }
-                        _ => None,
-                    };
-                    if let Some(diag) = diag {
-                        r.diagnostics.insert(key.to_string(), diag);
-                    }
-                }
-            }
             s.conditions.insert(name.to_string(), r);
         }
         s
@@ -113,6 +150,9 @@ impl EvalSummary {
     /// The PPO iteration of the evaluated checkpoint, when `checkpoint_id` names one
     /// (`iter_003000`, `iter_003000@…`, or a bare number).
     pub fn checkpoint_iteration(&self) -> Option<u64> {
+        if let Some(it) = self.checkpoint_iteration {
+            return Some(it);
+        }
         let id = self.checkpoint_id.as_deref()?;
         if let Ok(n) = id.parse() {
             return Some(n);
@@ -276,6 +316,32 @@ mod tests {
             ..Default::default()
         };
         assert_eq!(s.checkpoint_iteration(), Some(12));
+    }
+
+    #[test]
+    fn parses_the_documented_summary_schema() {
+        let v: serde_json::Value = serde_json::from_str(
+            r#"{"summary_version": 1,
+                "checkpoint": {"id": "iter_000012", "iteration": 12},
+                "conditions": {
+                  "clean_v1": {"success_pct": 91.25, "episodes": 80, "assignment_sha256": "abc",
+                    "diagnostics": {"spearman_mean_return": {"value": 0.5, "n": 10},
+                                    "collision": {"auprc_gain": {"value": null, "reason": "no positive state"},
+                                                  "top_decile_lift": {"value": 3.0}},
+                                    "contact": {"auprc_gain": {"value": 0.25}, "top_decile_lift": {"value": 1.5}}}}},
+                "diagnostics": {"clean_pooled": {"spearman_mean_return": {"value": 0.75}}}}"#,
+        )
+        .unwrap();
+        let s = EvalSummary::from_json(&v);
+        assert_eq!(s.checkpoint_id.as_deref(), Some("iter_000012"));
+        assert_eq!(s.checkpoint_iteration(), Some(12));
+        let d = &s.conditions["clean_v1"].diagnostics;
+        assert_eq!(d["spearman"], Diagnostic::Value(0.5));
+        assert_eq!(d["collision_auprc_gain"], Diagnostic::Undefined { reason: "no positive state".into() });
+        assert_eq!(d["collision_top_decile_lift"], Diagnostic::Value(3.0));
+        assert_eq!(d["contact_top_decile_lift"], Diagnostic::Value(1.5));
+        assert_eq!(s.pooled["spearman"], Diagnostic::Value(0.75));
+        assert_eq!(s.pooled.len(), 1);
     }
 
     #[test]

@@ -50,25 +50,11 @@ pub struct SweepOptions {
     pub no_report: bool,
 }
 
-/// Validates the cohort's configs before anything runs, so that a bad override fails the whole
-/// sweep with exit code 2 instead of failing every run. Implemented by the run-config loader.
-pub type ConfigCheck<'a> = &'a dyn Fn(&Path, &[String]) -> anyhow::Result<()>;
-
 /// Run `psc sweep`.
-pub fn run(
-    opts: &SweepOptions,
-    check_config: ConfigCheck<'_>,
-    figures: &dyn FigureRenderer,
-) -> anyhow::Result<ExitCode> {
+pub fn run(opts: &SweepOptions, figures: &dyn FigureRenderer) -> anyhow::Result<ExitCode> {
     let spec = SweepSpec::load(&opts.spec)?;
+    // Validates every condition's config, so a bad key fails here (exit 2), not in every run.
     let plan = plan::expand(&spec, &opts.out, &opts.overrides)?;
-    // One config per condition (the seed changes nothing a loader could reject).
-    for cond in &spec.conditions {
-        if let Some(run) = plan.runs.iter().find(|r| r.label == cond.label) {
-            check_config(&spec.base, &run.train_set_args())
-                .with_context(|| format!("run {:?} of sweep {:?}", run.label, spec.name))?;
-        }
-    }
     let mut printer = Printer::new();
     let program = std::env::current_exe().context("cannot locate the psc binary")?;
 
@@ -226,12 +212,12 @@ pub fn plan_table(plan: &SweepPlan) -> String {
     for r in &plan.runs {
         let st = status::inspect(r, plan.spec.eval);
         t.push_str(&format!(
-            "{:<6} {:<30} {:<31} {}\n       method {} seed {} iterations {}; --set {}\n",
+            "{:<6} {:<30} {:<31} {}\n       curriculum {} seed {} iterations {}; --set {}\n",
             r.index,
             r.name(),
             st.describe(),
             r.run_dir.display(),
-            r.method,
+            r.curriculum,
             r.seed,
             r.iterations,
             r.train_set_args().join(" ")

@@ -6,7 +6,9 @@
 
 use std::path::{Path, PathBuf};
 
-use crate::error::bad_input;
+use anyhow::Context as _;
+
+use crate::config::Config;
 use crate::sweep::spec::{Override, SweepSpec};
 
 /// One run of the cohort.
@@ -24,6 +26,8 @@ pub struct PlannedRun {
     pub overrides: Vec<Override>,
     /// `run.iterations` of the resolved config: "trained" means reaching it.
     pub iterations: u64,
+    /// `curriculum.method` of the resolved config.
+    pub curriculum: String,
 }
 
 impl PlannedRun {
@@ -52,43 +56,19 @@ pub struct SweepPlan {
 }
 
 /// Expand `spec` into runs under `out`. `cli_overrides` apply to every run, after the spec's own.
-pub fn expand(
-    spec: &SweepSpec,
-    out: &Path,
-    cli_overrides: &[Override],
-) -> anyhow::Result<SweepPlan> {
-    let base_text = std::fs::read_to_string(&spec.base).map_err(|e| {
-        bad_input(format!(
-            "cannot read base config {}: {e}",
-            spec.base.display()
-        ))
-    })?;
-    let base: toml::Table = base_text.parse().map_err(|e| {
-        bad_input(format!(
-            "base config {} is not valid TOML: {e}",
-            spec.base.display()
-        ))
-    })?;
+/// Each condition's config is loaded and validated exactly as `psc train` will (unknown keys,
+/// wrong types → bad input, exit 2) before anything runs.
+pub fn expand(spec: &SweepSpec, out: &Path, cli_overrides: &[Override]) -> anyhow::Result<SweepPlan> {
     let out = std::path::absolute(out).unwrap_or_else(|_| out.to_path_buf());
     let sweep_dir = out.join(&spec.name);
     let mut runs = Vec::new();
     for cond in &spec.conditions {
         let mut overrides = cond.overrides.clone();
         overrides.extend(cli_overrides.iter().cloned());
-        let resolved = apply_overrides(&base, &overrides)?;
-        let iterations = resolved
-            .get("run")
-            .and_then(|r| r.get("iterations"))
-            .and_then(toml::Value::as_integer)
-            .filter(|n| *n > 0)
-            .ok_or_else(|| {
-                bad_input(format!(
-                    "run {:?}: `run.iterations` is missing or not a positive integer in {} \
-                     with its overrides",
-                    cond.label,
-                    spec.base.display()
-                ))
-            })?;
+        let mut args: Vec<String> = overrides.iter().map(Override::to_set_arg).collect();
+        args.push(format!("seed={}", spec.seeds[0]));
+        let cfg = Config::load(&spec.base, &args)
+            .with_context(|| format!("run {:?} of sweep {:?}", cond.label, spec.name))?;
         for &seed in &spec.seeds {
             runs.push(PlannedRun {
                 index: runs.len(),
@@ -97,43 +77,12 @@ pub fn expand(
                 seed,
                 run_dir: sweep_dir.join(&cond.label).join(format!("seed_{seed}")),
                 overrides: overrides.clone(),
-                iterations: iterations as u64,
+                iterations: cfg.run.iterations,
+                curriculum: cfg.curriculum.method.name().to_string(),
             });
         }
     }
-    Ok(SweepPlan {
-        spec: spec.clone(),
-        sweep_dir,
-        cli_overrides: cli_overrides.to_vec(),
-        runs,
-    })
-}
-
-/// The base table with `overrides` applied in order (a dotted key creates missing tables). This
-/// is only what the sweep needs to plan (iteration counts, consistency checks); `psc train`
-/// validates the full config against its schema.
-pub fn apply_overrides(base: &toml::Table, overrides: &[Override]) -> anyhow::Result<toml::Table> {
-    let mut table = base.clone();
-    for o in overrides {
-        let mut node = &mut table;
-        let segs: Vec<&str> = o.key.split('.').collect();
-        let (last, parents) = segs
-            .split_last()
-            .ok_or_else(|| bad_input("empty override key"))?;
-        for seg in parents {
-            let entry = node
-                .entry(seg.to_string())
-                .or_insert_with(|| toml::Value::Table(toml::Table::new()));
-            node = entry.as_table_mut().ok_or_else(|| {
-                bad_input(format!(
-                    "override {:?}: {seg:?} is not a table in the config",
-                    o.key
-                ))
-            })?;
-        }
-        node.insert(last.to_string(), o.value.clone());
-    }
-    Ok(table)
+    Ok(SweepPlan { spec: spec.clone(), sweep_dir, cli_overrides: cli_overrides.to_vec(), runs })
 }
 
 /// The value at a dotted path of a TOML table.
@@ -208,19 +157,19 @@ mod tests {
     }
 
     #[test]
-    fn overrides_create_tables_and_refuse_to_descend_into_values() {
-        let base: toml::Table = "a = 1\n[b]\nc = 2\n".parse().unwrap();
-        let t = apply_overrides(
-            &base,
-            &[
-                Override::parse_cli("b.c=3").unwrap(),
-                Override::parse_cli("x.y.z=true").unwrap(),
-            ],
+    fn bad_overrides_fail_the_whole_sweep_up_front() {
+        let d = tempfile::tempdir().unwrap();
+        std::fs::write(d.path().join("base.toml"), "seed = 1\n[run]\niterations = 10\n").unwrap();
+        let spec = SweepSpec::parse(
+            "name = \"s\"\nbase = \"base.toml\"\nseeds = [1]\n[methods.a]\n\"ppo.epochz\" = 2\n",
+            &d.path().join("spec.toml"),
         )
         .unwrap();
-        assert_eq!(lookup(&t, "b.c"), Some(&toml::Value::Integer(3)));
-        assert_eq!(lookup(&t, "x.y.z"), Some(&toml::Value::Boolean(true)));
-        assert!(apply_overrides(&base, &[Override::parse_cli("a.b=1").unwrap()]).is_err());
+        let err = expand(&spec, d.path(), &[]).unwrap_err();
+        assert_eq!(crate::error::exit_code_for(&err), crate::error::EXIT_BAD_INPUT);
+        assert!(format!("{err:#}").contains("ppo.epochz"), "{err:#}");
+        let t: toml::Table = "[b]\nc = 2\n".parse().unwrap();
+        assert_eq!(lookup(&t, "b.c"), Some(&toml::Value::Integer(2)));
         assert!(same_value(
             &toml::Value::Integer(1),
             &toml::Value::Float(1.0)

@@ -43,19 +43,13 @@ impl Printer {
         }
     }
 
-    /// A result line (stdout).
+    /// A result line (stdout). A closed stdout (`| head`) is not an error worth a panic.
     pub fn result(&self, text: &str) {
         let print = || {
-            #[allow(clippy::print_stdout)]
-            {
-                println!("{text}");
-            }
+            use std::io::Write as _;
+            let _ = writeln!(std::io::stdout(), "{text}");
         };
-        if self.visible {
-            self.multi.suspend(print)
-        } else {
-            print()
-        }
+        if self.visible { self.multi.suspend(print) } else { print() }
     }
 
     /// Start the overall bar for `total` runs.

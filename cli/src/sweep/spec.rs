@@ -65,15 +65,10 @@ impl Override {
     }
 }
 
-/// Read a `--set` value: a TOML value if it parses as one, else the bare string.
+/// Read a `--set` value: a TOML value if it parses as one, else the bare string (the rule of
+/// `psc train --set`, [`crate::config::parse_override_value`]).
 pub fn parse_value(raw: &str) -> toml::Value {
-    let doc = format!("v = {raw}");
-    match doc.parse::<toml::Table>() {
-        Ok(mut t) => t
-            .remove("v")
-            .unwrap_or_else(|| toml::Value::String(raw.to_string())),
-        Err(_) => toml::Value::String(raw.to_string()),
-    }
+    crate::config::parse_override_value(raw)
 }
 
 /// How a value is written on a `--set` command line (inverse of [`parse_value`]).
@@ -329,7 +324,7 @@ impl SweepSpec {
                 raw.base.display().to_string()
             )));
         }
-        let base = std::path::absolute(&base).unwrap_or(base);
+        let base = std::fs::canonicalize(&base).unwrap_or(base);
 
         let common = to_overrides("overrides", &raw.overrides).map_err(&err)?;
         let eval_overrides = to_overrides("eval_overrides", &raw.eval_overrides).map_err(&err)?;

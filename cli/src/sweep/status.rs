@@ -44,7 +44,8 @@ impl RunStatus {
     }
 }
 
-/// Completed iterations recorded in `RUN_DIR/manifest.json` (`iteration`), if readable.
+/// Completed (and checkpointed) iterations recorded in `RUN_DIR/manifest.json` (`iteration`),
+/// if readable.
 pub fn manifest_iteration(run_dir: &Path) -> Option<u64> {
     let text = std::fs::read_to_string(run_dir.join("manifest.json")).ok()?;
     let v: serde_json::Value = serde_json::from_str(&text).ok()?;
@@ -160,6 +161,7 @@ mod tests {
             run_dir: dir.join("psc/seed_13"),
             overrides: vec![Override::parse_cli("curriculum.method=psc").unwrap()],
             iterations: 8,
+            curriculum: "psc".into(),
         }
     }
 
