@@ -109,6 +109,17 @@ impl Cohort {
             .collect::<BTreeSet<_>>()
             .into_iter()
             .collect();
+        let fake: Vec<String> = map
+            .iter()
+            .filter(|(_, r)| r.eval.as_ref().and_then(|e| e.backend.as_deref()) == Some("fake"))
+            .map(|((l, s), _)| format!("{} seed {s}", display_name(l)))
+            .collect();
+        if !fake.is_empty() {
+            warnings.push(format!(
+                "FAKE EVALUATION (PSC_BACKEND=fake, a test stand-in; these numbers are not results): {}",
+                fake.join(", ")
+            ));
+        }
         let mut c = Cohort {
             labels,
             seeds,
