@@ -162,7 +162,8 @@ pub fn tfrecord(data: &[u8]) -> Vec<u8> {
 /// TFRecord's masked CRC32C.
 pub fn masked_crc32c(data: &[u8]) -> u32 {
     let crc = crc32c::crc32c(data);
-    ((crc >> 15) | (crc << 17)).wrapping_add(0xa282_ead8)
+    // ((crc >> 15) | (crc << 17)) + 0xa282ead8
+    crc.rotate_right(15).wrapping_add(0xa282_ead8)
 }
 
 #[cfg(test)]
@@ -173,8 +174,8 @@ mod tests {
     fn crc32c_check_value() {
         // The standard CRC-32C check value.
         assert_eq!(crc32c::crc32c(b"123456789"), 0xE306_9283);
-        let crc: u32 = 0xE306_9283;
-        assert_eq!(masked_crc32c(b"123456789"), ((crc >> 15) | (crc << 17)).wrapping_add(0xa282_ead8));
+        // ((0xE3069283 >> 15) | (0xE3069283 << 17)) + 0xa282ead8 mod 2^32, by hand.
+        assert_eq!(masked_crc32c(b"123456789"), 0xC78A_B0E5);
     }
 
     #[test]
