@@ -214,9 +214,11 @@ impl Trainer {
             for ep in &mut result.episodes {
                 ep.iteration = it;
             }
+            // A record the curriculum rejects came from the backend, not from the user: a run
+            // failure (exit 1), not bad input.
             self.curriculum
                 .observe(it, &result.episodes, &result.occupancy, &result.resets)
-                .with_context(|| format!("iteration {it}: curriculum update failed"))?;
+                .map_err(|e| anyhow::anyhow!("iteration {it}: the curriculum rejected the backend's results: {e:#}"))?;
             self.env_steps += self.spec.steps_per_iteration;
 
             let seconds = t0.elapsed().as_secs_f64();
@@ -236,7 +238,6 @@ impl Trainer {
                 episodes: &result.episodes,
                 occupancy: &result.occupancy,
                 resets: &result.resets,
-                ctx_probs: &plan.ctx_probs,
             })?;
             self.iteration += 1;
             progress.update(self.iteration, self.env_steps, metrics.steps_per_s, &key.describe(&result.metrics));
@@ -335,7 +336,7 @@ impl Trainer {
             psc_version: env!("CARGO_PKG_VERSION").to_string(),
             git_revision: self.git_revision.clone(),
             config_sha256: self.config_sha256.clone(),
-            method: self.cfg.curriculum.method.name().to_string(),
+            method: self.cfg.curriculum.method.as_str().to_string(),
             seed: self.cfg.seed,
             iterations_total: self.cfg.run.iterations,
             iteration: self.last_checkpoint.unwrap_or(0),
