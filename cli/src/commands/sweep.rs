@@ -64,5 +64,5 @@ pub fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
         only_index: args.only_index,
         no_report: args.no_report,
     };
-    sweep::run(&opts, super::report::figure_renderer().as_ref())
+    sweep::run(&opts, super::report::figure_renderer(None).as_ref())
 }
