@@ -1,0 +1,155 @@
+"""Per-step evaluation streams → episodes, windows and outcome statistics (host numpy).
+
+An evaluation records, for S control steps of N auto-resetting envs, arrays of shape [S, N] (time
+first). Row t describes the transition from state x_t: the safety cost c_t, the event flags of that
+step (``collision`` = illegal base contact, which terminates; ``contact`` = a thigh/shank contact
+> 1 N), and whether the episode ended there (``terminated`` = base contact, ``truncated`` = 40 s
+timeout). After a done step the env resets, so row t + 1 belongs to the next episode. The
+evaluation cutoff is the end of the recording, t = S.
+
+Conventions fixed here (docs/evaluation.md):
+- an episode is *complete* if its done step lies inside the recording; episodes still running at
+  the cutoff are excluded from every statistic;
+- the event window of state t is the H transitions t … t + H − 1, truncated at the episode's done
+  step (termination or timeout);
+- state t has a *valid* window if its episode is complete or t + H ≤ S (the window is fully
+  recorded); windows cut by the cutoff are omitted;
+- the Monte-Carlo safety return G_t^c = Σ_{k=t}^{e} γ_c^{k−t} c_k runs to the episode's done step e
+  (paper Eq. 2; no bootstrap at timeouts) and exists only for complete episodes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# Larger than any step distance in a recording; survives +1 without overflow in int64.
+_FAR = np.int64(2**62)
+
+
+def _check_streams(**arrays: np.ndarray) -> tuple[int, int]:
+    shapes = {name: np.shape(a) for name, a in arrays.items()}
+    first = next(iter(shapes.values()))
+    if len(first) != 2 or any(s != first for s in shapes.values()):
+        raise ValueError(f"evaluation streams must all be [S, N]; got {shapes}")
+    return first
+
+
+def steps_to_episode_end(done: np.ndarray) -> np.ndarray:
+    """i64[S, N]: steps from t to its episode's done step (0 at the done step); far if incomplete."""
+    s_len, n = _check_streams(done=done)
+    done = np.asarray(done, dtype=bool)
+    out = np.empty((s_len, n), dtype=np.int64)
+    nxt = np.full(n, _FAR, dtype=np.int64)
+    for t in range(s_len - 1, -1, -1):
+        nxt = np.where(done[t], 0, nxt + 1)
+        out[t] = nxt
+    return np.minimum(out, _FAR)
+
+
+def episode_complete(done: np.ndarray) -> np.ndarray:
+    """bool[S, N]: the episode that state t belongs to ends before the evaluation cutoff."""
+    return steps_to_episode_end(done) < _FAR
+
+
+def steps_to_event(flag: np.ndarray, done: np.ndarray) -> np.ndarray:
+    """i64[S, N]: steps from t to the first flagged step ≥ t of the same episode; far if none."""
+    s_len, n = _check_streams(flag=flag, done=done)
+    flag = np.asarray(flag, dtype=bool)
+    done = np.asarray(done, dtype=bool)
+    out = np.empty((s_len, n), dtype=np.int64)
+    nxt = np.full(n, _FAR, dtype=np.int64)
+    for t in range(s_len - 1, -1, -1):
+        # At a done step the following rows are the next episode: they never count for state t.
+        nxt = np.where(flag[t], 0, np.where(done[t], _FAR, np.minimum(nxt + 1, _FAR)))
+        out[t] = nxt
+    return out
+
+
+def window_labels(flag: np.ndarray, done: np.ndarray, horizon: int) -> np.ndarray:
+    """bool[S, N]: an event occurs within H steps of t (window t … t+H−1, cut at episode end)."""
+    if horizon < 1:
+        raise ValueError(f"eval.horizon must be >= 1, got {horizon}")
+    return steps_to_event(flag, done) < horizon
+
+
+def valid_windows(done: np.ndarray, horizon: int) -> np.ndarray:
+    """bool[S, N]: state t's window is fully observed (episode complete, or t + H ≤ S)."""
+    s_len, n = _check_streams(done=done)
+    t = np.arange(s_len)[:, None]
+    return episode_complete(done) | np.broadcast_to(t + horizon <= s_len, (s_len, n))
+
+
+def discounted_safety_return(cost: np.ndarray, done: np.ndarray, gamma: float) -> np.ndarray:
+    """f64[S, N]: G_t^c = c_t + γ_c (1 − done_t) G_{t+1}^c (paper Eq. 2), zero beyond the cutoff.
+
+    Meaningful only where :func:`episode_complete` holds (elsewhere it lacks the unrecorded tail).
+    """
+    s_len, n = _check_streams(cost=cost, done=done)
+    cost = np.asarray(cost, dtype=np.float64)
+    done = np.asarray(done, dtype=bool)
+    out = np.empty((s_len, n), dtype=np.float64)
+    g = np.zeros(n, dtype=np.float64)
+    for t in range(s_len - 1, -1, -1):
+        g = cost[t] + gamma * np.where(done[t], 0.0, g)
+        out[t] = g
+    return out
+
+
+def outcome_statistics(
+    terminated: np.ndarray,
+    truncated: np.ndarray,
+    collision: np.ndarray,
+    contact: np.ndarray,
+    level: np.ndarray | None = None,
+    num_levels: int | None = None,
+    control_dt: float | None = None,
+) -> dict:
+    """Success accounting over the episodes completed before the cutoff (paper Sec. 3).
+
+    terminated (illegal base contact) = failure; timeout = success; an episode that is both
+    terminated and at its timeout step counts as a failure. Episodes still running at the cutoff are
+    excluded and only counted in ``incomplete_at_cutoff``. ``mean_collisions`` / ``mean_contacts``
+    are steps with a base collision / thigh-shank contact per complete episode. With ``level``
+    (i32[N], the env's fixed evaluation level) the success rate is also broken down by level.
+    """
+    _check_streams(terminated=terminated, truncated=truncated, collision=collision, contact=contact)
+    terminated = np.asarray(terminated, dtype=bool)
+    truncated = np.asarray(truncated, dtype=bool)
+    done = terminated | truncated
+    complete = episode_complete(done)
+    episodes = int(done.sum())
+    failures = int((done & terminated).sum())
+    successes = episodes - failures
+    lengths = steps_to_episode_end(done)  # at each episode's first step: its length − 1
+    first = np.zeros_like(done)
+    first[0] = True
+    first[1:] = done[:-1]
+    ep_lengths = lengths[first & complete] + 1
+    out = {
+        "episodes": episodes,
+        "successes": successes,
+        "failures": failures,
+        "success_pct": (100.0 * successes / episodes) if episodes else None,
+        "failure_causes": {"base_contact": failures},
+        "incomplete_at_cutoff": int((~done[-1]).sum()) if done.shape[0] else int(done.shape[1]),
+        "mean_collisions": (float((np.asarray(collision, bool) & complete).sum()) / episodes)
+        if episodes
+        else None,
+        "mean_contacts": (float((np.asarray(contact, bool) & complete).sum()) / episodes)
+        if episodes
+        else None,
+        "mean_episode_steps": float(ep_lengths.mean()) if episodes else None,
+    }
+    if control_dt is not None and episodes:
+        out["mean_episode_s"] = float(ep_lengths.mean()) * control_dt
+    if level is not None:
+        level = np.asarray(level)
+        nl = int(num_levels if num_levels is not None else level.max() + 1)
+        env_level = np.broadcast_to(level[None, :], done.shape)
+        eps = np.bincount(env_level[done], minlength=nl)
+        fails = np.bincount(env_level[done & terminated], minlength=nl)
+        out["episodes_by_level"] = eps.tolist()
+        out["success_pct_by_level"] = [
+            (100.0 * (e - f) / e) if e else None for e, f in zip(eps.tolist(), fails.tolist())
+        ]
+    return out
