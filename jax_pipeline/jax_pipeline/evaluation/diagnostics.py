@@ -121,8 +121,8 @@ def state_table(streams: dict[str, np.ndarray], horizon: int, gamma: float) -> d
     """
     done = np.asarray(streams["terminated"], bool) | np.asarray(streams["truncated"], bool)
     table = {
-        "score_cvar": np.asarray(streams["score_cvar"], np.float64).ravel(),
-        "score_mean": np.asarray(streams["score_mean"], np.float64).ravel(),
+        "score_cvar": np.asarray(streams["score_cvar"], np.float32).ravel(),
+        "score_mean": np.asarray(streams["score_mean"], np.float32).ravel(),
         "safety_return": episodes.discounted_safety_return(streams["cost"], done, gamma).ravel(),
         "complete": episodes.episode_complete(done).ravel(),
         "valid": episodes.valid_windows(done, horizon).ravel(),

@@ -1,0 +1,217 @@
+"""The evaluation protocol of one checkpoint: six conditions → summary.json, conditions.csv, diagnostics.csv.
+
+Paper Sec. 3 "Evaluation protocol" / DESIGN.md §7: the final checkpoint's deterministic policy on
+the grid of :mod:`~jax_pipeline.evaluation.grid` (clean/noise × v), success over completed episodes,
+and the safety-critic diagnostics of Sec. 3.2 over the clean conditions — per clean condition and
+pooled over all of them (``diagnostics.clean_pooled``: one number per seed for the paper's Table 3).
+The file formats are documented in docs/evaluation.md; `psc report` reads them.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+import math
+import os
+import time
+from pathlib import Path
+
+from jax_pipeline import config
+from jax_pipeline.evaluation import diagnostics, episodes, grid
+
+SUMMARY_VERSION = 1
+
+CONDITION_COLUMNS = (
+    "condition", "noisy", "occupancy", "noise_scale", "num_envs", "steps", "episodes", "successes",
+    "failures", "success_pct", "base_contact_failures", "incomplete_at_cutoff", "mean_collisions",
+    "mean_contacts", "mean_episode_s", "assignment_sha256",
+)
+DIAGNOSTIC_COLUMNS = ("condition", "metric", "value", "n", "positives", "prevalence", "reason")
+
+
+def resolve_checkpoint(checkpoint_dir: str | Path) -> tuple[Path, Path | None]:
+    """(directory the Python state was saved in, the checkpoint's manifest.json or None).
+
+    Accepts ``RUN_DIR/checkpoints/iter_NNNNNN`` (Python state under ``python/``) or the state
+    directory itself.
+    """
+    ckpt = Path(checkpoint_dir)
+    if not ckpt.is_dir():
+        raise FileNotFoundError(f"checkpoint directory {ckpt} does not exist")
+    state_dir = ckpt / "python" if (ckpt / "python").is_dir() else ckpt
+    manifest = ckpt / "manifest.json"
+    return state_dir, manifest if manifest.is_file() else None
+
+
+def file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def config_summary(cfg: config.Config) -> dict:
+    """What a reader needs to know the evaluation was the same across runs."""
+    ev = cfg.eval
+    return {
+        "seed": cfg.seed,
+        "method": cfg.curriculum.method,
+        "eval": {
+            "num_envs": ev.num_envs,
+            "steps": ev.steps,
+            "timeout_s": ev.timeout_s,
+            "seed": ev.seed,
+            "noise_multiplier": ev.noise_multiplier,
+            "nominal_noise_scale": cfg.env.noise_scale,
+            "occupancy": list(ev.occupancy),
+            "horizon": ev.horizon,
+            "commands": [list(c) for c in ev.commands],
+        },
+        "terrain": {"num_levels": cfg.env.terrain.num_levels, "num_types": cfg.env.terrain.num_types,
+                    "seed": cfg.env.terrain.seed},
+        "control_dt": cfg.env.control_dt,
+        "safety_discount": cfg.env.safety.discount,
+        "safety_critic": {"num_quantiles": cfg.safety_critic.num_quantiles,
+                          "alpha": cfg.safety_critic.alpha},
+    }
+
+
+def condition_record(cond: grid.Condition, steps: int, stats: dict) -> dict:
+    return {
+        "noisy": cond.noisy,
+        "occupancy": cond.occupancy,
+        "noise_scale": cond.noise_scale,
+        "num_envs": cond.num_envs,
+        "steps": steps,
+        "level_counts": list(cond.level_counts),
+        "assignment_sha256": cond.assignment_sha256,
+        **stats,
+    }
+
+
+def _fmt(value) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value) if math.isfinite(value) else ""
+    return str(value)
+
+
+def conditions_csv(conditions: dict[str, dict]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(CONDITION_COLUMNS)
+    for name, c in conditions.items():
+        row = dict(c, condition=name, base_contact_failures=c["failure_causes"]["base_contact"])
+        w.writerow([_fmt(row.get(col)) for col in CONDITION_COLUMNS])
+    return buf.getvalue()
+
+
+def diagnostics_csv(summary: dict) -> str:
+    """One row per (clean condition or ``clean_pooled``, metric)."""
+    per_condition = {name: c["diagnostics"] for name, c in summary["conditions"].items()
+                     if "diagnostics" in c}
+    if "diagnostics" in summary:
+        per_condition["clean_pooled"] = summary["diagnostics"]["clean_pooled"]
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(DIAGNOSTIC_COLUMNS)
+    for name, diag in per_condition.items():
+        for metric, m in diagnostics.flat_metrics(diag):
+            row = dict(m, condition=name, metric=metric)
+            w.writerow([_fmt(row.get(col)) for col in DIAGNOSTIC_COLUMNS])
+    return buf.getvalue()
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def condition_result(cfg: config.Config, cond: grid.Condition, streams: dict) -> tuple[dict, dict | None]:
+    """(summary record, diagnostics state table or None) of one condition's [S, N] streams."""
+    stats = episodes.outcome_statistics(
+        streams["terminated"], streams["truncated"], streams["collision"], streams["contact"],
+        level=cond.level, num_levels=cfg.env.terrain.num_levels, control_dt=cfg.env.control_dt,
+    )
+    record = condition_record(cond, int(streams["terminated"].shape[0]), stats)
+    table = None
+    if not cond.noisy:
+        table = diagnostics.state_table(streams, cfg.eval.horizon, cfg.env.safety.discount)
+        record["diagnostics"] = diagnostics.critic_diagnostics(table)
+    return record, table
+
+
+def summarize(cfg: config.Config, checkpoint: dict, records: dict[str, dict], tables: list[dict],
+              seconds: dict[str, float]) -> dict:
+    """The summary.json object (docs/evaluation.md) from the per-condition records and tables."""
+    summary = {
+        "summary_version": SUMMARY_VERSION,
+        "checkpoint": checkpoint,
+        "config": config_summary(cfg),
+        "conditions": records,
+        "mean_success_pct": _mean([c["success_pct"] for c in records.values()]),
+    }
+    if tables:
+        summary["diagnostics"] = {
+            "clean_pooled": diagnostics.critic_diagnostics(diagnostics.pool_tables(tables)),
+            "pooled_conditions": [name for name, c in records.items() if not c["noisy"]],
+        }
+    summary["seconds"] = seconds
+    return summary
+
+
+def _mean(values: list) -> float | None:
+    vals = [v for v in values if v is not None]
+    return sum(vals) / len(vals) if vals else None
+
+
+def write_outputs(summary: dict, out_dir: str | Path) -> None:
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    _write_atomic(out / "conditions.csv", conditions_csv(summary["conditions"]))
+    _write_atomic(out / "diagnostics.csv", diagnostics_csv(summary))
+    _write_atomic(out / "summary.json", json.dumps(summary, indent=2, allow_nan=False) + "\n")
+
+
+def evaluate(config_json: str, checkpoint_dir: str, out_dir: str, checkpoint_id: str) -> dict:
+    """api.evaluate: restore the checkpoint's params, run every condition, write the outputs."""
+    from jax_pipeline.evaluation import rollout  # JAX / MJX only past this point
+
+    cfg = config.from_json(config_json)
+    state_dir, manifest = resolve_checkpoint(checkpoint_dir)
+    checkpoint = {
+        "id": checkpoint_id,
+        "dir": str(Path(checkpoint_dir).resolve()),
+        "manifest_sha256": file_sha256(manifest) if manifest else None,
+    }
+    if manifest:
+        try:
+            meta = json.loads(manifest.read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError) as err:
+            raise ValueError(f"checkpoint manifest {manifest} is not readable JSON: {err}") from err
+        for key in ("iteration", "env_steps"):
+            if isinstance(meta, dict) and key in meta:
+                checkpoint[key] = meta[key]
+    t0 = time.perf_counter()
+    evaluator = rollout.Evaluator(cfg, state_dir)
+    seconds = {"load": time.perf_counter() - t0}
+    records, tables = {}, []
+    for cond in grid.conditions(cfg):
+        t0 = time.perf_counter()
+        streams = evaluator.run(cond)
+        # Per condition, so only one condition's [S, N] streams are on the host at a time.
+        records[cond.name], table = condition_result(cfg, cond, streams)
+        if table is not None:
+            tables.append(table)
+        seconds[cond.name] = time.perf_counter() - t0
+        records[cond.name]["seconds"] = seconds[cond.name]
+    summary = summarize(cfg, checkpoint, records, tables, seconds)
+    write_outputs(summary, out_dir)
+    return summary

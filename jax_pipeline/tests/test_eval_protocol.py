@@ -1,0 +1,72 @@
+"""Summary / CSV outputs of the evaluation protocol from scripted streams (no simulation)."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+
+from jax_pipeline import config
+from jax_pipeline.evaluation import grid, protocol
+
+QUICKSTART = Path(__file__).resolve().parents[2] / "configs" / "quickstart.toml"
+
+
+def scripted(cond: grid.Condition, steps: int, seed: int) -> dict:
+    """Deterministic streams: env i terminates every (7 + i % 5) steps, odd envs time out instead."""
+    rng = np.random.default_rng(seed)
+    n = cond.num_envs
+    t = np.arange(steps)[:, None]
+    period = 7 + np.arange(n) % 5
+    done = (t + 1) % period == 0
+    terminated = done & (np.arange(n) % 2 == 0)
+    truncated = done & ~terminated
+    contact = rng.random((steps, n)) < 0.05
+    cost = contact.astype(np.float32) + 0.01
+    score = rng.random((steps, n)).astype(np.float32) + terminated * 0.5
+    return dict(terminated=terminated, truncated=truncated, collision=terminated.copy(),
+                contact=contact, cost=cost, score_cvar=score, score_mean=score * 0.5)
+
+
+def test_summary_and_csvs(tmp_path):
+    cfg = config.from_toml(QUICKSTART)
+    records, tables = {}, []
+    for i, cond in enumerate(grid.conditions(cfg)):
+        records[cond.name], table = protocol.condition_result(cfg, cond, scripted(cond, 40, i))
+        if table is not None:
+            tables.append(table)
+    ckpt = {"id": "iter_000012", "dir": "/x", "manifest_sha256": None}
+    summary = protocol.summarize(cfg, ckpt, records, tables, {"load": 0.0})
+    protocol.write_outputs(summary, tmp_path)
+
+    loaded = json.loads((tmp_path / "summary.json").read_text())
+    assert list(loaded["conditions"]) == ["clean_v1", "clean_v2", "clean_v3",
+                                          "noise_v1", "noise_v2", "noise_v3"]
+    c1 = loaded["conditions"]["clean_v1"]
+    for key in ("success_pct", "episodes", "failures", "failure_causes", "mean_collisions",
+                "mean_contacts", "assignment_sha256", "diagnostics"):
+        assert key in c1
+    assert "diagnostics" not in loaded["conditions"]["noise_v1"]
+    assert loaded["diagnostics"]["pooled_conditions"] == ["clean_v1", "clean_v2", "clean_v3"]
+    assert loaded["checkpoint"]["id"] == "iter_000012"
+    assert loaded["config"]["eval"]["num_envs"] == 36
+    # Episodes: env i completes ⌊40 / period_i⌋ episodes; half the envs fail.
+    period = 7 + np.arange(36) % 5
+    assert c1["episodes"] == int((40 // period).sum())
+    assert c1["failures"] == int((40 // period)[::2].sum())
+    assert c1["assignment_sha256"] == grid.conditions(cfg)[0].assignment_sha256
+
+    with open(tmp_path / "conditions.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["condition"] for r in rows] == list(loaded["conditions"])
+    assert float(rows[0]["success_pct"]) == c1["success_pct"]
+    with open(tmp_path / "diagnostics.csv") as f:
+        drows = list(csv.DictReader(f))
+    assert len(drows) == 4 * 5  # clean_v1..v3 + clean_pooled, five metrics each
+    assert {r["condition"] for r in drows} == {"clean_v1", "clean_v2", "clean_v3", "clean_pooled"}
+    pooled_lift = [r for r in drows if r["condition"] == "clean_pooled"
+                   and r["metric"] == "collision_top_decile_lift"][0]
+    assert float(pooled_lift["value"]) == loaded["diagnostics"]["clean_pooled"]["collision"][
+        "top_decile_lift"]["value"]
