@@ -1,0 +1,207 @@
+"""Evaluation rollouts of one checkpoint (paper Sec. 3 "Evaluation protocol"; DESIGN.md §7).
+
+For one condition of the grid: the MJX env rebuilt at evaluation size (``cfg.eval.num_envs`` envs,
+episode timeout ``cfg.eval.timeout_s``, policy-observation noise scale of the condition), every env
+pinned to its cell and command by an :class:`~jax_pipeline.env.types.EvalAssignment` (no terrain
+progression, no command resampling, resets return to the same cell), the checkpoint's policy acting
+deterministically (the Gaussian's mean), and the safety critic read at every visited state
+(CVaR readout over the top ⌈αK⌉ sorted quantiles, and the mean readout, Eq. risk-readouts).
+Randomized events are drawn fresh at every reset (no replay: empty event tables). The env is reset
+from ``PRNGKey(cfg.eval.seed)`` for every condition, so every method sees the same simulator
+randomness within a condition.
+
+``cfg.eval.steps`` control steps run as jitted ``lax.scan`` chunks of :data:`CHUNK_STEPS` steps; after
+each chunk the per-step arrays (time first, [chunk, N]) move to the host. The recording is cut at
+exactly ``cfg.eval.steps``: a last partial chunk is simulated in full and its extra steps dropped, so
+the compiled chunk is reused.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import serialization
+
+from jax_pipeline import config as config_lib
+from jax_pipeline.env.types import PlanArrays
+from jax_pipeline.evaluation.grid import Condition
+from jax_pipeline.learner import checkpoint as ckpt_lib
+from jax_pipeline.learner import networks as nets
+from jax_pipeline.learner import safety_critic as sc
+from jax_pipeline.learner.state import init_training_state
+
+CHUNK_STEPS = 100
+
+# Per-step fields recorded for every condition ([S, N] on the host).
+STREAM_FIELDS = ("terminated", "truncated", "collision", "contact", "cost", "score_cvar", "score_mean")
+
+
+def eval_env_config(cfg: config_lib.Config, noise_scale: float) -> config_lib.Config:
+    """The config of the evaluation env: eval env count, eval timeout, the condition's noise scale."""
+    env = dataclasses.replace(
+        cfg.env,
+        num_envs=cfg.eval.num_envs,
+        episode_length_s=cfg.eval.timeout_s,
+        noise_scale=noise_scale,
+    )
+    return dataclasses.replace(cfg, env=env)
+
+
+def empty_plan(dims) -> PlanArrays:
+    """Sampling tables for evaluation: contexts come from the assignment, events are always fresh."""
+    t, l, b, e, r, p = (int(d) for d in dims)
+    return PlanArrays(
+        ctx_probs=jnp.full((t, l, b), 1.0 / (l * b), jnp.float32),
+        evt_payload=jnp.zeros((t, l, b, e, r, p), jnp.float32),
+        evt_probs=jnp.zeros((t, l, b, e, r), jnp.float32),
+        evt_replay_prob=jnp.zeros((), jnp.float32),
+    )
+
+
+def load_params(cfg: config_lib.Config, train_env: Any, networks: nets.Networks, state_dir: Path) -> dict:
+    """The params {"policy", "value", "safety", "safety_target"} of a saved TrainingState.
+
+    ``Session.save`` writes the whole TrainingState (learner.checkpoint). Its template is built with
+    ``jax.eval_shape`` from the training config (no compile, no device memory), the saved treedef
+    and the params' shapes/dtypes are checked against it, and only the param leaves are kept.
+    """
+    state_dir = Path(state_dir)
+    meta_file, data_file = state_dir / "state.json", state_dir / "state.msgpack"
+    for f in (meta_file, data_file):
+        if not f.is_file():
+            raise ckpt_lib.CheckpointError(
+                f"evaluate: {f} is missing — expected a learner checkpoint (Session.save) there"
+            )
+    try:
+        meta = json.loads(meta_file.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as err:
+        raise ckpt_lib.CheckpointError(f"evaluate: {meta_file} is not valid JSON ({err})") from err
+    if meta.get("format") != ckpt_lib.STATE_FORMAT:
+        raise ckpt_lib.CheckpointError(
+            f"evaluate: {meta_file} has format {meta.get('format')!r}, expected {ckpt_lib.STATE_FORMAT!r}"
+        )
+    plan = empty_plan(train_env.dims)
+    template = jax.eval_shape(lambda: init_training_state(cfg, train_env, networks, plan))
+    with_path, treedef = jax.tree_util.tree_flatten_with_path(template)
+    if meta.get("treedef") != str(treedef) or len(meta.get("leaves", [])) != len(with_path):
+        raise ckpt_lib.CheckpointError(
+            f"evaluate: {state_dir} holds a training state of a different structure than this "
+            "config builds — evaluate with the run's own config.resolved.toml"
+        )
+    try:
+        payload = serialization.msgpack_restore(data_file.read_bytes())
+    except Exception as err:  # msgpack raises several unrelated types on corrupt input
+        raise ckpt_lib.CheckpointError(f"evaluate: {data_file} is corrupt ({type(err).__name__}: {err})") from err
+    leaves = []
+    for i, (path, leaf) in enumerate(with_path):
+        if path[0] != jax.tree_util.GetAttrKey("params"):
+            continue
+        arr = payload.get(str(i))
+        want = (tuple(leaf.shape), str(leaf.dtype))
+        if arr is None or (tuple(np.shape(arr)), str(np.asarray(arr).dtype)) != want:
+            raise ckpt_lib.CheckpointError(
+                f"evaluate: parameter {jax.tree_util.keystr(path)} in {data_file} is missing or has "
+                f"the wrong shape/dtype (want {want})"
+            )
+        leaves.append(jnp.asarray(arr))
+    return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(template.params), leaves)
+
+
+def make_chunk(env: Any, tail_count: int, num_steps: int) -> Callable:
+    """Jitted ``(params, env_state, plan) -> (env_state, records [num_steps, N])``."""
+
+    def chunk(params, env_state, plan):
+        def body(state, _):
+            action = nets.policy_apply(params["policy"], state.obs, deterministic=True)
+            if params["safety"] is not None:
+                quantiles = nets.safety_apply(params["safety"], state.critic_obs)  # [N, K]
+                cvar = sc.cvar_readout(quantiles, tail_count)
+                mean = sc.mean_readout(quantiles)
+            else:
+                cvar = mean = jnp.zeros(action.shape[0], jnp.float32)
+            state, out = env.step(state, action, plan)
+            record = {
+                "terminated": out.terminated,
+                "truncated": out.truncated,
+                "collision": out.collision,
+                "contact": out.contact,
+                "cost": out.cost.astype(jnp.float32),
+                "score_cvar": cvar.astype(jnp.float32),
+                "score_mean": mean.astype(jnp.float32),
+            }
+            return state, record
+
+        return jax.lax.scan(body, env_state, None, length=num_steps)
+
+    return jax.jit(chunk)
+
+
+def _default_env(cfg: config_lib.Config):
+    from jax_pipeline.env import RoughTerrainEnv  # late: the MJX import is slow
+
+    return RoughTerrainEnv(cfg)
+
+
+class Evaluator:
+    """One checkpoint's params plus a compiled evaluation program per noise scale.
+
+    ``make_env(cfg)`` builds an env with the documented interface (default: the MJX
+    ``RoughTerrainEnv``); tests may pass a stand-in.
+    """
+
+    def __init__(self, cfg: config_lib.Config, state_dir: str | Path, *,
+                 make_env: Callable[[config_lib.Config], Any] | None = None,
+                 chunk_steps: int = CHUNK_STEPS) -> None:
+        t0 = time.perf_counter()
+        self.cfg = cfg
+        self._make_env = make_env or _default_env
+        train_env = self._make_env(cfg)
+        self.networks = nets.make_networks(
+            cfg, train_env.obs_size, train_env.critic_obs_size, train_env.action_size
+        )
+        self.params = load_params(cfg, train_env, self.networks, Path(state_dir))
+        self.tail_count = sc.cvar_tail_count(cfg.safety_critic.alpha, cfg.safety_critic.num_quantiles)
+        if cfg.eval.steps < 1:
+            raise config_lib.ConfigError(f"eval.steps must be >= 1, got {cfg.eval.steps}")
+        self.chunk_steps = max(1, min(chunk_steps, cfg.eval.steps))
+        self._programs: dict[float, tuple[Any, Callable, Callable, PlanArrays]] = {}
+        self.setup_seconds = time.perf_counter() - t0
+
+    @property
+    def has_safety_critic(self) -> bool:
+        return self.params["safety"] is not None
+
+    def _program(self, noise_scale: float):
+        if noise_scale not in self._programs:
+            env = self._make_env(eval_env_config(self.cfg, noise_scale))
+            if int(env.num_envs) != self.cfg.eval.num_envs:
+                raise ValueError(f"eval env has {env.num_envs} envs, expected {self.cfg.eval.num_envs}")
+            init = jax.jit(env.init)
+            self._programs[noise_scale] = (env, init, make_chunk(env, self.tail_count, self.chunk_steps),
+                                           empty_plan(env.dims))
+        return self._programs[noise_scale]
+
+    def run(self, cond: Condition) -> dict[str, np.ndarray]:
+        """Roll out one condition; returns the :data:`STREAM_FIELDS` as host arrays [S, N]."""
+        if cond.num_envs != self.cfg.eval.num_envs:
+            raise ValueError(f"condition {cond.name} has {cond.num_envs} envs, eval.num_envs is "
+                             f"{self.cfg.eval.num_envs}")
+        env, init, chunk, plan = self._program(cond.noise_scale)
+        state = init(jax.random.PRNGKey(self.cfg.eval.seed), plan, cond.eval_assignment())
+        steps = self.cfg.eval.steps
+        pieces = {k: [] for k in STREAM_FIELDS}
+        done_steps = 0
+        while done_steps < steps:
+            state, rec = chunk(self.params, state, plan)
+            host = jax.device_get(rec)  # [chunk, N] per field: one transfer per chunk
+            for k in STREAM_FIELDS:
+                pieces[k].append(np.asarray(host[k]))
+            done_steps += self.chunk_steps
+        return {k: np.concatenate(v, axis=0)[:steps] for k, v in pieces.items()}

@@ -1,0 +1,81 @@
+"""Evaluation rollout plumbing on the learner's point-mass stand-in env (fast; no MJX).
+
+The MJX end-to-end evaluation is tests/test_eval_e2e.py; here: checkpoint → params, chunked
+recording cut at exactly eval.steps, deterministic actions, readouts per state, bad checkpoints.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from jax_pipeline import api, config
+from jax_pipeline.evaluation import grid, rollout
+from jax_pipeline.learner.checkpoint import CheckpointError
+from toy_env import ToyEnv
+
+
+def toy_cfg(**eval_overrides):
+    base = {"env": {"num_envs": 8, "terrain": {"num_levels": 3, "num_types": 2}},
+            "ppo": {"hidden": [16], "minibatches": 2, "steps_per_env": 4},
+            "safety_critic": {"hidden": [16]},
+            "curriculum": {"event_buffer_size": 4},
+            "eval": {"num_envs": 12, "steps": 23, "horizon": 5, **eval_overrides}}
+    return config.from_dict(base)
+
+
+def saved_state(cfg, tmp_path, seed):
+    cfg = dataclasses.replace(cfg, seed=seed)
+    session = api.Session(json.dumps(config.to_dict(cfg)), env=ToyEnv(cfg))
+    path = tmp_path / f"seed_{seed}"
+    path.mkdir()
+    session.save(str(path))
+    return session, path
+
+
+def test_params_roundtrip_and_streams(tmp_path):
+    cfg = toy_cfg()
+    session, path = saved_state(cfg, tmp_path, 13)
+    ev = rollout.Evaluator(cfg, path, make_env=ToyEnv, chunk_steps=10)
+    same = jax.tree.map(lambda a, b: bool(np.array_equal(a, b)), ev.params, session.state.params)
+    assert all(jax.tree.leaves(same))
+    cond = grid.conditions(cfg)[0]
+    streams = ev.run(cond)
+    # 23 steps recorded from 3 chunks of 10 (the last 7 simulated steps are dropped).
+    assert set(streams) == set(rollout.STREAM_FIELDS)
+    for v in streams.values():
+        assert v.shape == (23, 12)
+    # Toy episodes truncate every 7 steps: done rows at t = 6, 13, 20.
+    assert np.flatnonzero(streams["truncated"][:, 0] | streams["terminated"][:, 0]).tolist() == [6, 13, 20]
+    # Deterministic policy + fixed eval seed: a second run is identical.
+    again = ev.run(cond)
+    for k in streams:
+        assert np.array_equal(streams[k], again[k])
+    # The readouts vary across states (a real critic forward pass per state).
+    assert np.unique(streams["score_cvar"]).size > 10
+    assert np.all(streams["score_cvar"] >= streams["score_mean"] - 1e-6)
+
+
+def test_two_policies_same_conditions_different_behaviour(tmp_path):
+    cfg = toy_cfg()
+    _, p13 = saved_state(cfg, tmp_path, 13)
+    _, p19 = saved_state(cfg, tmp_path, 19)
+    runs = [rollout.Evaluator(cfg, p, make_env=ToyEnv).run(grid.conditions(cfg)[1]) for p in (p13, p19)]
+    assert not np.array_equal(runs[0]["score_cvar"], runs[1]["score_cvar"])
+
+
+def test_bad_checkpoints(tmp_path):
+    cfg = toy_cfg()
+    with pytest.raises(CheckpointError, match="state.json is missing"):
+        rollout.Evaluator(cfg, tmp_path, make_env=ToyEnv)
+    _, path = saved_state(cfg, tmp_path, 13)
+    other = dataclasses.replace(cfg, ppo=dataclasses.replace(cfg.ppo, hidden=(8,)))
+    with pytest.raises(CheckpointError, match="wrong shape"):
+        rollout.Evaluator(other, path, make_env=ToyEnv)
+    (path / "state.msgpack").write_bytes(b"\x00garbage")
+    with pytest.raises(CheckpointError, match="corrupt"):
+        rollout.Evaluator(cfg, path, make_env=ToyEnv)
