@@ -191,8 +191,7 @@ def test_critic_diagnostics_on_scripted_stream():
     label = table["label_collision"][valid]
     score = table["score_cvar"][valid]
     assert int(label.sum()) == 6
-    col = diag["collision"]
-    assert col["auprc_gain"]["prevalence"] == pytest.approx(6 / 18)
+    assert diag["collision_auprc_gain"]["prevalence"] == pytest.approx(6 / 18)
     # Cross-check against a brute-force step-sum average precision.
     order = np.argsort(-score, kind="stable")
     ap, tp_prev, thresholds = 0.0, 0, np.unique(score)[::-1]
@@ -201,22 +200,22 @@ def test_critic_diagnostics_on_scripted_stream():
         tp = int(label[sel].sum())
         ap += (tp - tp_prev) / label.sum() * (tp / sel.sum())
         tp_prev = tp
-    assert col["auprc_gain"]["auprc"] == pytest.approx(ap)
+    assert diag["collision_auprc_gain"]["auprc"] == pytest.approx(ap)
     # Top decile: ⌈1.8⌉ = 2 valid states with the highest scores: env 1 step 4 (score 5, label 0)
     # and env 1 step 9 (score 5, label 1), both tie with nothing else above except env 0 step 8/9
     # (omitted). Order by state: (t=4, env 1) before (t=9, env 1).
     top = order[:2]
-    assert col["top_decile_lift"]["top_k"] == 2
-    assert col["top_decile_lift"]["top_positives"] == int(label[top].sum()) == 1
-    assert col["top_decile_lift"]["value"] == pytest.approx((1 / 2) / (6 / 18))
+    lift = diag["collision_top_decile_lift"]
+    assert lift["top_k"] == 2
+    assert lift["top_positives"] == int(label[top].sum()) == 1
+    assert lift["value"] == pytest.approx((1 / 2) / (6 / 18))
     # Spearman over the 14 complete-episode states equals scipy on the same subset.
     from scipy import stats
 
     comp = table["complete"]
     want = stats.spearmanr(table["score_mean"][comp], table["safety_return"][comp]).statistic
-    assert diag["spearman_mean_return"]["value"] == pytest.approx(want)
-    # Flat names in the documented order.
-    assert [name for name, _ in dg.flat_metrics(diag)] == [m for m, _ in dg.METRICS]
+    assert diag["spearman"]["value"] == pytest.approx(want)
+    assert all(name in diag for name in dg.METRICS)
 
 
 def test_critic_diagnostics_no_events_is_undefined_not_a_crash():
@@ -225,10 +224,10 @@ def test_critic_diagnostics_no_events_is_undefined_not_a_crash():
     st = dict(terminated=z, truncated=z, collision=z, contact=z, cost=np.zeros((s_len, n)),
               score_cvar=np.random.default_rng(0).random((s_len, n)), score_mean=np.ones((s_len, n)))
     diag = dg.critic_diagnostics(dg.state_table(st, horizon=2, gamma=0.99))
-    assert diag["collision"]["auprc_gain"]["value"] is None
-    assert "no positive" in diag["collision"]["top_decile_lift"]["reason"]
+    assert diag["collision_auprc_gain"]["value"] is None
+    assert "no positive" in diag["collision_top_decile_lift"]["reason"]
     # No episode ends: no complete-episode state, Spearman undefined.
-    assert "at least 2" in diag["spearman_mean_return"]["reason"]
+    assert "at least 2" in diag["spearman"]["reason"]
 
 
 def test_pool_tables_concatenates_in_order():

@@ -68,5 +68,6 @@ def test_summary_and_csvs(tmp_path):
     assert {r["condition"] for r in drows} == {"clean_v1", "clean_v2", "clean_v3", "clean_pooled"}
     pooled_lift = [r for r in drows if r["condition"] == "clean_pooled"
                    and r["metric"] == "collision_top_decile_lift"][0]
-    assert float(pooled_lift["value"]) == loaded["diagnostics"]["clean_pooled"]["collision"][
-        "top_decile_lift"]["value"]
+    assert float(pooled_lift["value"]) == loaded["diagnostics"]["clean_pooled"][
+        "collision_top_decile_lift"]["value"]
+    assert loaded["checkpoint_id"] == "iter_000012"

@@ -139,49 +139,36 @@ def pool_tables(tables: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     return {key: np.concatenate([t[key] for t in tables]) for key in tables[0]}
 
 
+# Metric names, in report order (the keys of critic_diagnostics(), diagnostics.csv and the tables).
+METRICS = (
+    "spearman",
+    "collision_auprc_gain",
+    "collision_top_decile_lift",
+    "contact_auprc_gain",
+    "contact_top_decile_lift",
+)
+
+
 def critic_diagnostics(table: dict[str, np.ndarray]) -> dict:
     """All Sec. 3.2 diagnostics of one state table (one condition or several pooled).
 
-    Returns ``{"spearman_mean_return": metric, "collision": {"auprc_gain": metric,
-    "top_decile_lift": metric}, "contact": {...}, "states": n, "valid_window_states": n_valid,
-    "complete_episode_states": n_complete}``.
+    Returns ``{"spearman": M, "<event>_auprc_gain": M, "<event>_top_decile_lift": M (event ∈
+    collision, contact), "states": n, "valid_window_states": n_valid, "complete_episode_states":
+    n_complete}``, each M a metric dict (``{"value": float | None, "n": ..., ...}``).
+    Spearman is μ̂ vs G_t^c over complete-episode states; the event metrics rank valid-window states
+    by the CVaR readout.
     """
     complete = table["complete"]
     valid = table["valid"]
     out = {
-        "spearman_mean_return": spearman(
-            table["score_mean"][complete], table["safety_return"][complete]
-        ),
-        "states": int(complete.size),
-        "valid_window_states": int(valid.sum()),
-        "complete_episode_states": int(complete.sum()),
+        "spearman": spearman(table["score_mean"][complete], table["safety_return"][complete]),
     }
+    score = table["score_cvar"][valid]
     for event in EVENTS:
-        score = table["score_cvar"][valid]
         label = table[f"label_{event}"][valid]
-        out[event] = {
-            "auprc_gain": auprc_gain(score, label),
-            "top_decile_lift": top_decile_lift(score, label),
-        }
-    return out
-
-
-# Flat metric names for CSV rows / tables, and how to read them out of critic_diagnostics().
-METRICS = (
-    ("spearman_mean_return", ("spearman_mean_return",)),
-    ("collision_auprc_gain", ("collision", "auprc_gain")),
-    ("collision_top_decile_lift", ("collision", "top_decile_lift")),
-    ("contact_auprc_gain", ("contact", "auprc_gain")),
-    ("contact_top_decile_lift", ("contact", "top_decile_lift")),
-)
-
-
-def flat_metrics(diag: dict) -> list[tuple[str, dict]]:
-    """[(flat name, metric dict)] in :data:`METRICS` order."""
-    out = []
-    for name, path in METRICS:
-        node = diag
-        for key in path:
-            node = node[key]
-        out.append((name, node))
+        out[f"{event}_auprc_gain"] = auprc_gain(score, label)
+        out[f"{event}_top_decile_lift"] = top_decile_lift(score, label)
+    out["states"] = int(complete.size)
+    out["valid_window_states"] = int(valid.sum())
+    out["complete_episode_states"] = int(complete.sum())
     return out

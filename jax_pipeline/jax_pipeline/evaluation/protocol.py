@@ -122,8 +122,8 @@ def diagnostics_csv(summary: dict) -> str:
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(DIAGNOSTIC_COLUMNS)
     for name, diag in per_condition.items():
-        for metric, m in diagnostics.flat_metrics(diag):
-            row = dict(m, condition=name, metric=metric)
+        for metric in diagnostics.METRICS:
+            row = dict(diag[metric], condition=name, metric=metric)
             w.writerow([_fmt(row.get(col)) for col in DIAGNOSTIC_COLUMNS])
     return buf.getvalue()
 
@@ -153,6 +153,8 @@ def summarize(cfg: config.Config, checkpoint: dict, records: dict[str, dict], ta
     """The summary.json object (docs/evaluation.md) from the per-condition records and tables."""
     summary = {
         "summary_version": SUMMARY_VERSION,
+        "checkpoint_id": checkpoint["id"],
+        "checkpoint_manifest_sha256": checkpoint.get("manifest_sha256"),
         "checkpoint": checkpoint,
         "config": config_summary(cfg),
         "conditions": records,
