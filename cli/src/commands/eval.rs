@@ -1,10 +1,424 @@
-//! `psc eval` (placeholder until its issue lands).
+//! `psc eval RUN_DIR [--checkpoint ITER] [--set eval.key=value]… [--out DIR] [--venv DIR]`:
+//! the six-condition evaluation of one checkpoint (paper Sec. 3; docs/evaluation.md).
+//!
+//! Rust checks the input completely before anything runs — the run directory, the `--set` keys
+//! (only `eval.*` and `runtime.*`: the policy was trained with everything else), the checkpoint
+//! and every checksum in its manifest — then hands the resolved config and the checkpoint to
+//! `jax_pipeline.api.evaluate`, which rolls out the conditions and writes `summary.json`,
+//! `conditions.csv` and `diagnostics.csv`. The summary comes back as JSON and is printed as a
+//! compact table. Bad input exits with 2 and writes nothing.
+//!
+//! Output goes to `RUN_DIR/eval/` when the run's last complete checkpoint is evaluated (what
+//! `psc report` and `psc sweep` read), and to `RUN_DIR/eval/iter_NNNNNN/` for an earlier one,
+//! so evaluating an intermediate checkpoint never replaces the final evaluation.
+//!
+//! Under `PSC_BACKEND=fake` (tests of the Rust side, no Python) a deterministic fake summary with
+//! the same schema, marked `"backend": "fake"`, is written instead.
 
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-#[derive(Debug, clap::Args)]
-pub struct EvalArgs {}
+use anyhow::Context as _;
+use serde_json::{Value, json};
 
-pub fn run(_args: EvalArgs) -> anyhow::Result<ExitCode> {
-    anyhow::bail!("psc eval is not built yet")
+use crate::backend::BackendKind;
+use crate::checkpoint::{self, CheckpointManifest};
+use crate::config::Config;
+use crate::error::bad_input;
+use crate::run_dir::{RunDir, checkpoint_name, write_atomic};
+
+#[derive(Debug, clap::Args)]
+pub struct EvalArgs {
+    /// The run directory (as given to `psc train --out`).
+    #[arg(value_name = "RUN_DIR")]
+    pub run_dir: PathBuf,
+    /// Evaluate `checkpoints/iter_<ITER>` instead of the last complete checkpoint.
+    #[arg(long, value_name = "ITER")]
+    pub checkpoint: Option<u64>,
+    /// Override an evaluation key (`eval.*`, or `runtime.*`), e.g. --set eval.num_envs=200.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// Where to write the evaluation (default: RUN_DIR/eval, or RUN_DIR/eval/iter_NNNNNN for a
+    /// checkpoint other than the last).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Python virtualenv holding jax_pipeline (default: $VIRTUAL_ENV, else ./.venv).
+    #[arg(long, value_name = "DIR")]
+    pub venv: Option<PathBuf>,
+}
+
+/// Everything `psc eval` resolved and verified before evaluating.
+#[derive(Debug, Clone)]
+pub struct EvalJob {
+    pub run: RunDir,
+    /// The run's `config.resolved.toml` with the `--set` overrides.
+    pub cfg: Config,
+    pub iteration: u64,
+    /// `RUN_DIR/checkpoints/iter_NNNNNN`.
+    pub checkpoint_dir: PathBuf,
+    /// `iter_NNNNNN`.
+    pub checkpoint_id: String,
+    pub manifest: CheckpointManifest,
+    pub out_dir: PathBuf,
+}
+
+/// Evaluate, print the table, point at the files.
+pub fn run(args: EvalArgs) -> anyhow::Result<ExitCode> {
+    let kind = BackendKind::from_env()?;
+    let job = prepare(&args)?;
+    let summary = match kind {
+        BackendKind::Python => evaluate_python(&job, args.venv.as_deref())?,
+        BackendKind::Fake => write_fake(&job)?,
+    };
+    println!("{}", format_table(&job, &summary));
+    #[allow(clippy::print_stderr)]
+    {
+        eprintln!(
+            "wrote {}/{{summary.json, conditions.csv, diagnostics.csv}}",
+            job.out_dir.display()
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Resolve and verify the input (nothing is written).
+pub fn prepare(args: &EvalArgs) -> anyhow::Result<EvalJob> {
+    let run = RunDir::open(&args.run_dir)?;
+    check_overrides(&args.set)?;
+    let run_manifest = run.read_manifest()?;
+    let cfg = Config::load(&run.config_resolved(), &args.set)?;
+    let last = run_manifest
+        .last_checkpoint
+        .as_ref()
+        .map(|rel| run.root().join(rel));
+    let (iteration, dir) = select_checkpoint(&run, last.as_deref(), args.checkpoint)?;
+    // The run manifest records the digest of its last checkpoint's manifest: check that too.
+    let is_last = last.as_deref() == Some(dir.as_path());
+    let digest = if is_last { run_manifest.last_checkpoint_sha256.as_deref() } else { None };
+    let manifest = checkpoint::verify_with_digest(&dir, digest)?;
+    if manifest.iteration != iteration {
+        return Err(bad_input(format!(
+            "checkpoint {}: its manifest says iteration {}, its name says {iteration}",
+            dir.display(),
+            manifest.iteration
+        )));
+    }
+    if manifest.api_version != crate::API_VERSION {
+        return Err(bad_input(format!(
+            "checkpoint {} was written by Python API version {}, this psc speaks {}; evaluate it \
+             with the psc/jax_pipeline that trained it",
+            dir.display(),
+            manifest.api_version,
+            crate::API_VERSION
+        )));
+    }
+    if !dir.join(checkpoint::BACKEND_DIR).is_dir() {
+        return Err(bad_input(format!(
+            "checkpoint {} has no {}/ directory (the learner's state)",
+            dir.display(),
+            checkpoint::BACKEND_DIR
+        )));
+    }
+    let out_dir = match &args.out {
+        Some(out) => out.clone(),
+        None if is_last => run.eval_dir(),
+        None => run.eval_dir().join(checkpoint_name(iteration)),
+    };
+    Ok(EvalJob {
+        checkpoint_id: checkpoint_name(iteration),
+        run,
+        cfg,
+        iteration,
+        checkpoint_dir: dir,
+        manifest,
+        out_dir,
+    })
+}
+
+/// `--set` may change how the evaluation runs (`eval.*`, `runtime.*`), never the trained model.
+pub fn check_overrides(set: &[String]) -> anyhow::Result<()> {
+    for ov in set {
+        let key = ov.split_once('=').map_or(ov.as_str(), |(k, _)| k).trim();
+        if !(key.starts_with("eval.") || key.starts_with("runtime.")) {
+            return Err(bad_input(format!(
+                "psc eval --set `{ov}`: only eval.* and runtime.* keys can be overridden (the \
+                 policy was trained with the rest of RUN_DIR/config.resolved.toml)"
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// The checkpoint to evaluate: `iter_<ITER>` if asked, else the run manifest's last one.
+pub fn select_checkpoint(run: &RunDir, last: Option<&Path>, iter: Option<u64>) -> anyhow::Result<(u64, PathBuf)> {
+    let available = || {
+        let its: Vec<String> = checkpoint::list(run).iter().map(|(it, _)| it.to_string()).collect();
+        if its.is_empty() { "none".to_string() } else { its.join(", ") }
+    };
+    match iter {
+        Some(it) => {
+            let dir = run.checkpoint(it);
+            if !dir.join(checkpoint::MANIFEST_FILE).is_file() {
+                return Err(bad_input(format!(
+                    "{}: no complete checkpoint {} (complete checkpoints: {})",
+                    run.root().display(),
+                    checkpoint_name(it),
+                    available()
+                )));
+            }
+            Ok((it, dir))
+        }
+        None => {
+            let Some(dir) = last else {
+                return Err(bad_input(format!(
+                    "{}: the run has no complete checkpoint yet; train it further (`psc resume {}`)",
+                    run.root().display(),
+                    run.root().display()
+                )));
+            };
+            let it = dir
+                .file_name()
+                .and_then(|n| n.to_str())
+                .and_then(|n| n.strip_prefix("iter_"))
+                .and_then(|n| n.parse::<u64>().ok())
+                .ok_or_else(|| {
+                    bad_input(format!("run manifest points at {}, which is not a checkpoint dir", dir.display()))
+                })?;
+            Ok((it, dir.to_path_buf()))
+        }
+    }
+}
+
+#[cfg(feature = "python")]
+fn evaluate_python(job: &EvalJob, venv: Option<&Path>) -> anyhow::Result<Value> {
+    use crate::backend::python::{PythonRuntime, RuntimeSettings};
+    let rt = PythonRuntime::start(&RuntimeSettings::new(&job.cfg, venv)?)?;
+    let ckpt = job.checkpoint_dir.to_string_lossy().into_owned();
+    let out = job.out_dir.to_string_lossy().into_owned();
+    let text = rt.call_api("evaluate", &[&job.cfg.to_json()?, &ckpt, &out, &job.checkpoint_id])?;
+    serde_json::from_str(&text).context("jax_pipeline.api.evaluate returned invalid JSON")
+}
+
+#[cfg(not(feature = "python"))]
+fn evaluate_python(_job: &EvalJob, _venv: Option<&Path>) -> anyhow::Result<Value> {
+    Err(bad_input(
+        "this psc was built without the `python` feature; rebuild with `make build` \
+         (or set PSC_BACKEND=fake for the test backend)",
+    ))
+}
+
+/// The six condition names in report order (docs/evaluation.md).
+pub fn condition_names(cfg: &Config) -> Vec<String> {
+    let mut out = Vec::new();
+    for noise in ["clean", "noise"] {
+        for v in &cfg.eval.occupancy {
+            out.push(format!("{noise}_v{v}"));
+        }
+    }
+    out
+}
+
+/// Diagnostic keys of a clean condition, with the table's column heads.
+const DIAGNOSTIC_COLUMNS: [(&str, &str); 5] = [
+    ("spearman", "spearman"),
+    ("collision_auprc_gain", "coll AUPRC+"),
+    ("collision_top_decile_lift", "coll lift"),
+    ("contact_auprc_gain", "cont AUPRC+"),
+    ("contact_top_decile_lift", "cont lift"),
+];
+
+/// The compact table of the six conditions printed by `psc eval`.
+pub fn format_table(job: &EvalJob, summary: &Value) -> String {
+    let ev = &job.cfg.eval;
+    let mut out = format!(
+        "{} {} (iteration {}) — {} envs × {} control steps per condition{}\n",
+        job.run.root().display(),
+        job.checkpoint_id,
+        job.iteration,
+        ev.num_envs,
+        ev.steps,
+        if summary.get("backend").and_then(Value::as_str) == Some("fake") { " [FAKE BACKEND]" } else { "" }
+    );
+    let mut head = format!(
+        "{:<10} {:>9} {:>8} {:>8} {:>8} {:>8}",
+        "condition", "success%", "episodes", "failures", "coll/ep", "cont/ep"
+    );
+    for (_, name) in DIAGNOSTIC_COLUMNS {
+        head.push_str(&format!(" {name:>11}"));
+    }
+    out.push_str(&head);
+    out.push('\n');
+    let conditions = summary.get("conditions");
+    for name in condition_names(&job.cfg) {
+        let c = conditions.and_then(|c| c.get(&name));
+        let num = |key: &str, decimals: usize| -> String {
+            match c.and_then(|c| c.get(key)).and_then(Value::as_f64) {
+                Some(x) => format!("{x:.decimals$}"),
+                None => "—".to_string(),
+            }
+        };
+        let mut line = format!(
+            "{:<10} {:>9} {:>8} {:>8} {:>8} {:>8}",
+            name,
+            num("success_pct", 2),
+            num("episodes", 0),
+            num("failures", 0),
+            num("mean_collisions", 3),
+            num("mean_contacts", 3)
+        );
+        let diag = c.and_then(|c| c.get("diagnostics"));
+        for (key, _) in DIAGNOSTIC_COLUMNS {
+            let cell = match diag.map(|d| d.get(key).and_then(|m| m.get("value"))) {
+                None => String::new(),
+                Some(Some(v)) if v.is_number() => format!("{:.3}", v.as_f64().unwrap_or(f64::NAN)),
+                Some(_) => "undef".to_string(),
+            };
+            line.push_str(&format!(" {cell:>11}"));
+        }
+        out.push_str(line.trim_end());
+        out.push('\n');
+    }
+    if let Some(m) = summary.get("mean_success_pct").and_then(Value::as_f64) {
+        out.push_str(&format!("{:<10} {:>9.2}\n", "mean", m));
+    }
+    out.push_str("undef = undefined (no event, constant scores, …): see diagnostics.csv for the reason");
+    out
+}
+
+/// `PSC_BACKEND=fake`: a deterministic summary with the real schema, for tests of the Rust side
+/// (sweeps, reports) without Python. Values are derived from the checkpoint's manifest digest.
+fn write_fake(job: &EvalJob) -> anyhow::Result<Value> {
+    let digest = checkpoint::sha256_file(&job.checkpoint_dir.join(checkpoint::MANIFEST_FILE))?;
+    let eval_json = serde_json::to_string(&job.cfg.eval).context("serializing eval config")?;
+    let mut conditions = serde_json::Map::new();
+    let mut total = 0.0;
+    let names = condition_names(&job.cfg);
+    for (i, name) in names.iter().enumerate() {
+        let byte = u8::from_str_radix(&digest[2 * i..2 * i + 2], 16).unwrap_or(0);
+        let episodes = 100 + u64::from(byte % 50);
+        let failures = u64::from(byte % 11);
+        let success = 100.0 * (episodes - failures) as f64 / episodes as f64;
+        total += success;
+        let assignment = name.split('_').nth(1).unwrap_or(name);
+        let mut c = json!({
+            "noisy": name.starts_with("noise"),
+            "episodes": episodes,
+            "successes": episodes - failures,
+            "failures": failures,
+            "success_pct": success,
+            "failure_causes": {"base_contact": failures},
+            "mean_collisions": failures as f64 / episodes as f64,
+            "mean_contacts": f64::from(byte % 7) / 10.0,
+            "assignment_sha256": checkpoint::sha256_bytes(format!("fake {eval_json} {assignment}").as_bytes()),
+        });
+        if name.starts_with("clean") {
+            let x = f64::from(byte) / 255.0;
+            c["diagnostics"] = json!({
+                "spearman": {"value": 0.5 + 0.4 * x},
+                "collision_auprc_gain": {"value": 0.05 + 0.05 * x},
+                "collision_top_decile_lift": {"value": 5.0 + 2.0 * x},
+                "contact_auprc_gain": {"value": null, "reason": "fake backend: undefined on purpose"},
+                "contact_top_decile_lift": {"value": 2.0 + x},
+            });
+        }
+        conditions.insert(name.clone(), c);
+    }
+    let summary = json!({
+        "summary_version": 1,
+        "backend": "fake",
+        "checkpoint_id": job.checkpoint_id,
+        "checkpoint_manifest_sha256": digest,
+        "checkpoint": {"id": job.checkpoint_id, "iteration": job.iteration,
+                       "manifest_sha256": digest, "dir": job.checkpoint_dir.display().to_string()},
+        "conditions": conditions,
+        "mean_success_pct": total / names.len().max(1) as f64,
+    });
+    std::fs::create_dir_all(&job.out_dir).with_context(|| format!("creating {}", job.out_dir.display()))?;
+    let text = serde_json::to_string_pretty(&summary).context("serializing the fake summary")?;
+    write_atomic(&job.out_dir.join("summary.json"), format!("{text}\n").as_bytes())?;
+    write_atomic(&job.out_dir.join("conditions.csv"), b"condition\n# fake backend\n")?;
+    write_atomic(&job.out_dir.join("diagnostics.csv"), b"condition\n# fake backend\n")?;
+    Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::backend::fake::{FakeBackend, FakeOptions};
+    use crate::checkpoint::CheckpointMeta;
+    use crate::error::{EXIT_BAD_INPUT, exit_code_for};
+
+    #[test]
+    fn overrides_limited_to_eval_and_runtime() {
+        check_overrides(&["eval.num_envs=10".into(), "runtime.platform=cpu".into()]).expect("ok");
+        for bad in ["seed=19", "env.num_envs=4", "curriculum.method=plr", "evaluation.x=1"] {
+            let e = check_overrides(&[bad.to_string()]).expect_err(bad);
+            assert_eq!(exit_code_for(&e), EXIT_BAD_INPUT);
+            assert!(format!("{e}").contains("only eval.* and runtime.*"), "{e}");
+        }
+    }
+
+    fn run_with_checkpoints(its: &[u64]) -> (tempfile::TempDir, RunDir) {
+        let tmp = tempfile::tempdir().expect("tmp");
+        let run = RunDir::create(&tmp.path().join("run"), false).expect("run");
+        let cfg = Config::from_toml_str(
+            "[env]\nnum_envs = 4\n[env.terrain]\nnum_levels = 2\nnum_types = 2\nmax_init_level = 1\n",
+        )
+        .expect("cfg");
+        let mut fb = FakeBackend::new(&cfg, FakeOptions::default()).expect("fake");
+        for &it in its {
+            let meta = CheckpointMeta { iteration: it, env_steps: 10 * it, git_revision: None };
+            checkpoint::write(&run, &meta, &mut fb, "{}").expect("write");
+        }
+        (tmp, run)
+    }
+
+    #[test]
+    fn select_last_or_named_checkpoint() {
+        let (_tmp, run) = run_with_checkpoints(&[2, 4]);
+        let last = run.checkpoint(4);
+        assert_eq!(select_checkpoint(&run, Some(&last), None).expect("last"), (4, last.clone()));
+        assert_eq!(select_checkpoint(&run, Some(&last), Some(2)).expect("2"), (2, run.checkpoint(2)));
+        let e = select_checkpoint(&run, Some(&last), Some(3)).expect_err("no 3");
+        assert_eq!(exit_code_for(&e), EXIT_BAD_INPUT);
+        assert!(format!("{e}").contains("complete checkpoints: 2, 4"), "{e}");
+        let e = select_checkpoint(&run, None, None).expect_err("none yet");
+        assert_eq!(exit_code_for(&e), EXIT_BAD_INPUT);
+    }
+
+    #[test]
+    fn table_shows_values_and_undefined() {
+        let (_tmp, run) = run_with_checkpoints(&[2]);
+        let cfg = Config::default();
+        let manifest = checkpoint::verify(&run.checkpoint(2)).expect("verify");
+        let job = EvalJob {
+            run: run.clone(),
+            cfg,
+            iteration: 2,
+            checkpoint_dir: run.checkpoint(2),
+            checkpoint_id: "iter_000002".into(),
+            manifest,
+            out_dir: run.eval_dir(),
+        };
+        let summary = json!({
+            "conditions": {
+                "clean_v1": {"success_pct": 94.5, "episodes": 120, "failures": 7,
+                             "mean_collisions": 0.058, "mean_contacts": 1.25,
+                             "diagnostics": {"spearman": {"value": 0.773},
+                                             "collision_auprc_gain": {"value": null, "reason": "no positive states"}}},
+                "noise_v3": {"success_pct": 80.0, "episodes": 10, "failures": 2}
+            },
+            "mean_success_pct": 87.25
+        });
+        let t = format_table(&job, &summary);
+        let lines: Vec<&str> = t.lines().collect();
+        assert!(lines[0].contains("iter_000002 (iteration 2)"), "{t}");
+        assert_eq!(lines.len(), 1 + 1 + 6 + 1 + 1, "{t}");
+        let clean = lines[2];
+        assert!(clean.starts_with("clean_v1") && clean.contains("94.50") && clean.contains("0.773"), "{t}");
+        assert!(clean.contains("undef"), "{t}");
+        assert!(lines[3].starts_with("clean_v2") && lines[3].contains("—"), "{t}");
+        assert!(lines[7].starts_with("noise_v3") && lines[7].contains("80.00"), "{t}");
+        assert!(lines[8].starts_with("mean") && lines[8].contains("87.25"), "{t}");
+    }
 }

@@ -1,0 +1,106 @@
+//! `psc eval` through the real binary with the fake backend (`PSC_BACKEND=fake`): checkpoint
+//! choice, output location, and every bad-input path (exit 2, nothing written). The real JAX
+//! evaluation is exercised by tests/test_eval_cli.py.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+const CONFIG: &str = r#"
+seed = 7
+[run]
+iterations = 6
+checkpoint_every = 3
+[runtime]
+platform = "cpu"
+[env]
+num_envs = 8
+[env.terrain]
+num_levels = 3
+num_types = 2
+max_init_level = 1
+[curriculum]
+event_buffer_size = 4
+"#;
+
+fn psc(dir: &Path, args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_psc"))
+        .args(args)
+        .current_dir(dir)
+        .env("PSC_BACKEND", "fake")
+        .env("PSC_PROGRESS", "plain")
+        .env_remove("PSC_FAKE_NAN_AT")
+        .env_remove("PSC_FAKE_SLEEP_MS")
+        .output()
+        .expect("run psc")
+}
+
+fn code(o: &Output) -> i32 {
+    o.status.code().unwrap_or(-1)
+}
+
+fn text(o: &Output) -> String {
+    format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+}
+
+fn trained() -> (tempfile::TempDir, PathBuf) {
+    let tmp = tempfile::tempdir().expect("tmp");
+    std::fs::write(tmp.path().join("cfg.toml"), CONFIG).expect("cfg");
+    let o = psc(tmp.path(), &["train", "--config", "cfg.toml", "--out", "run"]);
+    assert_eq!(code(&o), 0, "{}", text(&o));
+    let run = tmp.path().join("run");
+    (tmp, run)
+}
+
+fn summary(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).expect("summary")).expect("json")
+}
+
+#[test]
+fn evaluates_last_checkpoint_into_eval_dir() {
+    let (tmp, run) = trained();
+    let o = psc(tmp.path(), &["eval", "run", "--set", "eval.num_envs=12"]);
+    assert_eq!(code(&o), 0, "{}", text(&o));
+    let s = summary(&run.join("eval/summary.json"));
+    assert_eq!(s["checkpoint_id"], "iter_000006");
+    assert_eq!(s["backend"], "fake");
+    let names: Vec<&String> = s["conditions"].as_object().expect("conditions").keys().collect();
+    assert_eq!(names.len(), 6);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.contains("iter_000006 (iteration 6) — 12 envs"), "{out}");
+    for c in ["clean_v1", "clean_v2", "clean_v3", "noise_v1", "noise_v2", "noise_v3"] {
+        assert!(out.lines().any(|l| l.starts_with(c)), "{c} missing:\n{out}");
+    }
+}
+
+#[test]
+fn earlier_checkpoint_goes_to_its_own_dir() {
+    let (tmp, run) = trained();
+    let o = psc(tmp.path(), &["eval", "run", "--checkpoint", "3"]);
+    assert_eq!(code(&o), 0, "{}", text(&o));
+    assert_eq!(summary(&run.join("eval/iter_000003/summary.json"))["checkpoint_id"], "iter_000003");
+    assert!(!run.join("eval/summary.json").exists(), "the final evaluation's place is untouched");
+}
+
+#[test]
+fn bad_input_exits_2_and_writes_nothing() {
+    let (tmp, run) = trained();
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (vec!["eval", "nowhere"], "not a directory"),
+        (vec!["eval", "."], "not a PSC run directory"),
+        (vec!["eval", "run", "--checkpoint", "5"], "no complete checkpoint iter_000005"),
+        (vec!["eval", "run", "--set", "env.num_envs=4"], "only eval.* and runtime.*"),
+        (vec!["eval", "run", "--set", "eval.num_envz=4"], "unknown config key"),
+    ];
+    for (args, want) in cases {
+        let o = psc(tmp.path(), &args);
+        assert_eq!(code(&o), 2, "{args:?}: {}", text(&o));
+        assert!(text(&o).contains(want), "{args:?}: want `{want}` in\n{}", text(&o));
+    }
+    // A tampered checkpoint file fails its checksum.
+    let state = run.join("checkpoints/iter_000006/curriculum.json");
+    std::fs::write(&state, "{\"tampered\": true}").expect("tamper");
+    let o = psc(tmp.path(), &["eval", "run"]);
+    assert_eq!(code(&o), 2, "{}", text(&o));
+    assert!(text(&o).contains("is corrupt"), "{}", text(&o));
+    assert!(!run.join("eval").exists(), "nothing written on bad input");
+}
