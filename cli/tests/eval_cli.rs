@@ -61,7 +61,7 @@ fn evaluates_last_checkpoint_into_eval_dir() {
     let o = psc(tmp.path(), &["eval", "run", "--set", "eval.num_envs=12"]);
     assert_eq!(code(&o), 0, "{}", text(&o));
     let s = summary(&run.join("eval/summary.json"));
-    assert_eq!(s["checkpoint_id"], "iter_000006");
+    assert_eq!(s["checkpoint"]["id"], "iter_000006");
     assert_eq!(s["backend"], "fake");
     let names: Vec<&String> = s["conditions"].as_object().expect("conditions").keys().collect();
     assert_eq!(names.len(), 6);
@@ -73,12 +73,14 @@ fn evaluates_last_checkpoint_into_eval_dir() {
 }
 
 #[test]
-fn earlier_checkpoint_goes_to_its_own_dir() {
+fn named_checkpoint_is_evaluated() {
+    // (Where an earlier checkpoint's evaluation goes is tested on `prepare` in eval.rs: the fake
+    // evaluation always writes RUN_DIR/eval/.)
     let (tmp, run) = trained();
     let o = psc(tmp.path(), &["eval", "run", "--checkpoint", "3"]);
     assert_eq!(code(&o), 0, "{}", text(&o));
-    assert_eq!(summary(&run.join("eval/iter_000003/summary.json"))["checkpoint_id"], "iter_000003");
-    assert!(!run.join("eval/summary.json").exists(), "the final evaluation's place is untouched");
+    assert_eq!(summary(&run.join("eval/summary.json"))["checkpoint"]["id"], "iter_000003");
+    assert!(String::from_utf8_lossy(&o.stdout).contains("iter_000003 (iteration 3)"));
 }
 
 #[test]

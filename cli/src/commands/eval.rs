@@ -12,20 +12,21 @@
 //! `psc report` and `psc sweep` read), and to `RUN_DIR/eval/iter_NNNNNN/` for an earlier one,
 //! so evaluating an intermediate checkpoint never replaces the final evaluation.
 //!
-//! Under `PSC_BACKEND=fake` (tests of the Rust side, no Python) a deterministic fake summary with
-//! the same schema, marked `"backend": "fake"`, is written instead.
+//! Under `PSC_BACKEND=fake` (tests of the Rust side, no Python), after the same checks,
+//! `backend::fake_eval` writes a deterministic stand-in summary with the same schema, marked
+//! `"backend": "fake"`, into `RUN_DIR/eval/` (whatever the checkpoint).
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::Context as _;
-use serde_json::{Value, json};
+use serde_json::Value;
 
 use crate::backend::BackendKind;
 use crate::checkpoint::{self, CheckpointManifest};
 use crate::config::Config;
 use crate::error::bad_input;
-use crate::run_dir::{RunDir, checkpoint_name, write_atomic};
+use crate::run_dir::{RunDir, checkpoint_name};
 
 #[derive(Debug, clap::Args)]
 pub struct EvalArgs {
@@ -66,17 +67,20 @@ pub struct EvalJob {
 pub fn run(args: EvalArgs) -> anyhow::Result<ExitCode> {
     let kind = BackendKind::from_env()?;
     let job = prepare(&args)?;
-    let summary = match kind {
-        BackendKind::Python => evaluate_python(&job, args.venv.as_deref())?,
-        BackendKind::Fake => write_fake(&job)?,
+    let (summary, out_dir) = match kind {
+        BackendKind::Python => (evaluate_python(&job, args.venv.as_deref())?, job.out_dir.clone()),
+        BackendKind::Fake => {
+            crate::backend::fake_eval::evaluate(&args.run_dir, args.checkpoint, &args.set)?;
+            let path = job.run.eval_dir().join("summary.json");
+            let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+            let summary = serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+            (summary, job.run.eval_dir())
+        }
     };
     println!("{}", format_table(&job, &summary));
     #[allow(clippy::print_stderr)]
     {
-        eprintln!(
-            "wrote {}/{{summary.json, conditions.csv, diagnostics.csv}}",
-            job.out_dir.display()
-        );
+        eprintln!("wrote {}/{{summary.json, conditions.csv, diagnostics.csv}}", out_dir.display());
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -285,68 +289,13 @@ pub fn format_table(job: &EvalJob, summary: &Value) -> String {
     out
 }
 
-/// `PSC_BACKEND=fake`: a deterministic summary with the real schema, for tests of the Rust side
-/// (sweeps, reports) without Python. Values are derived from the checkpoint's manifest digest.
-fn write_fake(job: &EvalJob) -> anyhow::Result<Value> {
-    let digest = checkpoint::sha256_file(&job.checkpoint_dir.join(checkpoint::MANIFEST_FILE))?;
-    let eval_json = serde_json::to_string(&job.cfg.eval).context("serializing eval config")?;
-    let mut conditions = serde_json::Map::new();
-    let mut total = 0.0;
-    let names = condition_names(&job.cfg);
-    for (i, name) in names.iter().enumerate() {
-        let byte = u8::from_str_radix(&digest[2 * i..2 * i + 2], 16).unwrap_or(0);
-        let episodes = 100 + u64::from(byte % 50);
-        let failures = u64::from(byte % 11);
-        let success = 100.0 * (episodes - failures) as f64 / episodes as f64;
-        total += success;
-        let assignment = name.split('_').nth(1).unwrap_or(name);
-        let mut c = json!({
-            "noisy": name.starts_with("noise"),
-            "episodes": episodes,
-            "successes": episodes - failures,
-            "failures": failures,
-            "success_pct": success,
-            "failure_causes": {"base_contact": failures},
-            "mean_collisions": failures as f64 / episodes as f64,
-            "mean_contacts": f64::from(byte % 7) / 10.0,
-            "assignment_sha256": checkpoint::sha256_bytes(format!("fake {eval_json} {assignment}").as_bytes()),
-        });
-        if name.starts_with("clean") {
-            let x = f64::from(byte) / 255.0;
-            c["diagnostics"] = json!({
-                "spearman": {"value": 0.5 + 0.4 * x},
-                "collision_auprc_gain": {"value": 0.05 + 0.05 * x},
-                "collision_top_decile_lift": {"value": 5.0 + 2.0 * x},
-                "contact_auprc_gain": {"value": null, "reason": "fake backend: undefined on purpose"},
-                "contact_top_decile_lift": {"value": 2.0 + x},
-            });
-        }
-        conditions.insert(name.clone(), c);
-    }
-    let summary = json!({
-        "summary_version": 1,
-        "backend": "fake",
-        "checkpoint_id": job.checkpoint_id,
-        "checkpoint_manifest_sha256": digest,
-        "checkpoint": {"id": job.checkpoint_id, "iteration": job.iteration,
-                       "manifest_sha256": digest, "dir": job.checkpoint_dir.display().to_string()},
-        "conditions": conditions,
-        "mean_success_pct": total / names.len().max(1) as f64,
-    });
-    std::fs::create_dir_all(&job.out_dir).with_context(|| format!("creating {}", job.out_dir.display()))?;
-    let text = serde_json::to_string_pretty(&summary).context("serializing the fake summary")?;
-    write_atomic(&job.out_dir.join("summary.json"), format!("{text}\n").as_bytes())?;
-    write_atomic(&job.out_dir.join("conditions.csv"), b"condition\n# fake backend\n")?;
-    write_atomic(&job.out_dir.join("diagnostics.csv"), b"condition\n# fake backend\n")?;
-    Ok(summary)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::backend::fake::{FakeBackend, FakeOptions};
     use crate::checkpoint::CheckpointMeta;
     use crate::error::{EXIT_BAD_INPUT, exit_code_for};
+    use serde_json::json;
 
     #[test]
     fn overrides_limited_to_eval_and_runtime() {
@@ -384,6 +333,39 @@ mod tests {
         assert!(format!("{e}").contains("complete checkpoints: 2, 4"), "{e}");
         let e = select_checkpoint(&run, None, None).expect_err("none yet");
         assert_eq!(exit_code_for(&e), EXIT_BAD_INPUT);
+    }
+
+    #[test]
+    fn output_dir_follows_the_checkpoint() {
+        use std::sync::atomic::AtomicBool;
+        let tmp = tempfile::tempdir().expect("tmp");
+        let cfg = Config::from_toml_str(
+            "[run]\niterations = 4\ncheckpoint_every = 2\n[env]\nnum_envs = 4\n[env.terrain]\n\
+             num_levels = 2\nnum_types = 2\nmax_init_level = 1\n[curriculum]\nevent_buffer_size = 4\n",
+        )
+        .expect("cfg");
+        let run = RunDir::create(&tmp.path().join("run"), false).expect("run");
+        let fb = FakeBackend::new(&cfg, FakeOptions::default()).expect("fake");
+        let mut trainer = crate::runner::Trainer::start(run.clone(), cfg, Box::new(fb)).expect("trainer");
+        trainer.run(&AtomicBool::new(false)).expect("train");
+        let args = |checkpoint: Option<u64>, out: Option<PathBuf>| EvalArgs {
+            run_dir: run.root().to_path_buf(),
+            checkpoint,
+            set: vec!["eval.steps=7".into()],
+            out,
+            venv: None,
+        };
+        let last = prepare(&args(None, None)).expect("last");
+        assert_eq!((last.iteration, last.checkpoint_id.as_str()), (4, "iter_000004"));
+        assert_eq!(last.out_dir, run.eval_dir());
+        assert_eq!(last.cfg.eval.steps, 7);
+        let named_last = prepare(&args(Some(4), None)).expect("4");
+        assert_eq!(named_last.out_dir, run.eval_dir());
+        let earlier = prepare(&args(Some(2), None)).expect("2");
+        assert_eq!(earlier.out_dir, run.eval_dir().join("iter_000002"));
+        assert_eq!(earlier.manifest.iteration, 2);
+        let custom = prepare(&args(Some(2), Some(tmp.path().join("elsewhere")))).expect("out");
+        assert_eq!(custom.out_dir, tmp.path().join("elsewhere"));
     }
 
     #[test]
