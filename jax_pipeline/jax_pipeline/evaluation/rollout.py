@@ -90,7 +90,7 @@ def load_params(cfg: config_lib.Config, train_env: Any, networks: nets.Networks,
     plan = empty_plan(train_env.dims)
     template = jax.eval_shape(lambda: init_training_state(cfg, train_env, networks, plan))
     with_path, treedef = jax.tree_util.tree_flatten_with_path(template)
-    if meta.get("treedef") != str(treedef) or len(meta.get("leaves", [])) != len(with_path):
+    if meta.get("treedef") != ckpt_lib._treedef_text(treedef) or len(meta.get("leaves", [])) != len(with_path):
         raise ckpt_lib.CheckpointError(
             f"evaluate: {state_dir} holds a training state of a different structure than this "
             "config builds — evaluate with the run's own config.resolved.toml"
