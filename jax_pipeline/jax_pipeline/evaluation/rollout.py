@@ -88,7 +88,9 @@ def load_params(cfg: config_lib.Config, train_env: Any, networks: nets.Networks,
             f"evaluate: {meta_file} has format {meta.get('format')!r}, expected {ckpt_lib.STATE_FORMAT!r}"
         )
     plan = empty_plan(train_env.dims)
-    template = jax.eval_shape(lambda: init_training_state(cfg, train_env, networks, plan))
+    template = jax.eval_shape(
+        lambda: init_training_state(cfg, train_env, networks, plan, jax.random.PRNGKey(cfg.seed))
+    )
     with_path, treedef = jax.tree_util.tree_flatten_with_path(template)
     if meta.get("treedef") != ckpt_lib._treedef_text(treedef) or len(meta.get("leaves", [])) != len(with_path):
         raise ckpt_lib.CheckpointError(
