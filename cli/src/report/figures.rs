@@ -18,6 +18,9 @@ use std::path::Path;
 
 use crate::report::build::Cohort;
 
+/// Fields of metrics.jsonl that are bookkeeping, not learning curves (steps/s is kept).
+const NOT_CURVES: [&str; 5] = ["env_steps", "wall_time", "iteration_seconds", "python_seconds", "rust_seconds"];
+
 /// Most points per curve handed to the plotting code.
 pub const MAX_CURVE_POINTS: usize = 500;
 
@@ -37,6 +40,10 @@ pub fn read_curves(path: &Path) -> Option<BTreeMap<String, Vec<f64>>> {
         let mut vals = BTreeMap::new();
         flatten_numbers("", &serde_json::Value::Object(o), &mut vals);
         vals.remove("iteration");
+        // Time stamps and per-iteration timings are not learning curves.
+        for k in NOT_CURVES {
+            vals.remove(k);
+        }
         rows.push((it, vals));
     }
     if rows.is_empty() {
