@@ -1,0 +1,145 @@
+//! `psc report` through the real binary on hand-made run directories: the tables' numbers checked
+//! by hand (mean, sample s.d., bold best, paired differences, t-interval), a missing evaluation
+//! listed as MISSING in every table, mixed checkpoints and assignments flagged, figures skipped
+//! with the reason.
+
+use std::path::Path;
+use std::process::Command;
+
+const CONDS: [&str; 6] = ["clean_v1", "clean_v2", "clean_v3", "noise_v1", "noise_v2", "noise_v3"];
+
+/// A run dir `root/<label>/seed_<seed>` with manifest, config and (if `success` is given) an
+/// eval summary in docs/evaluation.md's schema.
+fn make_run(root: &Path, label: &str, method: &str, seed: u64, ckpt: u64, success: Option<[f64; 6]>, spearman: Option<f64>) {
+    let dir = root.join(label).join(format!("seed_{seed}"));
+    std::fs::create_dir_all(&dir).expect("mkdir");
+    std::fs::write(
+        dir.join("config.resolved.toml"),
+        format!("seed = {seed}\n[run]\niterations = 10\n[curriculum]\nmethod = \"{method}\"\n"),
+    )
+    .expect("config");
+    std::fs::write(dir.join("manifest.json"), format!("{{\"iteration\": 10, \"finished\": true, \"method\": \"{method}\"}}"))
+        .expect("manifest");
+    let Some(success) = success else { return };
+    let mut conditions = serde_json::Map::new();
+    for (c, s) in CONDS.iter().zip(success) {
+        let mut v = serde_json::json!({"success_pct": s, "episodes": 200, "assignment_sha256": format!("hash-{}", &c[6..])});
+        if c.starts_with("clean") {
+            v["diagnostics"] = serde_json::json!({"spearman_mean_return": {"value": 0.0}});
+        }
+        conditions.insert(c.to_string(), v);
+    }
+    let pooled = match spearman {
+        Some(x) => serde_json::json!({"spearman_mean_return": {"value": x},
+                                      "collision": {"auprc_gain": {"value": null, "reason": "no positive state"}}}),
+        None => serde_json::json!({}),
+    };
+    let summary = serde_json::json!({
+        "summary_version": 1,
+        "checkpoint": {"id": format!("iter_{ckpt:06}"), "iteration": ckpt},
+        "conditions": conditions,
+        "diagnostics": {"clean_pooled": pooled},
+    });
+    std::fs::create_dir_all(dir.join("eval")).expect("eval");
+    std::fs::write(dir.join("eval/summary.json"), summary.to_string()).expect("summary");
+}
+
+fn report(dirs: &[&Path], out: &Path) -> (i32, String, String) {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_psc"));
+    c.arg("report").args(dirs).arg("--out").arg(out).env("PSC_BACKEND", "fake");
+    let o = c.output().expect("psc report");
+    (o.status.code().unwrap_or(-1), String::from_utf8_lossy(&o.stdout).into_owned(), String::from_utf8_lossy(&o.stderr).into_owned())
+}
+
+/// Clean conditions at `a`, noise conditions at `b`.
+fn cn(a: f64, b: f64) -> Option<[f64; 6]> {
+    Some([a, a, a, b, b, b])
+}
+
+#[test]
+fn tables_by_hand_with_missing_runs_and_mixed_checkpoints() {
+    let d = tempfile::tempdir().expect("tmp");
+    let runs = d.path().join("runs");
+    // PSC: per-seed means over the six conditions 93, 95, 91 → 93 ± 2 (clean 92/95/90 → 92.33).
+    make_run(&runs, "psc", "psc", 13, 10, cn(92.0, 94.0), Some(0.7));
+    make_run(&runs, "psc", "psc", 19, 10, cn(95.0, 95.0), Some(0.8));
+    make_run(&runs, "psc", "psc", 23, 10, cn(90.0, 92.0), Some(0.9));
+    // LP: 90, 94, 86 → 90 ± 4; Δ vs PSC: −3, −1, −5 → −3 ± 2.
+    make_run(&runs, "lp", "lp", 13, 10, cn(90.0, 90.0), None);
+    make_run(&runs, "lp", "lp", 19, 10, cn(93.0, 95.0), None);
+    make_run(&runs, "lp", "lp", 23, 8, cn(86.0, 86.0), None);
+    // Baseline: one evaluated seed, one trained but never evaluated, one seed with no run at all.
+    make_run(&runs, "baseline", "baseline", 13, 10, cn(80.0, 70.0), None);
+    make_run(&runs, "baseline", "baseline", 19, 10, None, None);
+    let out = d.path().join("rep");
+    let (code, stdout, stderr) = report(&[&runs], &out);
+    assert_eq!(code, 0, "{stderr}");
+    assert!(stdout.trim().ends_with("report.md"), "{stdout}");
+    let md = std::fs::read_to_string(out.join("report.md")).expect("report.md");
+
+    // Table 1, clean v1: Baseline 80 (n=1), LP (90, 93, 86) → 89.67 ± 3.51, PSC (92, 95, 90) →
+    // 92.33 ± 2.52, bold.
+    assert!(md.contains("| Clean | v1 | 80.00 (n=1) | 89.67 ± 3.51 | **92.33 ± 2.52** |"), "{md}");
+    // Noise v1: LP (90, 95, 86) → 90.33 ± 4.51; PSC (94, 95, 92) → 93.67 ± 1.53.
+    assert!(md.contains("| Noise | v1 | 70.00 (n=1) | 90.33 ± 4.51 | **93.67 ± 1.53** |"), "{md}");
+    // Table 2.
+    assert!(md.contains("| PSC | **93.00 ± 2.00** | — |"), "{md}");
+    assert!(md.contains("| LP | 90.00 ± 4.00 | -3.00 ± 2.00 |"), "{md}");
+    assert!(md.contains("| Baseline | 75.00 (n=1) | -18.00 (n=1) |"), "{md}");
+    // Table 3: Spearman 0.7, 0.8, 0.9 → 0.800 ± 0.100, CI 0.8 ± 4.3027·0.1/√3 → [0.552, 1.048];
+    // collision AUPRC gain undefined with its reason.
+    assert!(md.contains("| PSC | Spearman(μ̂, G_t^c) | 0.800 ± 0.100 | [0.552, 1.048] |"), "{md}");
+    assert!(md.contains("Collision AUPRC gain | undefined | undefined |"), "{md}");
+    assert!(md.contains("no positive state"), "{md}");
+
+    // Missing runs are listed under every table.
+    let sections: Vec<&str> = md.split("### ").skip(1).collect();
+    assert_eq!(sections.len(), 3);
+    for s in &sections[..2] {
+        assert!(s.contains("MISSING: Baseline seed 19 — no eval/summary.json"), "{s}");
+        assert!(s.contains("MISSING: Baseline seed 23 — no run directory"), "{s}");
+    }
+    // LP's seed 23 was evaluated at iteration 8: flagged.
+    assert!(md.contains("MIXED CHECKPOINTS: runs of LP were evaluated at different checkpoints: iteration 10 (seeds 13, 19); iteration 8 (seeds 23)"), "{md}");
+    assert!(md.contains("LP seed 23 was evaluated at iteration 8, not at its final iteration 10"), "{md}");
+    assert!(md.contains("Figures were skipped: PSC_BACKEND=fake"), "{md}");
+    assert!(md.contains("| Baseline | 19 | 10/10 | — | MISSING: no eval/summary.json |"), "{md}");
+
+    // LaTeX: bold best mean, the paper's ± form, escaped text.
+    let tex = std::fs::read_to_string(out.join("tables.tex")).expect("tex");
+    assert!(tex.contains("$\\mathbf{92.33{\\pm}2.52}$"), "{tex}");
+    assert!(tex.contains("\\label{tab:psc_safety_ablation}"), "{tex}");
+    assert!(tex.contains("$-3.00{\\pm}2.00$"), "{tex}");
+    // JSON and CSV of everything.
+    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("json")).expect("json");
+    assert_eq!(summary["seeds"], serde_json::json!([13, 19, 23]));
+    assert_eq!(summary["labels"], serde_json::json!(["baseline", "lp", "psc"]));
+    let csv = std::fs::read_to_string(out.join("runs.csv")).expect("csv");
+    assert_eq!(csv.lines().count(), 1 + 8 * 6);
+    assert!(csv.contains("psc,psc,19,"), "{csv}");
+}
+
+#[test]
+fn different_assignments_are_flagged_and_no_runs_is_bad_input() {
+    let d = tempfile::tempdir().expect("tmp");
+    let runs = d.path().join("runs");
+    make_run(&runs, "psc", "psc", 13, 10, cn(92.0, 94.0), None);
+    make_run(&runs, "lp", "lp", 13, 10, cn(90.0, 90.0), None);
+    // Re-hash LP's clean_v2 as if evaluated on another grid.
+    let p = runs.join("lp/seed_13/eval/summary.json");
+    let mut v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&p).expect("r")).expect("j");
+    v["conditions"]["clean_v2"]["assignment_sha256"] = serde_json::json!("other-grid");
+    std::fs::write(&p, v.to_string()).expect("w");
+    let out = d.path().join("rep");
+    let (code, _, stderr) = report(&[&runs], &out);
+    assert_eq!(code, 0, "{stderr}");
+    let md = std::fs::read_to_string(out.join("report.md")).expect("md");
+    assert!(md.contains("|  | v2 † |"), "{md}");
+    assert!(md.contains("† clean_v2: runs were evaluated on 2 different assignments"), "{md}");
+
+    let empty = d.path().join("empty");
+    std::fs::create_dir_all(&empty).expect("mkdir");
+    let (code, _, stderr) = report(&[&empty], &out);
+    assert_eq!(code, 2, "{stderr}");
+    assert!(stderr.contains("no runs under"), "{stderr}");
+}
