@@ -10,7 +10,15 @@ const CONDS: [&str; 6] = ["clean_v1", "clean_v2", "clean_v3", "noise_v1", "noise
 
 /// A run dir `root/<label>/seed_<seed>` with manifest, config and (if `success` is given) an
 /// eval summary in docs/evaluation.md's schema.
-fn make_run(root: &Path, label: &str, method: &str, seed: u64, ckpt: u64, success: Option<[f64; 6]>, spearman: Option<f64>) {
+fn make_run(
+    root: &Path,
+    label: &str,
+    method: &str,
+    seed: u64,
+    ckpt: u64,
+    success: Option<[f64; 6]>,
+    spearman: Option<f64>,
+) {
     let dir = root.join(label).join(format!("seed_{seed}"));
     std::fs::create_dir_all(&dir).expect("mkdir");
     std::fs::write(
@@ -18,12 +26,16 @@ fn make_run(root: &Path, label: &str, method: &str, seed: u64, ckpt: u64, succes
         format!("seed = {seed}\n[run]\niterations = 10\n[curriculum]\nmethod = \"{method}\"\n"),
     )
     .expect("config");
-    std::fs::write(dir.join("manifest.json"), format!("{{\"iteration\": 10, \"finished\": true, \"method\": \"{method}\"}}"))
-        .expect("manifest");
+    std::fs::write(
+        dir.join("manifest.json"),
+        format!("{{\"iteration\": 10, \"finished\": true, \"method\": \"{method}\"}}"),
+    )
+    .expect("manifest");
     let Some(success) = success else { return };
     let mut conditions = serde_json::Map::new();
     for (c, s) in CONDS.iter().zip(success) {
-        let mut v = serde_json::json!({"success_pct": s, "episodes": 200, "assignment_sha256": format!("hash-{}", &c[6..])});
+        let mut v =
+            serde_json::json!({"success_pct": s, "episodes": 200, "assignment_sha256": format!("hash-{}", &c[6..])});
         if c.starts_with("clean") {
             v["diagnostics"] = serde_json::json!({"spearman_mean_return": {"value": 0.0}});
         }
@@ -48,7 +60,11 @@ fn report(dirs: &[&Path], out: &Path) -> (i32, String, String) {
     let mut c = Command::new(env!("CARGO_BIN_EXE_psc"));
     c.arg("report").args(dirs).arg("--out").arg(out).env("PSC_BACKEND", "fake");
     let o = c.output().expect("psc report");
-    (o.status.code().unwrap_or(-1), String::from_utf8_lossy(&o.stdout).into_owned(), String::from_utf8_lossy(&o.stderr).into_owned())
+    (
+        o.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
 }
 
 /// Clean conditions at `a`, noise conditions at `b`.
@@ -111,7 +127,8 @@ fn tables_by_hand_with_missing_runs_and_mixed_checkpoints() {
     assert!(tex.contains("\\label{tab:psc_safety_ablation}"), "{tex}");
     assert!(tex.contains("$-3.00{\\pm}2.00$"), "{tex}");
     // JSON and CSV of everything.
-    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("json")).expect("json");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("json")).expect("json");
     assert_eq!(summary["seeds"], serde_json::json!([13, 19, 23]));
     assert_eq!(summary["labels"], serde_json::json!(["baseline", "lp", "psc"]));
     let csv = std::fs::read_to_string(out.join("runs.csv")).expect("csv");

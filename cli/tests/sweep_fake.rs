@@ -209,7 +209,12 @@ fn sweep_runs_everything_then_a_killed_sweep_continues_without_redoing_finished_
         .as_array()
         .expect("runs")
         .iter()
-        .map(|r| (format!("{}/{}", r["label"].as_str().unwrap_or(""), r["seed"]), r["outcome"].as_str().unwrap_or("").to_string()))
+        .map(|r| {
+            (
+                format!("{}/{}", r["label"].as_str().unwrap_or(""), r["seed"]),
+                r["outcome"].as_str().unwrap_or("").to_string(),
+            )
+        })
         .collect();
     assert_eq!(
         outcomes,
@@ -270,7 +275,7 @@ fn sigint_is_forwarded_children_checkpoint_and_the_sweep_exits_130() {
         let log = read(&r.join("log.txt"));
         assert!(log.contains("=== train finished: exit code 130"), "{log}");
         let it = manifest_iteration(r);
-        assert!(it >= 2 && it < 40, "checkpoint at the interruption: {it}");
+        assert!((2..40).contains(&it), "checkpoint at the interruption: {it}");
     }
     assert!(!sb.run_dir("b", 13).exists(), "no new run starts after the interrupt");
     // The re-run resumes both and does the rest.

@@ -126,10 +126,7 @@ pub fn evaluate(run_dir: &Path, checkpoint_iter: Option<u64>, overrides: &[Strin
             if !noisy {
                 c["diagnostics"] = fake_diagnostics(&|what: &str| unit(&key(&name, what)));
             }
-            csv.push_str(&format!(
-                "{name},{noisy},{v},{episodes},{successes},{},{pct},{hash}\n",
-                episodes - successes
-            ));
+            csv.push_str(&format!("{name},{noisy},{v},{episodes},{successes},{},{pct},{hash}\n", episodes - successes));
             conditions.insert(name, c);
         }
     }
@@ -183,11 +180,8 @@ mod tests {
         // From evalrep's jax_pipeline/evaluation/grid.py (assign + assignment_sha256), computed
         // for these configs: the fake evaluation must name the same assignment as the real one.
         let paper = Config::from_toml_str("").unwrap();
-        let quick = Config::load(
-            &Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/quickstart.toml"),
-            &[],
-        )
-        .unwrap();
+        let quick =
+            Config::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/quickstart.toml"), &[]).unwrap();
         let cases = [
             (&quick, 1, "9c33bc8c17bdf47320ab22945d12dd657eb409250894ec5fbfbfde427ba272df"),
             (&quick, 3, "270d605371672685a24e8e30d94e29db3531283e2cc6d65daa881342c28977bf"),

@@ -91,10 +91,7 @@ pub fn prepare(args: &EvalArgs) -> anyhow::Result<EvalJob> {
     check_overrides(&args.set)?;
     let run_manifest = run.read_manifest()?;
     let cfg = Config::load(&run.config_resolved(), &args.set)?;
-    let last = run_manifest
-        .last_checkpoint
-        .as_ref()
-        .map(|rel| run.root().join(rel));
+    let last = run_manifest.last_checkpoint.as_ref().map(|rel| run.root().join(rel));
     let (iteration, dir) = select_checkpoint(&run, last.as_deref(), args.checkpoint)?;
     // The run manifest records the digest of its last checkpoint's manifest: check that too.
     let is_last = last.as_deref() == Some(dir.as_path());

@@ -22,10 +22,7 @@ pub struct ReportArgs {
 
 pub fn run(args: ReportArgs) -> anyhow::Result<ExitCode> {
     let out = args.out.unwrap_or_else(|| args.dirs[0].join("report"));
-    let opts = ReportOptions {
-        dirs: args.dirs,
-        out,
-    };
+    let opts = ReportOptions { dirs: args.dirs, out };
     let rep = report::generate(&opts, figure_renderer(args.venv.clone()).as_ref())?;
     let printer = crate::sweep::progress::Printer::new();
     for w in &rep.warnings {

@@ -186,6 +186,17 @@ pub fn human_duration(d: Duration) -> String {
     }
 }
 
+/// Whether `f` is the file stderr writes to (same device and inode).
+fn same_file_as_stderr(f: &File) -> bool {
+    use std::os::fd::AsFd as _;
+    use std::os::unix::fs::MetadataExt as _;
+    let Ok(err) = std::io::stderr().as_fd().try_clone_to_owned() else { return false };
+    match (File::from(err).metadata(), f.metadata()) {
+        (Ok(a), Ok(b)) => a.dev() == b.dev() && a.ino() == b.ino(),
+        _ => false,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -214,13 +225,3 @@ mod tests {
     }
 }
 
-/// Whether `f` is the file stderr writes to (same device and inode).
-fn same_file_as_stderr(f: &File) -> bool {
-    use std::os::fd::AsFd as _;
-    use std::os::unix::fs::MetadataExt as _;
-    let Ok(err) = std::io::stderr().as_fd().try_clone_to_owned() else { return false };
-    match (File::from(err).metadata(), f.metadata()) {
-        (Ok(a), Ok(b)) => a.dev() == b.dev() && a.ino() == b.ino(),
-        _ => false,
-    }
-}

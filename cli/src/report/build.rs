@@ -28,20 +28,9 @@ pub struct Cohort {
 
 /// Table order: the paper's methods first, then the ablations, then anything else by name.
 pub fn label_rank(label: &str) -> (usize, String) {
-    const ORDER: [&str; 8] = [
-        "baseline",
-        "plr",
-        "lp",
-        "psc",
-        "qc_mean",
-        "empirical_cvar",
-        "qc_mean_nocontact",
-        "psc_nocontact",
-    ];
-    let rank = ORDER
-        .iter()
-        .position(|m| *m == label)
-        .unwrap_or(ORDER.len());
+    const ORDER: [&str; 8] =
+        ["baseline", "plr", "lp", "psc", "qc_mean", "empirical_cvar", "qc_mean_nocontact", "psc_nocontact"];
+    let rank = ORDER.iter().position(|m| *m == label).unwrap_or(ORDER.len());
     (rank, label.to_string())
 }
 
@@ -96,19 +85,9 @@ impl Cohort {
             }
             map.insert(key, r);
         }
-        let mut labels: Vec<String> = map
-            .keys()
-            .map(|(l, _)| l.clone())
-            .collect::<BTreeSet<_>>()
-            .into_iter()
-            .collect();
+        let mut labels: Vec<String> = map.keys().map(|(l, _)| l.clone()).collect::<BTreeSet<_>>().into_iter().collect();
         labels.sort_by_key(|l| label_rank(l));
-        let seeds: Vec<u64> = map
-            .keys()
-            .map(|(_, s)| *s)
-            .collect::<BTreeSet<_>>()
-            .into_iter()
-            .collect();
+        let seeds: Vec<u64> = map.keys().map(|(_, s)| *s).collect::<BTreeSet<_>>().into_iter().collect();
         let fake: Vec<String> = map
             .iter()
             .filter(|(_, r)| r.eval.as_ref().and_then(|e| e.backend.as_deref()) == Some("fake"))
@@ -120,12 +99,7 @@ impl Cohort {
                 fake.join(", ")
             ));
         }
-        let mut c = Cohort {
-            labels,
-            seeds,
-            runs: map,
-            warnings,
-        };
+        let mut c = Cohort { labels, seeds, runs: map, warnings };
         c.check_checkpoints();
         c
     }
@@ -136,29 +110,15 @@ impl Cohort {
             return Some("no run directory".into());
         };
         let Some(eval) = &run.eval else {
-            return Some(format!(
-                "{} ({})",
-                run.eval_problem.as_deref().unwrap_or("not evaluated"),
-                run.dir.display()
-            ));
+            return Some(format!("{} ({})", run.eval_problem.as_deref().unwrap_or("not evaluated"), run.dir.display()));
         };
         let absent: Vec<&str> = conditions
             .iter()
             .copied()
-            .filter(|c| {
-                eval.conditions
-                    .get(*c)
-                    .and_then(|r| r.success_pct)
-                    .is_none()
-            })
+            .filter(|c| eval.conditions.get(*c).and_then(|r| r.success_pct).is_none())
             .collect();
-        (!absent.is_empty()).then(|| {
-            format!(
-                "no success_pct for {} in eval/summary.json ({})",
-                absent.join(", "),
-                run.dir.display()
-            )
-        })
+        (!absent.is_empty())
+            .then(|| format!("no success_pct for {} in eval/summary.json ({})", absent.join(", "), run.dir.display()))
     }
 
     /// `MISSING: …` lines for `labels` × every cohort seed.
@@ -175,13 +135,7 @@ impl Cohort {
     }
 
     fn success(&self, label: &str, seed: u64, condition: &str) -> Option<f64> {
-        self.runs
-            .get(&(label.to_string(), seed))?
-            .eval
-            .as_ref()?
-            .conditions
-            .get(condition)?
-            .success_pct
+        self.runs.get(&(label.to_string(), seed))?.eval.as_ref()?.conditions.get(condition)?.success_pct
     }
 
     /// Warn when runs of one label (or the labels among themselves) were evaluated at different
@@ -201,12 +155,7 @@ impl Cohort {
                     continue;
                 }
             };
-            per_label
-                .entry(label)
-                .or_default()
-                .entry(key)
-                .or_default()
-                .push(*seed);
+            per_label.entry(label).or_default().entry(key).or_default().push(*seed);
             if let (Some(it), Some(cfg)) = (eval.checkpoint_iteration(), run.configured_iterations)
                 && it != cfg
             {
@@ -222,14 +171,7 @@ impl Cohort {
                 let parts: Vec<String> = groups
                     .iter()
                     .map(|(k, seeds)| {
-                        format!(
-                            "{k} (seeds {})",
-                            seeds
-                                .iter()
-                                .map(u64::to_string)
-                                .collect::<Vec<_>>()
-                                .join(", ")
-                        )
+                        format!("{k} (seeds {})", seeds.iter().map(u64::to_string).collect::<Vec<_>>().join(", "))
                     })
                     .collect();
                 self.warnings.push(format!(
@@ -238,12 +180,7 @@ impl Cohort {
                     parts.join("; ")
                 ));
             }
-            finals.extend(
-                groups
-                    .keys()
-                    .filter(|k| k.starts_with("iteration "))
-                    .cloned(),
-            );
+            finals.extend(groups.keys().filter(|k| k.starts_with("iteration ")).cloned());
         }
         if finals.len() > 1 {
             self.warnings.push(format!(
@@ -270,10 +207,8 @@ impl Cohort {
                 }
             }
             if hashes.len() > 1 {
-                let parts: Vec<String> = hashes
-                    .iter()
-                    .map(|(h, who)| format!("{}… ({})", &h[..h.len().min(12)], who.join(", ")))
-                    .collect();
+                let parts: Vec<String> =
+                    hashes.iter().map(|(h, who)| format!("{}… ({})", &h[..h.len().min(12)], who.join(", "))).collect();
                 flags.insert(
                     cond,
                     format!(
@@ -283,10 +218,7 @@ impl Cohort {
                     ),
                 );
             } else if !without.is_empty() {
-                flags.insert(
-                    cond,
-                    format!("{cond}: no assignment_sha256 for {}", without.join(", ")),
-                );
+                flags.insert(cond, format!("{cond}: no assignment_sha256 for {}", without.join(", ")));
             }
         }
         flags
@@ -308,21 +240,11 @@ impl Cohort {
                 .labels
                 .iter()
                 .map(|l| {
-                    let xs: Vec<f64> = self
-                        .seeds
-                        .iter()
-                        .filter_map(|&s| self.success(l, s, cond))
-                        .collect();
-                    mean_sd(&xs)
-                        .map(|m| Cell::stat(m, n, 2))
-                        .unwrap_or(Cell::Missing)
+                    let xs: Vec<f64> = self.seeds.iter().filter_map(|&s| self.success(l, s, cond)).collect();
+                    mean_sd(&xs).map(|m| Cell::stat(m, n, 2)).unwrap_or(Cell::Missing)
                 })
                 .collect();
-            rows.push(Row {
-                group: Some(group.into()),
-                label,
-                cells,
-            });
+            rows.push(Row { group: Some(group.into()), label, cells });
         }
         let mut notes: Vec<String> = flags.values().map(|f| format!("† {f}")).collect();
         notes.extend(self.missing_notes(&self.labels, &CONDITIONS));
@@ -331,11 +253,7 @@ impl Cohort {
             title: "Success per evaluation condition".into(),
             caption: format!(
                 "Success (%): mean ± sample standard deviation over {n} training seeds ({}). v controls terrain occupancy. Bold denotes the highest mean.",
-                self.seeds
-                    .iter()
-                    .map(u64::to_string)
-                    .collect::<Vec<_>>()
-                    .join(", ")
+                self.seeds.iter().map(u64::to_string).collect::<Vec<_>>().join(", ")
             ),
             corner: "Occupancy".into(),
             columns: self.labels.iter().map(|l| display_name(l)).collect(),
@@ -351,12 +269,8 @@ impl Cohort {
         self.seeds
             .iter()
             .filter_map(|&s| {
-                let xs: Vec<f64> = CONDITIONS
-                    .iter()
-                    .filter_map(|c| self.success(label, s, c))
-                    .collect();
-                (xs.len() == CONDITIONS.len())
-                    .then(|| (s, xs.iter().sum::<f64>() / xs.len() as f64))
+                let xs: Vec<f64> = CONDITIONS.iter().filter_map(|c| self.success(label, s, c)).collect();
+                (xs.len() == CONDITIONS.len()).then(|| (s, xs.iter().sum::<f64>() / xs.len() as f64))
             })
             .collect()
     }
@@ -371,27 +285,16 @@ impl Cohort {
         for l in &self.labels {
             let means = self.seed_means(l);
             let xs: Vec<f64> = means.values().copied().collect();
-            let success = mean_sd(&xs)
-                .map(|m| Cell::stat(m, n, 2))
-                .unwrap_or(Cell::Missing);
+            let success = mean_sd(&xs).map(|m| Cell::stat(m, n, 2)).unwrap_or(Cell::Missing);
             let delta = if l == REFERENCE {
                 Cell::text("—")
             } else if !has_ref {
                 Cell::text("no PSC runs")
             } else {
-                let d: Vec<f64> = stats::paired_differences(&means, &reference)
-                    .into_iter()
-                    .map(|(_, d)| d)
-                    .collect();
-                mean_sd(&d)
-                    .map(|m| Cell::stat(m, n, 2))
-                    .unwrap_or(Cell::Missing)
+                let d: Vec<f64> = stats::paired_differences(&means, &reference).into_iter().map(|(_, d)| d).collect();
+                mean_sd(&d).map(|m| Cell::stat(m, n, 2)).unwrap_or(Cell::Missing)
             };
-            rows.push(Row {
-                group: None,
-                label: display_name(l),
-                cells: vec![success, delta],
-            });
+            rows.push(Row { group: None, label: display_name(l), cells: vec![success, delta] });
         }
         let mut notes = vec![format!(
             "Δ: paired difference (method − PSC) over the seeds both have; n is shown where fewer than {n}."
@@ -434,11 +337,7 @@ impl Cohort {
                 None => {}
             }
         }
-        if !values.is_empty() {
-            Some(Ok(values.iter().sum::<f64>() / values.len() as f64))
-        } else {
-            reason.map(Err)
-        }
+        if !values.is_empty() { Some(Ok(values.iter().sum::<f64>() / values.len() as f64)) } else { reason.map(Err) }
     }
 
     /// Table 3: critic diagnostics per method with diagnostics: mean ± s.d. and 95 % t-interval.
@@ -450,11 +349,8 @@ impl Cohort {
         ];
         let mut with_diag = Vec::new();
         for l in &self.labels {
-            let has_any = DIAGNOSTICS.iter().any(|(k, _, _)| {
-                self.seeds
-                    .iter()
-                    .any(|&s| self.seed_diagnostic(l, s, k).is_some())
-            });
+            let has_any =
+                DIAGNOSTICS.iter().any(|(k, _, _)| self.seeds.iter().any(|&s| self.seed_diagnostic(l, s, k).is_some()));
             if !has_any {
                 continue;
             }
@@ -470,11 +366,7 @@ impl Cohort {
                     }
                 }
                 if !undefined.is_empty() {
-                    notes.push(format!(
-                        "{} {name} undefined for {}",
-                        display_name(l),
-                        undefined.join(", ")
-                    ));
+                    notes.push(format!("{} {name} undefined for {}", display_name(l), undefined.join(", ")));
                 }
                 let cells = match mean_sd(&xs) {
                     Some(m) => vec![
@@ -485,20 +377,11 @@ impl Cohort {
                     ],
                     None if !undefined.is_empty() => {
                         let reason = undefined.join(", ");
-                        vec![
-                            Cell::Undefined {
-                                reason: reason.clone(),
-                            },
-                            Cell::Undefined { reason },
-                        ]
+                        vec![Cell::Undefined { reason: reason.clone() }, Cell::Undefined { reason }]
                     }
                     None => vec![Cell::Missing, Cell::Missing],
                 };
-                rows.push(Row {
-                    group: Some(display_name(l)),
-                    label: name.to_string(),
-                    cells,
-                });
+                rows.push(Row { group: Some(display_name(l)), label: name.to_string(), cells });
             }
         }
         for l in &self.labels {
@@ -506,14 +389,9 @@ impl Cohort {
                 let run = self.runs.get(&(l.clone(), s));
                 if run.is_some_and(|r| r.eval.is_some())
                     && with_diag.contains(l)
-                    && DIAGNOSTICS
-                        .iter()
-                        .all(|(k, _, _)| self.seed_diagnostic(l, s, k).is_none())
+                    && DIAGNOSTICS.iter().all(|(k, _, _)| self.seed_diagnostic(l, s, k).is_none())
                 {
-                    notes.push(format!(
-                        "{} seed {s}: eval/summary.json has no diagnostics",
-                        display_name(l)
-                    ));
+                    notes.push(format!("{} seed {s}: eval/summary.json has no diagnostics", display_name(l)));
                 }
             }
         }
@@ -563,11 +441,7 @@ mod tests {
             seed,
             iteration: Some(10),
             configured_iterations: Some(10),
-            eval: Some(EvalSummary {
-                checkpoint_id: Some(ckpt.into()),
-                conditions,
-                ..Default::default()
-            }),
+            eval: Some(EvalSummary { checkpoint_id: Some(ckpt.into()), conditions, ..Default::default() }),
             eval_problem: None,
         }
     }
@@ -592,20 +466,10 @@ mod tests {
         let t = c.success_table();
         let md = t.markdown();
         // LP: mean 91, s.d. of {90, 92} = √2 = 1.41; PSC has one seed: bold, n=1, no s.d.
-        assert!(
-            md.contains("| Clean | v1 | 91.00 ± 1.41 | **93.00** (n=1) |"),
-            "{md}"
-        );
-        assert!(
-            md.contains("MISSING: PSC seed 19 — no eval/summary.json (/runs/psc/seed_19)"),
-            "{md}"
-        );
+        assert!(md.contains("| Clean | v1 | 91.00 ± 1.41 | **93.00** (n=1) |"), "{md}");
+        assert!(md.contains("MISSING: PSC seed 19 — no eval/summary.json (/runs/psc/seed_19)"), "{md}");
         // Listed under every table.
-        assert!(
-            c.ablation_table()
-                .markdown()
-                .contains("MISSING: PSC seed 19")
-        );
+        assert!(c.ablation_table().markdown().contains("MISSING: PSC seed 19"));
     }
 
     #[test]
@@ -627,10 +491,7 @@ mod tests {
         let md = t.markdown();
         // psc mean 93, s.d. 2; qc_mean mean 90, s.d. 4.
         assert!(md.contains("| PSC | **93.00 ± 2.00** | — |"), "{md}");
-        assert!(
-            md.contains("| QC-mean | 90.00 ± 4.00 | -3.00 ± 2.00 |"),
-            "{md}"
-        );
+        assert!(md.contains("| QC-mean | 90.00 ± 4.00 | -3.00 ± 2.00 |"), "{md}");
     }
 
     #[test]
@@ -642,16 +503,10 @@ mod tests {
         ]);
         let w = c.warnings.join("\n");
         assert!(w.contains("MIXED CHECKPOINTS: runs of PSC were evaluated at different checkpoints: iteration 10 (seeds 13); iteration 8 (seeds 19)"), "{w}");
-        assert!(
-            w.contains("PSC seed 19 was evaluated at iteration 8, not at its final iteration 10"),
-            "{w}"
-        );
+        assert!(w.contains("PSC seed 19 was evaluated at iteration 8, not at its final iteration 10"), "{w}");
         let md = c.success_table().markdown();
         assert!(md.contains("| Clean | v1 † |"), "{md}");
-        assert!(
-            md.contains("clean_v1: runs were evaluated on 2 different assignments"),
-            "{md}"
-        );
+        assert!(md.contains("clean_v1: runs were evaluated on 2 different assignments"), "{md}");
     }
 
     #[test]
@@ -665,38 +520,21 @@ mod tests {
             for (i, c) in CLEAN_CONDITIONS.iter().enumerate() {
                 let d = &mut e.conditions.get_mut(*c).unwrap().diagnostics;
                 // Clean conditions differ by ±0.05 around the seed value: the mean is the seed value.
-                d.insert(
-                    "spearman".into(),
-                    Diagnostic::Value(sp + 0.05 * (i as f64 - 1.0)),
-                );
-                d.insert(
-                    "collision_auprc_gain".into(),
-                    Diagnostic::Undefined {
-                        reason: "no collisions".into(),
-                    },
-                );
+                d.insert("spearman".into(), Diagnostic::Value(sp + 0.05 * (i as f64 - 1.0)));
+                d.insert("collision_auprc_gain".into(), Diagnostic::Undefined { reason: "no collisions".into() });
             }
             runs.push(r);
         }
         let c = Cohort::new(runs);
         let md = c.diagnostics_table().markdown();
-        assert!(
-            md.contains("| PSC | Spearman(μ̂, G_t^c) | 0.800 ± 0.100 | [0.552, 1.048] |"),
-            "{md}"
-        );
+        assert!(md.contains("| PSC | Spearman(μ̂, G_t^c) | 0.800 ± 0.100 | [0.552, 1.048] |"), "{md}");
         assert!(
             md.contains("| | Collision AUPRC gain | undefined | undefined |")
                 || md.contains("|  | Collision AUPRC gain | undefined | undefined |"),
             "{md}"
         );
-        assert!(
-            md.contains("Contact top-decile lift | MISSING | MISSING |"),
-            "{md}"
-        );
-        assert!(
-            md.contains("PSC Collision AUPRC gain undefined for seed 13 (clean_v3: no collisions)"),
-            "{md}"
-        );
+        assert!(md.contains("Contact top-decile lift | MISSING | MISSING |"), "{md}");
+        assert!(md.contains("PSC Collision AUPRC gain undefined for seed 13 (clean_v3: no collisions)"), "{md}");
     }
 
     #[test]
@@ -715,10 +553,7 @@ mod tests {
     #[test]
     fn display_names() {
         assert_eq!(display_name("psc_alpha0.01"), "PSC (α = 0.01)");
-        assert_eq!(
-            display_name("qc_mean_nocontact"),
-            "QC-mean (no contact term)"
-        );
+        assert_eq!(display_name("qc_mean_nocontact"), "QC-mean (no contact term)");
         assert_eq!(display_name("empirical_cvar"), "Empirical CVaR");
         assert_eq!(display_name("mine"), "mine");
         let mut l = vec!["psc_alpha0.1", "psc", "baseline", "zz", "qc_mean"];

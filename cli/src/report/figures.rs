@@ -30,8 +30,7 @@ pub fn read_curves(path: &Path) -> Option<BTreeMap<String, Vec<f64>>> {
     let mut rows: Vec<(f64, BTreeMap<String, f64>)> = Vec::new();
     for line in std::io::BufReader::new(f).lines() {
         let Ok(line) = line else { break };
-        let Ok(serde_json::Value::Object(o)) = serde_json::from_str::<serde_json::Value>(&line)
-        else {
+        let Ok(serde_json::Value::Object(o)) = serde_json::from_str::<serde_json::Value>(&line) else {
             continue;
         };
         let Some(it) = o.get("iteration").and_then(serde_json::Value::as_f64) else {
@@ -49,28 +48,17 @@ pub fn read_curves(path: &Path) -> Option<BTreeMap<String, Vec<f64>>> {
     if rows.is_empty() {
         return None;
     }
-    let names: std::collections::BTreeSet<String> =
-        rows.iter().flat_map(|(_, v)| v.keys().cloned()).collect();
+    let names: std::collections::BTreeSet<String> = rows.iter().flat_map(|(_, v)| v.keys().cloned()).collect();
     let bins = rows.len().min(MAX_CURVE_POINTS);
     let mut cols: BTreeMap<String, Vec<f64>> = BTreeMap::new();
     for b in 0..bins {
         let chunk = &rows[b * rows.len() / bins..(b + 1) * rows.len() / bins];
         let mean = |xs: Vec<f64>| {
-            if xs.is_empty() {
-                f64::NAN
-            } else {
-                xs.iter().sum::<f64>() / xs.len() as f64
-            }
+            if xs.is_empty() { f64::NAN } else { xs.iter().sum::<f64>() / xs.len() as f64 }
         };
-        cols.entry("iteration".into())
-            .or_default()
-            .push(mean(chunk.iter().map(|r| r.0).collect()));
+        cols.entry("iteration".into()).or_default().push(mean(chunk.iter().map(|r| r.0).collect()));
         for n in &names {
-            let xs: Vec<f64> = chunk
-                .iter()
-                .filter_map(|r| r.1.get(n).copied())
-                .filter(|x| x.is_finite())
-                .collect();
+            let xs: Vec<f64> = chunk.iter().filter_map(|r| r.1.get(n).copied()).filter(|x| x.is_finite()).collect();
             cols.entry(n.clone()).or_default().push(mean(xs));
         }
     }
@@ -88,11 +76,7 @@ fn flatten_numbers(prefix: &str, v: &serde_json::Value, out: &mut BTreeMap<Strin
         }
         serde_json::Value::Object(o) => {
             for (k, x) in o {
-                let name = if prefix.is_empty() {
-                    k.clone()
-                } else {
-                    format!("{prefix}/{k}")
-                };
+                let name = if prefix.is_empty() { k.clone() } else { format!("{prefix}/{k}") };
                 flatten_numbers(&name, x, out);
             }
         }
@@ -110,22 +94,15 @@ pub fn read_allocation(path: &Path) -> Result<Vec<Vec<f64>>, String> {
         if line.trim().is_empty() {
             continue;
         }
-        let v: serde_json::Value =
-            serde_json::from_str(&line).map_err(|e| format!("allocation.jsonl: {e}"))?;
+        let v: serde_json::Value = serde_json::from_str(&line).map_err(|e| format!("allocation.jsonl: {e}"))?;
         let it = v
             .get("iteration")
             .and_then(serde_json::Value::as_u64)
             .ok_or("allocation.jsonl line without `iteration`")?;
-        let occ = v
-            .get("occupancy")
-            .ok_or("allocation.jsonl line without `occupancy`")?;
+        let occ = v.get("occupancy").ok_or("allocation.jsonl line without `occupancy`")?;
         lines.push((it, level_by_type(occ)?));
     }
-    let last = lines
-        .iter()
-        .map(|l| l.0)
-        .max()
-        .ok_or("allocation.jsonl is empty")?;
+    let last = lines.iter().map(|l| l.0).max().ok_or("allocation.jsonl is empty")?;
     // The last 10 % of iterations 0..=last (at least one).
     let window = ((last + 1) as f64 * 0.1).ceil().max(1.0) as u64;
     let first = (last + 1).saturating_sub(window);
@@ -135,9 +112,7 @@ pub fn read_allocation(path: &Path) -> Result<Vec<Vec<f64>>, String> {
             None => acc = Some(m),
             Some(a) => {
                 if a.len() != m.len() || a.first().map(Vec::len) != m.first().map(Vec::len) {
-                    return Err(format!(
-                        "allocation.jsonl: iteration {it} has another shape"
-                    ));
+                    return Err(format!("allocation.jsonl: iteration {it} has another shape"));
                 }
                 for (ra, rm) in a.iter_mut().zip(&m) {
                     for (x, y) in ra.iter_mut().zip(rm) {
@@ -160,9 +135,7 @@ pub fn read_allocation(path: &Path) -> Result<Vec<Vec<f64>>, String> {
 
 /// `[T][L][B]` (or `[T][L]`) occupancy → `[L][T]` summed over buckets.
 fn level_by_type(occ: &serde_json::Value) -> Result<Vec<Vec<f64>>, String> {
-    let bad = || {
-        "allocation.jsonl: `occupancy` must be a [T][L][B] (or [T][L]) array of numbers".to_string()
-    };
+    let bad = || "allocation.jsonl: `occupancy` must be a [T][L][B] (or [T][L]) array of numbers".to_string();
     let types = occ.as_array().ok_or_else(bad)?;
     let mut per_type: Vec<Vec<f64>> = Vec::new();
     for t in types {
@@ -170,10 +143,9 @@ fn level_by_type(occ: &serde_json::Value) -> Result<Vec<Vec<f64>>, String> {
         let mut col = Vec::new();
         for l in levels {
             let x = match l {
-                serde_json::Value::Array(bs) => bs
-                    .iter()
-                    .map(|b| b.as_f64().ok_or_else(bad))
-                    .sum::<Result<f64, _>>()?,
+                serde_json::Value::Array(bs) => {
+                    bs.iter().map(|b| b.as_f64().ok_or_else(bad)).sum::<Result<f64, _>>()?
+                }
                 other => other.as_f64().ok_or_else(bad)?,
             };
             col.push(x);
@@ -184,9 +156,7 @@ fn level_by_type(occ: &serde_json::Value) -> Result<Vec<Vec<f64>>, String> {
     if nl == 0 || per_type.iter().any(|c| c.len() != nl) {
         return Err(bad());
     }
-    Ok((0..nl)
-        .map(|l| per_type.iter().map(|c| c[l]).collect())
-        .collect())
+    Ok((0..nl).map(|l| per_type.iter().map(|c| c[l]).collect()).collect())
 }
 
 /// The figure data of a cohort, with notes on what could not be included.
@@ -199,28 +169,21 @@ pub fn figure_data(cohort: &Cohort) -> (serde_json::Value, Vec<String>) {
     for ((label, seed), run) in &cohort.runs {
         if let Some(cols) = read_curves(&run.dir.join("metrics.jsonl")) {
             metrics.extend(cols.keys().filter(|k| *k != "iteration").cloned());
-            let entry = curves
-                .entry(label.clone())
-                .or_insert_with(|| serde_json::json!({}));
+            let entry = curves.entry(label.clone()).or_insert_with(|| serde_json::json!({}));
             entry[seed.to_string()] = serde_json::to_value(cols).unwrap_or_default();
         } else {
             notes.push(format!("{label} seed {seed}: no metrics.jsonl curves"));
         }
         match read_allocation(&run.dir.join("allocation.jsonl")) {
             Ok(a) => {
-                let entry = allocation
-                    .entry(label.clone())
-                    .or_insert_with(|| serde_json::json!({}));
+                let entry = allocation.entry(label.clone()).or_insert_with(|| serde_json::json!({}));
                 entry[seed.to_string()] = serde_json::to_value(a).unwrap_or_default();
             }
             Err(e) => no_alloc.push(format!("{label} seed {seed} ({e})")),
         }
     }
     if !no_alloc.is_empty() {
-        notes.push(format!(
-            "no late-training allocation for {}: the ΔA figure leaves them out",
-            no_alloc.join(", ")
-        ));
+        notes.push(format!("no late-training allocation for {}: the ΔA figure leaves them out", no_alloc.join(", ")));
     }
     let data = serde_json::json!({
         "curves": curves,
@@ -253,9 +216,7 @@ pub fn allocation_tv(data: &serde_json::Value, a: &str, b: &str) -> Option<(Vec<
     let per_seed: Vec<(u64, f64)> = pa
         .iter()
         .filter_map(|(s, x)| {
-            pb.get(s)
-                .filter(|y| y.len() == x.len())
-                .map(|y| (*s, crate::report::stats::total_variation(x, y)))
+            pb.get(s).filter(|y| y.len() == x.len()).map(|y| (*s, crate::report::stats::total_variation(x, y)))
         })
         .collect();
     let mean_of = |m: &BTreeMap<u64, Vec<f64>>| -> Option<Vec<f64>> {
@@ -263,11 +224,7 @@ pub fn allocation_tv(data: &serde_json::Value, a: &str, b: &str) -> Option<(Vec<
         if m.values().any(|v| v.len() != n) {
             return None;
         }
-        Some(
-            (0..n)
-                .map(|i| m.values().map(|v| v[i]).sum::<f64>() / m.len() as f64)
-                .collect(),
-        )
+        Some((0..n).map(|i| m.values().map(|v| v[i]).sum::<f64>() / m.len() as f64).collect())
     };
     let (ma, mb) = (mean_of(&pa)?, mean_of(&pb)?);
     if ma.len() != mb.len() {
@@ -288,11 +245,7 @@ mod tests {
         // 20 iterations (0..=19): the last 10 % are iterations 18 and 19. T = 2, L = 2, B = 2.
         let mut text = String::new();
         for it in 0..20 {
-            let occ = if it >= 18 {
-                "[[[1,1],[0,2]],[[4,0],[0,0]]]"
-            } else {
-                "[[[100,0],[0,0]],[[0,0],[0,0]]]"
-            };
+            let occ = if it >= 18 { "[[[1,1],[0,2]],[[4,0],[0,0]]]" } else { "[[[100,0],[0,0]],[[0,0],[0,0]]]" };
             text.push_str(&format!("{{\"iteration\": {it}, \"occupancy\": {occ}}}\n"));
         }
         std::fs::write(&p, text).unwrap();
@@ -309,9 +262,7 @@ mod tests {
         let p = d.path().join("metrics.jsonl");
         let mut text = String::new();
         for it in 0..1000 {
-            text.push_str(&format!(
-                "{{\"iteration\": {it}, \"reward\": {it}, \"loss\": {{\"policy\": 1.0}}}}\n"
-            ));
+            text.push_str(&format!("{{\"iteration\": {it}, \"reward\": {it}, \"loss\": {{\"policy\": 1.0}}}}\n"));
         }
         std::fs::write(&p, text).unwrap();
         let c = read_curves(&p).unwrap();

@@ -66,50 +66,30 @@ pub struct ReportOutput {
 }
 
 /// Build the report for the runs under `opts.dirs` into `opts.out`.
-pub fn generate(
-    opts: &ReportOptions,
-    renderer: &dyn FigureRenderer,
-) -> anyhow::Result<ReportOutput> {
+pub fn generate(opts: &ReportOptions, renderer: &dyn FigureRenderer) -> anyhow::Result<ReportOutput> {
     // A `report_with` sibling that does not exist yet is reported, not fatal.
-    let (present, absent): (Vec<PathBuf>, Vec<PathBuf>) =
-        opts.dirs.iter().cloned().partition(|d| d.is_dir());
+    let (present, absent): (Vec<PathBuf>, Vec<PathBuf>) = opts.dirs.iter().cloned().partition(|d| d.is_dir());
     if present.is_empty() {
         return Err(bad_input(format!(
             "none of {} exists",
-            opts.dirs
-                .iter()
-                .map(|d| d.display().to_string())
-                .collect::<Vec<_>>()
-                .join(", ")
+            opts.dirs.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", ")
         )));
     }
     let (found, mut warnings) = runs::discover(&present)?;
     if found.is_empty() {
         return Err(bad_input(format!(
             "no runs under {} (a run directory holds manifest.json and config.resolved.toml)",
-            present
-                .iter()
-                .map(|d| d.display().to_string())
-                .collect::<Vec<_>>()
-                .join(", ")
+            present.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", ")
         )));
     }
     for d in &absent {
-        warnings.push(format!(
-            "{} does not exist: its runs are not in this report",
-            d.display()
-        ));
+        warnings.push(format!("{} does not exist: its runs are not in this report", d.display()));
     }
     let cohort = Cohort::new(found);
     warnings.extend(cohort.warnings.iter().cloned());
 
-    std::fs::create_dir_all(&opts.out)
-        .with_context(|| format!("cannot create {}", opts.out.display()))?;
-    let tables = vec![
-        cohort.success_table(),
-        cohort.ablation_table(),
-        cohort.diagnostics_table(),
-    ];
+    std::fs::create_dir_all(&opts.out).with_context(|| format!("cannot create {}", opts.out.display()))?;
+    let tables = vec![cohort.success_table(), cohort.ablation_table(), cohort.diagnostics_table()];
 
     let (fig_data, fig_notes) = figures::figure_data(&cohort);
     let fig_json = serde_json::to_string(&fig_data)?;
@@ -123,31 +103,14 @@ pub fn generate(
     }
     let tv = figures::allocation_tv(&fig_data, "psc", "lp");
 
-    let md = markdown(
-        opts,
-        &cohort,
-        &tables,
-        &warnings,
-        &figs,
-        &fig_notes,
-        tv.as_ref(),
-    );
+    let md = markdown(opts, &cohort, &tables, &warnings, &figs, &fig_notes, tv.as_ref());
     let report_md = opts.out.join("report.md");
     write(&report_md, &md)?;
     files.push(report_md.clone());
 
-    let tex: String = tables
-        .iter()
-        .map(Table::latex)
-        .collect::<Vec<_>>()
-        .join("\n");
+    let tex: String = tables.iter().map(Table::latex).collect::<Vec<_>>().join("\n");
     let tex_path = opts.out.join("tables.tex");
-    write(
-        &tex_path,
-        &format!(
-            "% Written by `psc report`. Needs \\usepackage{{booktabs,multirow,graphicx}}.\n{tex}"
-        ),
-    )?;
+    write(&tex_path, &format!("% Written by `psc report`. Needs \\usepackage{{booktabs,multirow,graphicx}}.\n{tex}"))?;
     files.push(tex_path);
 
     let summary = serde_json::json!({
@@ -173,12 +136,7 @@ pub fn generate(
     if let Figures::Written(p) = &figs {
         files.extend(p.iter().cloned());
     }
-    Ok(ReportOutput {
-        report_md,
-        files,
-        warnings,
-        figures: figs,
-    })
+    Ok(ReportOutput { report_md, files, warnings, figures: figs })
 }
 
 fn write(path: &Path, text: &str) -> anyhow::Result<()> {
@@ -200,24 +158,10 @@ fn markdown(
     s.push_str(&format!(
         "Written by `psc report` ({}) from {}.\n\n{} runs: {} × seeds {}.\n\n",
         crate::sweep::exec::utc_now(),
-        opts.dirs
-            .iter()
-            .map(|d| format!("`{}`", d.display()))
-            .collect::<Vec<_>>()
-            .join(", "),
+        opts.dirs.iter().map(|d| format!("`{}`", d.display())).collect::<Vec<_>>().join(", "),
         cohort.runs.len(),
-        cohort
-            .labels
-            .iter()
-            .map(|l| display_name(l))
-            .collect::<Vec<_>>()
-            .join(", "),
-        cohort
-            .seeds
-            .iter()
-            .map(u64::to_string)
-            .collect::<Vec<_>>()
-            .join(", ")
+        cohort.labels.iter().map(|l| display_name(l)).collect::<Vec<_>>().join(", "),
+        cohort.seeds.iter().map(u64::to_string).collect::<Vec<_>>().join(", ")
     ));
     if !warnings.is_empty() {
         s.push_str("## Warnings\n\n");
@@ -254,58 +198,41 @@ fn markdown(
     for n in fig_notes {
         s.push_str(&format!("- note: {n}\n"));
     }
+    s.push_str("\n## Runs\n\nEvery run the report found, with the checkpoint its evaluation used.\n\n");
     s.push_str(
-        "\n## Runs\n\nEvery run the report found, with the checkpoint its evaluation used.\n\n",
+        "| Method | Seed | Iterations | Evaluated checkpoint | Evaluation | Run dir |\n|---|---|---|---|---|---|\n",
     );
-    s.push_str("| Method | Seed | Iterations | Evaluated checkpoint | Evaluation | Run dir |\n|---|---|---|---|---|---|\n");
     for ((label, seed), r) in &cohort.runs {
         let its = match (r.iteration, r.configured_iterations) {
             (Some(i), Some(c)) => format!("{i}/{c}"),
             (Some(i), None) => i.to_string(),
             _ => "?".into(),
         };
-        let ck = r
-            .eval
-            .as_ref()
-            .and_then(|e| e.checkpoint_id.clone())
-            .unwrap_or_else(|| "—".into());
+        let ck = r.eval.as_ref().and_then(|e| e.checkpoint_id.clone()).unwrap_or_else(|| "—".into());
         let ev = match (&r.eval, &r.eval_problem) {
             (Some(_), _) => "ok".to_string(),
             (None, Some(p)) => format!("MISSING: {p}"),
             (None, None) => "MISSING".into(),
         };
-        s.push_str(&format!(
-            "| {} | {seed} | {its} | {ck} | {ev} | `{}` |\n",
-            display_name(label),
-            r.dir.display()
-        ));
+        s.push_str(&format!("| {} | {seed} | {its} | {ck} | {ev} | `{}` |\n", display_name(label), r.dir.display()));
     }
     s
 }
 
 /// One row per run × condition; diagnostics as columns (empty when absent or undefined).
 fn runs_csv(cohort: &Cohort) -> String {
-    let mut s = String::from(
-        "label,method,seed,run_dir,checkpoint_id,condition,success_pct,episodes,assignment_sha256",
-    );
+    let mut s =
+        String::from("label,method,seed,run_dir,checkpoint_id,condition,success_pct,episodes,assignment_sha256");
     for (k, _, _) in DIAGNOSTICS {
         s.push(',');
         s.push_str(k);
     }
     s.push('\n');
     let q = |x: &str| {
-        if x.contains([',', '"', '\n']) {
-            format!("\"{}\"", x.replace('"', "\"\""))
-        } else {
-            x.to_string()
-        }
+        if x.contains([',', '"', '\n']) { format!("\"{}\"", x.replace('"', "\"\"")) } else { x.to_string() }
     };
     for ((label, seed), r) in &cohort.runs {
-        let ck = r
-            .eval
-            .as_ref()
-            .and_then(|e| e.checkpoint_id.clone())
-            .unwrap_or_default();
+        let ck = r.eval.as_ref().and_then(|e| e.checkpoint_id.clone()).unwrap_or_default();
         for cond in CONDITIONS {
             let c = r.eval.as_ref().and_then(|e| e.conditions.get(cond));
             let mut row = vec![
@@ -315,14 +242,9 @@ fn runs_csv(cohort: &Cohort) -> String {
                 q(&r.dir.display().to_string()),
                 q(&ck),
                 cond.to_string(),
-                c.and_then(|c| c.success_pct)
-                    .map(|x| x.to_string())
-                    .unwrap_or_default(),
-                c.and_then(|c| c.episodes)
-                    .map(|x| x.to_string())
-                    .unwrap_or_default(),
-                c.and_then(|c| c.assignment_sha256.clone())
-                    .unwrap_or_default(),
+                c.and_then(|c| c.success_pct).map(|x| x.to_string()).unwrap_or_default(),
+                c.and_then(|c| c.episodes).map(|x| x.to_string()).unwrap_or_default(),
+                c.and_then(|c| c.assignment_sha256.clone()).unwrap_or_default(),
             ];
             for (k, _, _) in DIAGNOSTICS {
                 row.push(match c.and_then(|c| c.diagnostics.get(k)) {

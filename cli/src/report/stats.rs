@@ -28,9 +28,9 @@ pub fn mean_sd(xs: &[f64]) -> Option<MeanSd> {
 /// e.g. NIST/SEMATECH e-Handbook of Statistical Methods §1.3.6.7.2; checked against
 /// `scipy.stats.t.ppf(0.975, ν)` to 4 decimals).
 const T975: [f64; 30] = [
-    12.7062, 4.3027, 3.1824, 2.7764, 2.5706, 2.4469, 2.3646, 2.3060, 2.2622, 2.2281, 2.2010,
-    2.1788, 2.1604, 2.1448, 2.1314, 2.1199, 2.1098, 2.1009, 2.0930, 2.0860, 2.0796, 2.0739, 2.0687,
-    2.0639, 2.0595, 2.0555, 2.0518, 2.0484, 2.0452, 2.0423,
+    12.7062, 4.3027, 3.1824, 2.7764, 2.5706, 2.4469, 2.3646, 2.3060, 2.2622, 2.2281, 2.2010, 2.1788, 2.1604, 2.1448,
+    2.1314, 2.1199, 2.1098, 2.1009, 2.0930, 2.0860, 2.0796, 2.0739, 2.0687, 2.0639, 2.0595, 2.0555, 2.0518, 2.0484,
+    2.0452, 2.0423,
 ];
 
 /// t_{0.975, ν}: the table for ν ≤ 30, beyond it the Cornish–Fisher expansion of the t quantile
@@ -64,9 +64,7 @@ pub fn paired_differences<K: Ord + Clone>(
     a: &std::collections::BTreeMap<K, f64>,
     b: &std::collections::BTreeMap<K, f64>,
 ) -> Vec<(K, f64)> {
-    a.iter()
-        .filter_map(|(k, x)| b.get(k).map(|y| (k.clone(), x - y)))
-        .collect()
+    a.iter().filter_map(|(k, x)| b.get(k).map(|y| (k.clone(), x - y))).collect()
 }
 
 /// Total-variation distance ½ Σ |p − q| of two distributions on the same support.

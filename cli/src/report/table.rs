@@ -37,14 +37,7 @@ pub enum Cell {
 
 impl Cell {
     pub fn stat(m: MeanSd, expected_n: usize, decimals: usize) -> Cell {
-        Cell::Stat {
-            mean: m.mean,
-            sd: m.sd,
-            n: m.n,
-            expected_n,
-            decimals,
-            bold: false,
-        }
+        Cell::Stat { mean: m.mean, sd: m.sd, n: m.n, expected_n, decimals, bold: false }
     }
 
     pub fn text(t: impl Into<String>) -> Cell {
@@ -53,14 +46,7 @@ impl Cell {
 
     fn markdown(&self) -> String {
         match self {
-            Cell::Stat {
-                mean,
-                sd,
-                n,
-                expected_n,
-                decimals,
-                bold,
-            } => {
+            Cell::Stat { mean, sd, n, expected_n, decimals, bold } => {
                 let mut s = match sd {
                     Some(sd) => format!("{mean:.decimals$} ± {sd:.decimals$}"),
                     None => format!("{mean:.decimals$}"),
@@ -82,23 +68,12 @@ impl Cell {
 
     fn latex(&self) -> String {
         match self {
-            Cell::Stat {
-                mean,
-                sd,
-                n,
-                expected_n,
-                decimals,
-                bold,
-            } => {
+            Cell::Stat { mean, sd, n, expected_n, decimals, bold } => {
                 let body = match sd {
                     Some(sd) => format!("{mean:.decimals$}{{\\pm}}{sd:.decimals$}"),
                     None => format!("{mean:.decimals$}"),
                 };
-                let mut s = if *bold {
-                    format!("$\\mathbf{{{body}}}$")
-                } else {
-                    format!("${body}$")
-                };
+                let mut s = if *bold { format!("$\\mathbf{{{body}}}$") } else { format!("${body}$") };
                 if n < expected_n {
                     s.push_str(&format!("\\textsuperscript{{n={n}}}"));
                 }
@@ -163,11 +138,7 @@ impl Table {
             let mut cells = Vec::new();
             if has_group {
                 let g = r.group.as_deref();
-                cells.push(if g != last_group {
-                    g.unwrap_or("").to_string()
-                } else {
-                    String::new()
-                });
+                cells.push(if g != last_group { g.unwrap_or("").to_string() } else { String::new() });
                 last_group = g;
             }
             cells.push(r.label.clone());
@@ -189,10 +160,7 @@ impl Table {
         let mut s = String::from("\\begin{table}[t]\n\\centering\n");
         s.push_str(&format!("\\caption{{{}}}\n", latex_escape(&self.caption)));
         s.push_str(&format!("\\label{{tab:psc_{}}}\n\\small\n", self.id));
-        s.push_str(&format!(
-            "\\begin{{tabular}}{{@{{}}{lead}{}@{{}}}}\n\\toprule\n",
-            "c".repeat(self.columns.len())
-        ));
+        s.push_str(&format!("\\begin{{tabular}}{{@{{}}{lead}{}@{{}}}}\n\\toprule\n", "c".repeat(self.columns.len())));
         let mut head = Vec::new();
         if has_group {
             head.push(String::new());
@@ -209,10 +177,7 @@ impl Table {
                     if i > 0 {
                         s.push_str("\\midrule\n");
                     }
-                    let span = self.rows[i..]
-                        .iter()
-                        .take_while(|x| x.group.as_deref() == g)
-                        .count();
+                    let span = self.rows[i..].iter().take_while(|x| x.group.as_deref() == g).count();
                     cells.push(format!(
                         "\\multirow{{{span}}}{{*}}{{\\rotatebox[origin=c]{{90}}{{{}}}}}",
                         latex_escape(g.unwrap_or(""))
@@ -300,14 +265,7 @@ mod tests {
     use super::*;
 
     fn stat(mean: f64, sd: f64) -> Cell {
-        Cell::Stat {
-            mean,
-            sd: Some(sd),
-            n: 6,
-            expected_n: 6,
-            decimals: 2,
-            bold: false,
-        }
+        Cell::Stat { mean, sd: Some(sd), n: 6, expected_n: 6, decimals: 2, bold: false }
     }
 
     #[test]
@@ -328,14 +286,7 @@ mod tests {
                     group: Some("Noise".into()),
                     label: "v1".into(),
                     cells: vec![
-                        Cell::Stat {
-                            mean: 92.27,
-                            sd: Some(1.78),
-                            n: 5,
-                            expected_n: 6,
-                            decimals: 2,
-                            bold: false,
-                        },
+                        Cell::Stat { mean: 92.27, sd: Some(1.78), n: 5, expected_n: 6, decimals: 2, bold: false },
                         Cell::Missing,
                     ],
                 },
@@ -344,41 +295,20 @@ mod tests {
         };
         t.bold_row_maxima(0..2);
         let md = t.markdown();
-        assert!(
-            md.contains("| Clean | v1 | 94.40 ± 0.95 | **94.56 ± 1.08** |"),
-            "{md}"
-        );
-        assert!(
-            md.contains("| Noise | v1 | **92.27 ± 1.78** (n=5) | MISSING |"),
-            "{md}"
-        );
+        assert!(md.contains("| Clean | v1 | 94.40 ± 0.95 | **94.56 ± 1.08** |"), "{md}");
+        assert!(md.contains("| Noise | v1 | **92.27 ± 1.78** (n=5) | MISSING |"), "{md}");
         assert!(md.contains("- MISSING: PSC seed 19"), "{md}");
         let tex = t.latex();
-        assert!(
-            tex.contains("$94.40{\\pm}0.95$ & $\\mathbf{94.56{\\pm}1.08}$ \\\\"),
-            "{tex}"
-        );
-        assert!(
-            tex.contains("\\multirow{1}{*}{\\rotatebox[origin=c]{90}{Clean}}"),
-            "{tex}"
-        );
-        assert!(
-            tex.contains("\\textsuperscript{n=5} & \\textsc{missing}"),
-            "{tex}"
-        );
+        assert!(tex.contains("$94.40{\\pm}0.95$ & $\\mathbf{94.56{\\pm}1.08}$ \\\\"), "{tex}");
+        assert!(tex.contains("\\multirow{1}{*}{\\rotatebox[origin=c]{90}{Clean}}"), "{tex}");
+        assert!(tex.contains("\\textsuperscript{n=5} & \\textsc{missing}"), "{tex}");
         assert!(tex.contains("\\caption{Success (\\%)}"), "{tex}");
     }
 
     #[test]
     fn latex_escapes() {
-        assert_eq!(
-            latex_escape("psc_alpha0.01 & 5%"),
-            "psc\\_alpha0.01 \\& 5\\%"
-        );
-        assert_eq!(
-            latex_escape("Spearman(μ̂, G_t^c)"),
-            "Spearman($\\widehat{\\mu}$, $G_t^c$)"
-        );
+        assert_eq!(latex_escape("psc_alpha0.01 & 5%"), "psc\\_alpha0.01 \\& 5\\%");
+        assert_eq!(latex_escape("Spearman(μ̂, G_t^c)"), "Spearman($\\widehat{\\mu}$, $G_t^c$)");
         assert_eq!(latex_escape("PSC (α = 0.01)"), "PSC ($\\alpha$ = 0.01)");
     }
 }

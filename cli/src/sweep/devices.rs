@@ -38,27 +38,17 @@ pub fn parse_gpu_list(arg: &str) -> anyhow::Result<Vec<String>> {
     if arg.trim().eq_ignore_ascii_case("none") {
         return Ok(Vec::new());
     }
-    let ids: Vec<String> = arg
-        .split(',')
-        .map(|s| s.trim().to_string())
-        .filter(|s| !s.is_empty())
-        .collect();
+    let ids: Vec<String> = arg.split(',').map(|s| s.trim().to_string()).filter(|s| !s.is_empty()).collect();
     if ids.is_empty() {
-        return Err(bad_input(format!(
-            "--gpus {arg:?}: list GPU ids, e.g. --gpus 0,1 (or none)"
-        )));
+        return Err(bad_input(format!("--gpus {arg:?}: list GPU ids, e.g. --gpus 0,1 (or none)")));
     }
     let mut seen = std::collections::BTreeSet::new();
     for id in &ids {
         if !id.chars().all(|c| c.is_ascii_alphanumeric() || c == '-') {
-            return Err(bad_input(format!(
-                "--gpus: {id:?} is not a GPU index or UUID"
-            )));
+            return Err(bad_input(format!("--gpus: {id:?} is not a GPU index or UUID")));
         }
         if !seen.insert(id) {
-            return Err(bad_input(format!(
-                "--gpus lists GPU {id} twice: each GPU runs one run at a time"
-            )));
+            return Err(bad_input(format!("--gpus lists GPU {id} twice: each GPU runs one run at a time")));
         }
     }
     Ok(ids)
@@ -66,33 +56,19 @@ pub fn parse_gpu_list(arg: &str) -> anyhow::Result<Vec<String>> {
 
 /// GPUs visible to this process: `CUDA_VISIBLE_DEVICES` when set (empty, `-1` or `NoDevFiles`
 /// mean none), else the indices `nvidia-smi -L` lists, else none.
-pub fn detect_gpus(
-    cuda_visible: Option<&str>,
-    nvidia_smi_l: impl FnOnce() -> Option<String>,
-) -> Vec<String> {
+pub fn detect_gpus(cuda_visible: Option<&str>, nvidia_smi_l: impl FnOnce() -> Option<String>) -> Vec<String> {
     if let Some(v) = cuda_visible {
         let v = v.trim();
         if v.is_empty() || v == "-1" || v.eq_ignore_ascii_case("NoDevFiles") {
             return Vec::new();
         }
-        return v
-            .split(',')
-            .map(|s| s.trim().to_string())
-            .filter(|s| !s.is_empty())
-            .collect();
+        return v.split(',').map(|s| s.trim().to_string()).filter(|s| !s.is_empty()).collect();
     }
     let Some(out) = nvidia_smi_l() else {
         return Vec::new();
     };
     out.lines()
-        .filter_map(|l| {
-            l.strip_prefix("GPU ")?
-                .split(':')
-                .next()?
-                .trim()
-                .parse::<u32>()
-                .ok()
-        })
+        .filter_map(|l| l.strip_prefix("GPU ")?.split(':').next()?.trim().parse::<u32>().ok())
         .map(|i| i.to_string())
         .collect()
 }
@@ -100,9 +76,7 @@ pub fn detect_gpus(
 /// `nvidia-smi -L`'s output, if the tool exists and succeeds.
 pub fn nvidia_smi_list() -> Option<String> {
     let out = Command::new("nvidia-smi").arg("-L").output().ok()?;
-    out.status
-        .success()
-        .then(|| String::from_utf8_lossy(&out.stdout).into_owned())
+    out.status.success().then(|| String::from_utf8_lossy(&out.stdout).into_owned())
 }
 
 /// The cores this process may run on.
@@ -111,17 +85,13 @@ pub fn allowed_cpus() -> Vec<usize> {
     unsafe {
         let mut set: libc::cpu_set_t = std::mem::zeroed();
         if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) == 0 {
-            let cpus: Vec<usize> = (0..libc::CPU_SETSIZE as usize)
-                .filter(|&c| libc::CPU_ISSET(c, &set))
-                .collect();
+            let cpus: Vec<usize> = (0..libc::CPU_SETSIZE as usize).filter(|&c| libc::CPU_ISSET(c, &set)).collect();
             if !cpus.is_empty() {
                 return cpus;
             }
         }
     }
-    let n = std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(1);
+    let n = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
     (0..n).collect()
 }
 
@@ -130,25 +100,10 @@ pub fn allowed_cpus() -> Vec<usize> {
 pub fn make_slots(gpus: &[String], jobs: Option<usize>, cpus: &[usize]) -> Vec<Slot> {
     if !gpus.is_empty() {
         let k = jobs.unwrap_or(gpus.len()).clamp(1, gpus.len());
-        return gpus
-            .iter()
-            .take(k)
-            .enumerate()
-            .map(|(id, g)| Slot {
-                id,
-                gpu: Some(g.clone()),
-                cpus: None,
-            })
-            .collect();
+        return gpus.iter().take(k).enumerate().map(|(id, g)| Slot { id, gpu: Some(g.clone()), cpus: None }).collect();
     }
     let k = jobs.unwrap_or(1).max(1);
-    (0..k)
-        .map(|id| Slot {
-            id,
-            gpu: None,
-            cpus: cpu_share(cpus, k, id),
-        })
-        .collect()
+    (0..k).map(|id| Slot { id, gpu: None, cpus: cpu_share(cpus, k, id) }).collect()
 }
 
 /// Slot `i`'s share of `cpus` when `k` slots split them: contiguous and disjoint when there are
@@ -171,11 +126,7 @@ pub fn compress_ranges(c: &[usize]) -> String {
         while j + 1 < c.len() && c[j + 1] == c[j] + 1 {
             j += 1;
         }
-        parts.push(if i == j {
-            c[i].to_string()
-        } else {
-            format!("{}-{}", c[i], c[j])
-        });
+        parts.push(if i == j { c[i].to_string() } else { format!("{}-{}", c[i], c[j]) });
         i = j + 1;
     }
     parts.join(",")
@@ -203,10 +154,7 @@ mod tests {
     fn slots_split_gpus_one_each_and_cpus_disjointly() {
         let g: Vec<String> = ["0", "1", "2"].map(String::from).to_vec();
         let s = make_slots(&g, Some(2), &[0, 1]);
-        assert_eq!(
-            s.iter().map(Slot::device).collect::<Vec<_>>(),
-            ["GPU 0", "GPU 1"]
-        );
+        assert_eq!(s.iter().map(Slot::device).collect::<Vec<_>>(), ["GPU 0", "GPU 1"]);
         assert_eq!(make_slots(&g, None, &[]).len(), 3);
         let s = make_slots(&[], Some(2), &[0, 1, 2, 3, 4]);
         assert_eq!(s[0].cpus.as_deref(), Some(&[0, 1][..]));

@@ -48,11 +48,7 @@ pub fn step_args(plan: &SweepPlan, run: &PlannedRun, step: Step) -> Vec<String> 
     let dir = run.run_dir.display().to_string();
     match step {
         Step::Train => {
-            let mut a = vec![
-                "train".into(),
-                "--config".into(),
-                plan.spec.base.display().to_string(),
-            ];
+            let mut a = vec!["train".into(), "--config".into(), plan.spec.base.display().to_string()];
             for s in run.train_set_args() {
                 a.push("--set".into());
                 a.push(s);
@@ -109,10 +105,7 @@ pub struct RunningStep {
 
 /// The partial log of a fresh run, written beside its (not yet existing) run dir.
 fn partial_log_path(run_dir: &Path) -> PathBuf {
-    let name = run_dir
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
+    let name = run_dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     run_dir.with_file_name(format!(".{name}.log.partial"))
 }
 
@@ -121,16 +114,12 @@ fn partial_log_path(run_dir: &Path) -> PathBuf {
 /// `status::RunStatus::Restart`), so that `psc train` finds no existing run.
 pub fn clear_for_restart(run_dir: &Path) -> anyhow::Result<()> {
     let old_log = std::fs::read(run_dir.join("log.txt")).unwrap_or_default();
-    std::fs::remove_dir_all(run_dir)
-        .with_context(|| format!("cannot clear {} for a restart", run_dir.display()))?;
+    std::fs::remove_dir_all(run_dir).with_context(|| format!("cannot clear {} for a restart", run_dir.display()))?;
     if !old_log.is_empty() {
         let p = partial_log_path(run_dir);
         let mut f = OpenOptions::new().create(true).append(true).open(&p)?;
         f.write_all(&old_log)?;
-        writeln!(
-            f,
-            "=== (log of the attempt above ends here; it left no complete checkpoint)"
-        )?;
+        writeln!(f, "=== (log of the attempt above ends here; it left no complete checkpoint)")?;
     }
     Ok(())
 }
@@ -144,14 +133,9 @@ pub fn spawn(
     slot: &Slot,
 ) -> anyhow::Result<RunningStep> {
     let parent = run.run_dir.parent().context("run dir has no parent")?;
-    std::fs::create_dir_all(parent)
-        .with_context(|| format!("cannot create {}", parent.display()))?;
+    std::fs::create_dir_all(parent).with_context(|| format!("cannot create {}", parent.display()))?;
     let log = run.run_dir.join("log.txt");
-    let log_now = if run.run_dir.exists() {
-        log.clone()
-    } else {
-        partial_log_path(&run.run_dir)
-    };
+    let log_now = if run.run_dir.exists() { log.clone() } else { partial_log_path(&run.run_dir) };
     let mut file = OpenOptions::new()
         .create(true)
         .append(true)
@@ -159,11 +143,7 @@ pub fn spawn(
         .with_context(|| format!("cannot open log {}", log_now.display()))?;
     let args = step_args(plan, run, step);
     let env = slot_env(slot);
-    let visible = env
-        .iter()
-        .find(|(k, _)| k == "CUDA_VISIBLE_DEVICES")
-        .map(|(_, v)| v.as_str())
-        .unwrap_or("");
+    let visible = env.iter().find(|(k, _)| k == "CUDA_VISIBLE_DEVICES").map(|(_, v)| v.as_str()).unwrap_or("");
     writeln!(
         file,
         "=== psc sweep {} | run {} (index {}) | step {} | device {} (CUDA_VISIBLE_DEVICES={visible:?}) | {}",
@@ -174,12 +154,7 @@ pub fn spawn(
         slot.device(),
         utc_now()
     )?;
-    writeln!(
-        file,
-        "=== command: {} {}",
-        program.display(),
-        shell_words(&args)
-    )?;
+    writeln!(file, "=== command: {} {}", program.display(), shell_words(&args))?;
     file.flush()?;
 
     let mut cmd = Command::new(program);
@@ -209,25 +184,14 @@ pub fn spawn(
                     libc::_exit(130);
                 }
             }
-            if pin.is_some()
-                && libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0
-            {
+            if pin.is_some() && libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
                 return Err(std::io::Error::last_os_error());
             }
             Ok(())
         });
     }
-    let child = cmd
-        .spawn()
-        .with_context(|| format!("cannot start {} {}", program.display(), step.name()))?;
-    Ok(RunningStep {
-        step,
-        child,
-        started: Instant::now(),
-        log_now,
-        log,
-        run_dir: run.run_dir.clone(),
-    })
+    let child = cmd.spawn().with_context(|| format!("cannot start {} {}", program.display(), step.name()))?;
+    Ok(RunningStep { step, child, started: Instant::now(), log_now, log, run_dir: run.run_dir.clone() })
 }
 
 impl RunningStep {
@@ -256,12 +220,7 @@ impl RunningStep {
             None => "killed by a signal".into(),
         };
         if let Ok(mut f) = OpenOptions::new().append(true).open(&self.log_now) {
-            let _ = writeln!(
-                f,
-                "=== {} finished: {status} after {secs:.1} s ({})",
-                self.step.name(),
-                utc_now()
-            );
+            let _ = writeln!(f, "=== {} finished: {status} after {secs:.1} s ({})", self.step.name(), utc_now());
         }
     }
 
@@ -284,30 +243,18 @@ pub fn append_log_line(log: &Path, line: &str) -> std::io::Result<()> {
 
 /// Arguments joined for display, quoting the ones a shell would split.
 pub fn shell_words(args: &[String]) -> String {
-    args.iter()
-        .map(|a| shell_quote(a))
-        .collect::<Vec<_>>()
-        .join(" ")
+    args.iter().map(|a| shell_quote(a)).collect::<Vec<_>>().join(" ")
 }
 
 /// One argument quoted for a POSIX shell when needed.
 pub fn shell_quote(a: &str) -> String {
-    let plain = !a.is_empty()
-        && a.chars()
-            .all(|c| c.is_ascii_alphanumeric() || "-_./=:,@%+".contains(c));
-    if plain {
-        a.to_string()
-    } else {
-        format!("'{}'", a.replace('\'', "'\\''"))
-    }
+    let plain = !a.is_empty() && a.chars().all(|c| c.is_ascii_alphanumeric() || "-_./=:,@%+".contains(c));
+    if plain { a.to_string() } else { format!("'{}'", a.replace('\'', "'\\''")) }
 }
 
 /// Current UTC time as `YYYY-MM-DD HH:MM:SS UTC` (no time-zone database needed).
 pub fn utc_now() -> String {
-    let secs = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_secs())
-        .unwrap_or(0);
+    let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
     format_utc(secs)
 }
 
@@ -324,12 +271,7 @@ pub fn format_utc(secs: u64) -> String {
     let d = doy - (153 * mp + 2) / 5 + 1;
     let m = if mp < 10 { mp + 3 } else { mp - 9 };
     let y = yoe + era * 400 + i64::from(m <= 2);
-    format!(
-        "{y:04}-{m:02}-{d:02} {:02}:{:02}:{:02} UTC",
-        rem / 3600,
-        (rem / 60) % 60,
-        rem % 60
-    )
+    format!("{y:04}-{m:02}-{d:02} {:02}:{:02}:{:02} UTC", rem / 3600, (rem / 60) % 60, rem % 60)
 }
 
 #[cfg(test)]
@@ -355,17 +297,9 @@ mod tests {
 
     #[test]
     fn slot_environment() {
-        let gpu = Slot {
-            id: 0,
-            gpu: Some("1".into()),
-            cpus: None,
-        };
+        let gpu = Slot { id: 0, gpu: Some("1".into()), cpus: None };
         assert!(slot_env(&gpu).contains(&("CUDA_VISIBLE_DEVICES".into(), "1".into())));
-        let cpu = Slot {
-            id: 1,
-            gpu: None,
-            cpus: Some(vec![2, 3]),
-        };
+        let cpu = Slot { id: 1, gpu: None, cpus: Some(vec![2, 3]) };
         let env = slot_env(&cpu);
         assert!(env.contains(&("CUDA_VISIBLE_DEVICES".into(), String::new())));
         assert!(env.contains(&("OMP_NUM_THREADS".into(), "2".into())));

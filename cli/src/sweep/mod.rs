@@ -68,10 +68,7 @@ pub fn run(opts: &SweepOptions, figures: &dyn FigureRenderer) -> anyhow::Result<
 
     let gpus = match &opts.gpus {
         Some(g) => g.clone(),
-        None => devices::detect_gpus(
-            std::env::var("CUDA_VISIBLE_DEVICES").ok().as_deref(),
-            devices::nvidia_smi_list,
-        ),
+        None => devices::detect_gpus(std::env::var("CUDA_VISIBLE_DEVICES").ok().as_deref(), devices::nvidia_smi_list),
     };
     if let Some(i) = opts.only_index {
         if i >= plan.runs.len() {
@@ -89,8 +86,7 @@ pub fn run(opts: &SweepOptions, figures: &dyn FigureRenderer) -> anyhow::Result<
         return finish(&outcome);
     }
 
-    std::fs::create_dir_all(&plan.sweep_dir)
-        .with_context(|| format!("cannot create {}", plan.sweep_dir.display()))?;
+    std::fs::create_dir_all(&plan.sweep_dir).with_context(|| format!("cannot create {}", plan.sweep_dir.display()))?;
     let _lock = SweepLock::acquire(&plan.sweep_dir)?;
     let slots = devices::make_slots(&gpus, opts.jobs, &devices::allowed_cpus());
     printer.status(&format!(
@@ -98,11 +94,7 @@ pub fn run(opts: &SweepOptions, figures: &dyn FigureRenderer) -> anyhow::Result<
         spec.name,
         plan.runs.len(),
         plan.sweep_dir.display(),
-        slots
-            .iter()
-            .map(Slot::device)
-            .collect::<Vec<_>>()
-            .join(", ")
+        slots.iter().map(Slot::device).collect::<Vec<_>>().join(", ")
     ));
     let stop = schedule::install_stop_flag()?;
     let all: Vec<usize> = (0..plan.runs.len()).collect();
@@ -112,10 +104,7 @@ pub fn run(opts: &SweepOptions, figures: &dyn FigureRenderer) -> anyhow::Result<
 
     if !outcome.interrupted && !opts.no_report {
         let dirs = report_dirs(&plan, &opts.out);
-        let ropts = ReportOptions {
-            dirs,
-            out: plan.sweep_dir.join("report"),
-        };
+        let ropts = ReportOptions { dirs, out: plan.sweep_dir.join("report") };
         match report::generate(&ropts, figures) {
             Ok(rep) => {
                 for w in &rep.warnings {
@@ -144,25 +133,12 @@ fn finish(outcome: &SweepOutcome) -> anyhow::Result<ExitCode> {
         )));
     }
     let failed = outcome.records.iter().any(|r| r.outcome.is_failure());
-    Ok(ExitCode::from(if failed {
-        EXIT_RUN_FAILURE
-    } else {
-        EXIT_OK
-    }))
+    Ok(ExitCode::from(if failed { EXIT_RUN_FAILURE } else { EXIT_OK }))
 }
 
-fn run_slurm(
-    plan: &SweepPlan,
-    program: &Path,
-    out: &Path,
-    printer: &Printer,
-) -> anyhow::Result<ExitCode> {
-    let pending: Vec<usize> = plan
-        .runs
-        .iter()
-        .filter(|r| !status::inspect(r, plan.spec.eval).is_done())
-        .map(|r| r.index)
-        .collect();
+fn run_slurm(plan: &SweepPlan, program: &Path, out: &Path, printer: &Printer) -> anyhow::Result<ExitCode> {
+    let pending: Vec<usize> =
+        plan.runs.iter().filter(|r| !status::inspect(r, plan.spec.eval).is_done()).map(|r| r.index).collect();
     let out = std::path::absolute(out).unwrap_or_else(|_| out.to_path_buf());
     let scripts = slurm::write_scripts(plan, &pending, program, &out, &report_dirs(plan, &out))?;
     printer.result(&format!(
@@ -174,15 +150,9 @@ fn run_slurm(
     if slurm::sbatch_available() {
         let ids = slurm::submit(&scripts)?;
         if let Some(a) = &ids.array_job {
-            printer.result(&format!(
-                "submitted array job {a} ({} tasks)",
-                pending.len()
-            ));
+            printer.result(&format!("submitted array job {a} ({} tasks)", pending.len()));
         }
-        printer.result(&format!(
-            "submitted report job {} (afterok)",
-            ids.report_job
-        ));
+        printer.result(&format!("submitted report job {} (afterok)", ids.report_job));
     } else {
         printer.result(&format!(
             "sbatch is not on PATH here; on the cluster's login node run:\n  bash {}\n\
@@ -223,11 +193,7 @@ pub fn plan_table(plan: &SweepPlan) -> String {
             r.train_set_args().join(" ")
         ));
     }
-    let todo = plan
-        .runs
-        .iter()
-        .filter(|r| !status::inspect(r, plan.spec.eval).is_done())
-        .count();
+    let todo = plan.runs.iter().filter(|r| !status::inspect(r, plan.spec.eval).is_done()).count();
     t.push_str(&format!("{todo} of {} runs to do", plan.runs.len()));
     t
 }
@@ -247,33 +213,17 @@ pub fn summary_table(outcome: &SweepOutcome) -> String {
             Outcome::Interrupted { step } => format!("interrupted during {step}"),
             Outcome::NotStarted => "not started".to_string(),
         };
-        t.push_str(&format!(
-            "{:<32} {:<16} {}\n",
-            format!("{}/seed_{}", r.label, r.seed),
-            r.devices(),
-            what
-        ));
+        t.push_str(&format!("{:<32} {:<16} {}\n", format!("{}/seed_{}", r.label, r.seed), r.devices(), what));
     }
     let n = outcome.records.len();
-    let done = outcome
-        .records
-        .iter()
-        .filter(|r| matches!(r.outcome, Outcome::AlreadyDone | Outcome::Completed))
-        .count();
-    t.push_str(&format!(
-        "{done} of {n} runs done, {} failed",
-        failures.len()
-    ));
+    let done =
+        outcome.records.iter().filter(|r| matches!(r.outcome, Outcome::AlreadyDone | Outcome::Completed)).count();
+    t.push_str(&format!("{done} of {n} runs done, {} failed", failures.len()));
     if outcome.interrupted {
         t.push_str(" — interrupted: re-run the same command to continue");
     }
     for r in failures {
-        t.push_str(&format!(
-            "\nfailed: {}/seed_{} — log {}",
-            r.label,
-            r.seed,
-            r.log.display()
-        ));
+        t.push_str(&format!("\nfailed: {}/seed_{} — log {}", r.label, r.seed, r.log.display()));
     }
     t
 }

@@ -102,9 +102,7 @@ pub fn same_value(a: &toml::Value, b: &toml::Value) -> bool {
     match (a, b) {
         (Integer(x), Float(y)) | (Float(y), Integer(x)) => (*x as f64 - y).abs() <= 1e-12 * y.abs(),
         (Float(x), Float(y)) => (x - y).abs() <= 1e-12 * x.abs().max(y.abs()),
-        (Array(x), Array(y)) => {
-            x.len() == y.len() && x.iter().zip(y).all(|(p, q)| same_value(p, q))
-        }
+        (Array(x), Array(y)) => x.len() == y.len() && x.iter().zip(y).all(|(p, q)| same_value(p, q)),
         _ => a == b,
     }
 }
@@ -117,11 +115,7 @@ mod tests {
     #[test]
     fn runs_are_indexed_condition_major_and_take_their_iterations_from_the_overrides() {
         let d = tempfile::tempdir().unwrap();
-        std::fs::write(
-            d.path().join("base.toml"),
-            "seed = 1\n[run]\niterations = 10\n",
-        )
-        .unwrap();
+        std::fs::write(d.path().join("base.toml"), "seed = 1\n[run]\niterations = 10\n").unwrap();
         let spec = SweepSpec::parse(
             "name = \"s\"\nbase = \"base.toml\"\nseeds = [13, 19]\n\
              [methods.a]\n\"curriculum.method\" = \"lp\"\n\
@@ -131,11 +125,7 @@ mod tests {
         .unwrap();
         let cli = [Override::parse_cli("ppo.epochs=2").unwrap()];
         let plan = expand(&spec, &d.path().join("out"), &cli).unwrap();
-        let names: Vec<_> = plan
-            .runs
-            .iter()
-            .map(|r| (r.index, r.name(), r.iterations))
-            .collect();
+        let names: Vec<_> = plan.runs.iter().map(|r| (r.index, r.name(), r.iterations)).collect();
         assert_eq!(
             names,
             [
@@ -146,10 +136,7 @@ mod tests {
             ]
         );
         assert_eq!(plan.runs[3].run_dir, d.path().join("out/s/b/seed_19"));
-        assert_eq!(
-            plan.runs[1].train_set_args(),
-            ["curriculum.method=lp", "ppo.epochs=2", "seed=19"]
-        );
+        assert_eq!(plan.runs[1].train_set_args(), ["curriculum.method=lp", "ppo.epochs=2", "seed=19"]);
         // The command line beats the spec.
         let cli = [Override::parse_cli("run.iterations=3").unwrap()];
         let plan = expand(&spec, &d.path().join("out"), &cli).unwrap();
@@ -170,13 +157,7 @@ mod tests {
         assert!(format!("{err:#}").contains("ppo.epochz"), "{err:#}");
         let t: toml::Table = "[b]\nc = 2\n".parse().unwrap();
         assert_eq!(lookup(&t, "b.c"), Some(&toml::Value::Integer(2)));
-        assert!(same_value(
-            &toml::Value::Integer(1),
-            &toml::Value::Float(1.0)
-        ));
-        assert!(!same_value(
-            &toml::Value::Float(0.05),
-            &toml::Value::Float(0.01)
-        ));
+        assert!(same_value(&toml::Value::Integer(1), &toml::Value::Float(1.0)));
+        assert!(!same_value(&toml::Value::Float(0.05), &toml::Value::Float(0.01)));
     }
 }

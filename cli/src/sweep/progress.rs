@@ -24,11 +24,7 @@ impl Printer {
     pub fn new() -> Printer {
         let target = ProgressDrawTarget::stderr_with_hz(4);
         let visible = !target.is_hidden();
-        Printer {
-            multi: MultiProgress::with_draw_target(target),
-            overall: None,
-            visible,
-        }
+        Printer { multi: MultiProgress::with_draw_target(target), overall: None, visible }
     }
 
     /// A status line (stderr), printed above the bars.

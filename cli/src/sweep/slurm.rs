@@ -73,10 +73,7 @@ pub fn array_script(plan: &SweepPlan, pending: &[usize], program: &Path, out: &P
         format!("--signal=B:USR1@{}", s.signal_before_s),
         "--requeue".to_string(),
         "--open-mode=append".to_string(),
-        format!(
-            "--output={}",
-            slurm_dir.join("logs").join("%A_%a.out").display()
-        ),
+        format!("--output={}", slurm_dir.join("logs").join("%A_%a.out").display()),
     ]);
     lines.extend(s.extra.iter().cloned());
     for l in lines {
@@ -143,10 +140,7 @@ pub fn report_script(plan: &SweepPlan, program: &Path, report_dirs: &[PathBuf]) 
         "--ntasks=1".to_string(),
         "--cpus-per-task=2".to_string(),
         "--time=01:00:00".to_string(),
-        format!(
-            "--output={}",
-            slurm_dir.join("logs").join("report_%j.out").display()
-        ),
+        format!("--output={}", slurm_dir.join("logs").join("report_%j.out").display()),
     ];
     if let Some(p) = &s.partition {
         lines.push(format!("--partition={p}"));
@@ -162,19 +156,10 @@ pub fn report_script(plan: &SweepPlan, program: &Path, report_dirs: &[PathBuf]) 
         t.push_str(l);
         t.push('\n');
     }
-    let mut cmd = vec![
-        shell_quote(&program.display().to_string()),
-        "report".to_string(),
-    ];
-    cmd.extend(
-        report_dirs
-            .iter()
-            .map(|d| shell_quote(&d.display().to_string())),
-    );
+    let mut cmd = vec![shell_quote(&program.display().to_string()), "report".to_string()];
+    cmd.extend(report_dirs.iter().map(|d| shell_quote(&d.display().to_string())));
     cmd.push("--out".into());
-    cmd.push(shell_quote(
-        &plan.sweep_dir.join("report").display().to_string(),
-    ));
+    cmd.push(shell_quote(&plan.sweep_dir.join("report").display().to_string()));
     t.push_str(&cmd.join(" "));
     t.push('\n');
     t
@@ -189,17 +174,10 @@ pub fn write_scripts(
     report_dirs: &[PathBuf],
 ) -> anyhow::Result<SlurmScripts> {
     let dir = plan.sweep_dir.join("slurm");
-    std::fs::create_dir_all(dir.join("logs"))
-        .with_context(|| format!("cannot create {}", dir.display()))?;
+    std::fs::create_dir_all(dir.join("logs")).with_context(|| format!("cannot create {}", dir.display()))?;
     let mut tsv = String::from("index\tlabel\tseed\trun_dir\n");
     for r in &plan.runs {
-        tsv.push_str(&format!(
-            "{}\t{}\t{}\t{}\n",
-            r.index,
-            r.label,
-            r.seed,
-            r.run_dir.display()
-        ));
+        tsv.push_str(&format!("{}\t{}\t{}\t{}\n", r.index, r.label, r.seed, r.run_dir.display()));
     }
     write_file(&dir.join("plan.tsv"), &tsv, false)?;
     let array = if pending.is_empty() {
@@ -214,12 +192,7 @@ pub fn write_scripts(
     write_file(&report, &report_script(plan, program, report_dirs), true)?;
     let submit = dir.join("submit.sh");
     write_file(&submit, &submit_script(array.as_deref(), &report), true)?;
-    Ok(SlurmScripts {
-        dir,
-        array,
-        report,
-        submit,
-    })
+    Ok(SlurmScripts { dir, array, report, submit })
 }
 
 /// What `submit.sh` does (and what [`submit`] does when `sbatch` is here).
@@ -233,9 +206,9 @@ fn submit_script(array: Option<&Path>, report: &Path) -> String {
              sbatch --parsable --dependency=afterok:$jid {report}\n",
             shell_quote(&a.display().to_string())
         ),
-        None => format!(
-            "#!/bin/bash\n# Every run is finished: only the report job.\nset -eu\nsbatch --parsable {report}\n"
-        ),
+        None => {
+            format!("#!/bin/bash\n# Every run is finished: only the report job.\nset -eu\nsbatch --parsable {report}\n")
+        }
     }
 }
 
@@ -250,8 +223,7 @@ fn write_file(p: &Path, text: &str, executable: bool) -> anyhow::Result<()> {
 
 /// Whether `sbatch` is on `PATH`.
 pub fn sbatch_available() -> bool {
-    std::env::var_os("PATH")
-        .is_some_and(|paths| std::env::split_paths(&paths).any(|d| d.join("sbatch").is_file()))
+    std::env::var_os("PATH").is_some_and(|paths| std::env::split_paths(&paths).any(|d| d.join("sbatch").is_file()))
 }
 
 /// Job ids of a submission.
@@ -273,34 +245,17 @@ pub fn submit(scripts: &SlurmScripts) -> anyhow::Result<Submitted> {
     }
     args.push(scripts.report.display().to_string());
     let report_job = sbatch(&args)?;
-    Ok(Submitted {
-        array_job,
-        report_job,
-    })
+    Ok(Submitted { array_job, report_job })
 }
 
 /// `sbatch --parsable ARGS` → the job id (`--parsable` prints `id` or `id;cluster`).
 fn sbatch(args: &[String]) -> anyhow::Result<String> {
-    let out = Command::new("sbatch")
-        .arg("--parsable")
-        .args(args)
-        .output()
-        .context("cannot run sbatch")?;
+    let out = Command::new("sbatch").arg("--parsable").args(args).output().context("cannot run sbatch")?;
     if !out.status.success() {
-        anyhow::bail!(
-            "sbatch {} failed: {}",
-            args.join(" "),
-            String::from_utf8_lossy(&out.stderr).trim()
-        );
+        anyhow::bail!("sbatch {} failed: {}", args.join(" "), String::from_utf8_lossy(&out.stderr).trim());
     }
     let text = String::from_utf8_lossy(&out.stdout);
-    let id = text
-        .trim()
-        .split(';')
-        .next()
-        .unwrap_or("")
-        .trim()
-        .to_string();
+    let id = text.trim().split(';').next().unwrap_or("").trim().to_string();
     if id.is_empty() || !id.chars().all(|c| c.is_ascii_digit() || c == '_') {
         anyhow::bail!("sbatch printed {:?}, not a job id", text.trim());
     }
@@ -325,12 +280,7 @@ mod tests {
             &d.join("spec.toml"),
         )
         .unwrap();
-        expand(
-            &spec,
-            &d.join("out"),
-            &[Override::parse_cli("run.iterations=5").unwrap()],
-        )
-        .unwrap()
+        expand(&spec, &d.join("out"), &[Override::parse_cli("run.iterations=5").unwrap()]).unwrap()
     }
 
     #[test]
@@ -378,19 +328,9 @@ mod tests {
             p.sweep_dir.join("report").display()
         );
         assert!(s.ends_with(&expected), "{s}");
-        let scripts = write_scripts(
-            &p,
-            &[0, 2],
-            Path::new("/x/psc"),
-            &d.path().join("out"),
-            &dirs,
-        )
-        .unwrap();
+        let scripts = write_scripts(&p, &[0, 2], Path::new("/x/psc"), &d.path().join("out"), &dirs).unwrap();
         let submit = std::fs::read_to_string(&scripts.submit).unwrap();
-        assert!(
-            submit.contains("sbatch --parsable --dependency=afterok:$jid"),
-            "{submit}"
-        );
+        assert!(submit.contains("sbatch --parsable --dependency=afterok:$jid"), "{submit}");
         let tsv = std::fs::read_to_string(scripts.dir.join("plan.tsv")).unwrap();
         assert_eq!(tsv.lines().count(), 5);
         assert!(tsv.contains("3\tpsc\t19\t"));

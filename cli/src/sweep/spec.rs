@@ -44,18 +44,13 @@ impl Override {
     /// one, like `psc`, is a bare string — the same rule as `psc train --set`).
     pub fn parse_cli(arg: &str) -> anyhow::Result<Override> {
         let Some((key, raw)) = arg.split_once('=') else {
-            return Err(bad_input(format!(
-                "--set {arg:?}: expected key=value, e.g. --set run.iterations=4"
-            )));
+            return Err(bad_input(format!("--set {arg:?}: expected key=value, e.g. --set run.iterations=4")));
         };
         let key = key.trim();
         validate_key(key).map_err(|e| bad_input(format!("--set {arg:?}: {e}")))?;
         let raw = raw.trim();
         let value = parse_value(raw);
-        Ok(Override {
-            key: key.to_string(),
-            value,
-        })
+        Ok(Override { key: key.to_string(), value })
     }
 
     /// The argument for `psc train --set`: `key=value` with the value written as TOML, except
@@ -76,11 +71,7 @@ pub fn value_to_arg(v: &toml::Value) -> String {
     match v {
         toml::Value::String(s) => {
             // Bare when reading it back gives the same string; quoted otherwise ("13", "true").
-            if !s.is_empty() && parse_value(s) == toml::Value::String(s.clone()) {
-                s.clone()
-            } else {
-                toml_inline(v)
-            }
+            if !s.is_empty() && parse_value(s) == toml::Value::String(s.clone()) { s.clone() } else { toml_inline(v) }
         }
         _ => toml_inline(v),
     }
@@ -91,10 +82,7 @@ pub fn toml_inline(v: &toml::Value) -> String {
     let mut t = toml::Table::new();
     t.insert("v".into(), v.clone());
     let s = toml::to_string(&t).unwrap_or_default();
-    s.trim()
-        .strip_prefix("v = ")
-        .unwrap_or(s.trim())
-        .to_string()
+    s.trim().strip_prefix("v = ").unwrap_or(s.trim()).to_string()
 }
 
 /// The text a value contributes to a run label (`0.01`, `false`, `psc`).
@@ -116,9 +104,7 @@ fn validate_key(key: &str) -> Result<(), String> {
     }
     for seg in key.split('.') {
         if seg.is_empty() || !seg.chars().all(|c| c.is_ascii_alphanumeric() || c == '_') {
-            return Err(format!(
-                "key {key:?} is not a dotted config path (segments of letters, digits, '_')"
-            ));
+            return Err(format!("key {key:?} is not a dotted config path (segments of letters, digits, '_')"));
         }
     }
     if key == "seed" {
@@ -132,15 +118,11 @@ pub fn validate_dir_name(what: &str, name: &str) -> anyhow::Result<()> {
     let ok = !name.is_empty()
         && name != "."
         && name != ".."
-        && name
-            .chars()
-            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-'));
+        && name.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-'));
     if ok {
         Ok(())
     } else {
-        Err(bad_input(format!(
-            "{what} {name:?} cannot be a directory name: use letters, digits, '.', '_' or '-'"
-        )))
+        Err(bad_input(format!("{what} {name:?} cannot be a directory name: use letters, digits, '.', '_' or '-'")))
     }
 }
 
@@ -281,28 +263,20 @@ impl SweepSpec {
     pub fn load(path: &Path) -> anyhow::Result<SweepSpec> {
         let text = std::fs::read_to_string(path)
             .map_err(|e| bad_input(format!("cannot read sweep spec {}: {e}", path.display())))?;
-        let abs = std::path::absolute(path)
-            .map_err(|e| bad_input(format!("sweep spec {}: {e}", path.display())))?;
+        let abs = std::path::absolute(path).map_err(|e| bad_input(format!("sweep spec {}: {e}", path.display())))?;
         SweepSpec::parse(&text, &abs)
     }
 
     /// Parse spec text; `path` (absolute) anchors the relative `base` path.
     pub fn parse(text: &str, path: &Path) -> anyhow::Result<SweepSpec> {
-        let raw: RawSpec = toml::from_str(text).map_err(|e| {
-            bad_input(format!(
-                "sweep spec {}: {}",
-                path.display(),
-                describe_toml_error(text, &e)
-            ))
-        })?;
+        let raw: RawSpec = toml::from_str(text)
+            .map_err(|e| bad_input(format!("sweep spec {}: {}", path.display(), describe_toml_error(text, &e))))?;
         let where_ = path.display().to_string();
         let err = |msg: String| bad_input(format!("sweep spec {where_}: {msg}"));
 
         validate_dir_name("sweep name", &raw.name).map_err(|e| err(e.to_string()))?;
         if raw.seeds.is_empty() {
-            return Err(err(
-                "`seeds` is empty: list at least one training seed".into()
-            ));
+            return Err(err("`seeds` is empty: list at least one training seed".into()));
         }
         let mut seen = std::collections::BTreeSet::new();
         for s in &raw.seeds {
@@ -311,9 +285,7 @@ impl SweepSpec {
             }
         }
         if raw.methods.is_empty() {
-            return Err(err(
-                "no `[methods.<name>]` table: name at least one method".into()
-            ));
+            return Err(err("no `[methods.<name>]` table: name at least one method".into()));
         }
         let spec_dir = path.parent().unwrap_or(Path::new("."));
         let base = spec_dir.join(&raw.base);
@@ -337,9 +309,7 @@ impl SweepSpec {
             if let Some(ms) = &axis.methods {
                 for m in ms {
                     if !raw.methods.contains_key(m) {
-                        return Err(err(format!(
-                            "axes[{i}].methods names {m:?}, which has no [methods.{m}] table"
-                        )));
+                        return Err(err(format!("axes[{i}].methods names {m:?}, which has no [methods.{m}] table")));
                     }
                 }
             }
@@ -356,18 +326,13 @@ impl SweepSpec {
                 if !applies {
                     continue;
                 }
-                let axis_label = axis
-                    .label
-                    .clone()
-                    .unwrap_or_else(|| axis.key.rsplit('.').next().unwrap_or(&axis.key).into());
+                let axis_label =
+                    axis.label.clone().unwrap_or_else(|| axis.key.rsplit('.').next().unwrap_or(&axis.key).into());
                 let mut next = Vec::new();
                 for (label, ovs) in &variants {
                     for v in &axis.values {
                         let mut ovs = ovs.clone();
-                        ovs.push(Override {
-                            key: axis.key.clone(),
-                            value: v.clone(),
-                        });
+                        ovs.push(Override { key: axis.key.clone(), value: v.clone() });
                         next.push((format!("{label}_{axis_label}{}", value_label(v)), ovs));
                     }
                 }
@@ -378,20 +343,13 @@ impl SweepSpec {
                 let mut overrides = common.clone();
                 overrides.extend(own.iter().cloned());
                 overrides.extend(axis_ovs);
-                conditions.push(Condition {
-                    label,
-                    method: method.clone(),
-                    overrides,
-                });
+                conditions.push(Condition { label, method: method.clone(), overrides });
             }
         }
         let mut labels = std::collections::BTreeSet::new();
         for c in &conditions {
             if !labels.insert(c.label.clone()) {
-                return Err(err(format!(
-                    "two runs would be labelled {:?}; rename a method or an axis label",
-                    c.label
-                )));
+                return Err(err(format!("two runs would be labelled {:?}; rename a method or an axis label", c.label)));
             }
         }
         for other in &raw.report_with {
@@ -413,10 +371,7 @@ impl SweepSpec {
     }
 }
 
-fn to_overrides(
-    table_name: &str,
-    table: &BTreeMap<String, toml::Value>,
-) -> Result<Vec<Override>, String> {
+fn to_overrides(table_name: &str, table: &BTreeMap<String, toml::Value>) -> Result<Vec<Override>, String> {
     let mut out = Vec::new();
     for (k, v) in table {
         validate_key(k).map_err(|e| format!("[{table_name}] {e}"))?;
@@ -426,10 +381,7 @@ fn to_overrides(
                  e.g. \"{k}.key\" = value"
             ));
         }
-        out.push(Override {
-            key: k.clone(),
-            value: v.clone(),
-        });
+        out.push(Override { key: k.clone(), value: v.clone() });
     }
     Ok(out)
 }
@@ -443,11 +395,7 @@ fn describe_toml_error(text: &str, e: &toml::de::Error) -> String {
     };
     let line = text[..span.start.min(text.len())].matches('\n').count() + 1;
     let path = key_path_at(text, span.start);
-    let at = if path.is_empty() {
-        String::new()
-    } else {
-        format!(" at `{path}`")
-    };
+    let at = if path.is_empty() { String::new() } else { format!(" at `{path}`") };
     format!("{msg}{at} (line {line})")
 }
 
@@ -473,12 +421,7 @@ fn key_path_at(text: &str, offset: usize) -> String {
     let key = if line.trim_start().starts_with('[') {
         String::new()
     } else {
-        line.split('=')
-            .next()
-            .unwrap_or("")
-            .trim()
-            .trim_matches('"')
-            .to_string()
+        line.split('=').next().unwrap_or("").trim().trim_matches('"').to_string()
     };
     match (header.is_empty(), key.is_empty()) {
         (true, _) => key,
@@ -529,14 +472,7 @@ methods = ["psc"]
         assert_eq!(labels, ["lp", "psc_alpha0.01", "psc_alpha0.1"]);
         let c = &spec.conditions[1];
         let args: Vec<_> = c.overrides.iter().map(Override::to_set_arg).collect();
-        assert_eq!(
-            args,
-            [
-                "run.iterations=4",
-                "curriculum.method=psc",
-                "safety_critic.alpha=0.01"
-            ]
-        );
+        assert_eq!(args, ["run.iterations=4", "curriculum.method=psc", "safety_critic.alpha=0.01"]);
         assert!(spec.eval);
     }
 
@@ -586,10 +522,7 @@ values = [true, false]
         assert!(msg.contains("valuez"), "{msg}");
         assert!(msg.contains("axes[0].valuez"), "{msg}");
         assert!(msg.contains("line 8"), "{msg}");
-        assert_eq!(
-            crate::error::exit_code_for(&err),
-            crate::error::EXIT_BAD_INPUT
-        );
+        assert_eq!(crate::error::exit_code_for(&err), crate::error::EXIT_BAD_INPUT);
     }
 
     #[test]
@@ -597,30 +530,12 @@ values = [true, false]
         let d = tempfile::tempdir().unwrap();
         write_base(d.path());
         let cases = [
-            (
-                "name = \"x\"\nbase = \"nope.toml\"\nseeds = [1]\n[methods.a]\n",
-                "does not exist",
-            ),
-            (
-                "name = \"x\"\nbase = \"base.toml\"\nseeds = []\n[methods.a]\n",
-                "seeds",
-            ),
-            (
-                "name = \"x\"\nbase = \"base.toml\"\nseeds = [1, 1]\n[methods.a]\n",
-                "twice",
-            ),
-            (
-                "name = \"x\"\nbase = \"base.toml\"\nseeds = [1]\nmethods = {}\n",
-                "at least one method",
-            ),
-            (
-                "name = \"a/b\"\nbase = \"base.toml\"\nseeds = [1]\n[methods.a]\n",
-                "directory name",
-            ),
-            (
-                "name = \"x\"\nbase = \"base.toml\"\nseeds = [1]\n[methods.a]\nseed = 3\n",
-                "seeds",
-            ),
+            ("name = \"x\"\nbase = \"nope.toml\"\nseeds = [1]\n[methods.a]\n", "does not exist"),
+            ("name = \"x\"\nbase = \"base.toml\"\nseeds = []\n[methods.a]\n", "seeds"),
+            ("name = \"x\"\nbase = \"base.toml\"\nseeds = [1, 1]\n[methods.a]\n", "twice"),
+            ("name = \"x\"\nbase = \"base.toml\"\nseeds = [1]\nmethods = {}\n", "at least one method"),
+            ("name = \"a/b\"\nbase = \"base.toml\"\nseeds = [1]\n[methods.a]\n", "directory name"),
+            ("name = \"x\"\nbase = \"base.toml\"\nseeds = [1]\n[methods.a]\nseed = 3\n", "seeds"),
             (
                 "name = \"x\"\nbase = \"base.toml\"\nseeds = [1]\n[methods.a]\n[[axes]]\nkey = \"k\"\nvalues = [1]\nmethods = [\"b\"]\n",
                 "no [methods.b]",
@@ -639,18 +554,8 @@ values = [true, false]
             let back = Override::parse_cli(&o.to_set_arg()).unwrap();
             assert_eq!(o, back, "{raw}");
         }
-        assert_eq!(
-            Override::parse_cli("curriculum.method=psc").unwrap().value,
-            toml::Value::String("psc".into())
-        );
-        assert_eq!(
-            Override {
-                key: "a".into(),
-                value: toml::Value::String("13".into())
-            }
-            .to_set_arg(),
-            "a=\"13\""
-        );
+        assert_eq!(Override::parse_cli("curriculum.method=psc").unwrap().value, toml::Value::String("psc".into()));
+        assert_eq!(Override { key: "a".into(), value: toml::Value::String("13".into()) }.to_set_arg(), "a=\"13\"");
         assert!(Override::parse_cli("noequals").is_err());
         assert!(Override::parse_cli("seed=3").is_err());
     }

@@ -87,25 +87,17 @@ pub fn inspect(run: &PlannedRun, eval: bool) -> RunStatus {
     if let Some(reason) = config_conflict(run) {
         return RunStatus::Conflict { reason };
     }
-    let trained_to = manifest_iteration(dir)
-        .unwrap_or(0)
-        .max(latest_checkpoint(dir).unwrap_or(0));
+    let trained_to = manifest_iteration(dir).unwrap_or(0).max(latest_checkpoint(dir).unwrap_or(0));
     if trained_to >= run.iterations {
         return if eval && !is_evaluated(dir) {
-            RunStatus::Trained {
-                iteration: trained_to,
-            }
+            RunStatus::Trained { iteration: trained_to }
         } else {
-            RunStatus::Done {
-                iteration: trained_to,
-            }
+            RunStatus::Done { iteration: trained_to }
         };
     }
     match latest_checkpoint(dir) {
         Some(checkpoint) => RunStatus::Resumable { checkpoint },
-        None => RunStatus::Restart {
-            reason: "no complete checkpoint".into(),
-        },
+        None => RunStatus::Restart { reason: "no complete checkpoint".into() },
     }
 }
 
@@ -119,10 +111,7 @@ fn config_conflict(run: &PlannedRun) -> Option<String> {
     if let Some(seed) = resolved.get("seed").and_then(toml::Value::as_integer)
         && seed as u64 != run.seed
     {
-        return Some(format!(
-            "its config has seed {seed}, the sweep asks for {}",
-            run.seed
-        ));
+        return Some(format!("its config has seed {seed}, the sweep asks for {}", run.seed));
     }
     // The last override of a key is the one in force.
     let mut seen = std::collections::BTreeSet::new();
@@ -177,25 +166,16 @@ mod tests {
         assert_eq!(inspect(&r, true), RunStatus::New);
         std::fs::create_dir_all(&r.run_dir).unwrap();
         assert!(matches!(inspect(&r, true), RunStatus::Restart { .. }));
-        write(
-            &r.run_dir.join("config.resolved.toml"),
-            "seed = 13\n[curriculum]\nmethod = \"psc\"\n",
-        );
+        write(&r.run_dir.join("config.resolved.toml"), "seed = 13\n[curriculum]\nmethod = \"psc\"\n");
         write(&r.run_dir.join("manifest.json"), r#"{"iteration": 5}"#);
         // A checkpoint being written (no manifest yet) does not count.
         std::fs::create_dir_all(r.run_dir.join("checkpoints/iter_000006")).unwrap();
-        write(
-            &r.run_dir.join("checkpoints/iter_000004/manifest.json"),
-            "{}",
-        );
+        write(&r.run_dir.join("checkpoints/iter_000004/manifest.json"), "{}");
         assert_eq!(inspect(&r, true), RunStatus::Resumable { checkpoint: 4 });
         write(&r.run_dir.join("manifest.json"), r#"{"iteration": 8}"#);
         assert_eq!(inspect(&r, true), RunStatus::Trained { iteration: 8 });
         assert_eq!(inspect(&r, false), RunStatus::Done { iteration: 8 });
-        write(
-            &r.run_dir.join("eval/summary.json"),
-            r#"{"checkpoint_id": "iter_000008"}"#,
-        );
+        write(&r.run_dir.join("eval/summary.json"), r#"{"checkpoint_id": "iter_000008"}"#);
         assert_eq!(inspect(&r, true), RunStatus::Done { iteration: 8 });
     }
 
@@ -203,21 +183,10 @@ mod tests {
     fn a_run_dir_of_another_config_is_a_conflict() {
         let d = tempfile::tempdir().unwrap();
         let r = run(d.path());
-        write(
-            &r.run_dir.join("config.resolved.toml"),
-            "seed = 13\n[curriculum]\nmethod = \"lp\"\n",
-        );
+        write(&r.run_dir.join("config.resolved.toml"), "seed = 13\n[curriculum]\nmethod = \"lp\"\n");
         let s = inspect(&r, true);
-        assert!(
-            matches!(&s, RunStatus::Conflict { reason } if reason.contains("curriculum.method")),
-            "{s:?}"
-        );
-        write(
-            &r.run_dir.join("config.resolved.toml"),
-            "seed = 19\n[curriculum]\nmethod = \"psc\"\n",
-        );
-        assert!(
-            matches!(inspect(&r, true), RunStatus::Conflict { reason } if reason.contains("seed"))
-        );
+        assert!(matches!(&s, RunStatus::Conflict { reason } if reason.contains("curriculum.method")), "{s:?}");
+        write(&r.run_dir.join("config.resolved.toml"), "seed = 19\n[curriculum]\nmethod = \"psc\"\n");
+        assert!(matches!(inspect(&r, true), RunStatus::Conflict { reason } if reason.contains("seed")));
     }
 }
