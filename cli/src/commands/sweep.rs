@@ -37,6 +37,10 @@ pub struct SweepArgs {
     /// Do not run `psc report` at the end.
     #[arg(long)]
     pub no_report: bool,
+    /// Python virtualenv holding jax_pipeline, for every run and the figures
+    /// (default: $VIRTUAL_ENV, else ./.venv).
+    #[arg(long, value_name = "DIR")]
+    pub venv: Option<PathBuf>,
 }
 
 pub fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
@@ -55,6 +59,7 @@ pub fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
         overrides,
         only_index: args.only_index,
         no_report: args.no_report,
+        venv: args.venv.clone(),
     };
-    sweep::run(&opts, super::report::figure_renderer(None).as_ref())
+    sweep::run(&opts, super::report::figure_renderer(args.venv).as_ref())
 }

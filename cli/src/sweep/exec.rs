@@ -142,7 +142,10 @@ pub fn spawn(
         .open(&log_now)
         .with_context(|| format!("cannot open log {}", log_now.display()))?;
     let args = step_args(plan, run, step);
-    let env = slot_env(slot);
+    let mut env = slot_env(slot);
+    if let Some(v) = &plan.venv {
+        env.push(("VIRTUAL_ENV".into(), v.display().to_string()));
+    }
     let visible = env.iter().find(|(k, _)| k == "CUDA_VISIBLE_DEVICES").map(|(_, v)| v.as_str()).unwrap_or("");
     writeln!(
         file,

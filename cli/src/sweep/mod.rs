@@ -48,13 +48,16 @@ pub struct SweepOptions {
     pub overrides: Vec<Override>,
     pub only_index: Option<usize>,
     pub no_report: bool,
+    /// The Python virtualenv for every run (`VIRTUAL_ENV` of the children).
+    pub venv: Option<PathBuf>,
 }
 
 /// Run `psc sweep`.
 pub fn run(opts: &SweepOptions, figures: &dyn FigureRenderer) -> anyhow::Result<ExitCode> {
     let spec = SweepSpec::load(&opts.spec)?;
     // Validates every condition's config, so a bad key fails here (exit 2), not in every run.
-    let plan = plan::expand(&spec, &opts.out, &opts.overrides)?;
+    let mut plan = plan::expand(&spec, &opts.out, &opts.overrides)?;
+    plan.venv = opts.venv.as_ref().map(|v| std::path::absolute(v).unwrap_or_else(|_| v.clone()));
     let mut printer = Printer::new();
     let program = std::env::current_exe().context("cannot locate the psc binary")?;
 

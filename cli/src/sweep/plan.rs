@@ -53,6 +53,8 @@ pub struct SweepPlan {
     /// `psc sweep --set` overrides (already folded into every run's `overrides`).
     pub cli_overrides: Vec<Override>,
     pub runs: Vec<PlannedRun>,
+    /// `psc sweep --venv` (absolute): the children's `VIRTUAL_ENV`.
+    pub venv: Option<PathBuf>,
 }
 
 /// Expand `spec` into runs under `out`. `cli_overrides` apply to every run, after the spec's own.
@@ -82,7 +84,7 @@ pub fn expand(spec: &SweepSpec, out: &Path, cli_overrides: &[Override]) -> anyho
             });
         }
     }
-    Ok(SweepPlan { spec: spec.clone(), sweep_dir, cli_overrides: cli_overrides.to_vec(), runs })
+    Ok(SweepPlan { spec: spec.clone(), sweep_dir, cli_overrides: cli_overrides.to_vec(), runs, venv: None })
 }
 
 /// The value at a dotted path of a TOML table.

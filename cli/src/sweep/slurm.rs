@@ -95,6 +95,10 @@ pub fn array_script(plan: &SweepPlan, pending: &[usize], program: &Path, out: &P
         cmd.push("--set".into());
         cmd.push(shell_quote(&Override::to_set_arg(o)));
     }
+    if let Some(v) = &plan.venv {
+        cmd.push("--venv".into());
+        cmd.push(shell_quote(&v.display().to_string()));
+    }
     cmd.push("--only-index".into());
     cmd.push("\"$SLURM_ARRAY_TASK_ID\"".into());
     t.push_str(&format!(

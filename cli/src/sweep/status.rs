@@ -113,6 +113,14 @@ fn config_conflict(run: &PlannedRun) -> Option<String> {
     {
         return Some(format!("its config has seed {seed}, the sweep asks for {}", run.seed));
     }
+    if let Some(its) = lookup(&resolved, "run.iterations").and_then(toml::Value::as_integer)
+        && its as u64 != run.iterations
+    {
+        return Some(format!(
+            "its config trains {its} iterations, the sweep asks for {} (a different --set run.iterations?)",
+            run.iterations
+        ));
+    }
     // The last override of a key is the one in force.
     let mut seen = std::collections::BTreeSet::new();
     for o in run.overrides.iter().rev() {
@@ -188,5 +196,8 @@ mod tests {
         assert!(matches!(&s, RunStatus::Conflict { reason } if reason.contains("curriculum.method")), "{s:?}");
         write(&r.run_dir.join("config.resolved.toml"), "seed = 19\n[curriculum]\nmethod = \"psc\"\n");
         assert!(matches!(inspect(&r, true), RunStatus::Conflict { reason } if reason.contains("seed")));
+        write(&r.run_dir.join("config.resolved.toml"), "seed = 13\n[run]\niterations = 4\n[curriculum]\nmethod = \"psc\"\n");
+        let s = inspect(&r, true);
+        assert!(matches!(&s, RunStatus::Conflict { reason } if reason.contains("trains 4 iterations")), "{s:?}");
     }
 }
