@@ -225,7 +225,7 @@ pub fn execute(
             for job in jobs.iter().flatten() {
                 let run = &plan.runs[runs[job.run]];
                 let it = match job.step.step {
-                    Step::Eval => None,
+                    Step::Eval => Some(run.iterations),
                     _ => current_iteration(&run.run_dir),
                 };
                 job.bar.update(it, job.step.step.name());
