@@ -12,8 +12,10 @@ pub mod config;
 pub mod curriculum;
 pub mod error;
 pub mod logging;
+pub mod report;
 pub mod run_dir;
 pub mod runner;
+pub mod sweep;
 pub mod types;
 
 /// The Python API version this binary speaks (`jax_pipeline.api.API_VERSION` must match).

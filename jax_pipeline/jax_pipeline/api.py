@@ -285,6 +285,35 @@ def _env_export_meta(env: Any) -> dict:
 #   def render_terrain(config_json: str, out_png: str) -> None
 #       -- terrain preview for `psc terrain`: added by the branch that owns the terrain.
 #
-# EVALUATE_PLACEHOLDER
-# REPORT_FIGURES_PLACEHOLDER
+# ---------------------------------------------------------------------------------------------
+# Evaluation and report figures (branch `evalrep`; `psc eval`, `psc report`).
+# ---------------------------------------------------------------------------------------------
+
+
+def evaluate(config_json: str, checkpoint_dir: str, out_dir: str, checkpoint_id: str) -> dict:
+    """Run the six-condition evaluation of one checkpoint and write ``out_dir`` (RUN_DIR/eval/).
+
+    ``config_json``: the run's resolved config (with any ``eval.*`` overrides) as JSON;
+    ``checkpoint_dir``: ``RUN_DIR/checkpoints/iter_NNNNNN`` (holding ``python/`` and
+    ``manifest.json``) or directly the directory ``Session.save`` wrote; ``checkpoint_id``: the
+    name Rust reports (e.g. ``iter_003000``). Writes ``summary.json``, ``conditions.csv``,
+    ``diagnostics.csv`` and returns the summary (docs/evaluation.md).
+    """
+    from jax_pipeline.evaluation import protocol
+
+    return protocol.evaluate(config_json, checkpoint_dir, out_dir, checkpoint_id)
+
+
+def report_figures(data_json: str, out_dir: str) -> list[str]:
+    """Training curves and the PSC − LP allocation heatmap for `psc report`; returns PNG paths.
+
+    ``data_json``: ``{"curves": {method: {seed: {"iteration": [...], metric: [...]}}},
+    "allocation": {method: {seed: [[A over levels × types]]}}, "metrics": [names]}``.
+    """
+    from jax_pipeline.report import figures
+
+    return figures.make_figures(json.loads(data_json), out_dir)
+
+
+# ---------------------------------------------------------------------------------------------
 # RENDER_TERRAIN_PLACEHOLDER
