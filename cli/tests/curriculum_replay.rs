@@ -330,3 +330,146 @@ fn bad_input_exits_2_with_one_clear_message() {
         "cannot open",
     );
 }
+
+/// With `--config` the run's grid, events, α, settings and staleness increment are used, and the
+/// method defaults to the config's (`--method` and `--set` override it).
+#[test]
+fn replay_with_a_run_config() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("run.toml");
+    std::fs::write(
+        &config,
+        "[env]\nnum_envs = 8\n[env.terrain]\nnum_types = 2\nnum_levels = 4\nmax_init_level = 0\n\
+         [env.commands]\nnum_buckets = 2\n[env.events]\nreplayable = [\"push\", \"friction\"]\n\
+         [ppo]\nsteps_per_env = 3\n[safety_critic]\nalpha = 0.5\n\
+         [curriculum]\nmethod = \"lp\"\nlp_stage_iterations = 2\nevent_buffer_size = 4\n",
+    )
+    .unwrap();
+    let mut lines = Vec::new();
+    let mut records: Vec<EpisodeRecord> = Vec::new();
+    for it in 0..6u64 {
+        for k in 0..5u32 {
+            let ctx = (k % 2, (k + it as u32) % 3, k % 2);
+            let x = ((k as f32) * 1.3 + it as f32 * 0.4).cos().abs();
+            let l = line(
+                it,
+                k,
+                ctx,
+                9 + k,
+                x * 4.0 - it as f32 * 0.1,
+                x,
+                0.5 * x,
+                3.0 * x,
+                0.6 + x / 3.0,
+                None,
+            );
+            records.push(serde_json::from_str(&l).unwrap());
+            lines.push(l);
+        }
+    }
+    let path = write(&dir, "episodes.jsonl", &lines);
+    let dims = Dims {
+        t: 2,
+        l: 4,
+        b: 2,
+        e: 2,
+        r: 4,
+        p: 9,
+    };
+    let events = [
+        EventSpec {
+            name: "push".into(),
+            payload_size: 9,
+        },
+        EventSpec {
+            name: "friction".into(),
+            payload_size: 1,
+        },
+    ];
+    let expected = |method: Method| {
+        let cfg = CurriculumConfig {
+            method,
+            lp_stage_iterations: 2,
+            event_buffer_size: 4,
+            ..CurriculumConfig::default()
+        };
+        let mut c = Curriculum::new(&cfg, 0.5, dims, &events, 24).unwrap();
+        for it in 0..6u64 {
+            let group: Vec<EpisodeRecord> = records
+                .iter()
+                .filter(|r| r.iteration == it)
+                .cloned()
+                .collect();
+            let (occ, resets) = occupancy_from_episodes(&dims, &group);
+            c.observe(it, &group, &occ, &resets).unwrap();
+        }
+        c
+    };
+    let check = |args: &[&str], method: Method, name: &str| {
+        let mut all = vec![
+            "curriculum",
+            "replay",
+            path.to_str().unwrap(),
+            "--config",
+            config.to_str().unwrap(),
+        ];
+        all.extend_from_slice(args);
+        let out = psc(&all);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let report: Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(report["method"], name);
+        let c = expected(method);
+        let contexts: Vec<ContextRow> = serde_json::from_value(report["contexts"].clone()).unwrap();
+        assert_eq!(
+            contexts.len(),
+            16,
+            "the config's grid, including the never-reached level 3"
+        );
+        assert_eq!(contexts, c.contexts(), "{name}");
+        let candidates: Vec<ReplayCandidate> =
+            serde_json::from_value(report["replay_candidates"].clone()).unwrap();
+        assert_eq!(candidates, c.replay_candidates(3), "{name}");
+        contexts
+    };
+    // LP with 2-iteration stages over 6 iterations: the table has moved off uniform.
+    let lp = check(&[], Method::Lp, "lp");
+    let admissible: Vec<f64> = lp
+        .iter()
+        .filter(|r| r.admissible && r.terrain_type == 0)
+        .map(|r| r.probability)
+        .collect();
+    assert!(
+        admissible.iter().any(|&p| (p - admissible[0]).abs() > 1e-6),
+        "{admissible:?}"
+    );
+    // α = 0.5 from the config: k = ⌈0.5·n⌉ of the buffered G_0^c.
+    check(
+        &["--method", "empirical_cvar"],
+        Method::EmpiricalCvar,
+        "empirical_cvar",
+    );
+    check(&["--set", "curriculum.method=plr"], Method::Plr, "plr");
+    // A record outside the config's grid is rejected.
+    let outside = write(
+        &dir,
+        "outside.jsonl",
+        &[line(0, 0, (2, 0, 0), 10, 1.0, 1.0, 0.1, 1.0, 0.7, None)],
+    );
+    assert_bad_input(
+        &[
+            "curriculum",
+            "replay",
+            outside.to_str().unwrap(),
+            "--config",
+            config.to_str().unwrap(),
+        ],
+        "outside.jsonl line 1: env 0, context (terrain_type 2, level 0, bucket 0): unknown context: terrain_type 2 is outside 0..2",
+    );
+    // Neither --method nor --config.
+    let out = psc(&["curriculum", "replay", path.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+}

@@ -1,4 +1,5 @@
-//! `psc curriculum replay RECORDS.jsonl --method NAME [--format json|table] [--top K]`:
+//! `psc curriculum replay RECORDS.jsonl [--method NAME] [--config FILE [--set k=v]…]
+//! [--format json|table] [--top K]`:
 //! recompute the curriculum tables offline from logged episode records, to see why the
 //! curriculum chose what it chose (DESIGN.md §6).
 //!
@@ -7,10 +8,14 @@
 //! The per-iteration occupancy and resets are not logged per episode; they are reconstructed from
 //! the records ([`occupancy_from_episodes`]: steps and starts attributed to the iteration and
 //! context where an episode ended), so staleness and the occupancy part of the support are
-//! approximations of the live run's. Without a run config the context grid is inferred from the
-//! largest indices in the records, the event types and payload sizes from their `events`, α is the
-//! paper's 0.05, the curriculum settings are the defaults, and the staleness increment is the mean
-//! number of episode steps per replayed iteration.
+//! approximations of the live run's.
+//!
+//! With `--config` (e.g. RUN_DIR/config.resolved.toml) the grid, events, α, curriculum settings and
+//! staleness increment (num_envs × steps_per_env) are the run's, and `--method` defaults to its
+//! `curriculum.method`. Without it the context grid is inferred from the largest indices in the
+//! records, the event types and payload sizes from their `events`, α is the paper's 0.05, the
+//! curriculum settings are the defaults, and the staleness increment is the mean number of episode
+//! steps per replayed iteration.
 
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader, Write};
@@ -19,6 +24,7 @@ use std::process::ExitCode;
 
 use serde::Serialize;
 
+use crate::config::Config;
 use crate::curriculum::{
     ContextRow, Curriculum, CurriculumConfig, Method, ReplayCandidate, occupancy_from_episodes,
 };
@@ -38,9 +44,15 @@ pub enum CurriculumCommand {
 pub struct ReplayArgs {
     /// Episode records, one JSON object per line (RUN_DIR/episodes.jsonl), in iteration order.
     pub records: PathBuf,
-    /// Curriculum method to recompute the tables for.
-    #[arg(long, value_enum)]
-    pub method: Method,
+    /// Curriculum method to recompute the tables for (default with --config: its curriculum.method).
+    #[arg(long, value_enum, required_unless_present = "config")]
+    pub method: Option<Method>,
+    /// Run config (e.g. RUN_DIR/config.resolved.toml): grid, events, α and curriculum settings.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Override a config key (`key=value`, dotted path), as for `psc train`.
+    #[arg(long = "set", value_name = "KEY=VALUE", requires = "config")]
+    pub overrides: Vec<String>,
     /// Output: JSON (machine-readable) or a readable table.
     #[arg(long, value_enum, default_value_t = Format::Json)]
     pub format: Format,
@@ -83,7 +95,15 @@ struct Setup {
 }
 
 fn replay(args: &ReplayArgs) -> anyhow::Result<ExitCode> {
-    let setup = infer_setup(&args.records, args.method)?;
+    let setup = match &args.config {
+        Some(path) => config_setup(path, &args.overrides, args.method)?,
+        None => {
+            let method = args
+                .method
+                .ok_or_else(|| bad_input("give --method NAME or --config FILE"))?;
+            infer_setup(&args.records, method)?
+        }
+    };
     let mut curriculum = Curriculum::new(
         &setup.config,
         setup.alpha,
@@ -92,8 +112,14 @@ fn replay(args: &ReplayArgs) -> anyhow::Result<ExitCode> {
         setup.steps_per_iteration,
     )?;
     let (iterations_replayed, episodes) = feed(&mut curriculum, &args.records)?;
+    if episodes == 0 {
+        return Err(bad_input(format!(
+            "{} holds no episode records",
+            args.records.display()
+        )));
+    }
     let report = ReplayReport {
-        method: args.method,
+        method: curriculum.method(),
         iteration: curriculum.last_iteration(),
         iterations_replayed,
         episodes,
@@ -142,7 +168,27 @@ fn read_records(
         }))
 }
 
-/// First pass: the grid, events and staleness increment the records imply.
+/// The run config's grid, events, α and settings (`--method` overrides its method).
+fn config_setup(
+    path: &Path,
+    overrides: &[String],
+    method: Option<Method>,
+) -> anyhow::Result<Setup> {
+    let cfg = Config::load(path, overrides)?;
+    let mut config = cfg.curriculum.clone();
+    if let Some(m) = method {
+        config.method = m;
+    }
+    Ok(Setup {
+        config,
+        alpha: cfg.safety_critic.alpha,
+        dims: cfg.dims(),
+        events: cfg.event_specs(),
+        steps_per_iteration: cfg.steps_per_iteration(),
+    })
+}
+
+/// Without a config, a first pass: the grid, events and staleness increment the records imply.
 fn infer_setup(path: &Path, method: Method) -> anyhow::Result<Setup> {
     let (mut t, mut l, mut b) = (0usize, 0usize, 0usize);
     let mut payload_sizes: BTreeMap<String, usize> = BTreeMap::new();
