@@ -74,20 +74,34 @@ impl EventReplay {
         probs
     }
 
-    /// Write `evt_payload` and `evt_probs` of the plan (`[T, L, B, E, R, P]`, `[T, L, B, E, R]`).
+    /// Write `evt_payload` and `evt_probs` of the plan (`[T, L, B, E, R, P]`, `[T, L, B, E, R]`),
+    /// whose other entries must be 0. The flat row-major offset of (context, e, r) is
+    /// (context·E + e)·R + r, since the context index is itself (τ·L + ℓ)·B + b.
     pub fn fill_plan(&self, plan: &mut Plan) {
-        let (t, l, b, e, r, _) = plan.evt_payload.dim();
+        let (t, l, b, e, r, p) = plan.evt_payload.dim();
+        if !plan.evt_payload.is_standard_layout() || !plan.evt_probs.is_standard_layout() {
+            plan.evt_payload = plan.evt_payload.as_standard_layout().into_owned();
+            plan.evt_probs = plan.evt_probs.as_standard_layout().into_owned();
+        }
+        let (Some(payload), Some(probs)) = (
+            plan.evt_payload.as_slice_mut(),
+            plan.evt_probs.as_slice_mut(),
+        ) else {
+            return; // unreachable: both arrays are in standard layout now
+        };
         for ctx in 0..t * l * b {
-            let (tau, level, bucket) = (ctx / (l * b), (ctx / b) % l, ctx % b);
             for event in 0..e {
-                let probs = self.slot_probabilities(ctx, event);
-                for (slot, realization) in
-                    self.buffer(ctx, event).slots().iter().enumerate().take(r)
-                {
-                    plan.evt_probs[[tau, level, bucket, event, slot]] = probs[slot] as f32;
-                    for (k, &x) in realization.payload.iter().enumerate() {
-                        plan.evt_payload[[tau, level, bucket, event, slot, k]] = x;
-                    }
+                let buffer = self.buffer(ctx, event);
+                if buffer.is_empty() {
+                    continue;
+                }
+                let row = (ctx * e + event) * r;
+                let slot_probs = self.slot_probabilities(ctx, event);
+                for (slot, realization) in buffer.slots().iter().enumerate().take(r) {
+                    probs[row + slot] = slot_probs[slot] as f32;
+                    let at = (row + slot) * p;
+                    let n = realization.payload.len().min(p);
+                    payload[at..at + n].copy_from_slice(&realization.payload[..n]);
                 }
             }
         }
