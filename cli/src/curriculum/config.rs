@@ -35,7 +35,7 @@ pub enum Method {
 
 impl Method {
     /// The config spelling (`curriculum.method`).
-    pub fn as_str(self) -> &'static str {
+    pub fn name(self) -> &'static str {
         match self {
             Method::Baseline => "baseline",
             Method::Plr => "plr",
@@ -78,7 +78,7 @@ impl Method {
 
 impl std::fmt::Display for Method {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.as_str())
+        f.write_str(self.name())
     }
 }
 
