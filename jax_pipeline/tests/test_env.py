@@ -286,3 +286,14 @@ def test_eval_assignment_pins_cell_and_command(env, init, step, plan):
     np.testing.assert_array_equal(s.context.terrain_type, assignment.terrain_type)
     origins = env.terrain.origins[np.asarray(assignment.level), np.asarray(assignment.terrain_type), :2]
     assert np.all(np.abs(np.asarray(s.episode.spawn_xy) - origins) <= 0.5 + 1e-6)
+
+
+def test_blown_up_physics_is_terminated_and_reset_without_nan(env, init, step, plan):
+    s = place(init(jax.random.PRNGKey(14), plan), FLAT_XY, robot.DEFAULT_BASE_HEIGHT + 0.002)
+    qvel = s.data.qvel.at[0, 6].set(jnp.nan)  # env 0: a NaN joint velocity
+    s = s.replace(data=s.data.replace(qvel=qvel))
+    s, out = step(s, jnp.zeros((N, 12)), plan)
+    np.testing.assert_array_equal(out.physics_failure, [True, False, False, False])
+    assert out.terminated[0] and not out.collision[0] and out.reset_context[0] >= 0
+    for x in (out.reward, out.cost, out.final_critic_obs, out.episode.distance, s.obs, s.critic_obs, s.data.qpos):
+        assert np.all(np.isfinite(x))

@@ -39,6 +39,7 @@ RESET_JOINT_SCALE = (0.5, 1.5)
 SPAWN_HEIGHT = 0.65
 _FOOTPRINT = np.stack(np.meshgrid(np.linspace(-0.45, 0.45, 5), np.linspace(-0.35, 0.35, 5),
                                   indexing="ij"), -1).reshape(-1, 2).astype(np.float32)
+_MAX_QVEL = 1e3  # beyond this the simulation has blown up (m/s, rad/s)
 _LONG_AGO = 100.0  # "time since the last push" before the first push of an episode
 
 
@@ -417,10 +418,17 @@ class RoughTerrainEnv:
                              joint_torque=data.actuator_force, joint_acc=data.qacc[:, 6:], action=action,
                              last_action=state.last_action, first_contact=first_contact,
                              air_time_at_touchdown=state.air_time, thigh_contact=thigh_contact)
+        # A blown-up physics state ends the episode; nothing non-finite may leave the step.
+        failure = ~(jnp.all(jnp.isfinite(qpos), -1) & jnp.all(jnp.isfinite(qvel), -1)
+                    & jnp.all(jnp.abs(qvel) < _MAX_QVEL, -1))
+        clean = lambda x: jnp.where(failure.reshape(failure.shape + (1,) * (x.ndim - 1)), 0.0, x)  # noqa: E731
+        terms = {k: clean(v) for k, v in terms.items()}
         reward = sum(terms.values())
         costs = cost_terms(ec.safety, grav_b[:, 2], qpos[:, :3], robot.leg_link_origins(qpos), und_hit)
+        costs = {k: clean(v) for k, v in costs.items()}
         cost = sum(costs.values())
-        terminated = base_hit
+        base_hit = base_hit & ~failure
+        terminated = base_hit | failure
         ep = state.episode
         length = ep.length + 1
         truncated = (length >= self.episode_steps) & ~terminated
@@ -428,13 +436,14 @@ class RoughTerrainEnv:
         contact = jnp.any(und_hit, axis=-1)
         flags = jnp.concatenate([foot_contact, thigh_contact, shank_contact], -1).astype(jnp.float32)
         _, final_critic = self._observe(qpos, qvel, state.command.command, action, flags, state.events)
+        final_critic = clean(final_critic)
 
         # --- episode accumulators and the record of the episodes that end here ----------------------
         ep = ep.replace(length=length, ret=ep.ret + reward, safety_return=ep.safety_return + ep.discount * cost,
                         discount=ep.discount * ec.safety.discount,
-                        collisions=ep.collisions + terminated.astype(jnp.int32),
+                        collisions=ep.collisions + base_hit.astype(jnp.int32),
                         contacts=ep.contacts + contact.astype(jnp.int32))
-        distance = jnp.linalg.norm(qpos[:, :2] - ep.spawn_xy, axis=-1)
+        distance = clean(jnp.linalg.norm(qpos[:, :2] - ep.spawn_xy, axis=-1))
         ctx = state.context
         info = EpisodeInfo(terrain_type=ctx.terrain_type, level=ctx.level, bucket=ctx.bucket, length=ep.length,
                            ret=ep.ret, distance=distance, command=state.command.command,
@@ -492,7 +501,7 @@ class RoughTerrainEnv:
                              events=ev, episode=episode, last_action=last_action, air_time=air_time,
                              contact_flags=flags, pin=state.pin)
         out = StepOutput(reward=reward, reward_terms=terms, cost=cost, cost_terms=costs, terminated=terminated,
-                         truncated=truncated, final_critic_obs=final_critic, collision=terminated, contact=contact,
+                         truncated=truncated, final_critic_obs=final_critic, collision=base_hit, contact=contact,
                          context=step_context, reset_context=reset_context, episode=info,
-                         level=context.level.astype(jnp.float32))
+                         level=context.level.astype(jnp.float32), physics_failure=failure)
         return new_state, out

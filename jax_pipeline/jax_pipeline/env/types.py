@@ -74,3 +74,7 @@ class StepOutput:
     reset_context: jax.Array  # i32[N] new episode's context where reset, else -1
     episode: EpisodeInfo
     level: jax.Array  # f32[N]
+    # Extension (env branch): the physics state became non-finite or absurd (|qvel| > 1e3) in this
+    # step. Such envs are terminated and reset, and their reward, cost and final_critic_obs are
+    # zeroed so that no NaN reaches the learner; count it as a metric (it should stay 0).
+    physics_failure: jax.Array  # bool[N]
