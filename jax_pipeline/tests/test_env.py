@@ -297,3 +297,60 @@ def test_blown_up_physics_is_terminated_and_reset_without_nan(env, init, step, p
     assert out.terminated[0] and not out.collision[0] and out.reset_context[0] >= 0
     for x in (out.reward, out.cost, out.final_critic_obs, out.episode.distance, s.obs, s.critic_obs, s.data.qpos):
         assert np.all(np.isfinite(x))
+
+
+def test_progression_and_graduation_at_reset(env, init, step):
+    d = env.dims
+    ctx_probs = np.zeros((d.t, d.l, d.b), np.float32)
+    ctx_probs[:, 0, 2] = 1.0  # graduated envs always draw (ℓ = 0, b = 2)
+    plan = env.empty_plan().replace(ctx_probs=jnp.asarray(ctx_probs))
+    s = init(jax.random.PRNGKey(15), plan)
+    # Base below the ground: every env terminates in its first step.
+    s = place(s, FLAT_XY, 0.05)
+    s = s.replace(
+        context=s.context.replace(level=jnp.array([2, 2, 1, 1]), graduated=jnp.array([False, False, False, True])),
+        command=s.command.replace(command=jnp.tile(jnp.array([0.5, 0.0, 0.0]), (N, 1))),
+        # Spawned 2.5 m away (> tile/2 = 2 m: promote) or right here (< 0.5·0.5·3 = 0.75 m: demote).
+        episode=s.episode.replace(graduated=jnp.array([False, False, False, True]), spawn_xy=jnp.asarray(np.array(FLAT_XY) - np.array([[2.5, 0], [0, 0], [2.5, 0], [0, 0]]),
+                                                       jnp.float32)))
+    s, out = step(s, jnp.zeros((N, 12)), plan)
+    assert np.all(out.terminated) and np.all(out.collision)
+    np.testing.assert_allclose(out.episode.distance, [2.5, 0.0, 2.5, 0.0], atol=0.05)
+    # env 0: 2 → 3 = past the top: graduates, (0, 2) from ctx_probs; env 1: demoted to 1;
+    # env 2: promoted to 2; env 3: already graduated → (0, 2).
+    np.testing.assert_array_equal(s.context.level, [0, 1, 2, 0])
+    np.testing.assert_array_equal(s.context.graduated, [True, False, False, True])
+    np.testing.assert_array_equal(np.asarray(s.context.bucket)[[0, 3]], [2, 2])
+    np.testing.assert_array_equal(s.episode.graduated, [True, False, False, True])
+    np.testing.assert_array_equal(out.episode.graduated, [False, False, False, True])
+    want = (np.asarray(s.context.terrain_type) * d.l + np.asarray(s.context.level)) * d.b + np.asarray(s.context.bucket)
+    np.testing.assert_array_equal(out.reset_context, want)
+    np.testing.assert_array_equal(out.level, s.context.level)
+    origins = env.terrain.origins[np.asarray(s.context.level), np.asarray(s.context.terrain_type), :2]
+    assert np.all(np.abs(np.asarray(s.episode.spawn_xy) - origins) <= 0.5 + 1e-6)
+
+
+def test_pushes_follow_the_replayed_schedule(env, init, step):
+    base = {"friction": [0.8], "base_mass": [0.0], "base_com": [0.0, 0.0, 0.0]}
+    push = [0.1, 0.3, -0.2, 0.2, -0.4, 0.1, 0.1, 0.0, 0.45]  # (interval, dvx, dvy) × 3
+    still = [0.1, 0.0, 0.0, 0.2, 0.0, 0.0, 0.1, 0.0, 0.0]
+    pushed = init(jax.random.PRNGKey(16), _replay_plan(env, 0, {**base, "push": push}))
+    quiet = init(jax.random.PRNGKey(16), _replay_plan(env, 0, {**base, "push": still}))
+    plan = env.empty_plan()
+    pushed = place(pushed, FLAT_XY, robot.DEFAULT_BASE_HEIGHT + 0.002)
+    quiet = place(quiet, FLAT_XY, robot.DEFAULT_BASE_HEIGHT + 0.002)
+    for t in range(1, 6):
+        pushed, _ = step(pushed, jnp.zeros((N, 12)), plan)
+        quiet, _ = step(quiet, jnp.zeros((N, 12)), plan)
+    # After 5 steps (0.1 s) the first push adds (0.3, −0.2) m/s to the base velocity, nothing else differs.
+    np.testing.assert_allclose(pushed.data.qvel[:, :2] - quiet.data.qvel[:, :2], np.tile([0.3, -0.2], (N, 1)),
+                               atol=1e-5)
+    np.testing.assert_allclose(pushed.critic_obs[:, 252:255], np.tile([0.3, -0.2, 0.0], (N, 1)), atol=1e-6)
+    np.testing.assert_array_equal(pushed.events.push_index, 1)
+    for _ in range(10):  # 0.2 s later: the second push
+        pushed, _ = step(pushed, jnp.zeros((N, 12)), plan)
+    np.testing.assert_allclose(pushed.events.last_push, np.tile([-0.4, 0.1], (N, 1)), atol=1e-6)
+    for _ in range(5):  # 0.1 s later: the third, then the schedule cycles back to the first
+        pushed, _ = step(pushed, jnp.zeros((N, 12)), plan)
+    np.testing.assert_allclose(pushed.events.last_push, np.tile([0.0, 0.45], (N, 1)), atol=1e-6)
+    np.testing.assert_array_equal(pushed.events.push_index, 0)
