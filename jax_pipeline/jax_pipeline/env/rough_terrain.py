@@ -421,11 +421,11 @@ class RoughTerrainEnv:
         # A blown-up physics state ends the episode; nothing non-finite may leave the step.
         failure = ~(jnp.all(jnp.isfinite(qpos), -1) & jnp.all(jnp.isfinite(qvel), -1)
                     & jnp.all(jnp.abs(qvel) < _MAX_QVEL, -1))
-        clean = lambda x: jnp.where(failure.reshape(failure.shape + (1,) * (x.ndim - 1)), 0.0, x)  # noqa: E731
-        terms = {k: clean(v) for k, v in terms.items()}
+        zero_failed = lambda x: jnp.where(failure.reshape(failure.shape + (1,) * (x.ndim - 1)), 0.0, x)  # noqa: E731
+        terms = {k: zero_failed(v) for k, v in terms.items()}
         reward = sum(terms.values())
         costs = cost_terms(ec.safety, grav_b[:, 2], qpos[:, :3], robot.leg_link_origins(qpos), und_hit)
-        costs = {k: clean(v) for k, v in costs.items()}
+        costs = {k: zero_failed(v) for k, v in costs.items()}
         cost = sum(costs.values())
         base_hit = base_hit & ~failure
         terminated = base_hit | failure
@@ -436,14 +436,14 @@ class RoughTerrainEnv:
         contact = jnp.any(und_hit, axis=-1)
         flags = jnp.concatenate([foot_contact, thigh_contact, shank_contact], -1).astype(jnp.float32)
         _, final_critic = self._observe(qpos, qvel, state.command.command, action, flags, state.events)
-        final_critic = clean(final_critic)
+        final_critic = zero_failed(final_critic)
 
         # --- episode accumulators and the record of the episodes that end here ----------------------
         ep = ep.replace(length=length, ret=ep.ret + reward, safety_return=ep.safety_return + ep.discount * cost,
                         discount=ep.discount * ec.safety.discount,
                         collisions=ep.collisions + base_hit.astype(jnp.int32),
                         contacts=ep.contacts + contact.astype(jnp.int32))
-        distance = clean(jnp.linalg.norm(qpos[:, :2] - ep.spawn_xy, axis=-1))
+        distance = zero_failed(jnp.linalg.norm(qpos[:, :2] - ep.spawn_xy, axis=-1))
         ctx = state.context
         info = EpisodeInfo(terrain_type=ctx.terrain_type, level=ctx.level, bucket=ctx.bucket, length=ep.length,
                            ret=ep.ret, distance=distance, command=state.command.command,
