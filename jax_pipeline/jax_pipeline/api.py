@@ -274,11 +274,12 @@ def _env_export_meta(env: Any) -> dict:
     return meta
 
 
-# --- evaluation and figures -------------------------------------------------------------------
-# The functions below belong to the contract (docs/architecture.md) and are added by other
-# branches; keep their signatures:
-#
-#   def evaluate(config_json: str, checkpoint_dir: str, out_dir: str, checkpoint_id: str) -> dict
+# ---------------------------------------------------------------------------------------------
+# Evaluation, report figures and the terrain preview (`psc eval`, `psc report`, `psc terrain`).
+# ---------------------------------------------------------------------------------------------
+
+
+def evaluate(config_json: str, checkpoint_dir: str, out_dir: str, checkpoint_id: str) -> dict
 #       -- evaluation grid (DESIGN.md §7): added by the `evalrep` branch.
 #   def report_figures(data_json: str, out_dir: str) -> list[str]
 #       -- matplotlib figures for `psc report`: added by the `evalrep` branch.
@@ -315,5 +316,9 @@ def report_figures(data_json: str, out_dir: str) -> list[str]:
     return figures.make_figures(json.loads(data_json), out_dir)
 
 
-# ---------------------------------------------------------------------------------------------
-# RENDER_TERRAIN_PLACEHOLDER
+def render_terrain(config_json: str, out_png: str) -> None:
+    """Draw the config's terrain grid (heights, tile borders, level/type labels) as a PNG heatmap."""
+    from jax_pipeline import config as config_lib
+    from jax_pipeline.env import render_terrain as draw
+
+    draw(config_lib.from_json(config_json), out_png)
