@@ -336,7 +336,7 @@ impl Trainer {
             psc_version: env!("CARGO_PKG_VERSION").to_string(),
             git_revision: self.git_revision.clone(),
             config_sha256: self.config_sha256.clone(),
-            method: self.cfg.curriculum.method.as_str().to_string(),
+            method: self.cfg.curriculum.method.name().to_string(),
             seed: self.cfg.seed,
             iterations_total: self.cfg.run.iterations,
             iteration: self.last_checkpoint.unwrap_or(0),

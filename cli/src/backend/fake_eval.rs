@@ -96,7 +96,7 @@ pub fn evaluate(run_dir: &Path, checkpoint_iter: Option<u64>, overrides: &[Strin
     }
     let ck = checkpoint::verify(&ck_dir)?;
     let manifest_sha256 = checkpoint::sha256_file(&ck_dir.join(checkpoint::MANIFEST_FILE))?;
-    let method = cfg.curriculum.method.as_str();
+    let method = cfg.curriculum.method.name();
     let id = checkpoint_name(ck.iteration);
     let key = |cond: &str, what: &str| format!("{}|{method}|{cond}|{}|{what}", cfg.seed, ck.iteration);
 

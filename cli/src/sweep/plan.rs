@@ -80,7 +80,7 @@ pub fn expand(spec: &SweepSpec, out: &Path, cli_overrides: &[Override]) -> anyho
                 run_dir: sweep_dir.join(&cond.label).join(format!("seed_{seed}")),
                 overrides: overrides.clone(),
                 iterations: cfg.run.iterations,
-                curriculum: cfg.curriculum.method.as_str().to_string(),
+                curriculum: cfg.curriculum.method.name().to_string(),
             });
         }
     }
