@@ -279,18 +279,6 @@ def _env_export_meta(env: Any) -> dict:
 # ---------------------------------------------------------------------------------------------
 
 
-def evaluate(config_json: str, checkpoint_dir: str, out_dir: str, checkpoint_id: str) -> dict
-#       -- evaluation grid (DESIGN.md §7): added by the `evalrep` branch.
-#   def report_figures(data_json: str, out_dir: str) -> list[str]
-#       -- matplotlib figures for `psc report`: added by the `evalrep` branch.
-#   def render_terrain(config_json: str, out_png: str) -> None
-#       -- terrain preview for `psc terrain`: added by the branch that owns the terrain.
-#
-# ---------------------------------------------------------------------------------------------
-# Evaluation and report figures (branch `evalrep`; `psc eval`, `psc report`).
-# ---------------------------------------------------------------------------------------------
-
-
 def evaluate(config_json: str, checkpoint_dir: str, out_dir: str, checkpoint_id: str) -> dict:
     """Run the six-condition evaluation of one checkpoint and write ``out_dir`` (RUN_DIR/eval/).
 
