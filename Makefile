@@ -17,7 +17,7 @@ export PYO3_PYTHON := $(VENV_PY)
 export JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.cache/jax
 DEMO_RUN ?= runs/quickstart/psc/seed_13
 
-.PHONY: venv build demo test test-rust test-python test-integration clean
+.PHONY: venv build demo test test-rust test-python test-integration clean gpu-bundle
 
 venv: $(VENV)/.installed
 
@@ -52,3 +52,14 @@ test-integration: build
 
 clean:
 	rm -rf $(CARGO_TARGET_DIR) $(VENV) .cache runs
+
+# GPU check (docs/benchmarks.md): wheels for the GPU machine's Python 3.12 in .whl/ and the release
+# binary in .gpu/psc; both are git-ignored and carried to the device machine with the working tree.
+GPU_WHEELS := mujoco==3.17.0 mujoco-mjx==3.17.0 brax==0.14.2 flask flask-cors jaxopt ml-collections \
+	tensorboardx trimesh glfw pyopengl websockets itsdangerous blinker
+gpu-bundle: build
+	mkdir -p .whl .gpu
+	$(VENV_PY) -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 --implementation cp \
+		--platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 --platform manylinux_2_17_x86_64 \
+		--platform manylinux2014_x86_64 --platform manylinux1_x86_64 --platform any -d .whl $(GPU_WHEELS)
+	cp $(PSC) .gpu/psc && strip .gpu/psc

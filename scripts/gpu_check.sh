@@ -7,19 +7,26 @@
 # Python, and runs the requested stages. Results land in $OUT (or ./out) as JSON/JSONL + logs, and a
 # short table is printed last.
 #
-#   scripts/gpu_check.sh bench   # physics-only, full iteration ± safety critic, psc train round trip, Brax peer
-#   scripts/gpu_check.sh learn   # Baseline and PSC `psc train` at paper settings for LEARN_SECONDS each
+#   scripts/gpu_check.sh [STAGE…]   stages: physics  (env steps/s of the env alone, 4096/8192 envs)
+#                                           iteration (jitted iteration with/without safety critic)
+#                                           train    (`psc train` Baseline/PSC round trip, 4096/8192)
+#                                           brax     (Brax's own ppo.train on the same env, 8192)
+#                                           learn    (Baseline and PSC at paper settings, LEARN_SECONDS each)
 #
 # Prepare on the development machine (see docs/benchmarks.md): `make gpu-bundle` puts the wheels in
 # .whl/ and the release binary in .gpu/psc; carry both (`carry: [".whl", ".gpu"]`).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-stage="${1:-bench}"
+stages=("$@")
+[ ${#stages[@]} -gt 0 ] || stages=(physics iteration train brax)
+tag=$(IFS=_; echo "${stages[*]}")
 OUT="${OUT:-$PWD/out}"
 mkdir -p "$OUT"
 RUNS=/tmp/psc_gpu_runs
 mkdir -p "$RUNS"
-exec > >(tee "$OUT/log_${stage}.txt") 2>&1
+exec > >(tee "$OUT/log_${tag}.txt") 2>&1
+# Kept between calls while the machine stays warm: later calls skip compilation.
+export JAX_COMPILATION_CACHE_DIR=/tmp/psc_jax_cache XLA_PYTHON_CLIENT_PREALLOCATE=false
 export PYTHONUNBUFFERED=1
 
 # --- Python dependencies from the carried wheels -------------------------------------------------
@@ -45,35 +52,46 @@ chmod +x "$PSC"
 } 2>&1 | tee "$OUT/versions.txt"
 
 # Peak GPU memory as seen by the driver, sampled in the background for the whole stage.
-nvidia-smi --query-gpu=memory.used --format=csv,noheader,nounits -lms 500 > "$RUNS/gpu_mem_${stage}.txt" &
+nvidia-smi --query-gpu=memory.used --format=csv,noheader,nounits -lms 500 > "$RUNS/gpu_mem_${tag}.txt" &
 smi_pid=$!
 trap 'kill $smi_pid 2>/dev/null || true' EXIT
 
-case "$stage" in
-bench)
-  python3 -m jax_pipeline.bench physics configs/anymal_d_rough.toml 4096,8192 | tee "$RUNS/physics.txt"
-  python3 -m jax_pipeline.bench_iteration configs/anymal_d_rough.toml 4096,8192 | tee "$RUNS/iteration.txt"
-  for method in baseline psc; do
-    for n in 4096 8192; do
-      "$PSC" train --config configs/anymal_d_rough.toml --venv "$prefix" --out "$RUNS/train_${method}_${n}" \
-        --set curriculum.method=$method --set env.num_envs=$n --set run.iterations=${BENCH_ITERS:-30} \
-        --set run.checkpoint_every=1000 --set run.episode_log=false 2>&1 | tail -n 3
-      cp "$RUNS/train_${method}_${n}/metrics.jsonl" "$RUNS/metrics_${method}_${n}.jsonl"
-    done
-  done
-  python3 -m jax_pipeline.brax_peer configs/anymal_d_rough.toml 8192 | tee "$RUNS/brax_peer.txt"
-  python3 scripts/summarize_gpu.py "$RUNS" bench | tee "$OUT/summary_bench.md"
-  tar czf "$OUT/runs_bench.tgz" -C "$RUNS" --exclude=checkpoints --exclude=tb .
-  ;;
-learn)
-  for method in baseline psc; do
-    timeout --signal=TERM "${LEARN_SECONDS:-270}" \
-      "$PSC" train --config configs/anymal_d_rough.toml --venv "$prefix" --out "$RUNS/learn_${method}" \
-        --set curriculum.method=$method --set run.checkpoint_every=100000 --set run.episode_log=false 2>&1 | tail -n 3 || true
-    cp "$RUNS/learn_${method}/metrics.jsonl" "$RUNS/learn_${method}.jsonl"
-  done
-  python3 scripts/summarize_gpu.py "$RUNS" learn | tee "$OUT/summary_learn.md"
-  tar czf "$OUT/runs_learn.tgz" -C "$RUNS" --exclude=checkpoints --exclude=tb .
-  ;;
-*) echo "unknown stage $stage (bench|learn)" >&2; exit 2 ;;
-esac
+# Each stage is independent: one that fails is reported and the others still run.
+step() { echo "=== $*"; "$@" || echo "=== FAILED ($?): $*"; }
+train_run() {  # method envs iterations out [extra --set ...]
+  local method=$1 n=$2 iters=$3 out=$4; shift 4
+  "$PSC" train --config configs/anymal_d_rough.toml --venv "$prefix" --out "$out" --overwrite \
+    --set curriculum.method="$method" --set env.num_envs="$n" --set run.iterations="$iters" \
+    --set runtime.preallocate=false --set runtime.cache_dir="$JAX_COMPILATION_CACHE_DIR" "$@" 2>&1 | tail -n 4
+}
+for stage in "${stages[@]}"; do
+  case "$stage" in
+  physics)
+    step python3 -m jax_pipeline.bench physics configs/anymal_d_rough.toml 4096,8192 | tee -a "$RUNS/physics.txt" ;;
+  iteration)
+    step python3 -m jax_pipeline.bench_iteration configs/anymal_d_rough.toml 4096,8192 10 "$RUNS/iteration.json" | tee -a "$RUNS/iteration.txt" ;;
+  train)
+    for method in baseline psc; do
+      for n in 4096 8192; do
+        step train_run "$method" "$n" "${BENCH_ITERS:-25}" "$RUNS/train_${method}_${n}" \
+          --set run.checkpoint_every=1000 --set run.episode_log=false
+        cp "$RUNS/train_${method}_${n}/metrics.jsonl" "$RUNS/metrics_${method}_${n}.jsonl" || true
+      done
+    done ;;
+  brax)
+    step python3 -m jax_pipeline.brax_peer configs/anymal_d_rough.toml 8192 "${BRAX_ITERS:-30}" | tee -a "$RUNS/brax_peer.txt" ;;
+  learn)
+    for method in baseline psc; do
+      # SIGTERM after LEARN_SECONDS: psc finishes the iteration, checkpoints and exits 130.
+      step timeout --signal=TERM "${LEARN_SECONDS:-240}" "$PSC" train --config configs/anymal_d_rough.toml \
+        --venv "$prefix" --out "$RUNS/learn_${method}" --overwrite --set curriculum.method="$method" \
+        --set runtime.preallocate=false --set runtime.cache_dir="$JAX_COMPILATION_CACHE_DIR" \
+        --set run.checkpoint_every=100000 --set run.episode_log=false > "$RUNS/learn_${method}.log" 2>&1
+      tail -n 3 "$RUNS/learn_${method}.log"
+      cp "$RUNS/learn_${method}/metrics.jsonl" "$RUNS/learn_${method}.jsonl" || true
+    done ;;
+  *) echo "unknown stage $stage (physics|iteration|train|brax|learn)" >&2 ;;
+  esac
+done
+python3 scripts/summarize_gpu.py "$RUNS" "${stages[@]}" | tee "$OUT/summary_${tag}.md"
+tar czf "$OUT/runs_${tag}.tgz" -C "$RUNS" --exclude=checkpoints --exclude=tb --exclude='*.tfevents*' .

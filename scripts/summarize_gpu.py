@@ -65,10 +65,12 @@ def peak_mem(path: Path) -> str:
     return f"{max(vals)} MiB" if vals else "n/a"
 
 
-def bench(runs: Path) -> None:
-    for name in ("physics.txt", "iteration.txt", "brax_peer.txt"):
-        p = runs / name
-        print(f"### {name}\n```\n{p.read_text().strip() if p.exists() else 'missing'}\n```")
+def text(runs: Path, name: str) -> None:
+    p = runs / name
+    print(f"### {name}\n```\n{p.read_text().strip() if p.exists() else 'missing'}\n```")
+
+
+def train(runs: Path) -> None:
     print("\n| method | envs | env steps/s | s/iteration | Python step s | Rust + transfer s | Rust % |")
     print("|---|---|---|---|---|---|---|")
     for method in ("baseline", "psc"):
@@ -79,7 +81,6 @@ def bench(runs: Path) -> None:
                 continue
             print(f"| {method} | {n} | {r['steps_per_s']:,.0f} | {r['iteration_s']:.3f} | {r['python_s']:.3f} "
                   f"| {r['rust_s']:.4f} | {r['rust_pct']:.2f} |")
-    print(f"\npeak GPU memory (nvidia-smi, whole stage): {peak_mem(runs / 'gpu_mem_bench.txt')}")
 
 
 def learn(runs: Path) -> None:
@@ -100,12 +101,21 @@ def learn(runs: Path) -> None:
                 v = metric(r, n)
                 vals.append("" if v is None else f"{v:.4g}")
             print(f"| {r['iteration']} | {r['env_steps']:,} | " + " | ".join(vals) + " |")
-    print(f"\npeak GPU memory (nvidia-smi, whole stage): {peak_mem(runs / 'gpu_mem_learn.txt')}")
 
 
 def main(argv: list[str]) -> int:
-    runs, stage = Path(argv[0]), argv[1]
-    {"bench": bench, "learn": learn}[stage](runs)
+    runs, stages = Path(argv[0]), argv[1:]
+    for stage in stages:
+        if stage in ("physics", "iteration"):
+            text(runs, f"{stage}.txt")
+        elif stage == "brax":
+            text(runs, "brax_peer.txt")
+        elif stage == "train":
+            train(runs)
+        elif stage == "learn":
+            learn(runs)
+    tag = "_".join(stages)
+    print(f"\npeak GPU memory (nvidia-smi, whole call): {peak_mem(runs / f'gpu_mem_{tag}.txt')}")
     return 0
 
 

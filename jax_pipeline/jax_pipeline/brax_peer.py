@@ -134,6 +134,7 @@ def brax_ppo_throughput(cfg: config_lib.Config, iterations: int = 30) -> dict:
         num_timesteps=total,
         wrap_env=False,
         num_envs=n,
+        episode_length=cfg.env.episode_steps,  # only read by Brax's (unused) evaluator
         unroll_length=steps,
         batch_size=n // minibatches,
         num_minibatches=minibatches,
