@@ -5,7 +5,7 @@
 //! the pseudocode of one PPO run. Stopping:
 //! - NaN/Inf in a metric or episode statistic → error naming the iteration and the value; the
 //!   iteration is not logged and the last good checkpoint stays the run's resume point (exit 1).
-//! - SIGINT/SIGTERM ([`install_stop_flag`]) → the current iteration finishes, a checkpoint is
+//! - SIGINT/SIGTERM/SIGUSR1 ([`install_stop_flag`]) → the current iteration finishes, a checkpoint is
 //!   written, and the loop returns [`Interrupted`] (exit 130). A second signal exits at once.
 
 use std::sync::Arc;
@@ -24,14 +24,15 @@ use crate::logging::{IterationRecord, MetricsLine, RunLogs};
 use crate::run_dir::{RunDir, RunManifest, RUN_FORMAT, unix_now};
 use crate::types::{Spec, StepResult};
 
-/// Register SIGINT and SIGTERM: the first sets the returned flag (the loop stops after the
-/// current iteration), a second one terminates the process with exit code 130.
+/// Register SIGINT, SIGTERM and SIGUSR1 (Slurm's pre-timeout signal): the first sets the
+/// returned flag (the loop stops after the current iteration), a second one terminates the
+/// process with exit code 130.
 ///
 /// Call this *after* the Python interpreter started and reset its SIGINT handler (the python
 /// backend does that), so Python never sees the signal.
 pub fn install_stop_flag() -> anyhow::Result<Arc<AtomicBool>> {
     let flag = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM, signal_hook::consts::SIGUSR1] {
         // Order matters: the conditional shutdown sees the flag as set only on the second signal.
         signal_hook::flag::register_conditional_shutdown(sig, 130, Arc::clone(&flag))
             .context("installing the signal handler")?;
@@ -201,6 +202,13 @@ impl Trainer {
         if self.resumed {
             progress.println(&format!("resuming {} at iteration {}/{total}", self.run.root().display(), self.iteration));
         }
+        progress.println(&format!(
+            "training {}: {} envs, {} env steps per iteration, {} iterations (the first one also compiles)",
+            self.cfg.curriculum.method.as_str(),
+            self.spec.num_envs,
+            self.spec.steps_per_iteration,
+            total - self.iteration
+        ));
         while self.iteration < total {
             if stop.load(Ordering::SeqCst) {
                 return Err(self.interrupt(progress));

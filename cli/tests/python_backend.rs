@@ -22,6 +22,9 @@ SIZES = {"friction": 1, "base_mass": 1, "base_com": 3, "push": 9}
 class Session:
     def __init__(self, config_json):
         cfg = json.loads(config_json)
+        if cfg["ppo"]["minibatches"] == 7:
+            from jax_pipeline.config import ConfigError
+            raise ConfigError("ppo.minibatches = 7 does not divide the batch")
         self.events = cfg["env"]["events"]["replayable"]
         self.t = cfg["env"]["terrain"]["num_types"]
         self.l = cfg["env"]["terrain"]["num_levels"]
@@ -161,6 +164,7 @@ impl Sandbox {
         std::fs::create_dir_all(&pkg).expect("mkdir");
         std::fs::write(pkg.join("__init__.py"), "").expect("init");
         std::fs::write(pkg.join("api.py"), API).expect("api");
+        std::fs::write(pkg.join("config.py"), "class ConfigError(ValueError):\n    pass\n").expect("config");
         std::fs::write(dir.path().join("cfg.toml"), CONFIG).expect("cfg");
         Some(Sandbox { dir, venv })
     }
@@ -285,6 +289,15 @@ fn api_version_mismatch_and_missing_venv_are_bad_input() {
     assert_eq!(code(&o), 2, "{}", stderr(&o));
     assert!(stderr(&o).contains("API version 99"), "{}", stderr(&o));
     assert!(!sb.path("run").exists(), "nothing written on bad input");
+
+    // The Python side's config checks are bad input too.
+    let o = sb
+        .cmd(&["train", "--config", "cfg.toml", "--out", "run", "--set", "ppo.minibatches=7"])
+        .output()
+        .expect("run");
+    assert_eq!(code(&o), 2, "{}", stderr(&o));
+    assert!(stderr(&o).contains("invalid config: ppo.minibatches = 7"), "{}", stderr(&o));
+    assert!(!stderr(&o).contains("Traceback"), "{}", stderr(&o));
 
     let mut c = Command::new(env!("CARGO_BIN_EXE_psc"));
     let o = c

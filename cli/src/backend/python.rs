@@ -346,6 +346,14 @@ pub fn py_error(py: Python<'_>, err: PyErr) -> anyhow::Error {
     }
 }
 
+/// Whether `err` is a `jax_pipeline.config.ConfigError`.
+fn is_config_error(py: Python<'_>, err: &PyErr) -> bool {
+    py.import("jax_pipeline.config")
+        .and_then(|m| m.getattr("ConfigError"))
+        .map(|cls| err.value(py).is_instance(&cls).unwrap_or(false))
+        .unwrap_or(false)
+}
+
 fn cstring(s: &str) -> anyhow::Result<CString> {
     CString::new(s).context("Python source contains a NUL byte")
 }
@@ -453,13 +461,21 @@ impl PythonSession {
     /// `api.Session(config_json)` and its `spec()`.
     pub fn new(rt: &PythonRuntime, cfg: &Config) -> anyhow::Result<PythonSession> {
         let json = cfg.to_json()?;
-        let (session, spec_json) = Python::attach(|py| -> PyResult<(Py<PyAny>, String)> {
-            let session = rt.api.bind(py).getattr("Session")?.call1((json,))?;
-            let spec: String = rt.bridge.bind(py).getattr("spec_json")?.call1((&session,))?.extract()?;
+        let (session, spec_json) = Python::attach(|py| -> anyhow::Result<(Py<PyAny>, String)> {
+            let created = rt.api.bind(py).getattr("Session").and_then(|cls| cls.call1((json,)));
+            let session = match created {
+                Ok(s) => s,
+                // The Python side's own config checks (jax_pipeline.config.ConfigError) are the
+                // user's input, like Rust's: one message, exit 2.
+                Err(e) if is_config_error(py, &e) => {
+                    return Err(bad_input(format!("invalid config: {}", e.value(py))));
+                }
+                Err(e) => return Err(py_error(py, e).context("creating jax_pipeline.api.Session")),
+            };
+            let spec = rt.bridge.bind(py).getattr("spec_json").and_then(|f| f.call1((&session,)));
+            let spec: String = py_result(py, spec.and_then(|s| s.extract())).context("Session.spec()")?;
             Ok((session.unbind(), spec))
-        })
-        .map_err(|e| Python::attach(|py| py_error(py, e)))
-        .context("creating jax_pipeline.api.Session")?;
+        })?;
         let spec: Spec = serde_json::from_str(&spec_json).with_context(|| format!("Session.spec() returned {spec_json}"))?;
         Ok(PythonSession { session, bridge: rt.bridge.clone_ref_attached(), spec })
     }

@@ -85,6 +85,8 @@ impl Progress {
             bar.set_style(style);
             bar.set_position(start);
             bar.reset_eta();
+            // Keep the spinner and elapsed time moving while a long step (or compilation) runs.
+            bar.enable_steady_tick(Duration::from_millis(200));
             bar
         });
         Ok(Progress {
