@@ -195,8 +195,14 @@ def reset_sigint():
 def spec_json(session):
     return json.dumps(session.spec())
 
+def _plain(value):
+    # numpy scalars/arrays in an API result become JSON numbers/lists; anything else is an error.
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    raise TypeError(f"{type(value).__name__} is not JSON serializable")
+
 def call_api(api, name, *args):
-    return json.dumps(getattr(api, name)(*args))
+    return json.dumps(getattr(api, name)(*args), default=_plain)
 
 def _arr(buf, dtype, shape):
     import numpy as np

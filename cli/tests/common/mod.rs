@@ -1,0 +1,138 @@
+//! Shared by the python-backend tests: a throwaway `jax_pipeline.api` (numpy only) that honours
+//! the contract, and where to find a venv.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+
+pub const API: &str = r#"
+"""Throwaway jax_pipeline.api for psc's Rust tests: honours the contract with numpy only."""
+import json, os
+import numpy as np
+
+API_VERSION = int(os.environ.get("FAKE_PIPELINE_API_VERSION", "1"))
+SIZES = {"friction": 1, "base_mass": 1, "base_com": 3, "push": 9}
+
+class Session:
+    def __init__(self, config_json):
+        cfg = json.loads(config_json)
+        if cfg["ppo"]["minibatches"] == 7:
+            from jax_pipeline.config import ConfigError
+            raise ConfigError("ppo.minibatches = 7 does not divide the batch")
+        self.events = cfg["env"]["events"]["replayable"]
+        self.t = cfg["env"]["terrain"]["num_types"]
+        self.l = cfg["env"]["terrain"]["num_levels"]
+        self.b = cfg["env"]["commands"]["num_buckets"]
+        self.r = cfg["curriculum"]["event_buffer_size"]
+        self.n = cfg["env"]["num_envs"]
+        self.steps = cfg["ppo"]["steps_per_env"]
+        self.rng = np.random.default_rng(cfg["seed"])
+        self.iteration = 0
+
+    def spec(self):
+        return {
+            "api_version": API_VERSION,
+            "metric_names": ["loss/value", "debug/iteration", "debug/ctx_sum", "debug/payload_sum"],
+            "dims": {"t": self.t, "l": self.l, "b": self.b, "e": len(self.events), "r": self.r, "p": 9},
+            "events": [{"name": e, "payload_size": SIZES[e]} for e in self.events],
+            "num_envs": self.n,
+            "steps_per_iteration": self.n * self.steps,
+        }
+
+    def step(self, plan):
+        e = len(self.events)
+        assert plan["ctx_probs"].dtype == np.float32
+        assert plan["ctx_probs"].shape == (self.t, self.l, self.b)
+        assert plan["evt_payload"].shape == (self.t, self.l, self.b, e, self.r, 9)
+        assert plan["evt_probs"].shape == (self.t, self.l, self.b, e, self.r)
+        assert np.allclose(plan["ctx_probs"].sum(axis=(1, 2)), 1.0)
+        if os.environ.get("FAKE_PIPELINE_SLEEP"):
+            import signal, time
+            signal.getsignal(signal.SIGINT)  # importing `signal` used to arm KeyboardInterrupt
+            time.sleep(float(os.environ["FAKE_PIPELINE_SLEEP"]))
+        if os.environ.get("FAKE_PIPELINE_RAISE_AT") == str(self.iteration):
+            raise ValueError(f"boom at iteration {self.iteration}")
+        k = 3
+        payload = np.zeros((k, e, 9), np.float32)
+        for j, name in enumerate(self.events):
+            payload[:, j, :SIZES[name]] = self.rng.uniform(-1, 1, (k, SIZES[name]))
+        replayed = np.full((k, e), -1, np.int32)
+        replayed[1, 0] = 2
+        episodes = {
+            "env": np.array([0, 1, self.n - 1], np.int32),
+            "terrain_type": np.array([0, 0, self.t - 1], np.int32),
+            "level": np.array([0, 1, self.l - 1], np.int32),
+            "bucket": np.array([0, self.b - 1, 1], np.int32),
+            "length": np.array([10, 20, 30], np.int32),
+            "return": self.rng.normal(size=k).astype(np.float32),
+            "terminated": np.array([True, False, True]),
+            "distance": np.array([0.5, 4.5, 1.25], np.float32),
+            "command": np.array([[0.5, 0, 0], [1, 0, 0.5], [0, 0, 0]], np.float32),
+            "safety_return": np.array([0.25, 0.0, 2.0], np.float32),
+            "score_cvar": np.array([0.5, 0.125, 3.0], np.float32),
+            "score_mean": np.array([0.25, 0.0625, 1.5], np.float32),
+            "abs_gae": np.array([1.0, 2.0, 3.0], np.float32),
+            "collisions": np.array([1, 0, 1], np.int32),
+            "contacts": np.array([0, 2, 5], np.int32),
+            "graduated": np.array([False, True, False]),
+            "payload": payload,
+            "replayed_slot": replayed,
+        }
+        occupancy = np.zeros((self.t, self.l, self.b), np.float32)
+        occupancy[0, 0, 0] = self.n * self.steps
+        resets = np.zeros((self.t, self.l, self.b), np.int32)
+        resets[self.t - 1, self.l - 1, self.b - 1] = k
+        metrics = np.array([self.rng.normal(), self.iteration, plan["ctx_probs"].sum(),
+                            plan["evt_payload"].sum()], np.float32)
+        self.iteration += 1
+        return {"metrics": metrics, "episodes": episodes, "occupancy": occupancy,
+                "resets": resets, "python_seconds": 0.001}
+
+    def save(self, path):
+        with open(os.path.join(path, "state.json"), "w") as f:
+            json.dump({"iteration": self.iteration, "rng": self.rng.bit_generator.state}, f)
+
+    def restore(self, path):
+        with open(os.path.join(path, "state.json")) as f:
+            state = json.load(f)
+        self.iteration = state["iteration"]
+        self.rng.bit_generator.state = state["rng"]
+
+    def export_policy(self, path):
+        open(os.path.join(path, "policy.json"), "w").write("{}")
+
+def render_terrain(config_json, out_png):
+    cfg = json.loads(config_json)
+    with open(out_png, "wb") as f:
+        f.write(b"\x89PNG fake " + str(cfg["env"]["terrain"]["num_types"]).encode())
+    return {"path": out_png, "shape": np.zeros((2, 3)).shape, "max": np.float32(0.5)}
+"#;
+
+pub fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+pub fn test_venv() -> Option<PathBuf> {
+    let candidates = [
+        std::env::var("PSC_TEST_VENV").ok().map(PathBuf::from),
+        Some(repo_root().join(".venv")),
+        std::env::var("VIRTUAL_ENV").ok().map(PathBuf::from),
+    ];
+    let found = candidates.into_iter().flatten().find(|v| v.join("bin/python").exists());
+    if found.is_none() {
+        let required = std::env::var("PSC_REQUIRE_PYTHON_TESTS").is_ok_and(|v| v == "1");
+        assert!(!required, "no Python venv for the python-backend tests: run `make venv` or set PSC_TEST_VENV");
+        eprintln!("SKIPPED: no Python venv (set PSC_TEST_VENV or run `make venv`)");
+    }
+    found
+}
+
+
+/// Write the throwaway package under `dir/pipeline/jax_pipeline` and return `dir/pipeline`.
+pub fn write_pipeline(dir: &Path) -> PathBuf {
+    let pkg = dir.join("pipeline/jax_pipeline");
+    std::fs::create_dir_all(&pkg).expect("mkdir");
+    std::fs::write(pkg.join("__init__.py"), "").expect("init");
+    std::fs::write(pkg.join("api.py"), API).expect("api");
+    std::fs::write(pkg.join("config.py"), "class ConfigError(ValueError):\n    pass\n").expect("config");
+    dir.join("pipeline")
+}
