@@ -19,10 +19,11 @@ the compiled chunk is reused.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -151,6 +152,34 @@ def _default_env(cfg: config_lib.Config):
     return RoughTerrainEnv(cfg)
 
 
+def _canonical(cfg: config_lib.Config) -> str:
+    return json.dumps(config_lib.to_dict(cfg), sort_keys=True)
+
+
+@functools.lru_cache(maxsize=4)
+def _cached_env(canonical_config_json: str):
+    """The MJX env of a config, shared by every Evaluator of this process (it holds no run state)."""
+    return _default_env(config_lib.from_json(canonical_config_json))
+
+
+class _Program(NamedTuple):
+    env: Any
+    init: Callable
+    chunk: Callable
+    plan: PlanArrays
+
+
+def _build_program(env: Any, tail_count: int, chunk_steps: int) -> _Program:
+    return _Program(env, jax.jit(env.init), make_chunk(env, tail_count, chunk_steps), empty_plan(env.dims))
+
+
+@functools.lru_cache(maxsize=8)
+def _cached_program(canonical_eval_config_json: str, tail_count: int, chunk_steps: int) -> _Program:
+    """Compiled evaluation program of one eval-env config: evaluating a second checkpoint of the
+    same config in this process (params are arguments, not constants) compiles nothing."""
+    return _build_program(_cached_env(canonical_eval_config_json), tail_count, chunk_steps)
+
+
 class Evaluator:
     """One checkpoint's params plus a compiled evaluation program per noise scale.
 
@@ -163,8 +192,8 @@ class Evaluator:
                  chunk_steps: int = CHUNK_STEPS) -> None:
         t0 = time.perf_counter()
         self.cfg = cfg
-        self._make_env = make_env or _default_env
-        train_env = self._make_env(cfg)
+        self._make_env = make_env
+        train_env = make_env(cfg) if make_env else _cached_env(_canonical(cfg))
         self.networks = nets.make_networks(
             cfg, train_env.obs_size, train_env.critic_obs_size, train_env.action_size
         )
@@ -173,29 +202,33 @@ class Evaluator:
         if cfg.eval.steps < 1:
             raise config_lib.ConfigError(f"eval.steps must be >= 1, got {cfg.eval.steps}")
         self.chunk_steps = max(1, min(chunk_steps, cfg.eval.steps))
-        self._programs: dict[float, tuple[Any, Callable, Callable, PlanArrays]] = {}
+        self._programs: dict[float, _Program] = {}  # only with an injected make_env
         self.setup_seconds = time.perf_counter() - t0
 
     @property
     def has_safety_critic(self) -> bool:
         return self.params["safety"] is not None
 
-    def _program(self, noise_scale: float):
-        if noise_scale not in self._programs:
-            env = self._make_env(eval_env_config(self.cfg, noise_scale))
-            if int(env.num_envs) != self.cfg.eval.num_envs:
-                raise ValueError(f"eval env has {env.num_envs} envs, expected {self.cfg.eval.num_envs}")
-            init = jax.jit(env.init)
-            self._programs[noise_scale] = (env, init, make_chunk(env, self.tail_count, self.chunk_steps),
-                                           empty_plan(env.dims))
-        return self._programs[noise_scale]
+    def _program(self, noise_scale: float) -> _Program:
+        eval_cfg = eval_env_config(self.cfg, noise_scale)
+        if self._make_env is None:
+            program = _cached_program(_canonical(eval_cfg), self.tail_count, self.chunk_steps)
+        else:
+            if noise_scale not in self._programs:
+                self._programs[noise_scale] = _build_program(
+                    self._make_env(eval_cfg), self.tail_count, self.chunk_steps
+                )
+            program = self._programs[noise_scale]
+        if int(program.env.num_envs) != self.cfg.eval.num_envs:
+            raise ValueError(f"eval env has {program.env.num_envs} envs, expected {self.cfg.eval.num_envs}")
+        return program
 
     def run(self, cond: Condition) -> dict[str, np.ndarray]:
         """Roll out one condition; returns the :data:`STREAM_FIELDS` as host arrays [S, N]."""
         if cond.num_envs != self.cfg.eval.num_envs:
             raise ValueError(f"condition {cond.name} has {cond.num_envs} envs, eval.num_envs is "
                              f"{self.cfg.eval.num_envs}")
-        env, init, chunk, plan = self._program(cond.noise_scale)
+        _, init, chunk, plan = self._program(cond.noise_scale)
         state = init(jax.random.PRNGKey(self.cfg.eval.seed), plan, cond.eval_assignment())
         steps = self.cfg.eval.steps
         pieces = {k: [] for k in STREAM_FIELDS}
