@@ -5,7 +5,7 @@
 //! the pseudocode of one PPO run. Stopping:
 //! - NaN/Inf in a metric or episode statistic → error naming the iteration and the value; the
 //!   iteration is not logged and the last good checkpoint stays the run's resume point (exit 1).
-//! - SIGINT/SIGTERM ([`install_stop_flag`]) → the current iteration finishes, a checkpoint is
+//! - SIGINT/SIGTERM/SIGUSR1 ([`install_stop_flag`]) → the current iteration finishes, a checkpoint is
 //!   written, and the loop returns [`Interrupted`] (exit 130). A second signal exits at once.
 
 use std::sync::Arc;
@@ -24,14 +24,15 @@ use crate::logging::{IterationRecord, MetricsLine, RunLogs};
 use crate::run_dir::{RunDir, RunManifest, RUN_FORMAT, unix_now};
 use crate::types::{Spec, StepResult};
 
-/// Register SIGINT and SIGTERM: the first sets the returned flag (the loop stops after the
-/// current iteration), a second one terminates the process with exit code 130.
+/// Register SIGINT, SIGTERM and SIGUSR1 (Slurm's pre-timeout signal): the first sets the
+/// returned flag (the loop stops after the current iteration), a second one terminates the
+/// process with exit code 130.
 ///
 /// Call this *after* the Python interpreter started and reset its SIGINT handler (the python
 /// backend does that), so Python never sees the signal.
 pub fn install_stop_flag() -> anyhow::Result<Arc<AtomicBool>> {
     let flag = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM, signal_hook::consts::SIGUSR1] {
         // Order matters: the conditional shutdown sees the flag as set only on the second signal.
         signal_hook::flag::register_conditional_shutdown(sig, 130, Arc::clone(&flag))
             .context("installing the signal handler")?;
@@ -201,6 +202,13 @@ impl Trainer {
         if self.resumed {
             progress.println(&format!("resuming {} at iteration {}/{total}", self.run.root().display(), self.iteration));
         }
+        progress.println(&format!(
+            "training {}: {} envs, {} env steps per iteration, {} iterations (the first one also compiles)",
+            self.cfg.curriculum.method.as_str(),
+            self.spec.num_envs,
+            self.spec.steps_per_iteration,
+            total - self.iteration
+        ));
         while self.iteration < total {
             if stop.load(Ordering::SeqCst) {
                 return Err(self.interrupt(progress));
@@ -214,9 +222,11 @@ impl Trainer {
             for ep in &mut result.episodes {
                 ep.iteration = it;
             }
+            // A record the curriculum rejects came from the backend, not from the user: a run
+            // failure (exit 1), not bad input.
             self.curriculum
                 .observe(it, &result.episodes, &result.occupancy, &result.resets)
-                .with_context(|| format!("iteration {it}: curriculum update failed"))?;
+                .map_err(|e| anyhow::anyhow!("iteration {it}: the curriculum rejected the backend's results: {e:#}"))?;
             self.env_steps += self.spec.steps_per_iteration;
 
             let seconds = t0.elapsed().as_secs_f64();
@@ -236,7 +246,6 @@ impl Trainer {
                 episodes: &result.episodes,
                 occupancy: &result.occupancy,
                 resets: &result.resets,
-                ctx_probs: &plan.ctx_probs,
             })?;
             self.iteration += 1;
             progress.update(self.iteration, self.env_steps, metrics.steps_per_s, &key.describe(&result.metrics));
@@ -335,7 +344,7 @@ impl Trainer {
             psc_version: env!("CARGO_PKG_VERSION").to_string(),
             git_revision: self.git_revision.clone(),
             config_sha256: self.config_sha256.clone(),
-            method: self.cfg.curriculum.method.name().to_string(),
+            method: self.cfg.curriculum.method.as_str().to_string(),
             seed: self.cfg.seed,
             iterations_total: self.cfg.run.iterations,
             iteration: self.last_checkpoint.unwrap_or(0),

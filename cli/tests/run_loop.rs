@@ -113,6 +113,9 @@ fn checkpoints_at_cadence_and_end() {
     assert_eq!(alloc.lines().count(), 10);
     let first: serde_json::Value = serde_json::from_str(alloc.lines().next().expect("line")).expect("json");
     assert_eq!(first["occupancy"].as_array().expect("T").len(), 2);
+    assert_eq!(first["env_steps"], 8.0 * 24.0);
+    let level_sum: f64 = first["level"].as_array().expect("L").iter().map(|v| v.as_f64().expect("f")).sum();
+    assert!((level_sum - 1.0).abs() < 1e-12);
     let episodes = std::fs::read_to_string(run.join("episodes.jsonl")).expect("episodes");
     assert!(episodes.lines().count() > 0);
     let tb: Vec<_> = std::fs::read_dir(run.join("tb")).expect("tb").collect();

@@ -109,16 +109,21 @@ impl Serialize for MetricsLine<'_> {
     }
 }
 
-/// One line of `allocation.jsonl`: where the iteration's env steps went, per context.
-#[derive(Debug, Clone, Serialize)]
-pub struct AllocationLine {
-    pub iteration: u64,
-    /// `[T][L][B]` env steps per context.
-    pub occupancy: Vec<Vec<Vec<f32>>>,
-    /// `[T][L][B]` episode starts per context.
-    pub resets: Vec<Vec<Vec<i32>>>,
-    /// `[T][L][B]` the plan's p^ctx(ℓ, b | τ) used during the iteration.
-    pub ctx_probs: Vec<Vec<Vec<f32>>>,
+/// One line of `allocation.jsonl`: where the iteration's env steps went. The normalized views
+/// (`env_steps`, `level` = A(ℓ), `type_level` = A_{ℓ,τ} indexed `[τ][ℓ]`) are the curriculum's
+/// [`crate::curriculum::AllocationRow`] (its per-τ `context` view is left out: it is `occupancy`
+/// normalized per τ, and at paper scale it would triple the file); the raw `[T][L][B]`
+/// `occupancy` (env steps) and `resets` (episode starts) follow.
+pub fn allocation_line(iteration: u64, occupancy: &ndarray::Array3<f32>, resets: &ndarray::Array3<i32>) -> serde_json::Value {
+    let row = crate::curriculum::allocation_row(iteration, occupancy);
+    serde_json::json!({
+        "iteration": iteration,
+        "env_steps": row.env_steps,
+        "level": row.level,
+        "type_level": row.type_level,
+        "occupancy": nested3(occupancy),
+        "resets": nested3(resets),
+    })
 }
 
 /// `[T][L][B]` nested lists (ndarray's own serde form is {v, dim, data}).
@@ -193,7 +198,6 @@ pub struct IterationRecord<'a> {
     pub episodes: &'a [crate::types::EpisodeRecord],
     pub occupancy: &'a ndarray::Array3<f32>,
     pub resets: &'a ndarray::Array3<i32>,
-    pub ctx_probs: &'a ndarray::Array3<f32>,
 }
 
 impl RunLogs {
@@ -228,12 +232,7 @@ impl RunLogs {
                 w.write(ep)?;
             }
         }
-        self.allocation.write(&AllocationLine {
-            iteration: m.iteration,
-            occupancy: nested3(rec.occupancy),
-            resets: nested3(rec.resets),
-            ctx_probs: nested3(rec.ctx_probs),
-        })?;
+        self.allocation.write(&allocation_line(m.iteration, rec.occupancy, rec.resets))?;
         let mut scalars: Vec<(&str, f32)> = m.names.iter().map(String::as_str).zip(m.values.iter().copied()).collect();
         scalars.push(("perf/steps_per_s", m.steps_per_s as f32));
         scalars.push(("perf/python_seconds", m.python_seconds as f32));

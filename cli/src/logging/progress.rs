@@ -34,7 +34,7 @@ impl KeyMetrics {
             ret: by(&["episode/return", "train/return", "return", "mean_return"], &|n| {
                 n.contains("return") && !n.contains("safety")
             }),
-            level: by(&["terrain/level", "terrain/mean_level", "mean_level", "level"], &|n| n.contains("level")),
+            level: by(&["episode/terrain_level", "terrain/level", "terrain/mean_level", "mean_level", "level"], &|n| n.contains("level")),
             safety_loss: by(&["loss/safety", "loss/safety_critic", "safety/loss", "safety_loss"], &|n| {
                 n.contains("safety") && n.contains("loss")
             }),
@@ -88,6 +88,8 @@ impl Progress {
             bar.set_style(style);
             bar.set_position(start);
             bar.reset_eta();
+            // Keep the spinner and elapsed time moving while a long step (or compilation) runs.
+            bar.enable_steady_tick(Duration::from_millis(200));
             bar
         });
         Ok(Progress {
@@ -186,6 +188,17 @@ pub fn human_duration(d: Duration) -> String {
     }
 }
 
+/// Whether `f` is the file stderr writes to (same device and inode).
+fn same_file_as_stderr(f: &File) -> bool {
+    use std::os::fd::AsFd as _;
+    use std::os::unix::fs::MetadataExt as _;
+    let Ok(err) = std::io::stderr().as_fd().try_clone_to_owned() else { return false };
+    match (File::from(err).metadata(), f.metadata()) {
+        (Ok(a), Ok(b)) => a.dev() == b.dev() && a.ino() == b.ino(),
+        _ => false,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -214,13 +227,3 @@ mod tests {
     }
 }
 
-/// Whether `f` is the file stderr writes to (same device and inode).
-fn same_file_as_stderr(f: &File) -> bool {
-    use std::os::fd::AsFd as _;
-    use std::os::unix::fs::MetadataExt as _;
-    let Ok(err) = std::io::stderr().as_fd().try_clone_to_owned() else { return false };
-    match (File::from(err).metadata(), f.metadata()) {
-        (Ok(a), Ok(b)) => a.dev() == b.dev() && a.ino() == b.ino(),
-        _ => false,
-    }
-}
