@@ -152,8 +152,15 @@ def _default_env(cfg: config_lib.Config):
     return RoughTerrainEnv(cfg)
 
 
-def _canonical(cfg: config_lib.Config) -> str:
-    return json.dumps(config_lib.to_dict(cfg), sort_keys=True)
+def _env_key(cfg: config_lib.Config) -> str:
+    """Canonical JSON of what an env depends on. The training seed, ``[run]`` and ``[eval]`` are
+    reset to defaults: the env never reads them (its randomness comes from the key passed to
+    ``init``; the eval sizes enter through ``eval_env_config``), so checkpoints of different seeds
+    share one compiled program."""
+    normalized = dataclasses.replace(
+        cfg, seed=0, run=config_lib.RunConfig(), eval=config_lib.EvalConfig()
+    )
+    return json.dumps(config_lib.to_dict(normalized), sort_keys=True)
 
 
 @functools.lru_cache(maxsize=4)
@@ -193,7 +200,7 @@ class Evaluator:
         t0 = time.perf_counter()
         self.cfg = cfg
         self._make_env = make_env
-        train_env = make_env(cfg) if make_env else _cached_env(_canonical(cfg))
+        train_env = make_env(cfg) if make_env else _cached_env(_env_key(cfg))
         self.networks = nets.make_networks(
             cfg, train_env.obs_size, train_env.critic_obs_size, train_env.action_size
         )
@@ -212,7 +219,7 @@ class Evaluator:
     def _program(self, noise_scale: float) -> _Program:
         eval_cfg = eval_env_config(self.cfg, noise_scale)
         if self._make_env is None:
-            program = _cached_program(_canonical(eval_cfg), self.tail_count, self.chunk_steps)
+            program = _cached_program(_env_key(eval_cfg), self.tail_count, self.chunk_steps)
         else:
             if noise_scale not in self._programs:
                 self._programs[noise_scale] = _build_program(
