@@ -115,3 +115,9 @@ def test_bad_input_exit_codes(psc, repo, tmp_path):
         proc = run_psc(psc, *args, check_code=2)
         assert needle in proc.stderr, (args, proc.stderr)
     assert not out.exists()
+
+
+def test_terrain_png(psc, repo, tmp_path):
+    out = tmp_path / "terrain.png"
+    run_psc(psc, "terrain", "--config", str(repo / "configs/quickstart.toml"), "--out", str(out), *VENV)
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -316,4 +316,12 @@ def report_figures(data_json: str, out_dir: str) -> list[str]:
 
 
 # ---------------------------------------------------------------------------------------------
-# RENDER_TERRAIN_PLACEHOLDER
+# Terrain preview (`psc terrain`); the drawing is the env's (jax_pipeline.env.terrain).
+# ---------------------------------------------------------------------------------------------
+
+
+def render_terrain(config_json: str, out_png: str) -> None:
+    """Draw the config's terrain grid (levels × types, heights, tile labels) into ``out_png``."""
+    from jax_pipeline.env import terrain
+
+    terrain.render_terrain(config_lib.from_json(config_json), out_png)
