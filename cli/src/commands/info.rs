@@ -89,12 +89,11 @@ pub fn run(args: InfoArgs) -> anyhow::Result<ExitCode> {
     println!("eval         {}", if eval_summary.is_file() { "present (eval/summary.json)" } else { "none" });
     if let Some(m) = &last_metrics {
         let it = m.get("iteration").and_then(|v| v.as_u64()).unwrap_or(0);
+        // The headline metrics; the rest is one `tail -1 metrics.jsonl` away.
         let mut shown = Vec::new();
-        if let Some(obj) = m.as_object() {
-            for (k, v) in obj {
-                if k != "iteration" && !crate::logging::TIMING_FIELDS.contains(&k.as_str()) {
-                    shown.push(format!("{k}={v}"));
-                }
+        for key in SHOWN_METRICS {
+            if let Some(v) = m.get(*key).and_then(|v| v.as_f64()) {
+                shown.push(format!("{key} {v:.4}"));
             }
         }
         println!("last metrics iteration {it}: {}", shown.join("  "));
@@ -104,6 +103,19 @@ pub fn run(args: InfoArgs) -> anyhow::Result<ExitCode> {
     }
     Ok(ExitCode::SUCCESS)
 }
+
+/// Metrics `psc info` shows from the last line of metrics.jsonl (those present).
+const SHOWN_METRICS: &[&str] = &[
+    "episode/return",
+    "episode/terrain_level",
+    "episode/safety_return",
+    "episode/terminated",
+    "loss/policy",
+    "loss/value",
+    "loss/safety",
+    "ppo/kl",
+    "steps_per_s",
+];
 
 /// The last complete line of a JSONL file, parsed.
 fn last_jsonl_line(path: &std::path::Path) -> Option<serde_json::Value> {
