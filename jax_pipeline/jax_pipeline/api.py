@@ -274,19 +274,8 @@ def _env_export_meta(env: Any) -> dict:
     return meta
 
 
-# --- evaluation and figures -------------------------------------------------------------------
-# The functions below belong to the contract (docs/architecture.md) and are added by other
-# branches; keep their signatures:
-#
-#   def evaluate(config_json: str, checkpoint_dir: str, out_dir: str, checkpoint_id: str) -> dict
-#       -- evaluation grid (DESIGN.md §7): added by the `evalrep` branch.
-#   def report_figures(data_json: str, out_dir: str) -> list[str]
-#       -- matplotlib figures for `psc report`: added by the `evalrep` branch.
-#   def render_terrain(config_json: str, out_png: str) -> None
-#       -- terrain preview for `psc terrain`: added by the branch that owns the terrain.
-#
 # ---------------------------------------------------------------------------------------------
-# Evaluation and report figures (branch `evalrep`; `psc eval`, `psc report`).
+# Evaluation, report figures and the terrain preview (`psc eval`, `psc report`, `psc terrain`).
 # ---------------------------------------------------------------------------------------------
 
 

@@ -155,6 +155,6 @@ class ToyEnv:
             terminated=terminated, truncated=truncated, final_critic_obs=final_critic_obs,
             collision=terminated, contact=contact, context=context.astype(jnp.int32),
             reset_context=jnp.where(done, new_ctx, -1).astype(jnp.int32), episode=info,
-            level=s.level.astype(jnp.float32),
+            level=s.level.astype(jnp.float32), physics_failure=jnp.zeros(n, bool),
         )
         return nxt, out
