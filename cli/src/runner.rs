@@ -204,7 +204,7 @@ impl Trainer {
         }
         progress.println(&format!(
             "training {}: {} envs, {} env steps per iteration, {} iterations (the first one also compiles)",
-            self.cfg.curriculum.method.as_str(),
+            self.cfg.curriculum.method.name(),
             self.spec.num_envs,
             self.spec.steps_per_iteration,
             total - self.iteration
