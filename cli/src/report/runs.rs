@@ -325,7 +325,7 @@ mod tests {
         mk("solo", "lp", 19);
         let (runs, warnings) = discover(&[d.path().to_path_buf()]).unwrap();
         assert!(warnings.is_empty());
-        let got: Vec<_> = runs.iter().map(|r| (r.label.as_str(), r.method.name(), r.seed)).collect();
+        let got: Vec<_> = runs.iter().map(|r| (r.label.as_str(), r.method.as_str(), r.seed)).collect();
         assert_eq!(got, [("lp", "lp", 19), ("psc_alpha0.01", "psc", 13)]);
         assert_eq!(runs[0].eval_problem.as_deref(), Some("no eval/summary.json"));
         assert!(discover(&[d.path().join("nope")]).is_err());
