@@ -1,0 +1,56 @@
+"""`psc eval` driving the real JAX evaluation (quickstart run trained for one iteration, CPU).
+
+The evaluation protocol itself is tested in jax_pipeline/tests/test_eval_*.py; here: the binary
+finds the run's last checkpoint, verifies it, calls jax_pipeline.api.evaluate and prints the table,
+and bad input exits 2 without writing.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import pytest
+
+from conftest import run_psc
+
+
+def _pipeline_ready() -> str | None:
+    try:
+        from jax_pipeline.env import RoughTerrainEnv  # noqa: F401
+        from jax_pipeline.evaluation import protocol  # noqa: F401
+    except ImportError as e:
+        return f"jax_pipeline is incomplete ({e})"
+    return None
+
+
+pytestmark = pytest.mark.skipif(_pipeline_ready() is not None, reason=str(_pipeline_ready()))
+
+VENV = ["--venv", sys.prefix]
+
+
+def test_psc_eval_quickstart(psc, repo, tmp_path):
+    run = tmp_path / "run"
+    run_psc(psc, "train", "--config", str(repo / "configs/quickstart.toml"), "--out", str(run), *VENV,
+            "--set", "run.iterations=1", "--set", "run.checkpoint_every=1")
+    proc = run_psc(psc, "eval", str(run), *VENV, "--set", "eval.steps=100")
+    lines = proc.stdout.splitlines()  # (MJX may print import notes first)
+    assert any("iter_000001 (iteration 1) — 36 envs × 100 control steps" in line for line in lines), proc.stdout
+    for name in ("clean_v1", "clean_v2", "clean_v3", "noise_v1", "noise_v2", "noise_v3"):
+        assert any(line.startswith(name) for line in lines), proc.stdout
+    summary = json.loads((run / "eval" / "summary.json").read_text())
+    assert summary["checkpoint_id"] == "iter_000001"
+    manifest = json.loads((run / "manifest.json").read_text())
+    assert summary["checkpoint_manifest_sha256"] == manifest["last_checkpoint_sha256"]
+    assert summary["config"]["eval"]["steps"] == 100
+    for c in summary["conditions"].values():
+        assert c["steps"] == 100 and c["episodes"] >= 0
+    assert (run / "eval" / "conditions.csv").is_file() and (run / "eval" / "diagnostics.csv").is_file()
+
+    # Bad input: exit 2, nothing new written.
+    before = (run / "eval" / "summary.json").stat().st_mtime_ns
+    bad = run_psc(psc, "eval", str(run), *VENV, "--checkpoint", "7", check_code=2)
+    assert "no complete checkpoint iter_000007" in bad.stderr
+    bad = run_psc(psc, "eval", str(run), *VENV, "--set", "ppo.clip=0.1", check_code=2)
+    assert "only eval.* and runtime.*" in bad.stderr
+    assert (run / "eval" / "summary.json").stat().st_mtime_ns == before
