@@ -55,6 +55,10 @@ def test_seed_band_aligns_on_iteration():
     assert sd[0] == pytest.approx(np.sqrt(2.0))  # sample s.d. of (1, 3)
     assert np.isnan(sd[1]) and np.isnan(sd[2])
     assert figures.seed_band(runs, "absent") is None
+    # Binned iterations (bin means) stay floats.
+    binned = {"1": {"iteration": [0.5, 2.5], "m": [1.0, 2.0]}, "2": {"iteration": [0.5, 2.5], "m": [3.0, 4.0]}}
+    iters, mean, _, _ = figures.seed_band(binned, "m")
+    assert iters.tolist() == [0.5, 2.5] and mean.tolist() == [2.0, 3.0]
     with pytest.raises(ValueError, match="2 values for 3 iterations"):
         figures.seed_band({"1": {"iteration": [0, 1, 2], "m": [1, 2]}}, "m")
 

@@ -68,19 +68,27 @@ pub fn run(args: EvalArgs) -> anyhow::Result<ExitCode> {
     let kind = BackendKind::from_env()?;
     let job = prepare(&args)?;
     let (summary, out_dir) = match kind {
-        BackendKind::Python => (evaluate_python(&job, args.venv.as_deref())?, job.out_dir.clone()),
+        BackendKind::Python => (
+            evaluate_python(&job, args.venv.as_deref())?,
+            job.out_dir.clone(),
+        ),
         BackendKind::Fake => {
             crate::backend::fake_eval::evaluate(&args.run_dir, args.checkpoint, &args.set)?;
             let path = job.run.eval_dir().join("summary.json");
-            let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
-            let summary = serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+            let text = std::fs::read_to_string(&path)
+                .with_context(|| format!("reading {}", path.display()))?;
+            let summary = serde_json::from_str(&text)
+                .with_context(|| format!("parsing {}", path.display()))?;
             (summary, job.run.eval_dir())
         }
     };
     println!("{}", format_table(&job, &summary));
     #[allow(clippy::print_stderr)]
     {
-        eprintln!("wrote {}/{{summary.json, conditions.csv, diagnostics.csv}}", out_dir.display());
+        eprintln!(
+            "wrote {}/{{summary.json, conditions.csv, diagnostics.csv}}",
+            out_dir.display()
+        );
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -91,11 +99,18 @@ pub fn prepare(args: &EvalArgs) -> anyhow::Result<EvalJob> {
     check_overrides(&args.set)?;
     let run_manifest = run.read_manifest()?;
     let cfg = Config::load(&run.config_resolved(), &args.set)?;
-    let last = run_manifest.last_checkpoint.as_ref().map(|rel| run.root().join(rel));
+    let last = run_manifest
+        .last_checkpoint
+        .as_ref()
+        .map(|rel| run.root().join(rel));
     let (iteration, dir) = select_checkpoint(&run, last.as_deref(), args.checkpoint)?;
     // The run manifest records the digest of its last checkpoint's manifest: check that too.
     let is_last = last.as_deref() == Some(dir.as_path());
-    let digest = if is_last { run_manifest.last_checkpoint_sha256.as_deref() } else { None };
+    let digest = if is_last {
+        run_manifest.last_checkpoint_sha256.as_deref()
+    } else {
+        None
+    };
     let manifest = checkpoint::verify_with_digest(&dir, digest)?;
     if manifest.iteration != iteration {
         return Err(bad_input(format!(
@@ -151,10 +166,21 @@ pub fn check_overrides(set: &[String]) -> anyhow::Result<()> {
 }
 
 /// The checkpoint to evaluate: `iter_<ITER>` if asked, else the run manifest's last one.
-pub fn select_checkpoint(run: &RunDir, last: Option<&Path>, iter: Option<u64>) -> anyhow::Result<(u64, PathBuf)> {
+pub fn select_checkpoint(
+    run: &RunDir,
+    last: Option<&Path>,
+    iter: Option<u64>,
+) -> anyhow::Result<(u64, PathBuf)> {
     let available = || {
-        let its: Vec<String> = checkpoint::list(run).iter().map(|(it, _)| it.to_string()).collect();
-        if its.is_empty() { "none".to_string() } else { its.join(", ") }
+        let its: Vec<String> = checkpoint::list(run)
+            .iter()
+            .map(|(it, _)| it.to_string())
+            .collect();
+        if its.is_empty() {
+            "none".to_string()
+        } else {
+            its.join(", ")
+        }
     };
     match iter {
         Some(it) => {
@@ -183,7 +209,10 @@ pub fn select_checkpoint(run: &RunDir, last: Option<&Path>, iter: Option<u64>) -
                 .and_then(|n| n.strip_prefix("iter_"))
                 .and_then(|n| n.parse::<u64>().ok())
                 .ok_or_else(|| {
-                    bad_input(format!("run manifest points at {}, which is not a checkpoint dir", dir.display()))
+                    bad_input(format!(
+                        "run manifest points at {}, which is not a checkpoint dir",
+                        dir.display()
+                    ))
                 })?;
             Ok((it, dir.to_path_buf()))
         }
@@ -196,7 +225,10 @@ fn evaluate_python(job: &EvalJob, venv: Option<&Path>) -> anyhow::Result<Value> 
     let rt = PythonRuntime::start(&RuntimeSettings::new(&job.cfg, venv)?)?;
     let ckpt = job.checkpoint_dir.to_string_lossy().into_owned();
     let out = job.out_dir.to_string_lossy().into_owned();
-    let text = rt.call_api("evaluate", &[&job.cfg.to_json()?, &ckpt, &out, &job.checkpoint_id])?;
+    let text = rt.call_api(
+        "evaluate",
+        &[&job.cfg.to_json()?, &ckpt, &out, &job.checkpoint_id],
+    )?;
     serde_json::from_str(&text).context("jax_pipeline.api.evaluate returned invalid JSON")
 }
 
@@ -238,7 +270,11 @@ pub fn format_table(job: &EvalJob, summary: &Value) -> String {
         job.iteration,
         ev.num_envs,
         ev.steps,
-        if summary.get("backend").and_then(Value::as_str) == Some("fake") { " [FAKE BACKEND]" } else { "" }
+        if summary.get("backend").and_then(Value::as_str) == Some("fake") {
+            " [FAKE BACKEND]"
+        } else {
+            ""
+        }
     );
     let mut head = format!(
         "{:<10} {:>9} {:>8} {:>8} {:>8} {:>8}",
@@ -282,7 +318,9 @@ pub fn format_table(job: &EvalJob, summary: &Value) -> String {
     if let Some(m) = summary.get("mean_success_pct").and_then(Value::as_f64) {
         out.push_str(&format!("{:<10} {:>9.2}\n", "mean", m));
     }
-    out.push_str("undef = undefined (no event, constant scores, …): see diagnostics.csv for the reason");
+    out.push_str(
+        "undef = undefined (no event, constant scores, …): see diagnostics.csv for the reason",
+    );
     out
 }
 
@@ -297,7 +335,12 @@ mod tests {
     #[test]
     fn overrides_limited_to_eval_and_runtime() {
         check_overrides(&["eval.num_envs=10".into(), "runtime.platform=cpu".into()]).expect("ok");
-        for bad in ["seed=19", "env.num_envs=4", "curriculum.method=plr", "evaluation.x=1"] {
+        for bad in [
+            "seed=19",
+            "env.num_envs=4",
+            "curriculum.method=plr",
+            "evaluation.x=1",
+        ] {
             let e = check_overrides(&[bad.to_string()]).expect_err(bad);
             assert_eq!(exit_code_for(&e), EXIT_BAD_INPUT);
             assert!(format!("{e}").contains("only eval.* and runtime.*"), "{e}");
@@ -313,7 +356,11 @@ mod tests {
         .expect("cfg");
         let mut fb = FakeBackend::new(&cfg, FakeOptions::default()).expect("fake");
         for &it in its {
-            let meta = CheckpointMeta { iteration: it, env_steps: 10 * it, git_revision: None };
+            let meta = CheckpointMeta {
+                iteration: it,
+                env_steps: 10 * it,
+                git_revision: None,
+            };
             checkpoint::write(&run, &meta, &mut fb, "{}").expect("write");
         }
         (tmp, run)
@@ -323,8 +370,14 @@ mod tests {
     fn select_last_or_named_checkpoint() {
         let (_tmp, run) = run_with_checkpoints(&[2, 4]);
         let last = run.checkpoint(4);
-        assert_eq!(select_checkpoint(&run, Some(&last), None).expect("last"), (4, last.clone()));
-        assert_eq!(select_checkpoint(&run, Some(&last), Some(2)).expect("2"), (2, run.checkpoint(2)));
+        assert_eq!(
+            select_checkpoint(&run, Some(&last), None).expect("last"),
+            (4, last.clone())
+        );
+        assert_eq!(
+            select_checkpoint(&run, Some(&last), Some(2)).expect("2"),
+            (2, run.checkpoint(2))
+        );
         let e = select_checkpoint(&run, Some(&last), Some(3)).expect_err("no 3");
         assert_eq!(exit_code_for(&e), EXIT_BAD_INPUT);
         assert!(format!("{e}").contains("complete checkpoints: 2, 4"), "{e}");
@@ -343,7 +396,8 @@ mod tests {
         .expect("cfg");
         let run = RunDir::create(&tmp.path().join("run"), false).expect("run");
         let fb = FakeBackend::new(&cfg, FakeOptions::default()).expect("fake");
-        let mut trainer = crate::runner::Trainer::start(run.clone(), cfg, Box::new(fb)).expect("trainer");
+        let mut trainer =
+            crate::runner::Trainer::start(run.clone(), cfg, Box::new(fb)).expect("trainer");
         trainer.run(&AtomicBool::new(false)).expect("train");
         let args = |checkpoint: Option<u64>, out: Option<PathBuf>| EvalArgs {
             run_dir: run.root().to_path_buf(),
@@ -353,7 +407,10 @@ mod tests {
             venv: None,
         };
         let last = prepare(&args(None, None)).expect("last");
-        assert_eq!((last.iteration, last.checkpoint_id.as_str()), (4, "iter_000004"));
+        assert_eq!(
+            (last.iteration, last.checkpoint_id.as_str()),
+            (4, "iter_000004")
+        );
         assert_eq!(last.out_dir, run.eval_dir());
         assert_eq!(last.cfg.eval.steps, 7);
         let named_last = prepare(&args(Some(4), None)).expect("4");
@@ -394,10 +451,22 @@ mod tests {
         assert!(lines[0].contains("iter_000002 (iteration 2)"), "{t}");
         assert_eq!(lines.len(), 1 + 1 + 6 + 1 + 1, "{t}");
         let clean = lines[2];
-        assert!(clean.starts_with("clean_v1") && clean.contains("94.50") && clean.contains("0.773"), "{t}");
+        assert!(
+            clean.starts_with("clean_v1") && clean.contains("94.50") && clean.contains("0.773"),
+            "{t}"
+        );
         assert!(clean.contains("undef"), "{t}");
-        assert!(lines[3].starts_with("clean_v2") && lines[3].contains("—"), "{t}");
-        assert!(lines[7].starts_with("noise_v3") && lines[7].contains("80.00"), "{t}");
-        assert!(lines[8].starts_with("mean") && lines[8].contains("87.25"), "{t}");
+        assert!(
+            lines[3].starts_with("clean_v2") && lines[3].contains("—"),
+            "{t}"
+        );
+        assert!(
+            lines[7].starts_with("noise_v3") && lines[7].contains("80.00"),
+            "{t}"
+        );
+        assert!(
+            lines[8].starts_with("mean") && lines[8].contains("87.25"),
+            "{t}"
+        );
     }
 }

@@ -64,13 +64,15 @@ def seed_band(runs: dict[str, dict], metric: str) -> tuple[np.ndarray, np.ndarra
             continue
         if "iteration" not in run:
             raise ValueError(f"curves: seed {seed} has {metric!r} but no 'iteration' list")
-        it = np.asarray(run["iteration"], dtype=np.int64)
+        # float: `psc report` bins long runs, so an iteration can be a bin mean such as 4.5.
+        it = np.asarray([np.nan if v is None else v for v in run["iteration"]], dtype=np.float64)
         val = np.asarray([np.nan if v is None else v for v in run[metric]], dtype=np.float64)
         if it.shape != val.shape:
             raise ValueError(
                 f"curves: seed {seed}: {metric!r} has {val.size} values for {it.size} iterations"
             )
-        series.append((it, val))
+        keep = np.isfinite(it)
+        series.append((it[keep], val[keep]))
     if not series:
         return None
     iters = np.unique(np.concatenate([it for it, _ in series]))
