@@ -15,6 +15,7 @@ import io
 import json
 import math
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -169,6 +170,14 @@ def summarize(cfg: config.Config, checkpoint: dict, records: dict[str, dict], ta
     return summary
 
 
+def _progress(name: str, record: dict) -> None:
+    """One line per finished condition on stderr (an evaluation at paper scale takes minutes)."""
+    pct = record["success_pct"]
+    print(f"eval {name}: {record['episodes']} episodes, success "
+          f"{'n/a' if pct is None else f'{pct:.2f} %'}, {record['seconds']:.1f} s",
+          file=sys.stderr, flush=True)
+
+
 def _mean(values: list) -> float | None:
     vals = [v for v in values if v is not None]
     return sum(vals) / len(vals) if vals else None
@@ -214,6 +223,7 @@ def evaluate(config_json: str, checkpoint_dir: str, out_dir: str, checkpoint_id:
             tables.append(table)
         seconds[cond.name] = time.perf_counter() - t0
         records[cond.name]["seconds"] = seconds[cond.name]
+        _progress(cond.name, records[cond.name])
     summary = summarize(cfg, checkpoint, records, tables, seconds)
     write_outputs(summary, out_dir)
     return summary
