@@ -71,3 +71,14 @@ def test_summary_and_csvs(tmp_path):
     assert float(pooled_lift["value"]) == loaded["diagnostics"]["clean_pooled"][
         "collision_top_decile_lift"]["value"]
     assert loaded["checkpoint_id"] == "iter_000012"
+
+
+def test_validate_eval_config_names_the_keys():
+    import pytest
+
+    protocol.validate_eval_config(config.Config())
+    bad = config.from_dict({"eval": {"horizon": 0, "occupancy": [2, 2], "commands": []}})
+    with pytest.raises(config.ConfigError) as err:
+        protocol.validate_eval_config(bad)
+    for key in ("eval.horizon", "eval.occupancy", "eval.commands"):
+        assert key in str(err.value)
