@@ -82,3 +82,17 @@ def test_validate_eval_config_names_the_keys():
         protocol.validate_eval_config(bad)
     for key in ("eval.horizon", "eval.occupancy", "eval.commands"):
         assert key in str(err.value)
+
+
+def test_without_safety_critic_diagnostics_say_why(tmp_path):
+    cfg = config.from_toml(QUICKSTART)
+    records = {}
+    for i, cond in enumerate(grid.conditions(cfg)):
+        records[cond.name], table = protocol.condition_result(cfg, cond, scripted(cond, 20, i),
+                                                              has_critic=False)
+        assert table is None
+    summary = protocol.summarize(cfg, {"id": "x"}, records, [], {})
+    protocol.write_outputs(summary, tmp_path)
+    reason = summary["diagnostics"]["clean_pooled"]["spearman"]["reason"]
+    assert "no safety critic" in reason
+    assert "no safety critic" in (tmp_path / "diagnostics.csv").read_text()

@@ -79,3 +79,13 @@ def test_bad_checkpoints(tmp_path):
     (path / "state.msgpack").write_bytes(b"\x00garbage")
     with pytest.raises(CheckpointError, match="corrupt"):
         rollout.Evaluator(cfg, path, make_env=ToyEnv)
+
+
+def test_run_without_safety_critic(tmp_path):
+    cfg = toy_cfg()
+    cfg = dataclasses.replace(cfg, safety_critic=dataclasses.replace(cfg.safety_critic, enabled=False))
+    _, path = saved_state(cfg, tmp_path, 13)
+    ev = rollout.Evaluator(cfg, path, make_env=ToyEnv)
+    assert not ev.has_safety_critic
+    streams = ev.run(grid.conditions(cfg)[0])
+    assert not streams["score_cvar"].any() and not streams["score_mean"].any()

@@ -157,7 +157,15 @@ def _write_atomic(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def condition_result(cfg: config.Config, cond: grid.Condition, streams: dict) -> tuple[dict, dict | None]:
+NO_CRITIC = "the run has no safety critic (safety_critic.enabled = false)"
+
+
+def no_critic_diagnostics() -> dict:
+    return {name: {"value": None, "reason": NO_CRITIC} for name in diagnostics.METRICS}
+
+
+def condition_result(cfg: config.Config, cond: grid.Condition, streams: dict,
+                     has_critic: bool = True) -> tuple[dict, dict | None]:
     """(summary record, diagnostics state table or None) of one condition's [S, N] streams."""
     stats = episodes.outcome_statistics(
         streams["terminated"], streams["truncated"], streams["collision"], streams["contact"],
@@ -165,7 +173,9 @@ def condition_result(cfg: config.Config, cond: grid.Condition, streams: dict) ->
     )
     record = condition_record(cond, int(streams["terminated"].shape[0]), stats)
     table = None
-    if not cond.noisy:
+    if not cond.noisy and not has_critic:
+        record["diagnostics"] = no_critic_diagnostics()
+    elif not cond.noisy:
         table = diagnostics.state_table(streams, cfg.eval.horizon, cfg.env.safety.discount)
         record["diagnostics"] = diagnostics.critic_diagnostics(table)
     return record, table
@@ -183,11 +193,14 @@ def summarize(cfg: config.Config, checkpoint: dict, records: dict[str, dict], ta
         "conditions": records,
         "mean_success_pct": _mean([c["success_pct"] for c in records.values()]),
     }
+    clean = [name for name, c in records.items() if not c["noisy"]]
     if tables:
         summary["diagnostics"] = {
             "clean_pooled": diagnostics.critic_diagnostics(diagnostics.pool_tables(tables)),
-            "pooled_conditions": [name for name, c in records.items() if not c["noisy"]],
+            "pooled_conditions": clean,
         }
+    elif clean:
+        summary["diagnostics"] = {"clean_pooled": no_critic_diagnostics(), "pooled_conditions": clean}
     summary["seconds"] = seconds
     return summary
 
@@ -241,7 +254,7 @@ def evaluate(config_json: str, checkpoint_dir: str, out_dir: str, checkpoint_id:
         t0 = time.perf_counter()
         streams = evaluator.run(cond)
         # Per condition, so only one condition's [S, N] streams are on the host at a time.
-        records[cond.name], table = condition_result(cfg, cond, streams)
+        records[cond.name], table = condition_result(cfg, cond, streams, evaluator.has_safety_critic)
         if table is not None:
             tables.append(table)
         seconds[cond.name] = time.perf_counter() - t0
