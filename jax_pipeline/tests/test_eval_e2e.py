@@ -56,11 +56,13 @@ def test_quickstart_eval_end_to_end(checkpoints, tmp_path):
         # An untrained policy falls within the 4 s timeout: episodes end, some by base contact.
         assert c["episodes"] > 36 and c["failures"] > 0
         assert c["successes"] + c["failures"] == c["episodes"]
-        assert c["failure_causes"]["base_contact"] == c["failures"]
+        assert sum(c["failure_causes"].values()) == c["failures"]
+        assert c["failure_causes"]["physics_failure"] == 0, "the MJX state never blew up"
         assert 0 <= c["incomplete_at_cutoff"] <= 36
         assert sum(c["episodes_by_level"]) == c["episodes"]
         assert c["mean_episode_s"] <= cfg.eval.timeout_s + 1e-6
-        assert c["mean_collisions"] == pytest.approx(c["failures"] / c["episodes"])
+        assert c["mean_collisions"] == pytest.approx(
+            c["failure_causes"]["base_contact"] / c["episodes"])
     for name in ("clean_v1", "clean_v2", "clean_v3"):
         d = summary["conditions"][name]["diagnostics"]
         assert d["valid_window_states"] <= d["states"] == 36 * 300

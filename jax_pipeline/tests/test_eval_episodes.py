@@ -19,7 +19,7 @@ def test_outcome_statistics_scripted():
     assert out["episodes"] == 3
     assert out["failures"] == 2 and out["successes"] == 1
     assert out["success_pct"] == pytest.approx(100 / 3)
-    assert out["failure_causes"] == {"base_contact": 2}
+    assert out["failure_causes"] == {"base_contact": 2, "physics_failure": 0}
     assert out["incomplete_at_cutoff"] == 1
     # Collisions at (3, env 0) and (9, env 1); contacts in complete episodes: (2, 1) and (5, 1) —
     # the contact at (6, env 0) belongs to the truncated episode B and is not counted.
@@ -38,6 +38,21 @@ def test_terminated_at_timeout_is_a_failure():
     z = np.zeros((2, 1), bool)
     out = episodes.outcome_statistics(term, trunc, z, z)
     assert out["episodes"] == 1 and out["failures"] == 1 and out["success_pct"] == 0.0
+
+
+def test_failure_causes_split_by_terminal_step():
+    # env 0: base contact at step 1; env 1: blown-up physics at step 2 (terminated, no collision);
+    # env 2: terminated with neither flag (an env that terminates for another reason).
+    term = np.zeros((3, 3), bool)
+    term[1, 0] = term[2, 1] = term[0, 2] = True
+    coll = np.zeros((3, 3), bool)
+    coll[1, 0] = True
+    phys = np.zeros((3, 3), bool)
+    phys[2, 1] = True
+    z = np.zeros((3, 3), bool)
+    out = episodes.outcome_statistics(term, z, coll, z, physics_failure=phys)
+    assert out["failures"] == 3
+    assert out["failure_causes"] == {"base_contact": 1, "physics_failure": 1, "other": 1}
 
 
 def test_no_complete_episode():

@@ -103,11 +103,15 @@ def outcome_statistics(
     level: np.ndarray | None = None,
     num_levels: int | None = None,
     control_dt: float | None = None,
+    physics_failure: np.ndarray | None = None,
 ) -> dict:
     """Success accounting over the episodes completed before the cutoff (paper Sec. 3).
 
-    terminated (illegal base contact) = failure; timeout = success; an episode that is both
-    terminated and at its timeout step counts as a failure. Episodes still running at the cutoff are
+    terminated = failure; timeout = success; an episode that is both terminated and at its timeout
+    step counts as a failure. ``failure_causes`` splits the failures by what the terminal step
+    shows: ``base_contact`` (illegal base contact, the paper's failure), ``physics_failure`` (the
+    env's guard against a blown-up simulation state; should stay 0) and, if neither flag is set,
+    ``other``. Episodes still running at the cutoff are
     excluded and only counted in ``incomplete_at_cutoff``. ``mean_collisions`` / ``mean_contacts``
     are steps with a base collision / thigh-shank contact per complete episode. With ``level``
     (i32[N], the env's fixed evaluation level) the success rate is also broken down by level.
@@ -118,7 +122,16 @@ def outcome_statistics(
     done = terminated | truncated
     complete = episode_complete(done)
     episodes = int(done.sum())
-    failures = int((done & terminated).sum())
+    failed = done & terminated
+    failures = int(failed.sum())
+    by_collision = failed & np.asarray(collision, bool)
+    if physics_failure is None:
+        physics_failure = np.zeros_like(done)
+    by_physics = failed & np.asarray(physics_failure, bool) & ~by_collision
+    causes = {"base_contact": int(by_collision.sum()), "physics_failure": int(by_physics.sum())}
+    other = failures - causes["base_contact"] - causes["physics_failure"]
+    if other:
+        causes["other"] = other
     successes = episodes - failures
     lengths = steps_to_episode_end(done)  # at each episode's first step: its length − 1
     first = np.zeros_like(done)
@@ -130,7 +143,7 @@ def outcome_statistics(
         "successes": successes,
         "failures": failures,
         "success_pct": (100.0 * successes / episodes) if episodes else None,
-        "failure_causes": {"base_contact": failures},
+        "failure_causes": causes,
         "incomplete_at_cutoff": int((~done[-1]).sum()) if done.shape[0] else int(done.shape[1]),
         "mean_collisions": (float((np.asarray(collision, bool) & complete).sum()) / episodes)
         if episodes

@@ -26,8 +26,8 @@ SUMMARY_VERSION = 1
 
 CONDITION_COLUMNS = (
     "condition", "noisy", "occupancy", "noise_scale", "num_envs", "steps", "episodes", "successes",
-    "failures", "success_pct", "base_contact_failures", "incomplete_at_cutoff", "mean_collisions",
-    "mean_contacts", "mean_episode_s", "assignment_sha256",
+    "failures", "success_pct", "base_contact_failures", "physics_failures", "incomplete_at_cutoff",
+    "mean_collisions", "mean_contacts", "mean_episode_s", "assignment_sha256",
 )
 DIAGNOSTIC_COLUMNS = ("condition", "metric", "value", "n", "positives", "prevalence", "reason")
 
@@ -130,7 +130,9 @@ def conditions_csv(conditions: dict[str, dict]) -> str:
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(CONDITION_COLUMNS)
     for name, c in conditions.items():
-        row = dict(c, condition=name, base_contact_failures=c["failure_causes"]["base_contact"])
+        causes = c["failure_causes"]
+        row = dict(c, condition=name, base_contact_failures=causes.get("base_contact"),
+                   physics_failures=causes.get("physics_failure"))
         w.writerow([_fmt(row.get(col)) for col in CONDITION_COLUMNS])
     return buf.getvalue()
 
@@ -170,6 +172,7 @@ def condition_result(cfg: config.Config, cond: grid.Condition, streams: dict,
     stats = episodes.outcome_statistics(
         streams["terminated"], streams["truncated"], streams["collision"], streams["contact"],
         level=cond.level, num_levels=cfg.env.terrain.num_levels, control_dt=cfg.env.control_dt,
+        physics_failure=streams.get("physics_failure"),
     )
     record = condition_record(cond, int(streams["terminated"].shape[0]), stats)
     table = None

@@ -41,7 +41,8 @@ from jax_pipeline.learner.state import init_training_state
 CHUNK_STEPS = 100
 
 # Per-step fields recorded for every condition ([S, N] on the host).
-STREAM_FIELDS = ("terminated", "truncated", "collision", "contact", "cost", "score_cvar", "score_mean")
+STREAM_FIELDS = ("terminated", "truncated", "collision", "contact", "physics_failure", "cost",
+                 "score_cvar", "score_mean")
 
 
 def eval_env_config(cfg: config_lib.Config, noise_scale: float) -> config_lib.Config:
@@ -130,11 +131,14 @@ def make_chunk(env: Any, tail_count: int, num_steps: int) -> Callable:
             else:
                 cvar = mean = jnp.zeros(action.shape[0], jnp.float32)
             state, out = env.step(state, action, plan)
+            # The env's guard against blown-up physics (an extension of the StepOutput contract).
+            failure = getattr(out, "physics_failure", None)
             record = {
                 "terminated": out.terminated,
                 "truncated": out.truncated,
                 "collision": out.collision,
                 "contact": out.contact,
+                "physics_failure": jnp.zeros_like(out.terminated) if failure is None else failure,
                 "cost": out.cost.astype(jnp.float32),
                 "score_cvar": cvar.astype(jnp.float32),
                 "score_mean": mean.astype(jnp.float32),
