@@ -71,3 +71,28 @@ def test_summary_and_csvs(tmp_path):
     assert float(pooled_lift["value"]) == loaded["diagnostics"]["clean_pooled"][
         "collision_top_decile_lift"]["value"]
     assert loaded["checkpoint_id"] == "iter_000012"
+
+
+def test_validate_eval_config_names_the_keys():
+    import pytest
+
+    protocol.validate_eval_config(config.Config())
+    bad = config.from_dict({"eval": {"horizon": 0, "occupancy": [2, 2], "commands": []}})
+    with pytest.raises(config.ConfigError) as err:
+        protocol.validate_eval_config(bad)
+    for key in ("eval.horizon", "eval.occupancy", "eval.commands"):
+        assert key in str(err.value)
+
+
+def test_without_safety_critic_diagnostics_say_why(tmp_path):
+    cfg = config.from_toml(QUICKSTART)
+    records = {}
+    for i, cond in enumerate(grid.conditions(cfg)):
+        records[cond.name], table = protocol.condition_result(cfg, cond, scripted(cond, 20, i),
+                                                              has_critic=False)
+        assert table is None
+    summary = protocol.summarize(cfg, {"id": "x"}, records, [], {})
+    protocol.write_outputs(summary, tmp_path)
+    reason = summary["diagnostics"]["clean_pooled"]["spearman"]["reason"]
+    assert "no safety critic" in reason
+    assert "no safety critic" in (tmp_path / "diagnostics.csv").read_text()

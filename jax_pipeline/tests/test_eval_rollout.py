@@ -16,7 +16,25 @@ import pytest
 from jax_pipeline import api, config
 from jax_pipeline.evaluation import grid, rollout
 from jax_pipeline.learner.checkpoint import CheckpointError
-from toy_env import ToyEnv
+import toy_env
+from jax_pipeline.env.types import StepOutput
+
+
+class ToyEnv(toy_env.ToyEnv):
+    """The learner's stand-in env; its StepOutput gets `physics_failure` (all False) if the stand-in
+    does not set that newer field itself (a no-op once it does)."""
+
+    def step(self, s, action, plan):
+        def step_output(**fields):
+            fields.setdefault("physics_failure", jax.numpy.zeros_like(fields["terminated"]))
+            return StepOutput(**fields)
+
+        original = toy_env.StepOutput
+        toy_env.StepOutput = step_output  # only while this step is traced
+        try:
+            return super().step(s, action, plan)
+        finally:
+            toy_env.StepOutput = original
 
 
 def toy_cfg(**eval_overrides):
@@ -79,3 +97,13 @@ def test_bad_checkpoints(tmp_path):
     (path / "state.msgpack").write_bytes(b"\x00garbage")
     with pytest.raises(CheckpointError, match="corrupt"):
         rollout.Evaluator(cfg, path, make_env=ToyEnv)
+
+
+def test_run_without_safety_critic(tmp_path):
+    cfg = toy_cfg()
+    cfg = dataclasses.replace(cfg, safety_critic=dataclasses.replace(cfg.safety_critic, enabled=False))
+    _, path = saved_state(cfg, tmp_path, 13)
+    ev = rollout.Evaluator(cfg, path, make_env=ToyEnv)
+    assert not ev.has_safety_critic
+    streams = ev.run(grid.conditions(cfg)[0])
+    assert not streams["score_cvar"].any() and not streams["score_mean"].any()

@@ -15,6 +15,7 @@ import io
 import json
 import math
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -25,10 +26,32 @@ SUMMARY_VERSION = 1
 
 CONDITION_COLUMNS = (
     "condition", "noisy", "occupancy", "noise_scale", "num_envs", "steps", "episodes", "successes",
-    "failures", "success_pct", "base_contact_failures", "incomplete_at_cutoff", "mean_collisions",
-    "mean_contacts", "mean_episode_s", "assignment_sha256",
+    "failures", "success_pct", "base_contact_failures", "physics_failures", "incomplete_at_cutoff",
+    "mean_collisions", "mean_contacts", "mean_episode_s", "assignment_sha256",
 )
 DIAGNOSTIC_COLUMNS = ("condition", "metric", "value", "n", "positives", "prevalence", "reason")
+
+
+def validate_eval_config(cfg: config.Config) -> None:
+    """Range checks of ``[eval]``, naming the key (``psc eval`` runs the same checks in Rust)."""
+    ev = cfg.eval
+    problems = []
+    if ev.num_envs < 1:
+        problems.append("eval.num_envs must be >= 1")
+    if ev.steps < 1:
+        problems.append("eval.steps must be >= 1")
+    if ev.horizon < 1:
+        problems.append("eval.horizon must be >= 1")
+    if not ev.timeout_s >= cfg.env.control_dt:
+        problems.append(f"eval.timeout_s must be at least one control step ({cfg.env.control_dt} s)")
+    if not ev.noise_multiplier >= 0:
+        problems.append("eval.noise_multiplier must be >= 0")
+    if not ev.commands:
+        problems.append("eval.commands must list at least one (vx, vy, wz) command")
+    if not ev.occupancy or len(set(ev.occupancy)) != len(ev.occupancy):
+        problems.append("eval.occupancy must list distinct exponents v (e.g. [1, 2, 3])")
+    if problems:
+        raise config.ConfigError("invalid evaluation config: " + "; ".join(problems))
 
 
 def resolve_checkpoint(checkpoint_dir: str | Path) -> tuple[Path, Path | None]:
@@ -107,7 +130,9 @@ def conditions_csv(conditions: dict[str, dict]) -> str:
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(CONDITION_COLUMNS)
     for name, c in conditions.items():
-        row = dict(c, condition=name, base_contact_failures=c["failure_causes"]["base_contact"])
+        causes = c["failure_causes"]
+        row = dict(c, condition=name, base_contact_failures=causes.get("base_contact"),
+                   physics_failures=causes.get("physics_failure"))
         w.writerow([_fmt(row.get(col)) for col in CONDITION_COLUMNS])
     return buf.getvalue()
 
@@ -134,15 +159,26 @@ def _write_atomic(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def condition_result(cfg: config.Config, cond: grid.Condition, streams: dict) -> tuple[dict, dict | None]:
+NO_CRITIC = "the run has no safety critic (safety_critic.enabled = false)"
+
+
+def no_critic_diagnostics() -> dict:
+    return {name: {"value": None, "reason": NO_CRITIC} for name in diagnostics.METRICS}
+
+
+def condition_result(cfg: config.Config, cond: grid.Condition, streams: dict,
+                     has_critic: bool = True) -> tuple[dict, dict | None]:
     """(summary record, diagnostics state table or None) of one condition's [S, N] streams."""
     stats = episodes.outcome_statistics(
         streams["terminated"], streams["truncated"], streams["collision"], streams["contact"],
         level=cond.level, num_levels=cfg.env.terrain.num_levels, control_dt=cfg.env.control_dt,
+        physics_failure=streams.get("physics_failure"),
     )
     record = condition_record(cond, int(streams["terminated"].shape[0]), stats)
     table = None
-    if not cond.noisy:
+    if not cond.noisy and not has_critic:
+        record["diagnostics"] = no_critic_diagnostics()
+    elif not cond.noisy:
         table = diagnostics.state_table(streams, cfg.eval.horizon, cfg.env.safety.discount)
         record["diagnostics"] = diagnostics.critic_diagnostics(table)
     return record, table
@@ -160,13 +196,24 @@ def summarize(cfg: config.Config, checkpoint: dict, records: dict[str, dict], ta
         "conditions": records,
         "mean_success_pct": _mean([c["success_pct"] for c in records.values()]),
     }
+    clean = [name for name, c in records.items() if not c["noisy"]]
     if tables:
         summary["diagnostics"] = {
             "clean_pooled": diagnostics.critic_diagnostics(diagnostics.pool_tables(tables)),
-            "pooled_conditions": [name for name, c in records.items() if not c["noisy"]],
+            "pooled_conditions": clean,
         }
+    elif clean:
+        summary["diagnostics"] = {"clean_pooled": no_critic_diagnostics(), "pooled_conditions": clean}
     summary["seconds"] = seconds
     return summary
+
+
+def _progress(name: str, record: dict) -> None:
+    """One line per finished condition on stderr (an evaluation at paper scale takes minutes)."""
+    pct = record["success_pct"]
+    print(f"eval {name}: {record['episodes']} episodes, success "
+          f"{'n/a' if pct is None else f'{pct:.2f} %'}, {record['seconds']:.1f} s",
+          file=sys.stderr, flush=True)
 
 
 def _mean(values: list) -> float | None:
@@ -187,6 +234,7 @@ def evaluate(config_json: str, checkpoint_dir: str, out_dir: str, checkpoint_id:
     from jax_pipeline.evaluation import rollout  # JAX / MJX only past this point
 
     cfg = config.from_json(config_json)
+    validate_eval_config(cfg)
     state_dir, manifest = resolve_checkpoint(checkpoint_dir)
     checkpoint = {
         "id": checkpoint_id,
@@ -209,11 +257,12 @@ def evaluate(config_json: str, checkpoint_dir: str, out_dir: str, checkpoint_id:
         t0 = time.perf_counter()
         streams = evaluator.run(cond)
         # Per condition, so only one condition's [S, N] streams are on the host at a time.
-        records[cond.name], table = condition_result(cfg, cond, streams)
+        records[cond.name], table = condition_result(cfg, cond, streams, evaluator.has_safety_critic)
         if table is not None:
             tables.append(table)
         seconds[cond.name] = time.perf_counter() - t0
         records[cond.name]["seconds"] = seconds[cond.name]
+        _progress(cond.name, records[cond.name])
     summary = summarize(cfg, checkpoint, records, tables, seconds)
     write_outputs(summary, out_dir)
     return summary
