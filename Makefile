@@ -1,6 +1,7 @@
 # PSC — the two commands of the README, and their parts.
 #
-#   make demo   fresh machine → venv + build → the quickstart run (CPU JAX) trained and evaluated
+#   make demo   fresh machine → venv + build → the quickstart cohort (4 curricula × 2 seeds, CPU JAX):
+#               trained, evaluated and reported under runs/quickstart/
 #   make test   fresh machine → venv + build → cargo tests + pytest (pipeline) + pytest (integration)
 #
 # Needs only python3 (3.11+, with its shared libpython, as pyenv/Debian provide) and cargo.
@@ -15,7 +16,6 @@ PSC := $(CARGO_TARGET_DIR)/release/psc
 # The interpreter pyo3 builds against (its libpython gets an rpath in the binary).
 export PYO3_PYTHON := $(VENV_PY)
 export JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.cache/jax
-DEMO_RUN ?= runs/quickstart/psc/seed_13
 
 .PHONY: venv build demo test test-rust test-python test-integration clean gpu-bundle
 
@@ -32,9 +32,8 @@ build: venv
 	cargo build --release --locked
 
 demo: build
-	$(PSC) train --config configs/quickstart.toml --out $(DEMO_RUN) --overwrite
-	$(PSC) eval $(DEMO_RUN)
-	$(PSC) info $(DEMO_RUN)
+	$(PSC) sweep sweeps/quickstart.toml --out runs
+	@echo "report: runs/quickstart/report/report.md"
 
 test: build test-rust test-python test-integration
 
