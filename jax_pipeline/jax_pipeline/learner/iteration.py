@@ -187,6 +187,8 @@ def make_iteration(
             "safety/grad_norm": learn.get("safety_grad_norm", zero),
             "safety/collision_rate": jnp.mean(step.collision.astype(jnp.float32)),
             "safety/contact_rate": jnp.mean(step.contact.astype(jnp.float32)),
+            # Env steps whose physics blew up and were reset by the env's guard (should stay 0).
+            "env/physics_failures": jnp.sum(step.physics_failure.astype(jnp.float32)),
         }
         for n in reward_names:
             values[f"reward/{n}"] = jnp.mean(step.reward_terms[n])

@@ -32,6 +32,7 @@ episode/count says how many); loss and ppo values are means over the epochs × m
 | safety/cvar_mean, safety/mean_readout | mean CVaR / mean readout over visited states |
 | safety/target_mean | mean one-step target y_{t,k} in the critic updates |
 | safety/collision_rate, safety/contact_rate | fraction of env steps with base / thigh-shank contact |
+| env/physics_failures | env steps whose physics became non-finite and were reset by the env (should be 0) |
 | time/step_seconds | host wall time of Session.step (jitted call + device→host copy) |
 | time/env_steps_per_second | N·T / time/step_seconds |
 """
@@ -78,6 +79,7 @@ TAIL_METRICS = (
     "safety/grad_norm",
     "safety/collision_rate",
     "safety/contact_rate",
+    "env/physics_failures",
 )
 
 HOST_METRICS = ("time/step_seconds", "time/env_steps_per_second")
