@@ -17,24 +17,9 @@ from jax_pipeline import api, config
 from jax_pipeline.evaluation import grid, rollout
 from jax_pipeline.learner.checkpoint import CheckpointError
 import toy_env
-from jax_pipeline.env.types import StepOutput
 
 
-class ToyEnv(toy_env.ToyEnv):
-    """The learner's stand-in env; its StepOutput gets `physics_failure` (all False) if the stand-in
-    does not set that newer field itself (a no-op once it does)."""
-
-    def step(self, s, action, plan):
-        def step_output(**fields):
-            fields.setdefault("physics_failure", jax.numpy.zeros_like(fields["terminated"]))
-            return StepOutput(**fields)
-
-        original = toy_env.StepOutput
-        toy_env.StepOutput = step_output  # only while this step is traced
-        try:
-            return super().step(s, action, plan)
-        finally:
-            toy_env.StepOutput = original
+ToyEnv = toy_env.ToyEnv
 
 
 def toy_cfg(**eval_overrides):
