@@ -209,11 +209,15 @@ impl Trainer {
             self.spec.steps_per_iteration,
             total - self.iteration
         ));
+        // An iteration's wall time runs from the previous iteration's pre-logging point to this one's,
+        // so it includes the previous iteration's logging (the line being written cannot time its
+        // own write) and leaves checkpoints out (they happen every K iterations, not per iteration).
+        let mut mark = Instant::now();
+        let mut excluded = std::time::Duration::ZERO;
         while self.iteration < total {
             if stop.load(Ordering::SeqCst) {
                 return Err(self.interrupt(progress));
             }
-            let t0 = Instant::now();
             let it = self.iteration;
 
             let plan = self.curriculum.plan();
@@ -229,7 +233,9 @@ impl Trainer {
                 .map_err(|e| anyhow::anyhow!("iteration {it}: the curriculum rejected the backend's results: {e:#}"))?;
             self.env_steps += self.spec.steps_per_iteration;
 
-            let seconds = t0.elapsed().as_secs_f64();
+            let seconds = mark.elapsed().saturating_sub(excluded).as_secs_f64();
+            mark = Instant::now();
+            excluded = std::time::Duration::ZERO;
             let metrics = MetricsLine {
                 iteration: it,
                 env_steps: self.env_steps,
@@ -251,7 +257,9 @@ impl Trainer {
             progress.update(self.iteration, self.env_steps, metrics.steps_per_s, &key.describe(&result.metrics));
 
             if self.iteration % self.cfg.run.checkpoint_every == 0 || self.iteration == total {
+                let started_checkpoint = Instant::now();
                 self.checkpoint()?;
+                excluded += started_checkpoint.elapsed();
             }
         }
         Ok(RunSummary {

@@ -76,7 +76,8 @@ pub struct MetricsLine<'a> {
     pub env_steps: u64,
     /// Unix time at the end of the iteration.
     pub wall_time: f64,
-    /// Wall seconds of the whole iteration (backend step + Rust bookkeeping + logging).
+    /// Wall seconds of the iteration: backend step + Rust bookkeeping + logging (the previous
+    /// iteration's write, since a line cannot time its own); checkpoint writes are left out.
     pub iteration_seconds: f64,
     /// Env steps per wall second of this iteration.
     pub steps_per_s: f64,
