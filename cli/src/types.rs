@@ -58,6 +58,10 @@ pub struct Spec {
     pub num_envs: usize,
     /// Env steps per PPO iteration (`num_envs × steps_per_env`).
     pub steps_per_iteration: u64,
+    /// The compute device the session runs on, e.g. `gpu: cuda:0 NVIDIA H100 80GB HBM3` or
+    /// `cpu: cpu:0` (recorded in the run manifest and printed at start).
+    #[serde(default)]
+    pub device: String,
 }
 
 /// Rust → Python: the sampling tables for the next iteration (DESIGN §3 "plan").

@@ -53,6 +53,33 @@ EPISODE_DTYPES = {
 PLAN_KEYS = ("ctx_probs", "evt_payload", "evt_probs", "evt_replay_prob")
 
 
+def runtime_info() -> dict:
+    """The JAX backend this process got: {"backend", "devices", "jax_version", "gpu_error"}.
+
+    ``gpu_error`` is why JAX has no GPU backend here (the exception of initializing it), or "" when
+    it has one. `psc` records this in the run manifest and refuses to train on the CPU of a machine
+    whose GPU JAX could not use (docs/runs.md "Device").
+    """
+    backend = jax.default_backend()
+    gpu_error = ""
+    if backend != "gpu":
+        try:
+            jax.devices("cuda")
+        except Exception as e:  # noqa: BLE001 - the reason is what the user needs to see
+            gpu_error = f"{type(e).__name__}: {e}"
+    return {
+        "backend": backend,
+        "devices": [f"{d.platform}:{d.id} {getattr(d, 'device_kind', '')}".strip() for d in jax.devices()],
+        "jax_version": jax.__version__,
+        "gpu_error": gpu_error,
+    }
+
+
+def _describe_device() -> str:
+    info = runtime_info()
+    return f"{info['backend']}: {info['devices'][0]} (jax {info['jax_version']})"
+
+
 def validate_config(cfg: config_lib.Config) -> None:
     """Reject configs the learner cannot run, with the key to change."""
     batch = cfg.env.num_envs * cfg.ppo.steps_per_env
@@ -158,6 +185,7 @@ class Session:
             ],
             "num_envs": int(self.env.num_envs),
             "steps_per_iteration": int(self.steps_per_iteration),
+            "device": _describe_device(),
         }
 
     def step(self, plan: dict[str, np.ndarray]) -> dict:

@@ -116,6 +116,7 @@ impl FakeBackend {
             events: events.clone(),
             num_envs: cfg.env.num_envs,
             steps_per_iteration: cfg.steps_per_iteration(),
+            device: "fake".to_string(),
         };
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
         let max_init = cfg.env.terrain.max_init_level.min(dims.l.saturating_sub(1)) as u32;

@@ -142,6 +142,11 @@ fn set_env(key: &str, value: &str) {
     unsafe { std::env::set_var(key, value) };
 }
 
+fn remove_env(key: &str) {
+    // SAFETY: as for `set_env`.
+    unsafe { std::env::remove_var(key) };
+}
+
 /// The JAX/XLA environment of `s`, applied before `Python::initialize`. Variables the user set
 /// explicitly are kept where the config has no opinion (`platform = "auto"`, empty `xla_flags`).
 fn apply_jax_env(s: &RuntimeSettings) -> anyhow::Result<()> {
@@ -151,9 +156,11 @@ fn apply_jax_env(s: &RuntimeSettings) -> anyhow::Result<()> {
         Platform::Gpu => set_env("JAX_PLATFORMS", "cuda"),
     }
     set_env("XLA_PYTHON_CLIENT_PREALLOCATE", if s.preallocate { "true" } else { "false" });
-    let frac = format!("{}", s.mem_fraction);
-    set_env("XLA_CLIENT_MEM_FRACTION", &frac);
-    set_env("XLA_PYTHON_CLIENT_MEM_FRACTION", &frac);
+    // jaxlib reads XLA_CLIENT_MEM_FRACTION and still accepts the deprecated
+    // XLA_PYTHON_CLIENT_MEM_FRACTION alone, but refuses the pair (and then JAX silently falls back
+    // to the CPU): set the current name and remove the old one, also where the user exported it.
+    set_env("XLA_CLIENT_MEM_FRACTION", &format!("{}", s.mem_fraction));
+    remove_env("XLA_PYTHON_CLIENT_MEM_FRACTION");
     if let Some(dir) = &s.cache_dir {
         std::fs::create_dir_all(dir).with_context(|| format!("creating the JAX cache dir {}", dir.display()))?;
         set_env("JAX_COMPILATION_CACHE_DIR", &dir.to_string_lossy());
@@ -245,6 +252,54 @@ static STARTED: Mutex<Option<RuntimeSettings>> = Mutex::new(None);
 pub struct PythonRuntime {
     api: Py<PyModule>,
     bridge: Py<PyModule>,
+    /// The JAX backend the interpreter got.
+    pub device: DeviceInfo,
+}
+
+/// `jax_pipeline.api.runtime_info()`: the JAX backend of this process.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct DeviceInfo {
+    /// `cpu` or `gpu`.
+    pub backend: String,
+    pub devices: Vec<String>,
+    pub jax_version: String,
+    /// Why JAX has no GPU backend ("" when it has one).
+    pub gpu_error: String,
+}
+
+impl DeviceInfo {
+    /// One line for logs and the manifest: `gpu: cuda:0 NVIDIA H100 80GB HBM3 (jax 0.11.2)`.
+    pub fn describe(&self) -> String {
+        let first = self.devices.first().map(String::as_str).unwrap_or("no device");
+        let more = if self.devices.len() > 1 { format!(" (+{} more)", self.devices.len() - 1) } else { String::new() };
+        format!("{}: {first}{more} (jax {})", self.backend, self.jax_version)
+    }
+}
+
+/// Whether this machine shows an NVIDIA GPU to processes (driver loaded, a device node present).
+pub fn gpu_visible() -> bool {
+    Path::new("/dev/nvidia0").exists()
+        || std::fs::read_dir("/proc/driver/nvidia/gpus").map(|mut d| d.next().is_some()).unwrap_or(false)
+}
+
+/// Never run silently on the wrong device: `gpu` needs JAX's GPU backend; `auto` on a machine that
+/// shows a GPU that JAX could not use is an error naming JAX's reason (JAX itself would only log it
+/// and fall back to the CPU). Bad input (exit 2): nothing has been written yet.
+pub fn check_device(platform: Platform, device: &DeviceInfo, gpu_visible: bool) -> anyhow::Result<()> {
+    let reason = if device.gpu_error.is_empty() { "no reason given".to_string() } else { device.gpu_error.clone() };
+    match platform {
+        Platform::Gpu if device.backend != "gpu" => Err(bad_input(format!(
+            "runtime.platform = \"gpu\" but JAX has no GPU backend here (it got {}): {reason}",
+            device.backend
+        ))),
+        Platform::Auto if gpu_visible && device.backend != "gpu" => Err(bad_input(format!(
+            "this machine has an NVIDIA GPU but JAX cannot use it and would run on the {}: {reason}. \
+             Install JAX's CUDA plugin in the venv (e.g. `pip install -U \"jax[cuda12]\"`), or set \
+             --set runtime.platform=cpu to train on the CPU on purpose",
+            device.backend
+        ))),
+        _ => Ok(()),
+    }
 }
 
 impl std::fmt::Debug for PythonRuntime {
@@ -304,9 +359,15 @@ impl PythonRuntime {
                     crate::API_VERSION
                 )));
             }
+            let info: String = py_result(
+                py,
+                bridge.getattr("call_api").and_then(|f| f.call1((&api, "runtime_info"))).and_then(|v| v.extract()),
+            )?;
+            let device: DeviceInfo = serde_json::from_str(&info).context("parsing jax_pipeline.api.runtime_info")?;
+            check_device(settings.platform, &device, gpu_visible())?;
             // After every import (importing `signal` installs Python's SIGINT handler).
             py_result(py, bridge.getattr("reset_sigint").and_then(|f| f.call0()))?;
-            Ok(PythonRuntime { api: api.unbind(), bridge: bridge.unbind() })
+            Ok(PythonRuntime { api: api.unbind(), bridge: bridge.unbind(), device })
         })?;
         *started = Some(settings.clone());
         Ok(rt)
@@ -482,7 +543,9 @@ impl PythonSession {
             let spec: String = py_result(py, spec.and_then(|s| s.extract())).context("Session.spec()")?;
             Ok((session.unbind(), spec))
         })?;
-        let spec: Spec = serde_json::from_str(&spec_json).with_context(|| format!("Session.spec() returned {spec_json}"))?;
+        let mut spec: Spec =
+            serde_json::from_str(&spec_json).with_context(|| format!("Session.spec() returned {spec_json}"))?;
+        spec.device = rt.device.describe();
         Ok(PythonSession { session, bridge: rt.bridge.clone_ref_attached(), spec })
     }
 
@@ -649,5 +712,62 @@ impl Backend for PythonSession {
 
     fn export_policy(&mut self, dir: &Path) -> anyhow::Result<()> {
         self.call_path("export_policy", dir)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn settings(platform: Platform) -> RuntimeSettings {
+        RuntimeSettings {
+            venv: PathBuf::from("/nonexistent"),
+            platform,
+            preallocate: false,
+            mem_fraction: 0.6,
+            cache_dir: None,
+            xla_flags: String::new(),
+        }
+    }
+
+    /// jaxlib's CUDA plugin raises on XLA_CLIENT_MEM_FRACTION together with the deprecated
+    /// XLA_PYTHON_CLIENT_MEM_FRACTION and JAX then falls back to the CPU: only the first may be set,
+    /// also where the user exported the old one. (The only test touching these variables.)
+    #[test]
+    fn jax_env_sets_one_memory_fraction_variable() {
+        set_env("XLA_PYTHON_CLIENT_MEM_FRACTION", "0.9");
+        apply_jax_env(&settings(Platform::Gpu)).unwrap();
+        assert_eq!(std::env::var("XLA_CLIENT_MEM_FRACTION").as_deref(), Ok("0.6"));
+        assert!(std::env::var_os("XLA_PYTHON_CLIENT_MEM_FRACTION").is_none());
+        assert_eq!(std::env::var("XLA_PYTHON_CLIENT_PREALLOCATE").as_deref(), Ok("false"));
+        assert_eq!(std::env::var("JAX_PLATFORMS").as_deref(), Ok("cuda"));
+    }
+
+    fn device(backend: &str, gpu_error: &str) -> DeviceInfo {
+        DeviceInfo {
+            backend: backend.into(),
+            devices: vec![format!("{backend}:0")],
+            jax_version: "0.11.2".into(),
+            gpu_error: gpu_error.into(),
+        }
+    }
+
+    #[test]
+    fn device_check_refuses_a_silent_cpu_fallback() {
+        let cpu = device("cpu", "ValueError: XLA_CLIENT_MEM_FRACTION is specified together with ...");
+        let gpu = device("gpu", "");
+        // auto on a GPU machine whose GPU JAX cannot use: an error that carries JAX's reason
+        let err = check_device(Platform::Auto, &cpu, true).unwrap_err();
+        assert_eq!(crate::error::exit_code_for(&err), crate::error::EXIT_BAD_INPUT);
+        assert!(format!("{err:#}").contains("XLA_CLIENT_MEM_FRACTION is specified together"), "{err:#}");
+        // gpu without a GPU backend: an error, on any machine
+        assert!(check_device(Platform::Gpu, &cpu, false).is_err());
+        assert!(check_device(Platform::Gpu, &cpu, true).is_err());
+        // what is fine
+        check_device(Platform::Auto, &cpu, false).unwrap();
+        check_device(Platform::Auto, &gpu, true).unwrap();
+        check_device(Platform::Cpu, &cpu, true).unwrap();
+        check_device(Platform::Gpu, &gpu, true).unwrap();
+        assert_eq!(gpu.describe(), "gpu: gpu:0 (jax 0.11.2)");
     }
 }

@@ -100,6 +100,9 @@ class Session:
     def export_policy(self, path):
         open(os.path.join(path, "policy.json"), "w").write("{}")
 
+def runtime_info():
+    return {"backend": "cpu", "devices": ["cpu:0 stand-in"], "jax_version": "stand-in", "gpu_error": ""}
+
 def render_terrain(config_json, out_png):
     cfg = json.loads(config_json)
     with open(out_png, "wb") as f:
