@@ -149,6 +149,12 @@ pub struct EnvConfig {
     pub kp: f64,
     pub kd: f64,
     pub effort_limit: f64,
+    /// DC motor torque-speed curve: stall torque (N·m) and no-load speed (rad/s) of
+    /// τ_max(q̇) = clip(τ_sat·(1 − q̇/q̇_max), 0, effort_limit); `velocity_limit` ≤ 0 = plain PD.
+    pub saturation_effort: f64,
+    pub velocity_limit: f64,
+    /// MuJoCo's `impratio` (frictional-to-normal constraint impedance; > 1 stops feet creeping).
+    pub impratio: f64,
     pub solver_iterations: u32,
     pub ls_iterations: u32,
     pub max_contact_points: u32,
@@ -172,7 +178,10 @@ impl Default for EnvConfig {
             kp: 80.0,
             kd: 2.0,
             effort_limit: 80.0,
-            solver_iterations: 1,
+            saturation_effort: 120.0,
+            velocity_limit: 7.5,
+            impratio: 30.0,
+            solver_iterations: 2,
             ls_iterations: 4,
             max_contact_points: 16,
             noise_scale: 1.0,
@@ -203,6 +212,9 @@ pub struct TerrainConfig {
     /// Column proportions: pyramid_stairs, pyramid_stairs_inv, boxes, random_rough,
     /// pyramid_slope, pyramid_slope_inv.
     pub proportions: Vec<f64>,
+    /// [lo, hi]: tile difficulty d = lo + (hi − lo)·(ℓ + U(0, 1))/L (Isaac Lab's
+    /// `difficulty_range`); [0, 0] with slopes only is flat ground.
+    pub difficulty_range: Vec<f64>,
     /// Initial levels are drawn from U{0..max_init_level}.
     pub max_init_level: usize,
 }
@@ -217,6 +229,7 @@ impl Default for TerrainConfig {
             border_width: 20.0,
             seed: 0,
             proportions: vec![0.2, 0.2, 0.2, 0.2, 0.1, 0.1],
+            difficulty_range: vec![0.0, 1.0],
             max_init_level: 5,
         }
     }
@@ -557,6 +570,11 @@ impl Config {
         need(self.env.sim_dt > 0.0, "env.sim_dt must be > 0");
         need(self.env.decimation >= 1, "env.decimation must be ≥ 1");
         need(self.env.episode_length_s > 0.0, "env.episode_length_s must be > 0");
+        need(self.env.kp > 0.0 && self.env.kd >= 0.0, "env.kp must be > 0 and env.kd ≥ 0");
+        need(self.env.effort_limit > 0.0, "env.effort_limit must be > 0");
+        need(self.env.saturation_effort > 0.0, "env.saturation_effort must be > 0");
+        need(self.env.velocity_limit.is_finite(), "env.velocity_limit must be finite (≤ 0 switches it off)");
+        need(self.env.impratio > 0.0, "env.impratio must be > 0");
         let tr = &self.env.terrain;
         need(tr.num_levels >= 1, "env.terrain.num_levels must be ≥ 1");
         need(tr.num_types >= 1, "env.terrain.num_types must be ≥ 1");
@@ -564,6 +582,10 @@ impl Config {
         need(
             tr.proportions.iter().all(|p| *p >= 0.0) && tr.proportions.iter().sum::<f64>() > 0.0,
             "env.terrain.proportions must be ≥ 0 with a positive sum",
+        );
+        need(
+            matches!(tr.difficulty_range.as_slice(), [lo, hi] if 0.0 <= *lo && lo <= hi && *hi <= 1.0),
+            "env.terrain.difficulty_range must be [lo, hi] with 0 ≤ lo ≤ hi ≤ 1",
         );
         need(
             tr.max_init_level < tr.num_levels,

@@ -44,6 +44,8 @@ class TerrainConfig:
     seed: int = 0
     # pyramid_stairs, pyramid_stairs_inv, boxes, random_rough, pyramid_slope, pyramid_slope_inv
     proportions: tuple[float, ...] = (0.2, 0.2, 0.2, 0.2, 0.1, 0.1)
+    # Tile difficulty d = lo + (hi − lo)·(level + U(0, 1))/num_levels (Isaac Lab's difficulty_range).
+    difficulty_range: tuple[float, float] = (0.0, 1.0)
     max_init_level: int = 5
 
 
@@ -108,7 +110,12 @@ class EnvConfig:
     kp: float = 80.0
     kd: float = 2.0
     effort_limit: float = 80.0
-    solver_iterations: int = 1
+    # DC motor torque-speed limits (robot.actuator_torques); velocity_limit ≤ 0 switches them off.
+    saturation_effort: float = 120.0
+    velocity_limit: float = 7.5
+    # MuJoCo's frictional-to-normal constraint impedance ratio (> 1: stiffer friction, less creep).
+    impratio: float = 30.0
+    solver_iterations: int = 2
     ls_iterations: int = 4
     max_contact_points: int = 16
     noise_scale: float = 1.0

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -209,9 +211,30 @@ def test_robot_model_layout():
     assert len(colliding) == 16 and all(m.geom_type[i] == mujoco.mjtGeom.mjGEOM_SPHERE for i in colliding)
     assert all(m.geom_contype[i] == 0 for i in colliding)  # no self-collision
     assert m.opt.solver == mujoco.mjtSolver.mjSOL_NEWTON and m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_EULERDAMP
-    np.testing.assert_allclose(m.actuator_gainprm[:, 0], 80.0)
-    np.testing.assert_allclose(m.actuator_biasprm[:, 1:3], np.tile([-80.0, -2.0], (12, 1)))
-    np.testing.assert_allclose(m.actuator_forcerange, np.tile([-80.0, 80.0], (12, 1)))
+    # torque motors (the PD law runs in the env, robot.actuator_torques), limited to the effort limit
+    np.testing.assert_allclose(m.actuator_gainprm[:, 0], 1.0)
+    np.testing.assert_allclose(m.actuator_biasprm[:, :3], 0.0)
+    np.testing.assert_allclose(m.actuator_ctrlrange, np.tile([-80.0, 80.0], (12, 1)))
+    assert m.opt.impratio == pytest.approx(30.0)
+
+
+def test_actuator_torques_follow_pd_within_the_dc_motor_curve():
+    cfg = EnvConfig()  # kp 80, kd 2, effort 80, saturation 120, 7.5 rad/s
+    target, q = np.zeros(12, np.float32), np.zeros(12, np.float32)
+    # small error at rest: plain PD
+    tau = robot.actuator_torques(cfg, target + 0.1, q, np.full(12, 0.5, np.float32))
+    np.testing.assert_allclose(tau, 80 * 0.1 - 2 * 0.5, rtol=1e-6)
+    # large error at rest: the effort limit
+    np.testing.assert_allclose(robot.actuator_torques(cfg, target + 2.0, q, np.zeros(12, np.float32)), 80.0)
+    # at 5 rad/s forward the motor gives at most 120·(1 − 5/7.5) = 40 N·m forward, but brakes fully
+    qd = np.full(12, 5.0, np.float32)
+    np.testing.assert_allclose(robot.actuator_torques(cfg, target + 2.0, q, qd), 40.0, rtol=1e-5)
+    np.testing.assert_allclose(robot.actuator_torques(cfg, target - 2.0, q, qd), -80.0)
+    # beyond the no-load speed it cannot drive forward at all
+    np.testing.assert_allclose(robot.actuator_torques(cfg, target + 2.0, q, np.full(12, 8.0, np.float32)), 0.0)
+    # velocity_limit 0: a plain PD clipped to the effort limit
+    plain = dataclasses.replace(cfg, velocity_limit=0.0)
+    np.testing.assert_allclose(robot.actuator_torques(plain, target + 2.0, q, qd), 80.0)
 
 
 def test_default_pose_feet_touch_flat_ground():

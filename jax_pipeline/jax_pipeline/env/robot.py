@@ -143,16 +143,19 @@ def robot_xml(env: EnvConfig, hfield_nrow: int, hfield_ncol: int, hfield_size: t
     ixx = MASS_BASE / 12 * (by**2 + bz**2)
     iyy = MASS_BASE / 12 * (bx**2 + bz**2)
     izz = MASS_BASE / 12 * (bx**2 + by**2)
+    # Torque-controlled joints: the PD law and the motor's torque-speed limits are computed in every
+    # physics substep (actuator_torques below, as Isaac Lab's explicit actuator models), so the
+    # actuator is a plain motor whose control is the joint torque.
     actuators = "\n".join(
-        f'    <position name="{j}" joint="{j}" kp="{env.kp}" kv="{env.kd}" forcelimited="true" '
-        f'forcerange="{-env.effort_limit} {env.effort_limit}"/>'
+        f'    <motor name="{j}" joint="{j}" gear="1" ctrllimited="true" '
+        f'ctrlrange="{-env.effort_limit} {env.effort_limit}"/>'
         for j in JOINT_NAMES
     )
     legs = "".join(_leg_xml(leg) for leg in LEGS)
     return f"""<mujoco model="psc_quadruped">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="{env.sim_dt}" solver="Newton" iterations="{env.solver_iterations}"
-          ls_iterations="{env.ls_iterations}" cone="pyramidal" integrator="Euler">
+          ls_iterations="{env.ls_iterations}" cone="pyramidal" impratio="{env.impratio}" integrator="Euler">
     <flag eulerdamp="disable"/>
   </option>
   <custom>
@@ -178,6 +181,25 @@ def robot_xml(env: EnvConfig, hfield_nrow: int, hfield_ncol: int, hfield_size: t
   </actuator>
 </mujoco>
 """
+
+
+def actuator_torques(env: EnvConfig, target: jax.Array, q: jax.Array, qd: jax.Array) -> jax.Array:
+    """Joint torques of the PD actuators with a DC motor's torque-speed limits, f32[..., 12].
+
+    τ_PD = kp·(q* − q) − kd·q̇, clipped to [τ_min(q̇), τ_max(q̇)] with
+    τ_max = clip(τ_sat·(1 − q̇/q̇_max), 0, τ_eff) and τ_min = clip(τ_sat·(−1 − q̇/q̇_max), −τ_eff, 0):
+    the motor cannot drive a joint faster than q̇_max and gives full effort τ_eff only near rest
+    (Isaac Lab's DCMotor model; saturation 120 N·m, effort 80 N·m, 7.5 rad/s for ANYdrive 3,
+    docs/environment.md "Actuators"). ``env.velocity_limit`` ≤ 0 leaves a plain PD clipped to ±τ_eff.
+    """
+    tau = env.kp * (target - q) - env.kd * qd
+    eff = env.effort_limit
+    if env.velocity_limit <= 0.0:
+        return jnp.clip(tau, -eff, eff)
+    ratio = qd / env.velocity_limit
+    tau_max = jnp.clip(env.saturation_effort * (1.0 - ratio), 0.0, eff)
+    tau_min = jnp.clip(env.saturation_effort * (-1.0 - ratio), -eff, 0.0)
+    return jnp.clip(tau, tau_min, tau_max)
 
 
 def _leg_offsets() -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -250,20 +250,22 @@ class RoughTerrainEnv:
         pts = qpos[:3] + self._base_points @ rot.T
         return jnp.any(pts[:, 2] <= height_at(self._heights, self.terrain.scale, pts[:, :2]))
 
-    def _physics(self, fields: dict, d: mjx.Data, ctrl: jax.Array):
-        """One control step of one env: ``decimation`` mjx.step calls in a scan.
+    def _physics(self, fields: dict, d: mjx.Data, target: jax.Array):
+        """One control step of one env towards the joint targets f32[12]: ``decimation`` mjx.step
+        calls in a scan, the actuator torques recomputed before each (robot.actuator_torques).
 
         Returns the reached data, base contact in any substep
         (bool[]), thigh/shank contact > threshold in any substep (bool[8]), foot normal forces of the
         last substep (f32[4]).
         """
         m = self._mx.tree_replace(fields)
-        thr = self.cfg.env.safety.contact_threshold
-        d = d.replace(ctrl=ctrl)
+        env_cfg = self.cfg.env
+        thr = env_cfg.safety.contact_threshold
 
         def substep(carry, _):
             d, base_hit, und_hit = carry
-            d = mjx.step(m, d)
+            torque = robot.actuator_torques(env_cfg, target, d.qpos[7:], d.qvel[6:])
+            d = mjx.step(m, d.replace(ctrl=torque))
             force = self._body_normal_forces(d)
             und_hit = und_hit | (force[self._und_ids] > thr)
             base_hit = base_hit | self._base_touches(d.qpos)
@@ -381,7 +383,7 @@ class RoughTerrainEnv:
                        graduated=jnp.zeros(n, bool))
         new = self._new_episodes(k_new, ctx0, jnp.zeros(n), jnp.zeros(n), plan, pin, first=True)
         data = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x)), self._data0)
-        data = data.replace(qpos=new.qpos, qvel=new.qvel, ctrl=jnp.broadcast_to(self._default, (n, self.action_size)))
+        data = data.replace(qpos=new.qpos, qvel=new.qvel, ctrl=jnp.zeros((n, self.action_size)))
         yaw = observations.yaw_of(observations.quat_to_mat(new.qpos[:, 3:7]))
         command = self._angular_command(new.command, pin, yaw)
         zeros_a = jnp.zeros((n, self.action_size))
@@ -401,8 +403,8 @@ class RoughTerrainEnv:
         action = jnp.asarray(action, jnp.float32)
 
         # --- physics -----------------------------------------------------------------------------
-        ctrl = self._default + ec.action_scale * action
-        data, base_hit, und_hit, foot_force = jax.vmap(self._physics)(state.events.model_fields, state.data, ctrl)
+        target = self._default + ec.action_scale * action
+        data, base_hit, und_hit, foot_force = jax.vmap(self._physics)(state.events.model_fields, state.data, target)
 
         # --- the reached state: rewards, cost, terminations ------------------------------------------
         qpos, qvel = data.qpos, data.qvel

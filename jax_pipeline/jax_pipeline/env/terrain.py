@@ -216,11 +216,14 @@ def generate(cfg: TerrainConfig) -> Terrain:
     heights = np.zeros((nx, ny), dtype=np.float64)
     difficulty = np.zeros((cfg.num_levels, cfg.num_types), dtype=np.float32)
     parameter = np.zeros((cfg.num_levels, cfg.num_types), dtype=np.float32)
+    lo, hi = (float(v) for v in cfg.difficulty_range)
+    if not 0.0 <= lo <= hi <= 1.0:
+        raise ValueError(f"env.terrain.difficulty_range must satisfy 0 ≤ lo ≤ hi ≤ 1, got {cfg.difficulty_range}")
     # Isaac Lab's loop order: columns outer, rows inner.
     for typ in range(cfg.num_types):
         name = TERRAIN_TYPES[types[typ]]
         for lvl in range(cfg.num_levels):
-            d = (lvl + rng.uniform()) / cfg.num_levels
+            d = lo + (hi - lo) * ((lvl + rng.uniform()) / cfg.num_levels)
             p = type_parameter(name, d)
             difficulty[lvl, typ], parameter[lvl, typ] = d, p
             x0, y0 = border + lvl * n, border + typ * n
