@@ -24,8 +24,27 @@ import jax.numpy as jnp
 from jax_pipeline import config as config_lib
 
 
+def _torch_bias_init(fan_in: int):
+    """U(−1/√fan_in, 1/√fan_in): torch.nn.Linear's bias initialization."""
+    bound = 1.0 / math.sqrt(fan_in)
+
+    def init(key, shape, dtype=jnp.float32):
+        return jax.random.uniform(key, shape, dtype, -bound, bound)
+
+    return init
+
+
+# torch.nn.Linear's kernel initialization (kaiming_uniform with a = √5): U(−1/√fan_in, 1/√fan_in),
+# i.e. variance 1/(3·fan_in) — a third of flax's default lecun_normal.
+_TORCH_KERNEL_INIT = nn.initializers.variance_scaling(1.0 / 3.0, "fan_in", "uniform")
+
+
 class MLP(nn.Module):
-    """ELU MLP: hidden layers with ELU, a linear output layer of width `out`."""
+    """ELU MLP: hidden layers with ELU, a linear output layer of width `out`.
+
+    Weights are initialized as torch.nn.Linear does by default (the initialization RSL-RL's
+    actor-critic trains from; docs/learner.md "Initialization").
+    """
 
     hidden: Sequence[int]
     out: int
@@ -33,8 +52,11 @@ class MLP(nn.Module):
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         for i, width in enumerate(self.hidden):
-            x = nn.elu(nn.Dense(width, name=f"hidden_{i}")(x))
-        return nn.Dense(self.out, name="output")(x)
+            dense = nn.Dense(width, name=f"hidden_{i}", kernel_init=_TORCH_KERNEL_INIT,
+                             bias_init=_torch_bias_init(x.shape[-1]))
+            x = nn.elu(dense(x))
+        return nn.Dense(self.out, name="output", kernel_init=_TORCH_KERNEL_INIT,
+                        bias_init=_torch_bias_init(x.shape[-1]))(x)
 
 
 class GaussianPolicy(nn.Module):
