@@ -57,6 +57,16 @@ impl RunDir {
                 root.display()
             )));
         }
+        // --overwrite empties only what is recognisably a run dir: never a home directory or a
+        // folder of someone's files that happened to be named as --out.
+        let is_run_dir = root.join("manifest.json").is_file() || root.join("config.resolved.toml").is_file();
+        if non_empty && overwrite && !is_run_dir {
+            return Err(bad_input(format!(
+                "--overwrite refuses to empty {}: it is not a PSC run directory (no manifest.json or \
+                 config.resolved.toml); choose another --out or remove it yourself",
+                root.display()
+            )));
+        }
         Ok(())
     }
 
@@ -181,6 +191,9 @@ pub struct RunManifest {
     pub last_checkpoint_sha256: Option<String>,
     /// Every iteration is done and checkpointed.
     pub finished: bool,
+    /// The compute device of the last session that wrote the run (`Spec::device`).
+    #[serde(default)]
+    pub device: String,
     /// Unix time of the last update.
     pub updated_unix: f64,
 }
@@ -253,9 +266,28 @@ mod tests {
         let e = RunDir::create(&root, false).expect_err("exists");
         assert_eq!(crate::error::exit_code_for(&e), crate::error::EXIT_BAD_INPUT);
         assert!(root.join("keep.txt").exists(), "nothing overwritten");
+        std::fs::write(root.join("manifest.json"), "{}").expect("manifest");
         RunDir::create(&root, true).expect("overwrite");
         assert!(!root.join("keep.txt").exists());
         assert!(root.join("checkpoints").is_dir());
+    }
+
+    /// `mkdir -p D/important && echo x > D/important/thesis.tex; psc train … --out D --overwrite`
+    /// emptied D: --overwrite must refuse a directory that is not a run dir and keep its files.
+    #[test]
+    fn overwrite_refuses_a_directory_that_is_not_a_run_dir() {
+        let tmp = tempfile::tempdir().expect("tmp");
+        let root = tmp.path().join("D");
+        std::fs::create_dir_all(root.join("important")).expect("mkdir");
+        std::fs::write(root.join("important").join("thesis.tex"), "x").expect("write");
+        let e = RunDir::create(&root, true).expect_err("not a run dir");
+        assert_eq!(crate::error::exit_code_for(&e), crate::error::EXIT_BAD_INPUT);
+        assert!(format!("{e}").contains("not a PSC run directory"), "{e}");
+        assert!(root.join("important").join("thesis.tex").is_file(), "the user's file is kept");
+        // an empty directory is fine to use as a new run dir
+        let empty = tmp.path().join("empty");
+        std::fs::create_dir_all(&empty).expect("mkdir");
+        RunDir::create(&empty, true).expect("empty dir");
     }
 
     #[test]

@@ -9,7 +9,7 @@
 //!   written, and the loop returns [`Interrupted`] (exit 130). A second signal exits at once.
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Instant;
 
 use anyhow::Context as _;
@@ -24,19 +24,41 @@ use crate::logging::{IterationRecord, MetricsLine, RunLogs};
 use crate::run_dir::{RunDir, RunManifest, RUN_FORMAT, unix_now};
 use crate::types::{Spec, StepResult};
 
+/// A repeat of the stop signal within this window is the same request delivered twice, not a
+/// second Ctrl-C: `timeout`, Slurm and shells signal both the process and its process group, so one
+/// request often arrives twice within microseconds.
+const REPEAT_WINDOW_NS: u64 = 500_000_000;
+
+/// Nanoseconds (+1, so never 0) since the first call, from the monotonic clock (clock_gettime is
+/// async-signal-safe).
+fn monotonic_ns() -> u64 {
+    static ORIGIN: std::sync::OnceLock<Instant> = std::sync::OnceLock::new();
+    ORIGIN.get_or_init(Instant::now).elapsed().as_nanos() as u64 + 1
+}
+
 /// Register SIGINT, SIGTERM and SIGUSR1 (Slurm's pre-timeout signal): the first sets the
-/// returned flag (the loop stops after the current iteration), a second one terminates the
-/// process with exit code 130.
+/// returned flag (the loop stops after the current iteration and checkpoints); a second one more
+/// than [`REPEAT_WINDOW_NS`] later terminates the process with exit code 130 (no checkpoint).
 ///
 /// Call this *after* the Python interpreter started and reset its SIGINT handler (the python
 /// backend does that), so Python never sees the signal.
 pub fn install_stop_flag() -> anyhow::Result<Arc<AtomicBool>> {
+    static FIRST_NS: AtomicU64 = AtomicU64::new(0);
     let flag = Arc::new(AtomicBool::new(false));
+    monotonic_ns(); // fix the clock's origin outside the handler
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM, signal_hook::consts::SIGUSR1] {
-        // Order matters: the conditional shutdown sees the flag as set only on the second signal.
-        signal_hook::flag::register_conditional_shutdown(sig, 130, Arc::clone(&flag))
-            .context("installing the signal handler")?;
-        signal_hook::flag::register(sig, Arc::clone(&flag)).context("installing the signal handler")?;
+        let flag = Arc::clone(&flag);
+        let handler = move || {
+            let now = monotonic_ns();
+            match FIRST_NS.compare_exchange(0, now, Ordering::SeqCst, Ordering::SeqCst) {
+                Ok(_) => flag.store(true, Ordering::SeqCst),
+                Err(first) if now.saturating_sub(first) > REPEAT_WINDOW_NS => signal_hook::low_level::exit(130),
+                Err(_) => {} // the same request, delivered again
+            }
+        };
+        // SAFETY: the handler only touches atomics, reads the monotonic clock and calls the
+        // async-signal-safe `_exit` (signal_hook::low_level::exit).
+        unsafe { signal_hook::low_level::register(sig, handler) }.context("installing the signal handler")?;
     }
     Ok(flag)
 }
@@ -203,8 +225,9 @@ impl Trainer {
             progress.println(&format!("resuming {} at iteration {}/{total}", self.run.root().display(), self.iteration));
         }
         progress.println(&format!(
-            "training {}: {} envs, {} env steps per iteration, {} iterations (the first one also compiles)",
+            "training {} on {}: {} envs, {} env steps per iteration, {} iterations (the first one also compiles)",
             self.cfg.curriculum.method.name(),
+            self.spec.device,
             self.spec.num_envs,
             self.spec.steps_per_iteration,
             total - self.iteration
@@ -362,6 +385,7 @@ impl Trainer {
                 .map(|c| format!("checkpoints/{}", crate::run_dir::checkpoint_name(c))),
             last_checkpoint_sha256: checkpoint_sha256,
             finished: self.last_checkpoint == Some(self.cfg.run.iterations),
+            device: self.spec.device.clone(),
             updated_unix: unix_now(),
         };
         self.run.write_manifest(&m)

@@ -202,6 +202,46 @@ fn sigterm_checkpoints_and_exits_130_then_resume_matches() {
     );
 }
 
+/// `timeout`, Slurm and shells deliver one stop request to the process and to its process group:
+/// the same signal twice within microseconds must still checkpoint (it exited without one, so a
+/// GPU job's `timeout --signal=TERM` lost the whole run), while a real second Ctrl-C, later,
+/// still exits at once.
+#[test]
+fn a_signal_delivered_twice_at_once_still_checkpoints_a_later_second_one_exits() {
+    let sb = Sandbox::new();
+    let mut child = sb
+        .cmd(&["train", "--config", "cfg.toml", "--out", "run"])
+        .env("PSC_FAKE_SLEEP_MS", "150")
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn");
+    let run = sb.path("run");
+    // past the checkpoint at 3, so only a checkpoint written on the signal satisfies the test
+    wait_for_lines(&run.join("metrics.jsonl"), 4, &mut child);
+    signal(&child, libc::SIGTERM);
+    signal(&child, libc::SIGTERM);
+    let o = child.wait_with_output().expect("wait");
+    assert_eq!(code(&o), 130, "{}", stderr(&o));
+    let done = manifest(&run)["iteration"].as_u64().expect("iteration");
+    assert!(done >= 4 && checkpoint_iters(&run).contains(&done), "no checkpoint after a doubled SIGTERM");
+
+    let mut child = sb
+        .cmd(&["train", "--config", "cfg.toml", "--out", "run2"])
+        .env("PSC_FAKE_SLEEP_MS", "1500")
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn");
+    wait_for_lines(&sb.path("run2").join("metrics.jsonl"), 1, &mut child);
+    signal(&child, libc::SIGINT);
+    std::thread::sleep(Duration::from_millis(700));
+    signal(&child, libc::SIGINT);
+    let t0 = Instant::now();
+    let o = child.wait_with_output().expect("wait");
+    assert_eq!(code(&o), 130, "{}", stderr(&o));
+    assert!(t0.elapsed() < Duration::from_millis(1000), "a second Ctrl-C did not exit at once");
+    assert_eq!(manifest(&sb.path("run2"))["last_checkpoint"], serde_json::Value::Null);
+}
+
 #[test]
 fn sigkill_then_resume_matches_uninterrupted_run() {
     let sb = Sandbox::new();
