@@ -12,6 +12,8 @@
 #                                           train    (`psc train` Baseline/PSC round trip, 4096/8192)
 #                                           brax     (Brax's own ppo.train on the same env, 8192)
 #                                           learn    (Baseline and PSC at paper settings, LEARN_SECONDS each)
+#                                           long     (PSC seed 13 at paper settings for LONG_SECONDS, then
+#                                                     `psc eval` of its last checkpoint on the six conditions)
 #
 # Prepare on the development machine (see docs/benchmarks.md): `make gpu-bundle` puts the wheels in
 # .whl/ and the release binary in .gpu/psc; carry both (`carry: [".whl", ".gpu"]`).
@@ -91,8 +93,20 @@ for stage in "${stages[@]}"; do
       tail -n 3 "$RUNS/learn_${method}.log"
       cp "$RUNS/learn_${method}/metrics.jsonl" "$RUNS/learn_${method}.jsonl" || true
     done ;;
-  *) echo "unknown stage $stage (physics|iteration|train|brax|learn)" >&2 ;;
+  long)
+    # The paper-settings learning run: PSC seed 13 for LONG_SECONDS (SIGTERM → the iteration finishes,
+    # a checkpoint is written, exit 130), then the six-condition grid on its last checkpoint.
+    step timeout --signal=TERM "${LONG_SECONDS:-360}" "$PSC" train --config configs/anymal_d_rough.toml \
+      --venv "$prefix" --out "$RUNS/long_psc" --overwrite --set seed=13 --set curriculum.method=psc \
+      --set runtime.preallocate=false --set runtime.cache_dir="$JAX_COMPILATION_CACHE_DIR" \
+      --set run.checkpoint_every=100000 --set run.episode_log=false > "$RUNS/long_psc.log" 2>&1
+    tail -n 3 "$RUNS/long_psc.log"
+    cp "$RUNS/long_psc/metrics.jsonl" "$OUT/long_psc_metrics.jsonl" || true
+    step "$PSC" eval "$RUNS/long_psc" --venv "$prefix" > "$RUNS/long_psc_eval.log" 2>&1
+    tail -n 12 "$RUNS/long_psc_eval.log"
+    cp "$RUNS/long_psc/eval/summary.json" "$OUT/long_psc_eval_summary.json" || true ;;
+  *) echo "unknown stage $stage (physics|iteration|train|brax|learn|long)" >&2 ;;
   esac
 done
 python3 scripts/summarize_gpu.py "$RUNS" "${stages[@]}" | tee "$OUT/summary_${tag}.md"
-tar czf "$OUT/runs_${tag}.tgz" -C "$RUNS" --exclude=checkpoints --exclude=tb --exclude='*.tfevents*' .
+tar czf "$OUT/runs_${tag}.tgz" -C "$RUNS" --exclude=checkpoints --exclude=tb --exclude='*.tfevents*' --exclude=allocation.jsonl --exclude=episodes.jsonl .

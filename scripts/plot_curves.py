@@ -1,0 +1,67 @@
+"""Learning curves of one or more runs as one PNG: mean terrain level, tracking reward, episode length
+and safety cost against the iteration.
+
+    python scripts/plot_curves.py OUT.png LABEL=RUN_DIR/metrics.jsonl[.gz] ...
+
+Reads psc's metrics.jsonl (or a gzipped copy, as kept in docs/data/). Curves are smoothed with a
+moving average over 10 iterations.
+"""
+
+from __future__ import annotations
+
+import gzip
+import json
+import sys
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+PANELS = (
+    ("episode/terrain_level", "mean terrain level"),
+    ("episode/tracking", "tracking reward (per s, max 1)"),
+    ("episode/length", "episode length (control steps)"),
+    ("cost/total", "safety cost per step"),
+)
+
+
+def load(path: str) -> list[dict]:
+    opener = gzip.open if path.endswith(".gz") else open
+    with opener(path, "rt") as f:
+        return [json.loads(line) for line in f if line.strip()]
+
+
+def smooth(y: np.ndarray, k: int = 10) -> np.ndarray:
+    if len(y) < k:
+        return y
+    c = np.cumsum(np.insert(y, 0, 0.0))
+    head = c[1:k] / np.arange(1, k)
+    return np.concatenate([head, (c[k:] - c[:-k]) / k])
+
+
+def main(argv: list[str]) -> int:
+    if len(argv) < 2:
+        print(__doc__)
+        return 2
+    out, runs = argv[0], [a.split("=", 1) for a in argv[1:]]
+    fig, axes = plt.subplots(1, len(PANELS), figsize=(4.2 * len(PANELS), 3.3))
+    for label, path in runs:
+        rows = load(path)
+        it = np.array([r["iteration"] for r in rows])
+        for ax, (key, title) in zip(axes, PANELS):
+            y = np.array([r.get(key, np.nan) for r in rows], dtype=float)
+            ax.plot(it, smooth(y), label=label, lw=1.4)
+            ax.set_title(title, fontsize=10)
+            ax.set_xlabel("iteration")
+            ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    print(out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
