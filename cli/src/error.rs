@@ -48,9 +48,6 @@ pub fn report(err: &anyhow::Error) -> ExitCode {
     for cause in err.chain().skip(1) {
         msg.push_str(&format!("\n  caused by: {cause}"));
     }
-    #[allow(clippy::print_stderr)]
-    {
-        eprintln!("{msg}");
-    }
+    crate::logging::stderr_line(&msg);
     ExitCode::from(exit_code_for(err))
 }

@@ -242,6 +242,25 @@ fn a_signal_delivered_twice_at_once_still_checkpoints_a_later_second_one_exits()
     assert_eq!(manifest(&sb.path("run2"))["last_checkpoint"], serde_json::Value::Null);
 }
 
+/// `psc train … 2>&1 | tee log` after tee died, `| head -3`, `2>/dev/full`: progress lines that
+/// cannot be written must not kill the run (it panicked with exit 101 before its checkpoint).
+#[test]
+fn an_unwritable_stderr_does_not_stop_training() {
+    let sb = Sandbox::new();
+    let full = std::fs::OpenOptions::new().write(true).open("/dev/full").expect("/dev/full");
+    let o = sb
+        .cmd(&["train", "--config", "cfg.toml", "--out", "run"])
+        .env("PSC_PROGRESS", "plain")
+        .stderr(Stdio::from(full))
+        .output()
+        .expect("run");
+    assert_eq!(code(&o), 0, "exit {:?}", o.status);
+    let run = sb.path("run");
+    assert_eq!(manifest(&run)["finished"], serde_json::Value::Bool(true));
+    let log = std::fs::read_to_string(run.join("log.txt")).expect("log.txt");
+    assert!(log.contains("10/10"), "log.txt keeps the progress: {log}");
+}
+
 #[test]
 fn sigkill_then_resume_matches_uninterrupted_run() {
     let sb = Sandbox::new();

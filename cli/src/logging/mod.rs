@@ -17,6 +17,21 @@ use serde::ser::SerializeMap as _;
 pub mod progress;
 pub mod tensorboard;
 
+/// Write one line to stderr without ever failing: a closed pipe (`psc … | tee log` after tee died,
+/// `| head`) or a full device must not stop a run before its checkpoint. After the first failed
+/// write nothing more is attempted (log.txt keeps the lines).
+pub fn stderr_line(msg: &str) {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    static BROKEN: AtomicBool = AtomicBool::new(false);
+    if BROKEN.load(Ordering::Relaxed) {
+        return;
+    }
+    let mut err = std::io::stderr().lock();
+    if writeln!(err, "{msg}").and_then(|()| err.flush()).is_err() {
+        BROKEN.store(true, Ordering::Relaxed);
+    }
+}
+
 /// Appends one JSON object per line and flushes each line.
 #[derive(Debug)]
 pub struct JsonlWriter {

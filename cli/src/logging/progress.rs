@@ -130,12 +130,7 @@ impl Progress {
     pub fn println(&mut self, msg: &str) {
         match &self.bar {
             Some(bar) => bar.println(msg),
-            None => {
-                #[allow(clippy::print_stderr)]
-                {
-                    eprintln!("{msg}");
-                }
-            }
+            None => super::stderr_line(msg),
         }
         self.log_only(msg);
     }

@@ -32,10 +32,7 @@ impl Printer {
         if self.visible {
             let _ = self.multi.println(line);
         } else {
-            #[allow(clippy::print_stderr)]
-            {
-                eprintln!("{line}");
-            }
+            crate::logging::stderr_line(line);
         }
     }
 
