@@ -20,8 +20,9 @@ PAPER_COMMANDS = config.EvalConfig().commands
 # .935 (ℓ4) .740 (ℓ9) .597 (ℓ0) .558 (ℓ3) .506 (ℓ5).
 PAPER_COUNTS = {
     1: (100, 100, 100, 100, 100, 100, 100, 100, 100, 100),
-    2: (18, 36, 55, 73, 91, 109, 127, 145, 164, 182),
-    3: (3, 10, 23, 42, 65, 94, 127, 166, 210, 260),
+    # hand-computed: N·(ℓ+1)^(v−1)/Σ for the paper's ℓ = 1 … 10, largest remainders get the leftovers
+    2: (31, 46, 62, 77, 92, 108, 123, 138, 154, 169),
+    3: (8, 18, 32, 49, 71, 97, 127, 160, 198, 240),  # top level 24.0 % (0-based ℓ gave 26.0 %)
 }
 
 
@@ -37,15 +38,17 @@ def test_level_counts_paper_scale(v):
 
 def test_occupancy_weights_exact():
     w = grid.occupancy_weights(2, 3)
-    assert w == [Fraction(1, 6), Fraction(2, 6), Fraction(3, 6)]
+    assert w == [Fraction(2, 9), Fraction(3, 9), Fraction(4, 9)]
     assert sum(grid.occupancy_weights(3, 10)) == 1
 
 
 def test_level_counts_quickstart_and_ties():
-    # Quickstart: 36 envs on 3 levels. v = 3: 36·(1,4,9)/14 = 2.57, 10.29, 23.14 → (3, 10, 23).
+    # Quickstart: 36 envs on 3 levels (paper ℓ = 1, 2, 3). v = 2: 36·(2,3,4)/9 = (8, 12, 16) exactly;
+    # v = 3: 36·(4,9,16)/29 = 4.97, 11.17, 19.86 → floors (4, 11, 19), the two largest remainders
+    # (.97, .86) get the leftovers → (5, 11, 20).
     assert grid.level_counts(1, 3, 36) == (12, 12, 12)
-    assert grid.level_counts(2, 3, 36) == (6, 12, 18)
-    assert grid.level_counts(3, 3, 36) == (3, 10, 23)
+    assert grid.level_counts(2, 3, 36) == (8, 12, 16)
+    assert grid.level_counts(3, 3, 36) == (5, 11, 20)
     # Equal remainders go to the lower level: 4 envs uniform over 3 levels → (2, 1, 1).
     assert grid.level_counts(1, 3, 4) == (2, 1, 1)
     assert grid.level_counts(1, 3, 5) == (2, 2, 1)

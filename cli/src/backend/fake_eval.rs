@@ -19,10 +19,11 @@ use crate::config::Config;
 use crate::error::bad_input;
 use crate::run_dir::{RunDir, checkpoint_name, write_atomic};
 
-/// Per-level env counts for occupancy exponent `v`: quotas N·(ℓ+1)^(v−1)/Σ rounded by largest
+/// Per-level env counts for occupancy exponent `v`: quotas N·(ℓ+1)^(v−1)/Σ (paper's ℓ = 1 … L) rounded by largest
 /// remainder, ties to the lower level (docs/evaluation.md §1), in exact integer arithmetic.
 pub fn level_counts(v: u32, num_levels: usize, num_envs: usize) -> Vec<usize> {
-    let w: Vec<u128> = (0..num_levels).map(|l| (l as u128 + 1).pow(v.saturating_sub(1))).collect();
+    // the paper's 1-based levels: index l gets (l + 2)^(v − 1), as evaluation/grid.py
+    let w: Vec<u128> = (0..num_levels).map(|l| (l as u128 + 2).pow(v.saturating_sub(1))).collect();
     let total: u128 = w.iter().sum();
     let n = num_envs as u128;
     let mut counts: Vec<usize> = w.iter().map(|wl| (n * wl / total) as usize).collect();
@@ -169,25 +170,25 @@ mod tests {
     #[test]
     fn level_counts_match_the_documented_table() {
         assert_eq!(level_counts(1, 10, 1000), vec![100; 10]);
-        assert_eq!(level_counts(2, 10, 1000), vec![18, 36, 55, 73, 91, 109, 127, 145, 164, 182]);
-        assert_eq!(level_counts(3, 10, 1000), vec![3, 10, 23, 42, 65, 94, 127, 166, 210, 260]);
-        assert_eq!(level_counts(2, 3, 36), vec![6, 12, 18]);
-        assert_eq!(level_counts(3, 3, 36), vec![3, 10, 23]);
+        assert_eq!(level_counts(2, 10, 1000), vec![31, 46, 62, 77, 92, 108, 123, 138, 154, 169]);
+        assert_eq!(level_counts(3, 10, 1000), vec![8, 18, 32, 49, 71, 97, 127, 160, 198, 240]);
+        assert_eq!(level_counts(2, 3, 36), vec![8, 12, 16]);
+        assert_eq!(level_counts(3, 3, 36), vec![5, 11, 20]);
     }
 
     #[test]
     fn assignment_hashes_equal_the_python_evaluators() {
-        // From evalrep's jax_pipeline/evaluation/grid.py (assign + assignment_sha256), computed
+        // From jax_pipeline/evaluation/grid.py (assign + assignment_sha256, 1-based occupancy levels), computed
         // for these configs: the fake evaluation must name the same assignment as the real one.
         let paper = Config::from_toml_str("").unwrap();
         let quick =
             Config::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/quickstart.toml"), &[]).unwrap();
         let cases = [
             (&quick, 1, "9c33bc8c17bdf47320ab22945d12dd657eb409250894ec5fbfbfde427ba272df"),
-            (&quick, 3, "270d605371672685a24e8e30d94e29db3531283e2cc6d65daa881342c28977bf"),
+            (&quick, 3, "a4a93ee6a0c87ac705b7cd59b28fa490965c69d11361af2420d6ce6cc4e859bf"),
             (&paper, 1, "1d1c4c693835681f72e6828b89fcf2d3114f90bd93dcc7b9fc5544e14c62f832"),
-            (&paper, 2, "e69bd8e241271136369a829aea3b8eca3869a3e1b435b6620a4ad4c608ce2aea"),
-            (&paper, 3, "80dbe15763fdacbc2dc22ed6f116bc62042ca8a580ee39bfa8c5d2084394302f"),
+            (&paper, 2, "ab4239d777bb60048846b32338a7cc4cff4243fc252c75d1834c8ee6373676e1"),
+            (&paper, 3, "1b28a7238efe0bffe82c2050075ce6bc97a7919b039b3ade6553ce5617f2fff3"),
         ];
         for (cfg, v, want) in cases {
             assert_eq!(assignment_sha256(cfg, v), want, "v={v}");

@@ -39,10 +39,11 @@ ASSIGNMENT_HASH_HEADER = "psc-eval-assignment-v1"
 
 
 def occupancy_weights(v: int, num_levels: int) -> list[Fraction]:
-    """Exact p_v(ℓ) ∝ (ℓ + 1)^(v − 1) for ℓ = 0 … L − 1, normalized (sums to exactly 1)."""
+    """Exact p_v(ℓ) ∝ (ℓ + 1)^(v − 1) with the paper's 1-based levels ℓ ∈ {1 … L} (psc.tex
+    Sec. 3, ℓ ∈ {1, …, L}): index i = 0 … L − 1 gets (i + 2)^(v − 1); normalized, sums to exactly 1."""
     if num_levels < 1:
         raise ValueError(f"num_levels must be >= 1, got {num_levels}")
-    raw = [Fraction(ell + 1) ** (v - 1) for ell in range(num_levels)]
+    raw = [Fraction(i + 2) ** (v - 1) for i in range(num_levels)]
     total = sum(raw)
     return [w / total for w in raw]
 
@@ -51,8 +52,8 @@ def level_counts(v: int, num_levels: int, num_envs: int) -> tuple[int, ...]:
     """Envs per level: largest-remainder rounding of N·p_v(ℓ), leftover ties to the lower level.
 
     The counts sum to ``num_envs`` exactly. Example (paper scale, N = 1000, L = 10):
-    v = 1 → 100 each; v = 2 → (18, 36, 55, 73, 91, 109, 127, 145, 164, 182);
-    v = 3 → (3, 10, 23, 42, 65, 94, 127, 166, 210, 260).
+    v = 1 → 100 each; v = 2 → (31, 46, 62, 77, 92, 108, 123, 138, 154, 169);
+    v = 3 → (8, 18, 32, 49, 71, 97, 127, 160, 198, 240).
     """
     if num_envs < 0:
         raise ValueError(f"num_envs must be >= 0, got {num_envs}")
