@@ -12,13 +12,14 @@ from jax_pipeline.learner import safety_critic as sc
 def test_quantile_huber_hand_computed_two_quantiles():
     # K = 2: u = (0.25, 0.75). Sample 0: q = (0, 1), y = (0.5, 3); κ = 1.
     #  i=0: δ=0.5 → .25·.125 = .03125 ; δ=3 → .25·2.5 = .625  → mean .328125
-    #  i=1: δ=−.5 → .25·.125 = .03125 ; δ=2 → .75·1.5 = 1.125 → mean .578125   → sum .90625
-    # Sample 1: q = y → 0. Mean over samples: .453125.
+    #  i=1: δ=−.5 → .25·.125 = .03125 ; δ=2 → .75·1.5 = 1.125 → mean .578125
+    # (1/K²)ΣᵢΣₖ = (.328125 + .578125)/2 = .453125 (the first landing's Σᵢ meanₖ gave K× that).
+    # Sample 1: q = y → 0. Mean over samples: .2265625.
     q = jnp.array([[0.0, 1.0], [1.0, 1.0]])
     y = jnp.array([[0.5, 3.0], [1.0, 1.0]])
-    assert float(sc.quantile_huber_loss(q, y, 1.0)) == pytest.approx(0.453125, rel=1e-6)
+    assert float(sc.quantile_huber_loss(q, y, 1.0)) == pytest.approx(0.2265625, rel=1e-6)
     # κ = 2: δ=3 → 2·(3−1) = 4, δ=2 → ½·4 = 2 (still quadratic at the threshold)
-    expected = ((0.25 * 0.125 + 0.25 * 4.0) / 2 + (0.25 * 0.125 + 0.75 * 2.0) / 2) / 2
+    expected = ((0.25 * 0.125 + 0.25 * 4.0) / 2 + (0.25 * 0.125 + 0.75 * 2.0) / 2) / 2 / 2
     assert float(sc.quantile_huber_loss(q, y, 2.0)) == pytest.approx(expected, rel=1e-6)
 
 
@@ -26,8 +27,8 @@ def test_quantile_huber_hand_computed_two_quantiles():
 def test_quantile_huber_matches_brax(kappa):
     # Brax's quantile_huber_loss(quantiles (T, B, N), targets (T, B)) takes ONE target per sample
     # and means over everything, with the same levels (i + ½)/N and no 1/κ. Put our K' targets
-    # on Brax's T axis (quantiles broadcast along it): brax = (1/(K'·B·K)) Σ_{k,b,i} ρ, while ours
-    # = (1/B) Σ_b Σ_i (1/K') Σ_k ρ = K · brax.
+    # on Brax's T axis (quantiles broadcast along it): brax = (1/(K'·B·K)) Σ_{k,b,i} ρ, and ours
+    # = (1/B) Σ_b (1/(K·K')) Σ_i Σ_k ρ: the same number.
     kq, ky = jax.random.split(jax.random.PRNGKey(3))
     batch, k = 7, 32
     q = jax.random.normal(kq, (batch, k)) * 2.0
@@ -36,7 +37,7 @@ def test_quantile_huber_matches_brax(kappa):
     brax = brax_losses.quantile_huber_loss(
         jnp.broadcast_to(q, (16, batch, k)), y.T, kappa=kappa
     )
-    np.testing.assert_allclose(ours, k * brax, rtol=1e-5)
+    np.testing.assert_allclose(ours, brax, rtol=1e-5)
 
 
 def test_quantile_huber_stops_target_gradient():

@@ -29,7 +29,7 @@ def quantile_levels(num_quantiles: int) -> jax.Array:
 
 
 def quantile_huber_loss(quantiles: jax.Array, targets: jax.Array, kappa: float) -> jax.Array:
-    """Quantile-Huber loss, sum over predictions, mean over targets, mean over samples.
+    """Quantile-Huber loss of paper Eq. quantile-loss: (1/(K·K')) Σ_i Σ_k ρ, mean over samples.
 
     Args:
       quantiles: f32[B, K] predictions q_{ψ,i}(x_b) (unsorted; level u_i belongs to output i).
@@ -45,7 +45,7 @@ def quantile_huber_loss(quantiles: jax.Array, targets: jax.Array, kappa: float) 
     abs_delta = jnp.abs(delta)
     huber = jnp.where(abs_delta <= kappa, 0.5 * delta * delta, kappa * (abs_delta - 0.5 * kappa))
     weight = jnp.abs(u[None, :, None] - (delta < 0.0).astype(quantiles.dtype))
-    per_sample = jnp.sum(jnp.mean(weight * huber, axis=2), axis=1)
+    per_sample = jnp.mean(weight * huber, axis=(1, 2))  # (1/K²) Σ_i Σ_k with K' = K
     return jnp.mean(per_sample)
 
 
