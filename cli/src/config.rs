@@ -450,7 +450,11 @@ pub struct EvalConfig {
     pub steps: u64,
     pub timeout_s: f64,
     pub seed: u64,
+    /// The noise conditions' multiplier of the nominal policy-observation noise (`env.noise_scale`).
     pub noise_multiplier: f64,
+    /// The clean conditions' multiplier: 0 = uncorrupted observations (Isaac Lab's play configs;
+    /// the paper's Clean); 1 = the training noise (the first landing's reading).
+    pub clean_noise_scale: f64,
     /// Level-occupancy exponents v of p_v(ℓ) ∝ (ℓ+1)^(v−1).
     pub occupancy: Vec<u32>,
     /// Prediction horizon H (steps) of the critic diagnostics.
@@ -467,6 +471,7 @@ impl Default for EvalConfig {
             timeout_s: 40.0,
             seed: 42,
             noise_multiplier: 2.0,
+            clean_noise_scale: 0.0,
             occupancy: vec![1, 2, 3],
             horizon: 100,
             commands: vec![

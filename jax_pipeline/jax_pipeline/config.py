@@ -190,6 +190,8 @@ class EvalConfig:
     timeout_s: float = 40.0
     seed: int = 42
     noise_multiplier: float = 2.0
+    # The clean conditions' multiplier of env.noise_scale: 0 = uncorrupted observations.
+    clean_noise_scale: float = 0.0
     occupancy: tuple[int, ...] = (1, 2, 3)
     horizon: int = 100
     commands: tuple[tuple[float, float, float], ...] = (

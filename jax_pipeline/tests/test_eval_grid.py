@@ -108,7 +108,10 @@ def test_conditions_paper_config():
     assert [c.name for c in conds] == [
         "clean_v1", "clean_v2", "clean_v3", "noise_v1", "noise_v2", "noise_v3"
     ]
-    assert [c.noise_scale for c in conds] == [1.0, 1.0, 1.0, 2.0, 2.0, 2.0]
+    # Clean = uncorrupted policy observations (the first landing evaluated "clean" at 1× training noise)
+    assert [c.noise_scale for c in conds] == [0.0, 0.0, 0.0, 2.0, 2.0, 2.0]
+    old_reading = grid.conditions(config.from_dict({"eval": {"clean_noise_scale": 1.0}}))
+    assert [c.noise_scale for c in old_reading] == [1.0, 1.0, 1.0, 2.0, 2.0, 2.0]
     for c in conds:
         assert c.num_envs == 1000
         assert c.level_counts == PAPER_COUNTS[c.occupancy]

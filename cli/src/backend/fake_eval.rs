@@ -116,7 +116,8 @@ pub fn evaluate(run_dir: &Path, checkpoint_iter: Option<u64>, overrides: &[Strin
             let hash = assignment_sha256(&cfg, v);
             let mut c = serde_json::json!({
                 "noisy": noisy, "occupancy": v,
-                "noise_scale": if noisy { cfg.env.noise_scale * cfg.eval.noise_multiplier } else { cfg.env.noise_scale },
+                "noise_scale": cfg.env.noise_scale
+                    * if noisy { cfg.eval.noise_multiplier } else { cfg.eval.clean_noise_scale },
                 "num_envs": cfg.eval.num_envs, "steps": cfg.eval.steps,
                 "level_counts": level_counts(v, cfg.env.terrain.num_levels, cfg.eval.num_envs),
                 "assignment_sha256": hash,

@@ -189,6 +189,9 @@ pub fn check_eval_config(cfg: &Config) -> anyhow::Result<()> {
     if ev.noise_multiplier.is_nan() || ev.noise_multiplier < 0.0 {
         problems.push("eval.noise_multiplier must be ≥ 0".to_string());
     }
+    if ev.clean_noise_scale.is_nan() || ev.clean_noise_scale < 0.0 {
+        problems.push("eval.clean_noise_scale must be ≥ 0".to_string());
+    }
     if ev.commands.is_empty() {
         problems.push("eval.commands must list at least one (vx, vy, ωz) command".to_string());
     }

@@ -1,11 +1,12 @@
 """The six-condition evaluation grid (paper Sec. 3 "Evaluation protocol"; DESIGN.md §7).
 
-A condition is (observation noise, terrain occupancy v). Noise: ``clean`` evaluates with the nominal
-policy-observation noise ranges (the ranges the policy was trained with, ``cfg.env.noise_scale``,
-1.0 by default), ``noise`` multiplies them by ``cfg.eval.noise_multiplier`` (2.0: "Observation noise
-doubles the nominal policy-observation noise ranges"). Occupancy: env levels follow
+A condition is (observation noise, terrain occupancy v). Noise: ``clean`` multiplies the nominal
+policy-observation noise ranges (``cfg.env.noise_scale``, 1.0 by default) by
+``cfg.eval.clean_noise_scale`` (0.0: uncorrupted observations, as Isaac Lab's play configs), ``noise``
+by ``cfg.eval.noise_multiplier`` (2.0: "Observation noise doubles the nominal policy-observation noise
+ranges"). Occupancy: env levels follow
 
-    p_v(ℓ) ∝ (ℓ + 1)^(v − 1),   ℓ = 0 … L − 1 (0-based level index, as in the terrain grid),
+    p_v(ℓ) ∝ (ℓ + 1)^(v − 1),   ℓ = 1 … L (the paper's 1-based levels; grid row i = ℓ − 1),
 
 so v = 1 is uniform over levels and larger v puts more envs on harder levels.
 
@@ -164,7 +165,7 @@ def conditions(cfg: Config) -> list[Condition]:
         raise ValueError(f"eval.noise_multiplier must be >= 0, got {ev.noise_multiplier}")
     out = []
     for noisy in (False, True):
-        scale = cfg.env.noise_scale * (ev.noise_multiplier if noisy else 1.0)
+        scale = cfg.env.noise_scale * (ev.noise_multiplier if noisy else ev.clean_noise_scale)
         for v in ev.occupancy:
             level, terrain_type, command = assign(
                 ev.num_envs, terrain.num_levels, terrain.num_types, ev.commands, v

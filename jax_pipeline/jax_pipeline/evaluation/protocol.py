@@ -46,6 +46,8 @@ def validate_eval_config(cfg: config.Config) -> None:
         problems.append(f"eval.timeout_s must be at least one control step ({cfg.env.control_dt} s)")
     if not ev.noise_multiplier >= 0:
         problems.append("eval.noise_multiplier must be >= 0")
+    if not ev.clean_noise_scale >= 0:
+        problems.append("eval.clean_noise_scale must be >= 0")
     if not ev.commands:
         problems.append("eval.commands must list at least one (vx, vy, wz) command")
     if not ev.occupancy or len(set(ev.occupancy)) != len(ev.occupancy):
@@ -88,6 +90,7 @@ def config_summary(cfg: config.Config) -> dict:
             "timeout_s": ev.timeout_s,
             "seed": ev.seed,
             "noise_multiplier": ev.noise_multiplier,
+            "clean_noise_scale": ev.clean_noise_scale,
             "nominal_noise_scale": cfg.env.noise_scale,
             "occupancy": list(ev.occupancy),
             "horizon": ev.horizon,
