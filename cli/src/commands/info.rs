@@ -73,6 +73,9 @@ pub fn run(args: InfoArgs) -> anyhow::Result<ExitCode> {
         cfg.steps_per_iteration(),
         cfg.runtime.platform.name()
     );
+    if !manifest.device.is_empty() {
+        println!("device       {}", manifest.device);
+    }
     println!(
         "progress     {}/{} iterations ({pct:.1}%), {} env steps{}",
         manifest.iteration,
