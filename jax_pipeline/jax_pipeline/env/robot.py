@@ -189,8 +189,8 @@ def actuator_torques(env: EnvConfig, target: jax.Array, q: jax.Array, qd: jax.Ar
     τ_PD = kp·(q* − q) − kd·q̇, clipped to [τ_min(q̇), τ_max(q̇)] with
     τ_max = clip(τ_sat·(1 − q̇/q̇_max), 0, τ_eff) and τ_min = clip(τ_sat·(−1 − q̇/q̇_max), −τ_eff, 0):
     the motor cannot drive a joint faster than q̇_max and gives full effort τ_eff only near rest
-    (Isaac Lab's DCMotor model; saturation 120 N·m, effort 80 N·m, 7.5 rad/s for ANYdrive 3,
-    docs/environment.md "Actuators"). ``env.velocity_limit`` ≤ 0 leaves a plain PD clipped to ±τ_eff.
+    (Isaac Lab's DCMotor torque-speed model with the ANYdrive 3 limits of its ANYmal-D config:
+    saturation 120 N·m, effort 80 N·m, 7.5 rad/s; docs/environment.md "Robot"). ``env.velocity_limit`` ≤ 0 leaves a plain PD clipped to ±τ_eff.
     """
     tau = env.kp * (target - q) - env.kd * qd
     eff = env.effort_limit
