@@ -164,6 +164,15 @@ fn wait_for_lines(path: &Path, n: usize, child: &mut Child) {
     }
 }
 
+/// `psc train --out OUT` in the background, each fake iteration taking `sleep_ms`.
+fn spawn_train(sb: &Sandbox, out: &str, sleep_ms: u64) -> Child {
+    sb.cmd(&["train", "--config", "cfg.toml", "--out", out])
+        .env("PSC_FAKE_SLEEP_MS", sleep_ms.to_string())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn")
+}
+
 fn signal(child: &Child, sig: i32) {
     let rc = unsafe { libc::kill(child.id() as i32, sig) };
     assert_eq!(rc, 0, "kill failed");
@@ -172,12 +181,7 @@ fn signal(child: &Child, sig: i32) {
 #[test]
 fn sigterm_checkpoints_and_exits_130_then_resume_matches() {
     let sb = Sandbox::new();
-    let mut child = sb
-        .cmd(&["train", "--config", "cfg.toml", "--out", "run"])
-        .env("PSC_FAKE_SLEEP_MS", "150")
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("spawn");
+    let mut child = spawn_train(&sb, "run", 150);
     let run = sb.path("run");
     wait_for_lines(&run.join("metrics.jsonl"), 4, &mut child);
     signal(&child, libc::SIGTERM);
@@ -209,12 +213,7 @@ fn sigterm_checkpoints_and_exits_130_then_resume_matches() {
 #[test]
 fn a_signal_delivered_twice_at_once_still_checkpoints_a_later_second_one_exits() {
     let sb = Sandbox::new();
-    let mut child = sb
-        .cmd(&["train", "--config", "cfg.toml", "--out", "run"])
-        .env("PSC_FAKE_SLEEP_MS", "150")
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("spawn");
+    let mut child = spawn_train(&sb, "run", 150);
     let run = sb.path("run");
     // past the checkpoint at 3, so only a checkpoint written on the signal satisfies the test
     wait_for_lines(&run.join("metrics.jsonl"), 4, &mut child);
@@ -225,12 +224,7 @@ fn a_signal_delivered_twice_at_once_still_checkpoints_a_later_second_one_exits()
     let done = manifest(&run)["iteration"].as_u64().expect("iteration");
     assert!(done >= 4 && checkpoint_iters(&run).contains(&done), "no checkpoint after a doubled SIGTERM");
 
-    let mut child = sb
-        .cmd(&["train", "--config", "cfg.toml", "--out", "run2"])
-        .env("PSC_FAKE_SLEEP_MS", "1500")
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("spawn");
+    let mut child = spawn_train(&sb, "run2", 1500);
     wait_for_lines(&sb.path("run2").join("metrics.jsonl"), 1, &mut child);
     signal(&child, libc::SIGINT);
     std::thread::sleep(Duration::from_millis(700));

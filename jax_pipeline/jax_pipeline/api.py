@@ -75,11 +75,6 @@ def runtime_info() -> dict:
     }
 
 
-def _describe_device() -> str:
-    info = runtime_info()
-    return f"{info['backend']}: {info['devices'][0]} (jax {info['jax_version']})"
-
-
 def validate_config(cfg: config_lib.Config) -> None:
     """Reject configs the learner cannot run, with the key to change."""
     batch = cfg.env.num_envs * cfg.ppo.steps_per_env
@@ -185,7 +180,6 @@ class Session:
             ],
             "num_envs": int(self.env.num_envs),
             "steps_per_iteration": int(self.steps_per_iteration),
-            "device": _describe_device(),
         }
 
     def step(self, plan: dict[str, np.ndarray]) -> dict:
