@@ -74,11 +74,14 @@ pub struct RunConfig {
     pub checkpoint_every: u64,
     /// Keep every completed episode in `RUN_DIR/episodes.jsonl`.
     pub episode_log: bool,
+    /// Checkpoints leave out what the env recomputes (MJX derived fields, observations, per-env
+    /// model fields): ~17 MB instead of ~225 MB at 8192 envs; resume redraws one observation noise.
+    pub compact_checkpoints: bool,
 }
 
 impl Default for RunConfig {
     fn default() -> Self {
-        RunConfig { iterations: 3000, checkpoint_every: 100, episode_log: true }
+        RunConfig { iterations: 3000, checkpoint_every: 100, episode_log: true, compact_checkpoints: false }
     }
 }
 

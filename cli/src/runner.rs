@@ -223,6 +223,12 @@ impl Trainer {
         let mut logs = RunLogs::open(&self.run, self.cfg.run.episode_log, resume_at)?;
         if self.resumed {
             progress.println(&format!("resuming {} at iteration {}/{total}", self.run.root().display(), self.iteration));
+            if self.cfg.run.compact_checkpoints && self.iteration > 0 {
+                progress.println(
+                    "the checkpoint is compact (run.compact_checkpoints): the env recomputed what it left out; \
+                     the first policy observation's noise is drawn afresh, so this run is not bitwise the uninterrupted one",
+                );
+            }
         }
         progress.println(&format!(
             "training {} on {}: {} envs, {} env steps per iteration, {} iterations (the first one also compiles)",

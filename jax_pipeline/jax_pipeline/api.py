@@ -126,6 +126,7 @@ class _Program:
         donate = () if jax.default_backend() == "cpu" else (0,)
         self.iteration = jax.jit(make_iteration(cfg, env, self.networks), donate_argnums=donate)
         self.init = jax.jit(functools.partial(init_training_state, cfg, env, self.networks))
+        self.rebuild = jax.jit(env.rebuild) if hasattr(env, "rebuild") else (lambda state: state)
 
 
 @functools.lru_cache(maxsize=4)
@@ -217,11 +218,27 @@ class Session:
                 "num_envs": int(self.env.num_envs),
                 "seed": self.cfg.seed,
             },
+            drop=self._compact_drop() if self.cfg.run.compact_checkpoints else None,
         )
 
+    def _compact_drop(self):
+        """Predicate on state paths: the env leaves its `checkpoint_drop` can recompute."""
+        env_drop = getattr(self.env, "checkpoint_drop", None)
+        if env_drop is None:
+            return None  # an env without the hook is saved whole
+        prefix = ".env_state"
+        return lambda path: path.startswith(prefix) and env_drop(path[len(prefix):])
+
     def restore(self, path: str) -> None:
-        """Inverse of `save`; the run then continues bitwise identically (on CPU)."""
-        self._state = checkpoint.restore_state(self._state, path)
+        """Inverse of `save`; the run then continues bitwise identically (on CPU).
+
+        From a compact checkpoint (`run.compact_checkpoints`) the env recomputes what was left out
+        (`env.rebuild`); only the noise of the first policy observation after the restore is drawn
+        afresh, so the run continues from the same state but not bitwise (docs/runs.md)."""
+        restored = checkpoint.restore_state(self._state, path)
+        if checkpoint.is_compact(path):
+            restored = restored.replace(env_state=self._program.rebuild(restored.env_state))
+        self._state = restored
 
     def export_policy(self, path: str) -> None:
         """policy.msgpack + policy.json into directory `path` (see learner.checkpoint)."""

@@ -22,6 +22,7 @@ class RunConfig:
     iterations: int = 3000
     checkpoint_every: int = 100
     episode_log: bool = True
+    compact_checkpoints: bool = False
 
 
 @dataclass(frozen=True)

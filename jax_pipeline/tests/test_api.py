@@ -150,3 +150,35 @@ def test_plan_shape_errors_name_the_dims(run):
     plan["evt_probs"] = plan["evt_probs"][..., :-1]
     with pytest.raises(ValueError, match=r"evt_probs.*\[T, L, B, E, R\]"):
         session.step(plan)
+
+
+def test_compact_checkpoint_is_small_and_continues_like_the_full_one(config_json, run, tmp_path):
+    """A compact checkpoint (run.compact_checkpoints) leaves the recomputable env leaves out; what
+    `rebuild` recomputes equals what was saved, and with the one redrawn observation noise put back,
+    the next iteration is bitwise that of the full checkpoint: the dropped MJX fields are never read."""
+    full = api.Session(config_json)
+    full.restore(str(run["ckpt"]))
+    compact_dir = tmp_path / "compact"
+    compact_dir.mkdir()
+    checkpoint.save_state(full.state, compact_dir, extra={"iteration": 1}, drop=full._compact_drop())
+    assert checkpoint.is_compact(compact_dir) and not checkpoint.is_compact(run["ckpt"])
+    full_bytes = (run["ckpt"] / "state.msgpack").stat().st_size
+    env_bytes = sum(np.asarray(x).nbytes for x in jax.tree.leaves(full.state.env_state))
+    saved = (compact_dir / "state.msgpack").stat().st_size
+    assert saved < full_bytes - env_bytes / 2, (saved, full_bytes, env_bytes)
+
+    compact = api.Session(config_json)
+    compact.restore(str(compact_dir))
+    a, b = full.state.env_state, compact.state.env_state
+    np.testing.assert_array_equal(np.asarray(a.critic_obs), np.asarray(b.critic_obs))
+    for x, y in zip(jax.tree.leaves(a.events), jax.tree.leaves(b.events)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    for name in ("qpos", "qvel", "ctrl", "qacc_warmstart"):
+        np.testing.assert_array_equal(np.asarray(getattr(a.data, name)), np.asarray(getattr(b.data, name)))
+    assert not np.array_equal(np.asarray(a.obs), np.asarray(b.obs))  # fresh noise, documented
+    compact._state = compact.state.replace(env_state=b.replace(obs=a.obs))
+
+    res_full, res_compact = full.step(_plan(full)), compact.step(_plan(compact))
+    np.testing.assert_array_equal(_device_metrics(full, res_full), _device_metrics(compact, res_compact))
+    for x, y in zip(jax.tree.leaves(full.state.params), jax.tree.leaves(compact.state.params)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))

@@ -367,6 +367,34 @@ class RoughTerrainEnv:
     # ----------------------------------------------------------------------------------------------
     # init / step
 
+    # What a compact checkpoint keeps of mjx.Data: the integration state. Everything else in it is
+    # recomputed by the next mjx.step from these before it is read.
+    _DATA_KEPT = ("qpos", "qvel", "act", "ctrl", "qacc_warmstart", "time", "mocap_pos", "mocap_quat")
+
+    @classmethod
+    def checkpoint_drop(cls, path: str) -> bool:
+        """Whether a compact checkpoint leaves out the EnvState leaf at `path` (a keystr relative to
+        the EnvState): MJX's derived quantities, both observations and the per-env model fields,
+        which `rebuild` recomputes from what is kept."""
+        if path.startswith(".data."):
+            return path.rsplit(".", 1)[-1] not in cls._DATA_KEPT
+        return path in (".obs", ".critic_obs") or path.startswith(".events.model_fields")
+
+    def rebuild(self, state: EnvState) -> EnvState:
+        """Recompute what `checkpoint_drop` left out of `state` (the rest is from a checkpoint):
+        the per-env model fields from the event values, the critic observation exactly and the
+        policy observation with fresh noise (key fold_in(state.rng, 1); the env's own key sequence
+        continues unchanged). The derived mjx.Data fields are the template's; the next step
+        overwrites them before reading them."""
+        ev = state.events
+        payloads = {"friction": ev.friction[:, None], "base_mass": ev.added_mass[:, None], "base_com": ev.com_offset}
+        ev = ev.replace(model_fields=events.model_fields(payloads, self._nominal, self._base_id))
+        d = state.data
+        clean, critic = self._observe(d.qpos, d.qvel, state.command.command, state.last_action,
+                                      state.contact_flags, ev)
+        obs = observations.corrupt(jax.random.fold_in(state.rng, 1), clean, self.cfg.env.noise_scale)
+        return state.replace(events=ev, obs=obs, critic_obs=critic)
+
     def init(self, rng: jax.Array, plan: PlanArrays, assignment: EvalAssignment | None = None) -> EnvState:
         """Reset every env. ``assignment`` (evaluation) pins each env's cell and command."""
         self._check_plan(plan)

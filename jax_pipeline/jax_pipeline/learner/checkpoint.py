@@ -8,6 +8,12 @@ A checkpoint directory (the `python/` part of RUN_DIR/checkpoints/iter_NNNNNN/) 
 - `state.json`: format tag, API version, iteration, the treedef as text and every leaf's shape and
   dtype, checked against the restoring session before any byte is used.
 
+A *compact* checkpoint (`run.compact_checkpoints = true`) leaves out the leaves for which
+`drop(path)` is true — what the env can recompute from the rest (`env.checkpoint_drop`: MJX's
+derived quantities, observations, per-env model fields): 17 MB instead of 225 MB at 8192 envs, so a
+run dir can travel between short GPU jobs. Their metadata says `"dropped": true`; `restore_state`
+fills them from the template and the env's `rebuild` recomputes them (`Session.restore`).
+
 Flattening instead of `flax.serialization.to_state_dict` keeps this independent of which pytree
 classes the env state uses (mjx.Data etc.); typed PRNG keys are stored as their key data.
 
@@ -21,7 +27,7 @@ from __future__ import annotations
 import json
 import re
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
@@ -54,20 +60,26 @@ def _leaf_meta(x: Any) -> dict:
     return {"shape": list(arr.shape), "dtype": str(arr.dtype)}
 
 
-def save_state(state: Any, path: str | Path, extra: dict | None = None) -> None:
-    """Write `state` into the (existing, empty) directory `path`."""
+def save_state(state: Any, path: str | Path, extra: dict | None = None,
+               drop: Callable[[str], bool] | None = None) -> None:
+    """Write `state` into the (existing, empty) directory `path`, without the leaves whose
+    `jax.tree_util.keystr` path makes `drop` true."""
     path = Path(path)
     if not path.is_dir():
         raise CheckpointError(f"save: {path} is not an existing directory")
     if any(path.iterdir()):
         raise CheckpointError(f"save: {path} is not empty; give an empty directory")
-    leaves, treedef = jax.tree_util.tree_flatten(state)
-    host = jax.device_get([jax.random.key_data(x) if _is_key(x) else x for x in leaves])
-    payload = {str(i): np.asarray(x) for i, x in enumerate(host)}
+    with_path, treedef = jax.tree_util.tree_flatten_with_path(state)
+    dropped = [drop is not None and drop(jax.tree_util.keystr(p)) for p, _ in with_path]
+    leaves = [x for _, x in with_path]
+    kept = {i: x for i, x in enumerate(leaves) if not dropped[i]}
+    host = jax.device_get({str(i): jax.random.key_data(x) if _is_key(x) else x for i, x in kept.items()})
+    payload = {k: np.asarray(x) for k, x in host.items()}
     meta = {
         "format": STATE_FORMAT,
         "treedef": _treedef_text(treedef),
-        "leaves": [_leaf_meta(x) for x in leaves],
+        "leaves": [{**_leaf_meta(x), **({"dropped": True} if d else {})} for x, d in zip(leaves, dropped)],
+        "compact": any(dropped),
         **(extra or {}),
     }
     (path / "state.msgpack").write_bytes(serialization.msgpack_serialize(payload))
@@ -76,7 +88,8 @@ def save_state(state: Any, path: str | Path, extra: dict | None = None) -> None:
 
 def restore_state(template: Any, path: str | Path) -> Any:
     """Read a state written by `save_state`; `template` is a state of the same configuration (its
-    structure, shapes and dtypes must match exactly)."""
+    structure, shapes and dtypes must match exactly). Leaves a compact checkpoint left out are the
+    template's (see `dropped_leaves`)."""
     path = Path(path)
     meta_file, data_file = path / "state.json", path / "state.msgpack"
     for f in (meta_file, data_file):
@@ -98,7 +111,7 @@ def restore_state(template: Any, path: str | Path) -> Any:
         )
     expected = [_leaf_meta(x) for x in leaves]
     for i, (want, got) in enumerate(zip(expected, meta["leaves"])):
-        if want != got:
+        if want != {k: v for k, v in got.items() if k != "dropped"}:
             raise CheckpointError(
                 f"restore: leaf {i} is {got} in the checkpoint but {want} in this session "
                 "(different config: num_envs, network sizes, ...?)"
@@ -109,6 +122,9 @@ def restore_state(template: Any, path: str | Path) -> Any:
         raise CheckpointError(f"restore: {data_file} is corrupt ({type(e).__name__}: {e})") from e
     restored = []
     for i, (leaf, want) in enumerate(zip(leaves, expected)):
+        if meta["leaves"][i].get("dropped"):
+            restored.append(leaf)
+            continue
         arr = payload.get(str(i))
         if arr is None or list(np.shape(arr)) != want["shape"] or str(np.asarray(arr).dtype) != want["dtype"]:
             raise CheckpointError(f"restore: {data_file} leaf {i} is missing or malformed")
@@ -117,6 +133,14 @@ def restore_state(template: Any, path: str | Path) -> Any:
         else:
             restored.append(jnp.asarray(arr))
     return jax.tree_util.tree_unflatten(treedef, restored)
+
+
+def is_compact(path: str | Path) -> bool:
+    """Whether the checkpoint in `path` left out recomputable leaves (see `save_state`)."""
+    try:
+        return bool(json.loads((Path(path) / "state.json").read_text()).get("compact", False))
+    except (OSError, json.JSONDecodeError):
+        return False
 
 
 def export_policy(policy_params: dict, path: str | Path, meta: dict) -> None:

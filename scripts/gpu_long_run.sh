@@ -1,0 +1,73 @@
+#!/usr/bin/env bash
+# A paper-budget `psc train` run that continues across short GPU jobs on machines that keep nothing.
+#
+# Each call trains for TRAIN_SECONDS, then SIGTERM: psc finishes the iteration, writes a compact
+# checkpoint (run.compact_checkpoints, ~17 MB at 8192 envs) and exits 130. The run dir comes back
+# as $OUT/<name>.tgz without its bulky logs (allocation.jsonl and the TensorBoard files go to
+# $OUT/parts/, episodes are not logged). Put that .tgz into .gpu/long/ before the next call
+# and the next call — on a fresh machine — unpacks it and `psc resume`s. When the run has finished
+# (or with EVAL=1) it evaluates the last checkpoint on the six-condition grid (EVAL_SECONDS at most).
+#
+#   METHOD=psc SEED=13 TRAIN_SECONDS=500 scripts/gpu_long_run.sh     carry: [".whl", ".gpu"]
+#
+# Locally between calls (docs/benchmarks.md "Long runs"):
+#   mkdir -p .gpu/long && cp <files_at>/long_psc_seed13.tgz .gpu/long/
+set -euo pipefail
+cd "$(dirname "$0")/.."
+METHOD="${METHOD:-psc}" SEED="${SEED:-13}"
+TRAIN_SECONDS="${TRAIN_SECONDS:-500}" EVAL="${EVAL:-0}" EVAL_SECONDS="${EVAL_SECONDS:-400}"
+CONFIG="${CONFIG:-configs/anymal_d_rough.toml}"  # LOCAL=1 CONFIG=configs/quickstart.toml: a CPU dry run
+extra=()  # SETS="k=v k=v": more overrides of a new run
+for kv in ${SETS:-}; do extra+=(--set "$kv"); done
+name="long_${METHOD}_seed${SEED}"
+source scripts/gpu_env.sh  # OUT, RUNS, PSC, prefix; installs the carried wheels
+exec > >(tee "$OUT/log_${name}.txt") 2>&1
+gpu_versions "$OUT/versions.txt"
+RUN="$RUNS/$name"
+carried=".gpu/long/$name.tgz"
+
+rc=0
+if [ -f "$carried" ]; then
+  rm -rf "$RUN" && mkdir -p "$RUN" && tar xzf "$carried" -C "$RUN"
+  echo "=== resuming $name from the carried run dir ($(du -sh "$carried" | cut -f1))"
+  timeout --signal=TERM "$TRAIN_SECONDS" "$PSC" resume "$RUN" --venv "$prefix" > "$RUNS/$name.log" 2>&1 || rc=$?
+else
+  echo "=== starting $name"
+  timeout --signal=TERM "$TRAIN_SECONDS" "$PSC" train --config "$CONFIG" --venv "$prefix" \
+    --out "$RUN" --set seed="$SEED" --set curriculum.method="$METHOD" --set run.compact_checkpoints=true \
+    --set run.checkpoint_every=100000 --set run.episode_log=false --set runtime.preallocate=false \
+    --set runtime.cache_dir="$JAX_COMPILATION_CACHE_DIR" ${extra[@]+"${extra[@]}"} > "$RUNS/$name.log" 2>&1 || rc=$?
+fi
+tail -n 4 "$RUNS/$name.log"
+cp "$RUNS/$name.log" "$OUT/train_${name}.log"
+echo "=== psc exited $rc (124 = stopped at TRAIN_SECONDS by timeout; psc wrote its checkpoint first)"
+
+# What travels back: config, manifest, metrics, log and the last checkpoint only.
+last=$(python3 -c 'import json,sys; m=json.load(open(sys.argv[1])); print(m.get("last_checkpoint") or ""); print(m["iteration"], m["finished"])' "$RUN/manifest.json")
+echo "=== manifest: $(echo "$last" | tail -n 1) (iteration finished)"
+ckpt=$(echo "$last" | head -n 1)
+it=$(echo "$last" | tail -n 1 | cut -d' ' -f1)
+mkdir -p "$OUT/parts"
+[ -f "$RUN/allocation.jsonl" ] && gzip -c "$RUN/allocation.jsonl" > "$OUT/parts/allocation_upto_${it}.jsonl.gz"
+[ -d "$RUN/tb" ] && tar czf "$OUT/parts/tb_upto_${it}.tgz" -C "$RUN" tb
+keep=(config.resolved.toml manifest.json metrics.jsonl log.txt)
+[ -n "$ckpt" ] && keep+=("$ckpt")
+tar czf "$OUT/$name.tgz" -C "$RUN" "${keep[@]}"
+echo "=== $OUT/$name.tgz: $(du -sh "$OUT/$name.tgz" | cut -f1)"
+
+if [ "$EVAL" = 1 ] || grep -q '"finished": *true' "$RUN/manifest.json"; then
+  echo "=== psc eval (six conditions) of $ckpt"
+  erc=0
+  timeout --signal=TERM "$EVAL_SECONDS" "$PSC" eval "$RUN" --venv "$prefix" > "$RUNS/${name}_eval.log" 2>&1 || erc=$?
+  tail -n 12 "$RUNS/${name}_eval.log"
+  echo "=== psc eval exited $erc"
+  cp "$RUNS/${name}_eval.log" "$OUT/eval_${name}.log"
+  [ -d "$RUN/eval" ] && cp -r "$RUN/eval" "$OUT/eval_${name}"
+fi
+python3 - "$RUN/metrics.jsonl" <<'PY'
+import json, sys
+rows = [json.loads(l) for l in open(sys.argv[1]) if l.strip()]
+keys = ["iteration", "steps_per_s", "episode/length", "episode/terrain_level", "episode/tracking", "cost/total", "ppo/lr"]
+for r in rows[:: max(1, len(rows) // 12)] + rows[-1:]:
+    print("  ".join(f"{k}={r.get(k, float('nan')):.4g}" if isinstance(r.get(k), float) else f"{k}={r.get(k)}" for k in keys))
+PY
