@@ -3,7 +3,7 @@
 #
 # Each call trains for TRAIN_SECONDS, then SIGTERM: psc finishes the iteration, writes a compact
 # checkpoint (run.compact_checkpoints, ~17 MB at 8192 envs) and exits 130. The run dir comes back
-# as $OUT/<name>.tgz without its bulky logs (allocation.jsonl and the TensorBoard files go to
+# as $OUT/<name>.tgz.part_* without its bulky logs (allocation.jsonl and the TensorBoard files go to
 # $OUT/parts/, episodes are not logged). Put that .tgz into .gpu/long/ before the next call
 # and the next call — on a fresh machine — unpacks it and `psc resume`s. When the run has finished
 # (or with EVAL=1) it evaluates the last checkpoint on the six-condition grid (EVAL_SECONDS at most).
@@ -11,7 +11,7 @@
 #   METHOD=psc SEED=13 TRAIN_SECONDS=500 scripts/gpu_long_run.sh     carry: [".whl", ".gpu"]
 #
 # Locally between calls (docs/benchmarks.md "Long runs"):
-#   mkdir -p .gpu/long && cp <files_at>/long_psc_seed13.tgz .gpu/long/
+#   mkdir -p .gpu/long && cat <files_at>/long_psc_seed13.tgz.part_* > .gpu/long/long_psc_seed13.tgz
 set -euo pipefail
 cd "$(dirname "$0")/.."
 METHOD="${METHOD:-psc}" SEED="${SEED:-13}"
@@ -52,8 +52,10 @@ mkdir -p "$OUT/parts"
 [ -d "$RUN/tb" ] && tar czf "$OUT/parts/tb_upto_${it}.tgz" -C "$RUN" tb
 keep=(config.resolved.toml manifest.json metrics.jsonl log.txt)
 [ -n "$ckpt" ] && keep+=("$ckpt")
-tar czf "$OUT/$name.tgz" -C "$RUN" "${keep[@]}"
-echo "=== $OUT/$name.tgz: $(du -sh "$OUT/$name.tgz" | cut -f1)"
+# Files come back only up to a size limit: the archive travels in 4 MB parts (cat them together).
+tar czf "$RUNS/$name.tgz" -C "$RUN" "${keep[@]}"
+split -b 4m "$RUNS/$name.tgz" "$OUT/$name.tgz.part_"
+echo "=== $name.tgz: $(du -sh "$RUNS/$name.tgz" | cut -f1) in $(ls "$OUT/$name.tgz.part_"* | wc -l) parts"
 
 if [ "$EVAL" = 1 ] || grep -q '"finished": *true' "$RUN/manifest.json"; then
   echo "=== psc eval (six conditions) of $ckpt"

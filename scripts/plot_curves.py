@@ -4,13 +4,15 @@ and safety cost against the iteration.
     python scripts/plot_curves.py OUT.png LABEL=RUN_DIR/metrics.jsonl[.gz] ...
 
 Reads psc's metrics.jsonl (or a gzipped copy, as kept in docs/data/). Curves are smoothed with a
-moving average over 10 iterations.
+moving average over SMOOTH iterations (env variable, default 10); the episode panels skip
+iterations in which no episode ended (small CPU runs with long episodes have many).
 """
 
 from __future__ import annotations
 
 import gzip
 import json
+import os
 import sys
 
 import matplotlib
@@ -34,11 +36,14 @@ def load(path: str) -> list[dict]:
 
 
 def smooth(y: np.ndarray, k: int = 10) -> np.ndarray:
-    if len(y) < k:
-        return y
-    c = np.cumsum(np.insert(y, 0, 0.0))
-    head = c[1:k] / np.arange(1, k)
-    return np.concatenate([head, (c[k:] - c[:-k]) / k])
+    """Trailing moving average over k values, NaNs skipped."""
+    ok = np.isfinite(y)
+    c = np.cumsum(np.insert(np.where(ok, y, 0.0), 0, 0.0))
+    n = np.cumsum(np.insert(ok.astype(float), 0, 0.0))
+    lo = np.maximum(np.arange(1, len(y) + 1) - k, 0)
+    hi = np.arange(1, len(y) + 1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return (c[hi] - c[lo]) / (n[hi] - n[lo])
 
 
 def main(argv: list[str]) -> int:
@@ -46,13 +51,16 @@ def main(argv: list[str]) -> int:
         print(__doc__)
         return 2
     out, runs = argv[0], [a.split("=", 1) for a in argv[1:]]
+    k = int(os.environ.get("SMOOTH", "10"))
     fig, axes = plt.subplots(1, len(PANELS), figsize=(4.2 * len(PANELS), 3.3))
     for label, path in runs:
         rows = load(path)
         it = np.array([r["iteration"] for r in rows])
         for ax, (key, title) in zip(axes, PANELS):
             y = np.array([r.get(key, np.nan) for r in rows], dtype=float)
-            ax.plot(it, smooth(y), label=label, lw=1.4)
+            if key.startswith("episode/"):
+                y[np.array([r.get("episode/count", 1) for r in rows]) == 0] = np.nan
+            ax.plot(it, smooth(y, k), label=label, lw=1.4)
             ax.set_title(title, fontsize=10)
             ax.set_xlabel("iteration")
             ax.grid(alpha=0.3)
