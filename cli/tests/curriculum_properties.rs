@@ -146,6 +146,7 @@ fn setup() -> impl Strategy<Value = Setup> {
                         lp_stage_iterations: stage,
                         event_buffer_size: r,
                         event_replay_prob: replay,
+                        replay_before_graduation: false,
                     },
                     dims: Dims {
                         t,

@@ -182,6 +182,7 @@ class CurriculumConfig:
     lp_stage_iterations: int = 50
     event_buffer_size: int = 64
     event_replay_prob: float = 0.4
+    replay_before_graduation: bool = False
 
 
 @dataclass(frozen=True)

@@ -126,6 +126,35 @@ def test_choose_events_replays_by_slot_probability():
     ch = choose(jax.random.PRNGKey(2), events.draw_fresh(jax.random.PRNGKey(3), big, EventConfig()),
                               names, ctx, jnp.asarray(payload), jnp.asarray(probs), jnp.asarray(0.4))
     assert 0.37 < np.mean(np.asarray(ch.replayed_slot[:, 0]) >= 0) < 0.43
+    # Replay is gated by eligibility (graduated envs): ineligible envs always draw fresh.
+    eligible = jnp.arange(big) % 2 == 0
+    ch = jax.jit(events.choose_events, static_argnums=2)(
+        jax.random.PRNGKey(2), events.draw_fresh(jax.random.PRNGKey(3), big, EventConfig()), names, ctx,
+        jnp.asarray(payload), jnp.asarray(probs), jnp.asarray(1.0), eligible)
+    slots = np.asarray(ch.replayed_slot[:, 0])
+    assert np.all(slots[1::2] == -1) and np.all(slots[0::2] == 2)
+
+
+def test_baseline_past_the_top_level_goes_to_a_random_level_and_never_graduates():
+    """Isaac Lab's terrain curriculum (update_env_origins) for the Baseline; the prioritized
+    methods graduate instead (test_next_contexts_graduation_and_ctx_probs)."""
+    L, B, n = 4, 2, 2000
+    ctx_probs = jnp.zeros((1, L, B)).at[0, 1, 1].set(1.0)
+    level = jnp.full(n, L - 1).at[: n // 2].set(1)
+    distance = jnp.where(jnp.arange(n) < n // 2, 0.0, 5.0)  # first half: demoted; second: passes the top
+    draw = jax.jit(contexts.next_contexts, static_argnums=(7, 8, 9))(
+        jax.random.PRNGKey(0), jnp.zeros(n, jnp.int32), level, jnp.zeros(n, bool), distance,
+        jnp.full(n, 1.0), ctx_probs, 8.0, 20.0, False)
+    assert not np.any(np.asarray(draw.graduated))
+    passed = np.asarray(draw.level[n // 2:])
+    assert set(passed.tolist()) == set(range(L))  # uniform over every level, not ctx_probs' cell
+    assert abs(np.mean(passed == 0) - 1 / L) < 0.05
+    np.testing.assert_array_equal(np.asarray(draw.level[: n // 2]), 0)  # demoted 1 → 0 as before
+    # the same envs under a prioritized method graduate and follow ctx_probs
+    draw = jax.jit(contexts.next_contexts, static_argnums=(7, 8, 9))(
+        jax.random.PRNGKey(0), jnp.zeros(n, jnp.int32), level, jnp.zeros(n, bool), distance,
+        jnp.full(n, 1.0), ctx_probs, 8.0, 20.0, True)
+    assert np.all(np.asarray(draw.graduated[n // 2:])) and np.all(np.asarray(draw.level[n // 2:]) == 1)
 
 
 def test_model_fields_from_payloads():
@@ -293,3 +322,37 @@ def test_observation_layout_and_noise():
     dev = np.abs(noisy[:, :48])
     assert np.all(dev <= width + 1e-6) and np.all(dev.max(0)[width > 0] > 0.9 * width[width > 0])
     assert np.all(noisy[:, 48:] <= 1.0) and noisy[:, 48:].min() < 0.8  # ±0.2 noise, re-clipped to 1
+
+
+def test_contact_forces_match_mujoco_contact_force():
+    """The pyramid decoding of the contact-force readout (undesired contacts, foot contact) against
+    MuJoCo's own mj_contactForce, on contacts of a robot that collapses onto flat ground with zero
+    torque and a sideways push (so the friction components are large)."""
+    from jax_pipeline.env.rough_terrain import contact_forces_world
+
+    m = _model()
+    d = mujoco.MjData(m)
+    d.qpos[2], d.qpos[3], d.qpos[7:] = robot.DEFAULT_BASE_HEIGHT, 1.0, robot.DEFAULT_JOINT_POS
+    d.qvel[0:2] = (1.0, 0.5)
+    checked, tangential = 0, 0.0
+    for _ in range(150):
+        mujoco.mj_step(m, d)
+        if d.ncon == 0:
+            continue
+        c = d.contact
+        rows = c.efc_address[:, None] + np.arange(4)[None]
+        ours = np.asarray(contact_forces_world(jnp.asarray(d.efc_force[rows], jnp.float32),
+                                               jnp.asarray(c.friction[:, :2], jnp.float32),
+                                               jnp.asarray(c.frame.reshape(-1, 3, 3), jnp.float32)))
+        for i in range(d.ncon):
+            local = np.zeros(6)
+            mujoco.mj_contactForce(m, d, i, local)
+            want = local[:3] @ c.frame[i].reshape(3, 3)
+            np.testing.assert_allclose(ours[i], want, rtol=1e-4, atol=1e-3)
+            tangential = max(tangential, float(np.linalg.norm(local[1:3])))
+            checked += 1
+    assert checked > 50 and tangential > 1.0  # friction forces were present and decoded
+    # unequal edges carry friction: (Σf, μ₁(f₀−f₁), μ₂(f₂−f₃)) = (4, 2, 0), norm 4.47 > the normal 4
+    f = jnp.asarray([[2.0, 0.0, 1.0, 1.0]])
+    world = contact_forces_world(f, jnp.asarray([[1.0, 1.0]]), jnp.eye(3)[None])
+    np.testing.assert_allclose(np.asarray(world), [[4.0, 2.0, 0.0]])

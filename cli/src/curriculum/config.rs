@@ -106,6 +106,9 @@ pub struct CurriculumConfig {
     pub event_buffer_size: usize,
     /// Probability that an event draw of a context-matched env reuses a buffered realization.
     pub event_replay_prob: f64,
+    /// Replay events for every env from the first episode on (the first landing's behaviour);
+    /// false (default): only envs that have graduated, where prioritized allocation applies.
+    pub replay_before_graduation: bool,
 }
 
 impl Default for CurriculumConfig {
@@ -123,6 +126,7 @@ impl Default for CurriculumConfig {
             lp_stage_iterations: 50,
             event_buffer_size: 64,
             event_replay_prob: 0.4,
+            replay_before_graduation: false,
         }
     }
 }

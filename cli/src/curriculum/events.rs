@@ -2,8 +2,10 @@
 //!
 //! For every context z and replayable event type e a FIFO ring of the last R realizations ξ
 //! (their payload vectors) used in episodes of z, each stored with the score of the episode it
-//! occurred in. Every realization an episode used — drawn fresh or replayed — is pushed again,
-//! so a realization that keeps producing risky episodes keeps its place in the buffer.
+//! occurred in. A fresh realization an episode used is pushed (evicting the oldest); a replayed
+//! one that still sits in its slot gets the new episode's score there, so a realization that keeps
+//! producing risky episodes keeps a high weight without filling the buffer with copies of itself.
+//! The JAX side replays only for envs that have graduated (`curriculum.replay_before_graduation`).
 //!
 //! The plan gives, per (z, e), the payloads zero-padded to P and the slot probabilities
 //! ∝ max(score, 0) over the filled slots (uniform over the filled slots when every score is 0 or
@@ -43,6 +45,22 @@ impl EventReplay {
     /// Store a realization used in an episode of context `ctx` (flat index).
     pub fn push(&mut self, ctx: usize, event: usize, realization: StoredRealization) {
         self.buffers[ctx * self.num_events + event].push(realization);
+    }
+
+    /// Store a realization an episode of `ctx` used. A replayed one (`replayed_slot`) that still
+    /// sits in its slot gets the new score there instead of a second copy in a new slot; one whose
+    /// slot has since been overwritten, and every fresh draw, is pushed (evicting the oldest).
+    pub fn store(&mut self, ctx: usize, event: usize, realization: StoredRealization, replayed_slot: Option<u32>) {
+        let idx = ctx * self.num_events + event;
+        if let Some(slot) = replayed_slot {
+            if let Some(stored) = self.buffers[idx].get_mut(slot as usize) {
+                if stored.payload == realization.payload {
+                    stored.score = realization.score;
+                    return;
+                }
+            }
+        }
+        self.buffers[idx].push(realization);
     }
 
     /// The buffer of (ctx, event), slots in physical order.

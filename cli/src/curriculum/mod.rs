@@ -428,8 +428,9 @@ impl State {
         (ctx / (l * b), (ctx / b) % l, ctx % b)
     }
 
-    /// E_τ,j over the L·B contexts of τ (flat ℓ·B + b). The Baseline's table spans the whole grid
-    /// (Isaac Lab sends a graduated env to a uniformly random level).
+    /// E_τ,j over the L·B contexts of τ (flat ℓ·B + b). The Baseline's table spans the whole grid;
+    /// it is not used: Baseline envs never graduate (past the top level the env sends them to a
+    /// uniformly random level, as Isaac Lab's terrain curriculum does).
     fn support(&self, tau: usize) -> Vec<bool> {
         let (l, b) = (self.dims.l, self.dims.b);
         if self.config.method == Method::Baseline {
@@ -629,13 +630,14 @@ impl State {
                     continue;
                 }
                 if let Some(e) = self.events.iter().position(|s| &s.name == name) {
-                    self.event_replay.push(
+                    self.event_replay.store(
                         ctx,
                         e,
                         StoredRealization {
                             payload: realization.payload.clone(),
                             score: method.event_score(r),
                         },
+                        realization.replayed_slot,
                     );
                 }
             }

@@ -50,6 +50,11 @@ impl<T> Ring<T> {
         self.next = (self.next + 1) % self.capacity;
     }
 
+    /// The item in physical slot `slot`, if filled.
+    pub fn get_mut(&mut self, slot: usize) -> Option<&mut T> {
+        self.items.get_mut(slot)
+    }
+
     /// The filled slots in physical order (slot index = position).
     pub fn slots(&self) -> &[T] {
         &self.items

@@ -620,3 +620,40 @@ fn json_floats_round_trip_bit_exactly() {
     let back: f64 = serde_json::from_str(&serde_json::to_string(&x).unwrap()).unwrap();
     assert_eq!(back.to_bits(), x.to_bits());
 }
+
+#[test]
+fn a_replayed_realization_is_rescored_in_its_slot_not_duplicated() {
+    let d = dims(1, 1, 1);
+    let mut c = new(Method::Psc, d);
+    let (occ, resets) = everywhere(d);
+    // Iteration 0: two fresh friction draws, scores 1 and 3 → slots 0, 1.
+    let fresh: Vec<EpisodeRecord> = [(0.7f32, 1.0f32), (0.9, 3.0)]
+        .iter()
+        .map(|&(mu, score)| {
+            let mut r = with_event(record(0, 0, 0), "friction", vec![mu], None);
+            r.score_cvar = score;
+            r
+        })
+        .collect();
+    c.observe(0, &fresh, &occ, &resets).unwrap();
+    // Iteration 1: slot 1 (μ = 0.9) is replayed twice, scores 5 and 2: it stays one slot and
+    // carries the latest score; the buffer still holds 2 realizations.
+    let replays: Vec<EpisodeRecord> = [5.0f32, 2.0]
+        .iter()
+        .map(|&score| {
+            let mut r = with_event(record(0, 0, 0), "friction", vec![0.9], Some(1));
+            r.score_cvar = score;
+            r
+        })
+        .collect();
+    c.observe(1, &replays, &occ, &resets).unwrap();
+    let plan = c.plan();
+    let payload: Vec<f32> = plan
+        .evt_payload
+        .slice(ndarray::s![0, 0, 0, 0, .., 0])
+        .to_vec();
+    assert_eq!(payload, vec![0.7, 0.9, 0.0, 0.0]);
+    let probs: Vec<f32> = plan.evt_probs.slice(ndarray::s![0, 0, 0, 0, ..]).to_vec();
+    assert_eq!(probs, vec![1.0 / 3.0, 2.0 / 3.0, 0.0, 0.0]);
+    assert_eq!(c.summary().buffered_realizations, 2);
+}

@@ -63,18 +63,26 @@ class ContextDraw(NamedTuple):
 
 def next_contexts(key: jax.Array, terrain_type: jax.Array, level: jax.Array, graduated: jax.Array,
                   distance: jax.Array, command_xy_norm: jax.Array, ctx_probs: jax.Array,
-                  tile_size: float, episode_length_s: float) -> ContextDraw:
+                  tile_size: float, episode_length_s: float, graduate: bool = True) -> ContextDraw:
     """The next episode's context for every env (the caller keeps it only where an episode ended).
 
-    A non-graduated env moves by the progression rule; if it passes the top level it graduates
-    (permanently) and, like every graduated env, draws (ℓ, b) from ``ctx_probs[τ]``.
+    A non-graduated env moves by the progression rule. With ``graduate`` (every prioritized
+    method, paper Sec. 2.4) an env that passes the top level graduates (permanently) and, like
+    every graduated env, draws (ℓ, b) from ``ctx_probs[τ]``. Without it (the Baseline: Isaac Lab's
+    terrain curriculum, ``update_env_origins``) it is sent to a uniformly random level in
+    {0..L−1} and the promote/demote rule continues from there; it never graduates.
     """
     _, num_levels, num_buckets = ctx_probs.shape
     k_ctx, k_bucket = jax.random.split(key)
     progressed = terrain_progression(level, distance, command_xy_norm, tile_size, episode_length_s)
-    graduated = graduated | (progressed >= num_levels)
-    g_level, g_bucket = draw_from_ctx_probs(k_ctx, terrain_type, ctx_probs)
+    passed = progressed >= num_levels
     u_bucket = jax.random.randint(k_bucket, level.shape, 0, num_buckets, dtype=jnp.int32)
+    if not graduate:
+        restart = jax.random.randint(k_ctx, level.shape, 0, num_levels, dtype=jnp.int32)
+        return ContextDraw(level=jnp.where(passed, restart, jnp.clip(progressed, 0, num_levels - 1)),
+                           bucket=u_bucket, graduated=jnp.zeros_like(graduated))
+    graduated = graduated | passed
+    g_level, g_bucket = draw_from_ctx_probs(k_ctx, terrain_type, ctx_probs)
     return ContextDraw(
         level=jnp.where(graduated, g_level, jnp.clip(progressed, 0, num_levels - 1)),
         bucket=jnp.where(graduated, g_bucket, u_bucket),

@@ -61,11 +61,13 @@ class EventChoice(NamedTuple):
 
 def choose_events(key: jax.Array, fresh: dict[str, jax.Array], replayable: tuple[str, ...],
                   context: tuple[jax.Array, jax.Array, jax.Array], evt_payload: jax.Array,
-                  evt_probs: jax.Array, evt_replay_prob: jax.Array) -> EventChoice:
+                  evt_probs: jax.Array, evt_replay_prob: jax.Array,
+                  eligible: jax.Array | None = None) -> EventChoice:
     """Event replay at reset (Sec. 2.5).
 
-    For each replayable event e of an env in context (τ, ℓ, b): if the context's buffer is non-empty
-    (Σ_r evt_probs[τ,ℓ,b,e,r] > 0), with probability ``evt_replay_prob`` take slot
+    For each replayable event e of an env in context (τ, ℓ, b): if the env is ``eligible`` (bool[N];
+    the env uses prioritized allocation, i.e. has graduated — see the env) and the context's buffer
+    is non-empty (Σ_r evt_probs[τ,ℓ,b,e,r] > 0), with probability ``evt_replay_prob`` take slot
     r ~ evt_probs[τ,ℓ,b,e,:] and apply evt_payload[τ,ℓ,b,e,r,:]; otherwise keep the fresh draw.
     """
     tau, level, bucket = context
@@ -78,6 +80,8 @@ def choose_events(key: jax.Array, fresh: dict[str, jax.Array], replayable: tuple
         size = PAYLOAD_SIZES[name]
         probs = evt_probs[tau, level, bucket, e]  # f32[N, R]
         nonempty = probs.sum(-1) > 0
+        if eligible is not None:
+            nonempty = nonempty & eligible
         replay = nonempty & (jax.random.uniform(keys[2 * e], (n,)) < evt_replay_prob)
         logits = jnp.log(jnp.where(nonempty[:, None], jnp.maximum(probs, 0.0), 1.0))
         slot = jax.random.categorical(keys[2 * e + 1], logits, axis=-1).astype(jnp.int32)

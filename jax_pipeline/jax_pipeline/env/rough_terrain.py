@@ -122,6 +122,20 @@ class _NewEpisode:
     qvel: jax.Array
 
 
+def contact_forces_world(pyramid: jax.Array, friction: jax.Array, frame: jax.Array) -> jax.Array:
+    """World-frame force of condim-3 pyramidal contacts, f32[C, 3], acting on each contact's geom2.
+
+    Args:
+      pyramid: f32[C, 4] the contact's efc_force rows (edges n ± μ₁t₁, n ± μ₂t₂, in that order).
+      friction: f32[C, 2] tangential friction coefficients μ₁, μ₂.
+      frame: f32[C, 3, 3] rows = normal, t₁, t₂ in world coordinates.
+    The contact-frame force is (Σ f, μ₁(f₀ − f₁), μ₂(f₂ − f₃)), MuJoCo's pyramid decoding
+    (mj_contactForce; compared against it in tests/test_env_parts.py)."""
+    local = jnp.stack([pyramid.sum(-1), friction[:, 0] * (pyramid[:, 0] - pyramid[:, 1]),
+                       friction[:, 1] * (pyramid[:, 2] - pyramid[:, 3])], -1)
+    return jnp.einsum("ci,cij->cj", local, frame)
+
+
 def _select(mask: jax.Array, a, b):
     """Per-env choice between two pytrees: a where mask (bool[N]) else b."""
     def pick(x, y):
@@ -235,14 +249,19 @@ class RoughTerrainEnv:
     # ----------------------------------------------------------------------------------------------
     # Physics (per env; vmapped)
 
-    def _body_normal_forces(self, d: mjx.Data) -> jax.Array:
-        """Contact normal force summed per body, f32[nbody], from efc_force at the contacts' rows."""
-        normal = d._impl.efc_force[self._efc_rows].sum(-1)
+    def _body_contact_forces(self, d: mjx.Data) -> jax.Array:
+        """Norm of the net contact force on every body, f32[nbody] (Isaac Lab's ContactSensor
+        `net_forces_w` norm): each contact's 3-D force (normal and friction) from its 4 pyramid rows
+        of efc_force, in world coordinates, summed per body."""
         c = d._impl.contact
         b1 = self._geom_body[jnp.maximum(c.geom1, 0)]
         b2 = self._geom_body[jnp.maximum(c.geom2, 0)]
-        body = jnp.where(b1 == 0, b2, b1)  # the terrain belongs to the world body 0
-        return jax.ops.segment_sum(normal, body, num_segments=self.mj_model.nbody)
+        on_geom1 = b1 != 0  # the terrain belongs to the world body 0; the other geom's body counts
+        world = contact_forces_world(d._impl.efc_force[self._efc_rows], c.friction[:, :2], c.frame)
+        world = jnp.where(on_geom1[:, None], -world, world)
+        body = jnp.where(on_geom1, b1, b2)
+        net = jax.ops.segment_sum(world, body, num_segments=self.mj_model.nbody)
+        return jnp.linalg.norm(net, axis=-1)
 
     def _base_touches(self, qpos: jax.Array) -> jax.Array:
         """Geometric base contact: any sample point of the base box at or below the terrain."""
@@ -255,8 +274,8 @@ class RoughTerrainEnv:
         calls in a scan, the actuator torques recomputed before each (robot.actuator_torques).
 
         Returns the reached data, base contact in any substep
-        (bool[]), thigh/shank contact > threshold in any substep (bool[8]), foot normal forces of the
-        last substep (f32[4]).
+        (bool[]), thigh/shank contact > threshold in any substep (bool[8]), the norms of the feet's net
+        contact forces in the last substep (f32[4]).
         """
         m = self._mx.tree_replace(fields)
         env_cfg = self.cfg.env
@@ -266,7 +285,7 @@ class RoughTerrainEnv:
             d, base_hit, und_hit = carry
             torque = robot.actuator_torques(env_cfg, target, d.qpos[7:], d.qvel[6:])
             d = mjx.step(m, d.replace(ctrl=torque))
-            force = self._body_normal_forces(d)
+            force = self._body_contact_forces(d)
             und_hit = und_hit | (force[self._und_ids] > thr)
             base_hit = base_hit | self._base_touches(d.qpos)
             return (d, base_hit, und_hit), force[self._foot_ids]
@@ -297,7 +316,8 @@ class RoughTerrainEnv:
         else:
             draw = contexts.next_contexts(k_ctx, ctx.terrain_type, ctx.level, ctx.graduated, distance,
                                           command_xy_norm, plan.ctx_probs, self.terrain.tile_size,
-                                          self.episode_length_s)
+                                          self.episode_length_s,
+                                          graduate=self.cfg.curriculum.method != "baseline")
             level, bucket, graduated = draw.level, draw.bucket, draw.graduated
         tau = jnp.where(pin.active, pin.terrain_type, self._tau)
         level = jnp.where(pin.active, pin.level, level)
@@ -306,8 +326,11 @@ class RoughTerrainEnv:
         context = Context(terrain_type=tau, level=level, bucket=bucket, graduated=graduated)
 
         fresh = events.draw_fresh(k_fresh, n, ec.events)
+        # Replay only where prioritized allocation applies (graduated envs, paper Sec. 2.5), unless
+        # curriculum.replay_before_graduation restores replay from the first episode on.
+        eligible = None if self.cfg.curriculum.replay_before_graduation else graduated
         choice = events.choose_events(k_choice, fresh, self.event_names, (tau, level, bucket),
-                                      plan.evt_payload, plan.evt_probs, plan.evt_replay_prob)
+                                      plan.evt_payload, plan.evt_probs, plan.evt_replay_prob, eligible)
         p = choice.payloads
         schedule = events.push_schedule(p["push"])
         ev = Events(
