@@ -30,6 +30,64 @@ pub struct RunDir {
 /// Version of the run-directory layout (bumped when files change meaning).
 pub const RUN_FORMAT: u32 = 1;
 
+/// The advisory lock file of a run dir: one trainer (`train`, `resume`) at a time.
+pub const LOCK_FILE: &str = ".psc.lock";
+/// The lock of its `eval/` outputs: one `psc eval` at a time (it may run beside the trainer,
+/// e.g. on an intermediate checkpoint).
+pub const EVAL_LOCK_FILE: &str = ".psc.eval.lock";
+
+/// Holds the exclusive `flock` on a run dir's [`LOCK_FILE`] for as long as it lives; the OS
+/// releases it when the process ends, however it ends (a SIGKILL leaves no stale lock).
+#[derive(Debug)]
+pub struct RunLock {
+    _file: std::fs::File,
+}
+
+/// Take the run dir's writer lock for `command` (`train`, `resume`: [`LOCK_FILE`]; `eval`:
+/// [`EVAL_LOCK_FILE`]), or [`bad_input`] naming the process that holds it. The file records the
+/// holder's pid and command.
+pub fn lock(root: &Path, command: &str) -> anyhow::Result<RunLock> {
+    use std::io::Write;
+    use std::os::fd::AsRawFd;
+    let path = root.join(if command == "eval" { EVAL_LOCK_FILE } else { LOCK_FILE });
+    let mut file = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(&path)
+        .with_context(|| format!("opening the run-dir lock {}", path.display()))?;
+    // SAFETY: flock on a file descriptor this function owns.
+    if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
+        let err = std::io::Error::last_os_error();
+        if err.raw_os_error() == Some(libc::EWOULDBLOCK) {
+            let holder = std::fs::read_to_string(&path).unwrap_or_default();
+            let holder = holder.trim();
+            return Err(bad_input(format!(
+                "run directory {} is in use by another psc ({}); wait for it to finish or stop it — \
+                 one process writes a run dir at a time",
+                root.display(),
+                if holder.is_empty() { "pid unknown".to_string() } else { holder.to_string() }
+            )));
+        }
+        return Err(anyhow::Error::new(err).context(format!("locking {}", path.display())));
+    }
+    file.set_len(0)?;
+    writeln!(file, "pid {} ({command})", std::process::id())?;
+    Ok(RunLock { _file: file })
+}
+
+/// Whether another process holds the run dir's lock (its holder line), without taking it.
+fn lock_holder(root: &Path) -> Option<String> {
+    if !root.join(LOCK_FILE).is_file() {
+        return None;
+    }
+    match lock(root, "probe") {
+        Ok(_probe) => None, // released at once
+        Err(e) => Some(format!("{e:#}")),
+    }
+}
+
 impl RunDir {
     /// A run dir at `root` (nothing is checked or created).
     pub fn at(root: impl Into<PathBuf>) -> RunDir {
@@ -60,6 +118,11 @@ impl RunDir {
         // --overwrite empties only what is recognisably a run dir: never a home directory or a
         // folder of someone's files that happened to be named as --out.
         let is_run_dir = root.join("manifest.json").is_file() || root.join("config.resolved.toml").is_file();
+        if non_empty && overwrite && is_run_dir {
+            if let Some(busy) = lock_holder(root) {
+                return Err(bad_input(format!("--overwrite refuses to replace a live run: {busy}")));
+            }
+        }
         if non_empty && overwrite && !is_run_dir {
             return Err(bad_input(format!(
                 "--overwrite refuses to empty {}: it is not a PSC run directory (no manifest.json or \
@@ -296,6 +359,27 @@ mod tests {
         let e = RunDir::open(tmp.path()).expect_err("not a run");
         assert_eq!(crate::error::exit_code_for(&e), crate::error::EXIT_BAD_INPUT);
         assert!(format!("{e}").contains("not a PSC run directory"));
+    }
+
+    #[test]
+    fn one_writer_at_a_time_and_overwrite_refuses_a_live_run() {
+        let tmp = tempfile::tempdir().expect("tmp");
+        let root = tmp.path().join("run");
+        let run = RunDir::create(&root, false).expect("create");
+        std::fs::write(run.manifest(), "{}").expect("manifest");
+        let held = lock(&root, "train").expect("first lock");
+        let err = lock(&root, "resume").expect_err("a second writer must be refused");
+        let msg = format!("{err:#}");
+        assert!(msg.contains("in use") && msg.contains(&format!("pid {}", std::process::id())), "{msg}");
+        assert!(msg.contains("(train)"), "{msg}");
+        assert_eq!(crate::error::exit_code_for(&err), crate::error::EXIT_BAD_INPUT);
+        let err = RunDir::check_new(&root, true).expect_err("overwrite of a live run");
+        assert!(format!("{err:#}").contains("live run"), "{err:#}");
+        let eval = lock(&root, "eval").expect("an eval may run beside the trainer");
+        assert!(lock(&root, "eval").is_err(), "but not beside another eval");
+        drop((held, eval));
+        lock(&root, "resume").expect("free again after the holder is gone");
+        RunDir::check_new(&root, true).expect("overwrite of a finished run is fine");
     }
 
     #[test]

@@ -379,3 +379,28 @@ fn config_command_prints_resolved() {
     let back = psc::config::Config::from_toml_str(&String::from_utf8_lossy(&o.stdout)).expect("reparse");
     assert_eq!(back.env.num_envs, 8);
 }
+
+#[test]
+fn a_live_run_dir_has_one_writer() {
+    let sb = Sandbox::new();
+    let mut child = spawn_train(&sb, "run", 150);
+    let run = sb.path("run");
+    wait_for_lines(&run.join("metrics.jsonl"), 2, &mut child);
+    // A second writer is refused (exit 2, naming the holder) and changes nothing.
+    let o = sb.cmd(&["resume", "run"]).output().expect("resume");
+    assert_eq!(code(&o), 2, "{}", stderr(&o));
+    assert!(stderr(&o).contains("in use") && stderr(&o).contains(&format!("pid {}", child.id())), "{}", stderr(&o));
+    let o = sb
+        .cmd(&["train", "--config", "cfg.toml", "--out", "run", "--overwrite"])
+        .output()
+        .expect("train --overwrite");
+    assert_eq!(code(&o), 2, "{}", stderr(&o));
+    assert!(stderr(&o).contains("live run"), "{}", stderr(&o));
+    assert!(run.join("metrics.jsonl").is_file(), "the live run was not touched");
+    signal(&child, libc::SIGTERM);
+    let o = child.wait_with_output().expect("wait");
+    assert_eq!(code(&o), 130, "{}", stderr(&o));
+    // Once the holder has exited the run dir is free again.
+    let o = sb.cmd(&["resume", "run"]).output().expect("resume");
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+}

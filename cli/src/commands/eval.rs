@@ -67,6 +67,7 @@ pub struct EvalJob {
 pub fn run(args: EvalArgs) -> anyhow::Result<ExitCode> {
     let kind = BackendKind::from_env()?;
     let job = prepare(&args)?;
+    let _lock = crate::run_dir::lock(job.run.root(), "eval")?;
     let (summary, out_dir) = match kind {
         BackendKind::Python => (
             evaluate_python(&job, args.venv.as_deref())?,

@@ -22,6 +22,7 @@ pub struct ResumeArgs {
 /// The run's own `config.resolved.toml` is its config.
 pub fn run(args: ResumeArgs) -> anyhow::Result<ExitCode> {
     let run = RunDir::open(&args.run_dir)?;
+    let _lock = crate::run_dir::lock(run.root(), "resume")?;
     let at = ResumePoint::load(&run)?;
     let cfg = Config::load(&run.config_resolved(), &[])?;
     if at.iteration() >= cfg.run.iterations {
