@@ -54,3 +54,23 @@ def test_psc_eval_quickstart(psc, repo, tmp_path):
     bad = run_psc(psc, "eval", str(run), *VENV, "--set", "ppo.clip=0.1", check_code=2)
     assert "only eval.* and runtime.*" in bad.stderr
     assert (run / "eval" / "summary.json").stat().st_mtime_ns == before
+
+    # A shipped model of that run (`psc model`): parameters only, with the run's evaluation; it
+    # evaluates to the same numbers (evaluation reads parameters only), never replaces its shipped
+    # eval/, and cannot be resumed.
+    model = tmp_path / "model"
+    run_psc(psc, "model", str(run), "--out", str(model), *VENV)
+    state = json.loads((model / "checkpoints/iter_000001/python/state.json").read_text())
+    assert state["params_only"] and not (model / "checkpoints/iter_000001/curriculum.json").exists()
+    full = (run / "checkpoints/iter_000001/python/state.msgpack").stat().st_size
+    assert (model / "checkpoints/iter_000001/python/state.msgpack").stat().st_size < full / 2
+    assert json.loads((model / "eval/summary.json").read_text()) == summary
+    assert json.loads((model / "manifest.json").read_text())["model"] is True
+    again = run_psc(psc, "eval", str(model), *VENV, "--set", "eval.steps=100", "--out", str(tmp_path / "e2"))
+    redo = json.loads((tmp_path / "e2" / "summary.json").read_text())
+    for name, c in summary["conditions"].items():
+        assert redo["conditions"][name]["success_pct"] == c["success_pct"], (name, again.stdout)
+        assert redo["conditions"][name]["episodes"] == c["episodes"]
+    assert "never replaced" in run_psc(psc, "eval", str(model), *VENV, check_code=2).stderr
+    assert "not resumed" in run_psc(psc, "resume", str(model), *VENV, check_code=2).stderr
+    assert "already exists" in run_psc(psc, "model", str(run), "--out", str(model), *VENV, check_code=2).stderr

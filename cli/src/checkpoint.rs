@@ -180,7 +180,7 @@ pub fn list(run: &RunDir) -> Vec<(u64, PathBuf)> {
 }
 
 /// Every regular file under `root`, as `/`-separated relative paths, sorted.
-fn list_files(root: &Path) -> anyhow::Result<Vec<String>> {
+pub(crate) fn list_files(root: &Path) -> anyhow::Result<Vec<String>> {
     let mut out = Vec::new();
     let mut stack = vec![root.to_path_buf()];
     while let Some(dir) = stack.pop() {

@@ -32,6 +32,9 @@ pub enum Command {
     Curriculum(commands::curriculum::CurriculumCommand),
     /// What a run directory holds and how far it got.
     Info(commands::info::InfoArgs),
+    /// Write a shipped model: a run dir with one parameters-only checkpoint (a few MB), its config
+    /// and evaluation — evaluable by `psc eval`, not resumable.
+    Model(commands::model::ModelArgs),
     /// Render the terrain of a config as a PNG heatmap.
     Terrain(commands::terrain::TerrainArgs),
     /// Print the resolved config (file + --set overrides + defaults).

@@ -257,6 +257,9 @@ pub struct RunManifest {
     /// The compute device of the last session that wrote the run (`Spec::device`).
     #[serde(default)]
     pub device: String,
+    /// A shipped model (`psc model`): parameters only; evaluable, never resumed.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub model: bool,
     /// Unix time of the last update.
     pub updated_unix: f64,
 }

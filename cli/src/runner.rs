@@ -203,7 +203,8 @@ impl Trainer {
         let outcome = self.run_inner(stop, &mut progress, started);
         progress.finish();
         if let Err(e) = &outcome {
-            progress.println(&format!("error: {e:#}"));
+            // stderr gets it once, from error::report in main; log.txt keeps its copy.
+            progress.log_only(&format!("error: {e:#}"));
         }
         let summary = outcome?;
         progress.println(&format!(
@@ -392,6 +393,7 @@ impl Trainer {
             last_checkpoint_sha256: checkpoint_sha256,
             finished: self.last_checkpoint == Some(self.cfg.run.iterations),
             device: self.spec.device.clone(),
+            model: false,
             updated_unix: unix_now(),
         };
         self.run.write_manifest(&m)

@@ -29,7 +29,10 @@ UPSIDE_DOWN = (0.0, 1.0, 0.0, 0.0)  # 180° about x
 
 @pytest.fixture(scope="module")
 def cfg():
-    return config.from_toml(ROOT / "configs" / "quickstart.toml", {"env.num_envs": N})
+    # Replay for every env (not only graduated ones): the replay tests below reset envs by `init`,
+    # whose first episodes are never graduated; the gating itself: test_env_parts.py.
+    return config.from_toml(ROOT / "configs" / "quickstart.toml",
+                            {"env.num_envs": N, "curriculum.replay_before_graduation": True})
 
 
 @pytest.fixture(scope="module")

@@ -99,6 +99,13 @@ pub fn prepare(args: &EvalArgs) -> anyhow::Result<EvalJob> {
     let run = RunDir::open(&args.run_dir)?;
     check_overrides(&args.set)?;
     let run_manifest = run.read_manifest()?;
+    if run_manifest.model && args.out.is_none() {
+        return Err(bad_input(format!(
+            "{} is a shipped model: its eval/ is the shipped evaluation and is never replaced; \
+             pass --out DIR for this evaluation",
+            run.root().display()
+        )));
+    }
     let cfg = Config::load(&run.config_resolved(), &args.set)?;
     check_eval_config(&cfg)?;
     let last = run_manifest

@@ -64,6 +64,9 @@ pub fn run(args: InfoArgs) -> anyhow::Result<ExitCode> {
     let pct = 100.0 * manifest.iteration as f64 / manifest.iterations_total.max(1) as f64;
     println!("run dir      {}", run.root().display());
     println!("method       {}   seed {}", manifest.method, manifest.seed);
+    if manifest.model {
+        println!("kind         shipped model (`psc model`): parameters only; `psc eval … --out DIR`, not resumable");
+    }
     println!(
         "config       {} envs, {} levels x {} types, {} command buckets, {} env steps/iteration, platform {}",
         cfg.env.num_envs,

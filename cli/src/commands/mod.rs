@@ -8,6 +8,7 @@ pub mod config;
 pub mod curriculum;
 pub mod eval;
 pub mod info;
+pub mod model;
 pub mod report;
 pub mod resume;
 pub mod sweep;
@@ -24,6 +25,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Report(args) => report::run(args),
         Command::Curriculum(cmd) => curriculum::run(cmd),
         Command::Info(args) => info::run(args),
+        Command::Model(args) => model::run(args),
         Command::Terrain(args) => terrain::run(args),
         Command::Config(args) => config::run(args),
     }

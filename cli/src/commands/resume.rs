@@ -23,6 +23,14 @@ pub struct ResumeArgs {
 pub fn run(args: ResumeArgs) -> anyhow::Result<ExitCode> {
     let run = RunDir::open(&args.run_dir)?;
     let _lock = crate::run_dir::lock(run.root(), "resume")?;
+    if run.read_manifest()?.model {
+        return Err(crate::error::bad_input(format!(
+            "{} is a shipped model (`psc model`: parameters only, no optimizer or env state); it can be \
+             evaluated (`psc eval {} --out DIR`), not resumed",
+            run.root().display(),
+            run.root().display()
+        )));
+    }
     let at = ResumePoint::load(&run)?;
     let cfg = Config::load(&run.config_resolved(), &[])?;
     if at.iteration() >= cfg.run.iterations {

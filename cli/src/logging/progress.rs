@@ -142,7 +142,8 @@ impl Progress {
         }
     }
 
-    fn log_only(&mut self, msg: &str) {
+    /// A line for `log.txt` only (e.g. the final error, which `error::report` prints on stderr).
+    pub fn log_only(&mut self, msg: &str) {
         if let Some(f) = &mut self.log {
             // log.txt is a convenience copy; failing to write it must not stop the run.
             if writeln!(f, "{msg}").is_err() {

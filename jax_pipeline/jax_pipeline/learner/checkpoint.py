@@ -103,6 +103,11 @@ def restore_state(template: Any, path: str | Path) -> Any:
         raise CheckpointError(
             f"restore: {meta_file} has format {meta.get('format')!r}, expected {STATE_FORMAT!r}"
         )
+    if meta.get("params_only"):
+        raise CheckpointError(
+            f"restore: {path} holds parameters only (a shipped model): it can be evaluated, "
+            "not resumed or trained on"
+        )
     leaves, treedef = jax.tree_util.tree_flatten(template)
     if meta["treedef"] != _treedef_text(treedef) or len(meta["leaves"]) != len(leaves):
         raise CheckpointError(
@@ -133,6 +138,35 @@ def restore_state(template: Any, path: str | Path) -> Any:
         else:
             restored.append(jnp.asarray(arr))
     return jax.tree_util.tree_unflatten(treedef, restored)
+
+
+def params_only(template: Any, src: str | Path, dst: str | Path) -> dict:
+    """Copy the checkpoint in `src` into the (existing, empty) directory `dst` keeping only the
+    parameters (policy, value, safety critic and its target): a shipped model, a few MB. The other
+    leaves are marked dropped and `state.json` says `"params_only": true`, so `restore_state`
+    refuses it (nothing to resume from) while evaluation, which reads parameters only, loads it.
+    `template` is a full state (or its `jax.eval_shape`) of the checkpoint's config."""
+    src, dst = Path(src), Path(dst)
+    meta = json.loads((src / "state.json").read_text())
+    if meta.get("format") != STATE_FORMAT:
+        raise CheckpointError(f"{src}/state.json has format {meta.get('format')!r}, expected {STATE_FORMAT!r}")
+    with_path, treedef = jax.tree_util.tree_flatten_with_path(template)
+    if meta.get("treedef") != _treedef_text(treedef) or len(meta["leaves"]) != len(with_path):
+        raise CheckpointError(f"{src} holds a state of a different structure than its config builds")
+    payload = serialization.msgpack_restore((src / "state.msgpack").read_bytes())
+    keep = {i for i, (p, _) in enumerate(with_path) if p[0] == jax.tree_util.GetAttrKey("params")}
+    missing = [i for i in keep if str(i) not in payload or meta["leaves"][i].get("dropped")]
+    if missing:
+        raise CheckpointError(f"{src} lacks parameter leaves {missing[:5]}")
+    if any(dst.iterdir()):
+        raise CheckpointError(f"params_only: {dst} is not empty")
+    kept = {str(i): payload[str(i)] for i in sorted(keep)}
+    leaves = [{**m, **({} if i in keep else {"dropped": True})} for i, m in enumerate(meta["leaves"])]
+    out = {**meta, "leaves": leaves, "compact": True, "params_only": True}
+    (dst / "state.msgpack").write_bytes(serialization.msgpack_serialize(kept))
+    (dst / "state.json").write_text(json.dumps(out, indent=1) + "\n")
+    nbytes = sum(np.asarray(v).nbytes for v in kept.values())
+    return {"leaves": len(kept), "bytes": int(nbytes)}
 
 
 def is_compact(path: str | Path) -> bool:
