@@ -31,8 +31,13 @@ $(VENV)/.installed: jax_pipeline/pyproject.toml
 build: venv
 	cargo build --release --locked
 
+# The shipped model on a CPU-sized grid (≈ 6 min on 2 cores), next to the quickstart cohort.
+MODEL := models/psc_anymal_d_seed13_it2158
 demo: build
 	$(PSC) sweep sweeps/quickstart.toml --out runs
+	$(PSC) eval $(MODEL) --out runs/model_eval --set runtime.platform=cpu \
+		--set eval.num_envs=200 --set eval.steps=300 --set eval.timeout_s=4
+	@$(VENV_PY) scripts/demo_summary.py runs runs/model_eval
 	@echo "report: runs/quickstart/report/report.md"
 
 test: build test-rust test-python test-integration
