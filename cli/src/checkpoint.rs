@@ -151,6 +151,17 @@ pub fn verify_with_digest(dir: &Path, manifest_sha256: Option<&str>) -> anyhow::
 
 /// Remove leftovers of interrupted checkpoint writes (`.tmp-*`, `.old-*`).
 pub fn remove_partial(run: &RunDir) -> anyhow::Result<()> {
+    // Temp files of interrupted atomic writes in the run dir itself (`.manifest.json.tmp-PID`);
+    // the run-dir lock is held, so none of them belongs to a live writer.
+    if let Ok(entries) = std::fs::read_dir(run.root()) {
+        for entry in entries.flatten() {
+            let path = entry.path();
+            let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+            if name.starts_with('.') && name.contains(".tmp-") && path.is_file() {
+                std::fs::remove_file(&path).with_context(|| format!("removing {}", path.display()))?;
+            }
+        }
+    }
     let dir = run.checkpoints_dir();
     let Ok(entries) = std::fs::read_dir(&dir) else { return Ok(()) };
     for entry in entries {
@@ -316,8 +327,13 @@ mod tests {
         let m2 = CheckpointMeta { iteration: 2, env_steps: 2, git_revision: None };
         assert!(write(&run, &m2, &mut Failing, "{}").is_err());
         assert!(!run.checkpoint(2).exists(), "no half-written checkpoint published");
+        // A leftover of an interrupted atomic write in the run dir goes too; other files stay.
+        std::fs::write(run.root().join(".manifest.json.tmp-4242"), "partial").expect("tmp");
+        std::fs::write(run.root().join("notes.txt"), "mine").expect("notes");
         remove_partial(&run).expect("cleanup");
         assert_eq!(list(&run).len(), 1);
         assert_eq!(std::fs::read_dir(run.checkpoints_dir()).expect("ls").count(), 1);
+        assert!(!run.root().join(".manifest.json.tmp-4242").exists());
+        assert!(run.root().join("notes.txt").exists());
     }
 }
