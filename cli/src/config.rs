@@ -607,6 +607,42 @@ impl Config {
         need(self.ppo.steps_per_env >= 1, "ppo.steps_per_env must be ≥ 1");
         need(self.ppo.minibatches >= 1, "ppo.minibatches must be ≥ 1");
         need(self.ppo.epochs >= 1, "ppo.epochs must be ≥ 1");
+        let p = &self.ppo;
+        let positive = |x: f64| x.is_finite() && x > 0.0;
+        need(
+            self.ppo.minibatches == 0 || self.steps_per_iteration() % u64::from(self.ppo.minibatches) == 0,
+            "ppo.minibatches must divide env.num_envs × ppo.steps_per_env",
+        );
+        need(!p.hidden.is_empty() && p.hidden.iter().all(|&h| h >= 1), "ppo.hidden must list ≥ 1 layer sizes, each ≥ 1");
+        need(positive(p.learning_rate), "ppo.learning_rate must be finite and > 0");
+        need(
+            positive(p.lr_min) && positive(p.lr_max) && p.lr_min <= p.lr_max,
+            "ppo.lr_min and ppo.lr_max must be finite, > 0, with lr_min ≤ lr_max",
+        );
+        need(positive(p.desired_kl), "ppo.desired_kl must be finite and > 0");
+        need(positive(p.clip), "ppo.clip must be finite and > 0");
+        need(positive(p.max_grad_norm), "ppo.max_grad_norm must be finite and > 0");
+        need(positive(p.init_std), "ppo.init_std must be finite and > 0");
+        need(p.gamma.is_finite() && 0.0 < p.gamma && p.gamma <= 1.0, "ppo.gamma must be in (0, 1]");
+        need(p.lam.is_finite() && 0.0 <= p.lam && p.lam <= 1.0, "ppo.lam must be in [0, 1]");
+        need(
+            p.value_coef.is_finite() && p.value_coef >= 0.0 && p.entropy_coef.is_finite() && p.entropy_coef >= 0.0,
+            "ppo.value_coef and ppo.entropy_coef must be finite and ≥ 0",
+        );
+        let sc = &self.safety_critic;
+        need(
+            !sc.hidden.is_empty() && sc.hidden.iter().all(|&h| h >= 1),
+            "safety_critic.hidden must list ≥ 1 layer sizes, each ≥ 1",
+        );
+        need(positive(sc.kappa), "safety_critic.kappa must be finite and > 0");
+        need(sc.polyak.is_finite() && (0.0..=1.0).contains(&sc.polyak), "safety_critic.polyak must be in [0, 1]");
+        let c = &self.env.commands;
+        for (name, [lo, hi]) in [("lin_vel_x", c.lin_vel_x), ("lin_vel_y", c.lin_vel_y), ("ang_vel_z", c.ang_vel_z)] {
+            need(
+                lo.is_finite() && hi.is_finite() && lo <= hi,
+                &format!("env.commands.{name} must be [lo, hi] with lo ≤ hi (got [{lo}, {hi}])"),
+            );
+        }
         need(self.safety_critic.num_quantiles >= 1, "safety_critic.num_quantiles must be ≥ 1");
         need(
             self.safety_critic.alpha > 0.0 && self.safety_critic.alpha <= 1.0,
@@ -875,6 +911,24 @@ mod tests {
         assert!(msg.contains("unknown event `wind`"), "{msg}");
         let msg = err_text(Config::from_toml_str("[run]\ncheckpoint_every = 0\n"));
         assert!(msg.contains("run.checkpoint_every"), "{msg}");
+    }
+
+    #[test]
+    fn values_the_learner_cannot_use_are_refused_before_anything_runs() {
+        for (toml, key) in [
+            ("[ppo]\nlearning_rate = nan\n", "ppo.learning_rate"),
+            ("[ppo]\nlearning_rate = inf\n", "ppo.learning_rate"),
+            ("[ppo]\nlearning_rate = -1.0\n", "ppo.learning_rate"),
+            ("[ppo]\ngamma = 5.0\n", "ppo.gamma"),
+            ("[ppo]\nlr_min = 0.1\nlr_max = 0.01\n", "ppo.lr_min"),
+            ("[ppo]\nhidden = []\n", "ppo.hidden"),
+            ("[ppo]\nminibatches = 7\n", "ppo.minibatches must divide"),
+            ("[safety_critic]\nhidden = []\n", "safety_critic.hidden"),
+            ("[env.commands]\nlin_vel_x = [1.0, -1.0]\n", "env.commands.lin_vel_x"),
+        ] {
+            let msg = err_text(Config::from_toml_str(toml));
+            assert!(msg.contains(key), "{toml}: {msg}");
+        }
     }
 
     #[test]

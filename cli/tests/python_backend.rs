@@ -170,13 +170,13 @@ fn api_version_mismatch_and_missing_venv_are_bad_input() {
     assert!(stderr(&o).contains("API version 99"), "{}", stderr(&o));
     assert!(!sb.path("run").exists(), "nothing written on bad input");
 
-    // The Python side's config checks are bad input too.
+    // A config the learner cannot run is bad input, caught in Rust before Python starts.
     let o = sb
         .cmd(&["train", "--config", "cfg.toml", "--out", "run", "--set", "ppo.minibatches=7"])
         .output()
         .expect("run");
     assert_eq!(code(&o), 2, "{}", stderr(&o));
-    assert!(stderr(&o).contains("invalid config: ppo.minibatches = 7"), "{}", stderr(&o));
+    assert!(stderr(&o).contains("ppo.minibatches must divide"), "{}", stderr(&o));
     assert!(!stderr(&o).contains("Traceback"), "{}", stderr(&o));
 
     let mut c = Command::new(env!("CARGO_BIN_EXE_psc"));
