@@ -3,8 +3,10 @@
 #
 # Each call trains for TRAIN_SECONDS, then SIGTERM: psc finishes the iteration, writes a compact
 # checkpoint (run.compact_checkpoints, ~17 MB at 8192 envs) and exits 130. The run dir comes back
-# as $OUT/<name>.tgz.part_* without its bulky logs (allocation.jsonl and the TensorBoard files go to
-# $OUT/parts/, episodes are not logged). Put that .tgz into .gpu/long/ before the next call
+# as $OUT/<name>.tgz.part_* without its bulky logs (allocation.jsonl, the TensorBoard files, the psc
+# log, versions and any evaluation go to $OUT/extras_<name>_upto_<it>.tgz.part_*; episodes are not
+# logged). The device returns files up to a size and a count limit (4 MB parts of two archives stay
+# under both). Put the run .tgz into .gpu/long/ before the next call
 # and the next call — on a fresh machine — unpacks it and `psc resume`s. When the run has finished
 # (or with EVAL=1) it evaluates the last checkpoint on the six-condition grid (EVAL_SECONDS at most).
 #
@@ -12,6 +14,7 @@
 #
 # Locally between calls (docs/benchmarks.md "Long runs"):
 #   mkdir -p .gpu/long && cat <files_at>/long_psc_seed13.tgz.part_* > .gpu/long/long_psc_seed13.tgz
+#   cat <files_at>/extras_*.tgz.part_* | tar xz -C SOMEWHERE   # logs, TensorBoard, eval
 set -euo pipefail
 cd "$(dirname "$0")/.."
 METHOD="${METHOD:-psc}" SEED="${SEED:-13}"
@@ -22,7 +25,9 @@ for kv in ${SETS:-}; do extra+=(--set "$kv"); done
 name="long_${METHOD}_seed${SEED}"
 source scripts/gpu_env.sh  # OUT, RUNS, PSC, prefix; installs the carried wheels
 exec > >(tee "$OUT/log_${name}.txt") 2>&1
-gpu_versions "$OUT/versions.txt"
+EXTRA="$RUNS/extras_$name"  # what comes back beside the run archive, packed once at the end
+rm -rf "$EXTRA" && mkdir -p "$EXTRA"
+gpu_versions "$EXTRA/versions.txt"
 RUN="$RUNS/$name"
 carried=".gpu/long/$name.tgz"
 
@@ -39,7 +44,7 @@ else
     --set runtime.cache_dir="$JAX_COMPILATION_CACHE_DIR" ${extra[@]+"${extra[@]}"} > "$RUNS/$name.log" 2>&1 || rc=$?
 fi
 tail -n 4 "$RUNS/$name.log"
-cp "$RUNS/$name.log" "$OUT/train_${name}.log"
+cp "$RUNS/$name.log" "$EXTRA/train_${name}.log"
 echo "=== psc exited $rc (124 = stopped at TRAIN_SECONDS by timeout; psc wrote its checkpoint first)"
 
 # What travels back: config, manifest, metrics, log and the last checkpoint only.
@@ -47,9 +52,8 @@ last=$(python3 -c 'import json,sys; m=json.load(open(sys.argv[1])); print(m.get(
 echo "=== manifest: $(echo "$last" | tail -n 1) (iteration finished)"
 ckpt=$(echo "$last" | head -n 1)
 it=$(echo "$last" | tail -n 1 | cut -d' ' -f1)
-mkdir -p "$OUT/parts"
-[ -f "$RUN/allocation.jsonl" ] && gzip -c "$RUN/allocation.jsonl" > "$OUT/parts/allocation_upto_${it}.jsonl.gz"
-[ -d "$RUN/tb" ] && tar czf "$OUT/parts/tb_upto_${it}.tgz" -C "$RUN" tb
+[ -f "$RUN/allocation.jsonl" ] && gzip -c "$RUN/allocation.jsonl" > "$EXTRA/allocation_upto_${it}.jsonl.gz"
+[ -d "$RUN/tb" ] && tar czf "$EXTRA/tb_upto_${it}.tgz" -C "$RUN" tb
 keep=(config.resolved.toml manifest.json metrics.jsonl log.txt)
 [ -n "$ckpt" ] && keep+=("$ckpt")
 # Files come back only up to a size limit: the archive travels in 4 MB parts (cat them together).
@@ -63,8 +67,8 @@ if [ "$EVAL" = 1 ] || grep -q '"finished": *true' "$RUN/manifest.json"; then
   timeout --signal=TERM "$EVAL_SECONDS" "$PSC" eval "$RUN" --venv "$prefix" > "$RUNS/${name}_eval.log" 2>&1 || erc=$?
   tail -n 12 "$RUNS/${name}_eval.log"
   echo "=== psc eval exited $erc"
-  cp "$RUNS/${name}_eval.log" "$OUT/eval_${name}.log"
-  [ -d "$RUN/eval" ] && cp -r "$RUN/eval" "$OUT/eval_${name}"
+  cp "$RUNS/${name}_eval.log" "$EXTRA/eval_${name}.log"
+  [ -d "$RUN/eval" ] && cp -r "$RUN/eval" "$EXTRA/eval_${name}"
 fi
 python3 - "$RUN/metrics.jsonl" <<'PY'
 import json, sys
@@ -73,3 +77,5 @@ keys = ["iteration", "steps_per_s", "episode/length", "episode/terrain_level", "
 for r in rows[:: max(1, len(rows) // 12)] + rows[-1:]:
     print("  ".join(f"{k}={r.get(k, float('nan')):.4g}" if isinstance(r.get(k), float) else f"{k}={r.get(k)}" for k in keys))
 PY
+tar czf "$RUNS/extras.tgz" -C "$EXTRA" .
+split -b 4m "$RUNS/extras.tgz" "$OUT/extras_${name}_upto_${it}.tgz.part_"
