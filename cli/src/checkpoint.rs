@@ -73,15 +73,7 @@ pub fn write(
         .with_context(|| format!("saving the backend state for checkpoint {name}"))?;
     write_atomic(&tmp.join(CURRICULUM_FILE), curriculum_json.as_bytes())?;
 
-    let mut files = BTreeMap::new();
-    for rel in list_files(&tmp)? {
-        let path = tmp.join(&rel);
-        // Make the backend's files durable too before the rename publishes them.
-        if let Ok(f) = std::fs::File::open(&path) {
-            let _ = f.sync_all();
-        }
-        files.insert(rel, sha256_file(&path)?);
-    }
+    let files = hash_files(&tmp)?;
     let manifest = CheckpointManifest {
         iteration: meta.iteration,
         env_steps: meta.env_steps,
@@ -190,8 +182,22 @@ pub fn list(run: &RunDir) -> Vec<(u64, PathBuf)> {
     out
 }
 
+/// sha256 of every regular file under `dir` by relative path (a checkpoint manifest's `files`),
+/// each synced first so that a rename publishing `dir` publishes durable files.
+pub(crate) fn hash_files(dir: &Path) -> anyhow::Result<BTreeMap<String, String>> {
+    let mut files = BTreeMap::new();
+    for rel in list_files(dir)? {
+        let path = dir.join(&rel);
+        if let Ok(f) = std::fs::File::open(&path) {
+            let _ = f.sync_all();
+        }
+        files.insert(rel, sha256_file(&path)?);
+    }
+    Ok(files)
+}
+
 /// Every regular file under `root`, as `/`-separated relative paths, sorted.
-pub(crate) fn list_files(root: &Path) -> anyhow::Result<Vec<String>> {
+fn list_files(root: &Path) -> anyhow::Result<Vec<String>> {
     let mut out = Vec::new();
     let mut stack = vec![root.to_path_buf()];
     while let Some(dir) = stack.pop() {

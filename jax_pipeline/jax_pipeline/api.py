@@ -336,15 +336,12 @@ def params_only(config_json: str, src_dir: str, dst_dir: str) -> dict:
     """`psc model`: copy the learner checkpoint `src_dir` (a checkpoint's `python/`) into the empty
     directory `dst_dir` with the parameters only (learner.checkpoint.params_only); returns
     {"leaves", "bytes"}. The template comes from `jax.eval_shape` (nothing compiles)."""
-    from jax_pipeline.evaluation.rollout import empty_plan
+    from jax_pipeline.evaluation.rollout import state_template
 
     cfg = config_lib.from_json(config_json)
     env = _make_env(cfg)
     networks = nets.make_networks(cfg, env.obs_size, env.critic_obs_size, env.action_size)
-    template = jax.eval_shape(
-        lambda: init_training_state(cfg, env, networks, empty_plan(env.dims), jax.random.PRNGKey(cfg.seed))
-    )
-    return checkpoint.params_only(template, src_dir, dst_dir)
+    return checkpoint.params_only(state_template(cfg, env, networks), src_dir, dst_dir)
 
 
 def report_figures(data_json: str, out_dir: str) -> list[str]:

@@ -108,19 +108,7 @@ pub fn prepare(args: &EvalArgs) -> anyhow::Result<EvalJob> {
     }
     let cfg = Config::load(&run.config_resolved(), &args.set)?;
     check_eval_config(&cfg)?;
-    let last = run_manifest
-        .last_checkpoint
-        .as_ref()
-        .map(|rel| run.root().join(rel));
-    let (iteration, dir) = select_checkpoint(&run, last.as_deref(), args.checkpoint)?;
-    // The run manifest records the digest of its last checkpoint's manifest: check that too.
-    let is_last = last.as_deref() == Some(dir.as_path());
-    let digest = if is_last {
-        run_manifest.last_checkpoint_sha256.as_deref()
-    } else {
-        None
-    };
-    let manifest = checkpoint::verify_with_digest(&dir, digest)?;
+    let (iteration, dir, manifest, is_last) = resolve_checkpoint(&run, &run_manifest, args.checkpoint)?;
     if manifest.iteration != iteration {
         return Err(bad_input(format!(
             "checkpoint {}: its manifest says iteration {}, its name says {iteration}",
@@ -218,6 +206,22 @@ pub fn check_eval_config(cfg: &Config) -> anyhow::Result<()> {
 }
 
 /// The checkpoint to evaluate: `iter_<ITER>` if asked, else the run manifest's last one.
+/// The checkpoint to use (the last complete one, or `iter`), verified: its files against its
+/// manifest and, for the last one, that manifest against the digest the run manifest records.
+/// Returns (iteration, dir, its manifest, whether it is the last).
+pub fn resolve_checkpoint(
+    run: &RunDir,
+    run_manifest: &crate::run_dir::RunManifest,
+    iter: Option<u64>,
+) -> anyhow::Result<(u64, PathBuf, CheckpointManifest, bool)> {
+    let last = run_manifest.last_checkpoint.as_ref().map(|rel| run.root().join(rel));
+    let (iteration, dir) = select_checkpoint(run, last.as_deref(), iter)?;
+    let is_last = last.as_deref() == Some(dir.as_path());
+    let digest = if is_last { run_manifest.last_checkpoint_sha256.as_deref() } else { None };
+    let manifest = checkpoint::verify_with_digest(&dir, digest)?;
+    Ok((iteration, dir, manifest, is_last))
+}
+
 pub fn select_checkpoint(
     run: &RunDir,
     last: Option<&Path>,

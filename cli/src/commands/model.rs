@@ -13,7 +13,7 @@ use std::process::ExitCode;
 use anyhow::Context as _;
 
 use crate::checkpoint::{self, CheckpointManifest};
-use crate::commands::eval::select_checkpoint;
+use crate::commands::eval::resolve_checkpoint;
 use crate::config::Config;
 use crate::error::bad_input;
 use crate::run_dir::{RunDir, checkpoint_name, unix_now, write_atomic};
@@ -41,11 +41,7 @@ pub fn run(args: ModelArgs) -> anyhow::Result<ExitCode> {
         return Err(bad_input(format!("--out {} already exists; choose a new directory", args.out.display())));
     }
     let cfg = Config::load(&run.config_resolved(), &[])?;
-    let last = manifest.last_checkpoint.as_ref().map(|rel| run.root().join(rel));
-    let (iteration, dir) = select_checkpoint(&run, last.as_deref(), args.checkpoint)?;
-    let is_last = last.as_deref() == Some(dir.as_path());
-    let digest = if is_last { manifest.last_checkpoint_sha256.as_deref() } else { None };
-    let src = checkpoint::verify_with_digest(&dir, digest)?;
+    let (iteration, dir, src, _) = resolve_checkpoint(&run, &manifest, args.checkpoint)?;
 
     let parent = args.out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
     std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
@@ -90,11 +86,7 @@ fn assemble(
     // training state, like the optimizer's; evaluation does not read it.
     let bytes = strip(cfg, &src_dir.join(checkpoint::BACKEND_DIR), &ckpt.join(checkpoint::BACKEND_DIR), venv)?;
 
-    let mut files = std::collections::BTreeMap::new();
-    for rel in checkpoint::list_files(&ckpt)? {
-        files.insert(rel.clone(), checkpoint::sha256_file(&ckpt.join(&rel))?);
-    }
-    let cm = CheckpointManifest { files, created_unix: unix_now(), ..src.clone() };
+    let cm = CheckpointManifest { files: checkpoint::hash_files(&ckpt)?, created_unix: unix_now(), ..src.clone() };
     let text = format!("{}\n", serde_json::to_string_pretty(&cm)?);
     write_atomic(&ckpt.join(checkpoint::MANIFEST_FILE), text.as_bytes())?;
 

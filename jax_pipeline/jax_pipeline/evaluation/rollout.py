@@ -67,6 +67,14 @@ def empty_plan(dims) -> PlanArrays:
     )
 
 
+def state_template(cfg: config_lib.Config, env: Any, networks: nets.Networks) -> Any:
+    """The TrainingState's structure, shapes and dtypes for `cfg` (jax.eval_shape: no compile, no
+    device memory) — what a saved checkpoint is checked against."""
+    return jax.eval_shape(
+        lambda: init_training_state(cfg, env, networks, empty_plan(env.dims), jax.random.PRNGKey(cfg.seed))
+    )
+
+
 def load_params(cfg: config_lib.Config, train_env: Any, networks: nets.Networks, state_dir: Path) -> dict:
     """The params {"policy", "value", "safety", "safety_target"} of a saved TrainingState.
 
@@ -89,10 +97,7 @@ def load_params(cfg: config_lib.Config, train_env: Any, networks: nets.Networks,
         raise ckpt_lib.CheckpointError(
             f"evaluate: {meta_file} has format {meta.get('format')!r}, expected {ckpt_lib.STATE_FORMAT!r}"
         )
-    plan = empty_plan(train_env.dims)
-    template = jax.eval_shape(
-        lambda: init_training_state(cfg, train_env, networks, plan, jax.random.PRNGKey(cfg.seed))
-    )
+    template = state_template(cfg, train_env, networks)
     with_path, treedef = jax.tree_util.tree_flatten_with_path(template)
     if meta.get("treedef") != ckpt_lib._treedef_text(treedef) or len(meta.get("leaves", [])) != len(with_path):
         raise ckpt_lib.CheckpointError(
