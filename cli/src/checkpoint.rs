@@ -64,9 +64,11 @@ pub fn write(
     let name = checkpoint_name(meta.iteration);
     let tmp = parent.join(format!(".tmp-{name}-{}", std::process::id()));
     if tmp.exists() {
-        std::fs::remove_dir_all(&tmp).with_context(|| format!("removing stale {}", tmp.display()))?;
+        std::fs::remove_dir_all(&tmp)
+            .with_context(|| format!("removing stale {}", tmp.display()))?;
     }
-    std::fs::create_dir_all(tmp.join(BACKEND_DIR)).with_context(|| format!("creating {}", tmp.display()))?;
+    std::fs::create_dir_all(tmp.join(BACKEND_DIR))
+        .with_context(|| format!("creating {}", tmp.display()))?;
 
     backend
         .save(&tmp.join(BACKEND_DIR))
@@ -83,7 +85,10 @@ pub fn write(
         created_unix: unix_now(),
         files,
     };
-    let text = format!("{}\n", serde_json::to_string_pretty(&manifest).context("serializing checkpoint manifest")?);
+    let text = format!(
+        "{}\n",
+        serde_json::to_string_pretty(&manifest).context("serializing checkpoint manifest")?
+    );
     write_atomic(&tmp.join(MANIFEST_FILE), text.as_bytes())?;
     sync_dir(&tmp);
 
@@ -91,11 +96,14 @@ pub fn write(
     // got past this point but not past the run-manifest update; it is replaced.
     if final_dir.exists() {
         let old = parent.join(format!(".old-{name}-{}", std::process::id()));
-        std::fs::rename(&final_dir, &old).with_context(|| format!("moving aside {}", final_dir.display()))?;
-        std::fs::rename(&tmp, &final_dir).with_context(|| format!("publishing {}", final_dir.display()))?;
+        std::fs::rename(&final_dir, &old)
+            .with_context(|| format!("moving aside {}", final_dir.display()))?;
+        std::fs::rename(&tmp, &final_dir)
+            .with_context(|| format!("publishing {}", final_dir.display()))?;
         std::fs::remove_dir_all(&old).with_context(|| format!("removing {}", old.display()))?;
     } else {
-        std::fs::rename(&tmp, &final_dir).with_context(|| format!("publishing {}", final_dir.display()))?;
+        std::fs::rename(&tmp, &final_dir)
+            .with_context(|| format!("publishing {}", final_dir.display()))?;
     }
     sync_dir(&parent);
     Ok((final_dir, sha256_bytes(text.as_bytes())))
@@ -105,10 +113,12 @@ pub fn write(
 /// Any failure is [`bad_input`] (a corrupt checkpoint is the user's input to `psc resume`/`eval`).
 pub fn verify(dir: &Path) -> anyhow::Result<CheckpointManifest> {
     let mpath = dir.join(MANIFEST_FILE);
-    let text = std::fs::read_to_string(&mpath)
-        .map_err(|e| bad_input(format!("checkpoint {}: cannot read {MANIFEST_FILE}: {e}", dir.display())))?;
-    let manifest: CheckpointManifest = serde_json::from_str(&text)
-        .map_err(|e| bad_input(format!("checkpoint {}: {MANIFEST_FILE} is corrupt: {e}", dir.display())))?;
+    let text = std::fs::read_to_string(&mpath).map_err(|e| {
+        bad_input(format!("checkpoint {}: cannot read {MANIFEST_FILE}: {e}", dir.display()))
+    })?;
+    let manifest: CheckpointManifest = serde_json::from_str(&text).map_err(|e| {
+        bad_input(format!("checkpoint {}: {MANIFEST_FILE} is corrupt: {e}", dir.display()))
+    })?;
     for (rel, want) in &manifest.files {
         let path = dir.join(rel);
         let got = sha256_file(&path).map_err(|e| {
@@ -126,11 +136,15 @@ pub fn verify(dir: &Path) -> anyhow::Result<CheckpointManifest> {
 }
 
 /// Verify a checkpoint and also that its manifest is the one `RUN_DIR/manifest.json` points to.
-pub fn verify_with_digest(dir: &Path, manifest_sha256: Option<&str>) -> anyhow::Result<CheckpointManifest> {
+pub fn verify_with_digest(
+    dir: &Path,
+    manifest_sha256: Option<&str>,
+) -> anyhow::Result<CheckpointManifest> {
     if let Some(want) = manifest_sha256 {
         let mpath = dir.join(MANIFEST_FILE);
-        let got = sha256_file(&mpath)
-            .map_err(|e| bad_input(format!("checkpoint {}: cannot read {MANIFEST_FILE}: {e:#}", dir.display())))?;
+        let got = sha256_file(&mpath).map_err(|e| {
+            bad_input(format!("checkpoint {}: cannot read {MANIFEST_FILE}: {e:#}", dir.display()))
+        })?;
         if got != want {
             return Err(bad_input(format!(
                 "checkpoint {}: its {MANIFEST_FILE} has sha256 {got}, the run manifest records {want}",
@@ -148,9 +162,11 @@ pub fn remove_partial(run: &RunDir) -> anyhow::Result<()> {
     if let Ok(entries) = std::fs::read_dir(run.root()) {
         for entry in entries.flatten() {
             let path = entry.path();
-            let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+            let name =
+                path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
             if name.starts_with('.') && name.contains(".tmp-") && path.is_file() {
-                std::fs::remove_file(&path).with_context(|| format!("removing {}", path.display()))?;
+                std::fs::remove_file(&path)
+                    .with_context(|| format!("removing {}", path.display()))?;
             }
         }
     }
@@ -160,7 +176,8 @@ pub fn remove_partial(run: &RunDir) -> anyhow::Result<()> {
         let path = entry?.path();
         let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         if name.starts_with(".tmp-") || name.starts_with(".old-") {
-            std::fs::remove_dir_all(&path).with_context(|| format!("removing {}", path.display()))?;
+            std::fs::remove_dir_all(&path)
+                .with_context(|| format!("removing {}", path.display()))?;
         }
     }
     Ok(())
@@ -201,7 +218,9 @@ fn list_files(root: &Path) -> anyhow::Result<Vec<String>> {
     let mut out = Vec::new();
     let mut stack = vec![root.to_path_buf()];
     while let Some(dir) = stack.pop() {
-        for entry in std::fs::read_dir(&dir).with_context(|| format!("listing {}", dir.display()))? {
+        for entry in
+            std::fs::read_dir(&dir).with_context(|| format!("listing {}", dir.display()))?
+        {
             let entry = entry?;
             let path = entry.path();
             let ty = entry.file_type()?;
@@ -209,7 +228,10 @@ fn list_files(root: &Path) -> anyhow::Result<Vec<String>> {
                 stack.push(path);
             } else if ty.is_file() {
                 let rel = path.strip_prefix(root).context("relative path")?;
-                let rel: Vec<String> = rel.components().map(|c| c.as_os_str().to_string_lossy().into_owned()).collect();
+                let rel: Vec<String> = rel
+                    .components()
+                    .map(|c| c.as_os_str().to_string_lossy().into_owned())
+                    .collect();
                 out.push(rel.join("/"));
             }
         }
@@ -259,7 +281,10 @@ mod tests {
 
     #[test]
     fn sha256_known_value() {
-        assert_eq!(sha256_bytes(b"abc"), "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad");
+        assert_eq!(
+            sha256_bytes(b"abc"),
+            "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
+        );
     }
 
     #[test]
@@ -301,7 +326,10 @@ mod tests {
         let meta = CheckpointMeta { iteration: 3, env_steps: 1, git_revision: None };
         write(&run, &meta, &mut fb, "{\"v\": 1}").expect("first");
         let (dir, _) = write(&run, &meta, &mut fb, "{\"v\": 2}").expect("second");
-        assert_eq!(std::fs::read_to_string(dir.join("curriculum.json")).expect("read"), "{\"v\": 2}");
+        assert_eq!(
+            std::fs::read_to_string(dir.join("curriculum.json")).expect("read"),
+            "{\"v\": 2}"
+        );
         verify(&dir).expect("verify");
         assert_eq!(std::fs::read_dir(run.checkpoints_dir()).expect("ls").count(), 1);
     }

@@ -81,7 +81,12 @@ pub struct RunConfig {
 
 impl Default for RunConfig {
     fn default() -> Self {
-        RunConfig { iterations: 3000, checkpoint_every: 100, episode_log: true, compact_checkpoints: false }
+        RunConfig {
+            iterations: 3000,
+            checkpoint_every: 100,
+            episode_log: true,
+            compact_checkpoints: false,
+        }
     }
 }
 
@@ -492,9 +497,8 @@ impl Config {
     /// Load `path`, apply `--set` overrides (`key=value`, dotted keys), check and type it.
     /// Every failure is a [`crate::error::BadInput`] naming the file and the offending key.
     pub fn load(path: &Path, overrides: &[String]) -> anyhow::Result<Config> {
-        let text = std::fs::read_to_string(path).map_err(|e| {
-            bad_input(format!("cannot read config file {}: {e}", path.display()))
-        })?;
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| bad_input(format!("cannot read config file {}: {e}", path.display())))?;
         Self::from_toml_str_with_overrides(&text, overrides)
             .with_context(|| format!("in config file {}", path.display()))
             .map_err(|e| bad_input(flatten(&e)))
@@ -506,7 +510,10 @@ impl Config {
     }
 
     /// Parse TOML text and apply `--set` overrides; errors are [`crate::error::BadInput`].
-    pub fn from_toml_str_with_overrides(text: &str, overrides: &[String]) -> anyhow::Result<Config> {
+    pub fn from_toml_str_with_overrides(
+        text: &str,
+        overrides: &[String],
+    ) -> anyhow::Result<Config> {
         let table: toml::Table =
             toml::from_str(text).map_err(|e| bad_input(format!("invalid TOML: {e}")))?;
         let mut value = toml::Value::Table(table);
@@ -555,7 +562,10 @@ impl Config {
             .events
             .replayable
             .iter()
-            .map(|name| EventSpec { name: name.clone(), payload_size: payload_size(name).unwrap_or(0) })
+            .map(|name| EventSpec {
+                name: name.clone(),
+                payload_size: payload_size(name).unwrap_or(0),
+            })
             .collect()
     }
 
@@ -581,12 +591,18 @@ impl Config {
         need(self.env.kp > 0.0 && self.env.kd >= 0.0, "env.kp must be > 0 and env.kd ≥ 0");
         need(self.env.effort_limit > 0.0, "env.effort_limit must be > 0");
         need(self.env.saturation_effort > 0.0, "env.saturation_effort must be > 0");
-        need(self.env.velocity_limit.is_finite(), "env.velocity_limit must be finite (≤ 0 switches it off)");
+        need(
+            self.env.velocity_limit.is_finite(),
+            "env.velocity_limit must be finite (≤ 0 switches it off)",
+        );
         need(self.env.impratio > 0.0, "env.impratio must be > 0");
         let tr = &self.env.terrain;
         need(tr.num_levels >= 1, "env.terrain.num_levels must be ≥ 1");
         need(tr.num_types >= 1, "env.terrain.num_types must be ≥ 1");
-        need(tr.proportions.len() == 6, "env.terrain.proportions must have 6 entries (one per terrain kind)");
+        need(
+            tr.proportions.len() == 6,
+            "env.terrain.proportions must have 6 entries (one per terrain kind)",
+        );
         need(
             tr.proportions.iter().all(|p| *p >= 0.0) && tr.proportions.iter().sum::<f64>() > 0.0,
             "env.terrain.proportions must be ≥ 0 with a positive sum",
@@ -610,10 +626,14 @@ impl Config {
         let p = &self.ppo;
         let positive = |x: f64| x.is_finite() && x > 0.0;
         need(
-            self.ppo.minibatches == 0 || self.steps_per_iteration() % u64::from(self.ppo.minibatches) == 0,
+            self.ppo.minibatches == 0
+                || self.steps_per_iteration() % u64::from(self.ppo.minibatches) == 0,
             "ppo.minibatches must divide env.num_envs × ppo.steps_per_env",
         );
-        need(!p.hidden.is_empty() && p.hidden.iter().all(|&h| h >= 1), "ppo.hidden must list ≥ 1 layer sizes, each ≥ 1");
+        need(
+            !p.hidden.is_empty() && p.hidden.iter().all(|&h| h >= 1),
+            "ppo.hidden must list ≥ 1 layer sizes, each ≥ 1",
+        );
         need(positive(p.learning_rate), "ppo.learning_rate must be finite and > 0");
         need(
             positive(p.lr_min) && positive(p.lr_max) && p.lr_min <= p.lr_max,
@@ -626,7 +646,10 @@ impl Config {
         need(p.gamma.is_finite() && 0.0 < p.gamma && p.gamma <= 1.0, "ppo.gamma must be in (0, 1]");
         need(p.lam.is_finite() && 0.0 <= p.lam && p.lam <= 1.0, "ppo.lam must be in [0, 1]");
         need(
-            p.value_coef.is_finite() && p.value_coef >= 0.0 && p.entropy_coef.is_finite() && p.entropy_coef >= 0.0,
+            p.value_coef.is_finite()
+                && p.value_coef >= 0.0
+                && p.entropy_coef.is_finite()
+                && p.entropy_coef >= 0.0,
             "ppo.value_coef and ppo.entropy_coef must be finite and ≥ 0",
         );
         let sc = &self.safety_critic;
@@ -635,9 +658,14 @@ impl Config {
             "safety_critic.hidden must list ≥ 1 layer sizes, each ≥ 1",
         );
         need(positive(sc.kappa), "safety_critic.kappa must be finite and > 0");
-        need(sc.polyak.is_finite() && (0.0..=1.0).contains(&sc.polyak), "safety_critic.polyak must be in [0, 1]");
+        need(
+            sc.polyak.is_finite() && (0.0..=1.0).contains(&sc.polyak),
+            "safety_critic.polyak must be in [0, 1]",
+        );
         let c = &self.env.commands;
-        for (name, [lo, hi]) in [("lin_vel_x", c.lin_vel_x), ("lin_vel_y", c.lin_vel_y), ("ang_vel_z", c.ang_vel_z)] {
+        for (name, [lo, hi]) in
+            [("lin_vel_x", c.lin_vel_x), ("lin_vel_y", c.lin_vel_y), ("ang_vel_z", c.ang_vel_z)]
+        {
             need(
                 lo.is_finite() && hi.is_finite() && lo <= hi,
                 &format!("env.commands.{name} must be [lo, hi] with lo ≤ hi (got [{lo}, {hi}])"),
@@ -687,7 +715,8 @@ pub fn payload_size(name: &str) -> Option<usize> {
 /// sections; everything else is a leaf key.
 fn schema() -> toml::Value {
     // Serializing plain structs of numbers, strings and arrays cannot fail.
-    toml::Value::try_from(Config::default()).unwrap_or_else(|_| toml::Value::Table(toml::Table::new()))
+    toml::Value::try_from(Config::default())
+        .unwrap_or_else(|_| toml::Value::Table(toml::Table::new()))
 }
 
 /// One error line from an error chain (the outer context first), so [`bad_input`] keeps it all.
@@ -722,7 +751,8 @@ fn unknown_key_message(path: &str, key: &str, known: &toml::Table, prefix: &str)
         Some((_, k)) => format!("unknown config key `{path}` (did you mean `{}`?)", dotted(k)),
         None => {
             let keys: Vec<&str> = known.keys().map(String::as_str).collect();
-            let section = if prefix.is_empty() { "the top level".to_string() } else { format!("[{prefix}]") };
+            let section =
+                if prefix.is_empty() { "the top level".to_string() } else { format!("[{prefix}]") };
             format!("unknown config key `{path}`; {section} has: {}", keys.join(", "))
         }
     }
@@ -756,7 +786,9 @@ pub fn parse_override_value(raw: &str) -> toml::Value {
 /// Apply one `key=value` override to the value tree; the key must exist in the schema.
 fn apply_override(value: &mut toml::Value, schema: &toml::Value, ov: &str) -> anyhow::Result<()> {
     let Some((key, raw)) = ov.split_once('=') else {
-        return Err(bad_input(format!("--set `{ov}`: expected KEY=VALUE (e.g. --set run.iterations=3)")));
+        return Err(bad_input(format!(
+            "--set `{ov}`: expected KEY=VALUE (e.g. --set run.iterations=3)"
+        )));
     };
     let key = key.trim();
     let parts: Vec<&str> = key.split('.').collect();
@@ -784,14 +816,18 @@ fn apply_override(value: &mut toml::Value, schema: &toml::Value, ov: &str) -> an
     // Walk the user's tree, creating the sections the file left out.
     let mut target = value;
     for part in &parts[..parts.len() - 1] {
-        let table = target
-            .as_table_mut()
-            .ok_or_else(|| bad_input(format!("--set `{ov}`: the config file has a value where section `{part}` belongs")))?;
-        target = table.entry((*part).to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        let table = target.as_table_mut().ok_or_else(|| {
+            bad_input(format!(
+                "--set `{ov}`: the config file has a value where section `{part}` belongs"
+            ))
+        })?;
+        target = table
+            .entry((*part).to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
     }
-    let table = target
-        .as_table_mut()
-        .ok_or_else(|| bad_input(format!("--set `{ov}`: the config file has a value where a section belongs")))?;
+    let table = target.as_table_mut().ok_or_else(|| {
+        bad_input(format!("--set `{ov}`: the config file has a value where a section belongs"))
+    })?;
     table.insert(parts[parts.len() - 1].to_string(), new_value);
     Ok(())
 }
@@ -826,7 +862,8 @@ mod tests {
             if let (Some(s), Some(f)) = (schema.as_table(), file.as_table()) {
                 for (k, v) in s {
                     let path = format!("{prefix}{k}");
-                    let sub = f.get(k).unwrap_or_else(|| panic!("anymal_d_rough.toml lacks {path}"));
+                    let sub =
+                        f.get(k).unwrap_or_else(|| panic!("anymal_d_rough.toml lacks {path}"));
                     walk(v, sub, &format!("{path}."));
                 }
             }
@@ -882,7 +919,8 @@ mod tests {
         ]
         .map(String::from)
         .to_vec();
-        let cfg = Config::from_toml_str_with_overrides("[run]\niterations = 12\n", &ov).expect("cfg");
+        let cfg =
+            Config::from_toml_str_with_overrides("[run]\niterations = 12\n", &ov).expect("cfg");
         assert_eq!(cfg.run.iterations, 3);
         assert_eq!(cfg.seed, 19);
         assert_eq!(cfg.curriculum.method, Method::Plr);
@@ -896,7 +934,10 @@ mod tests {
     fn set_on_missing_key_is_bad_input() {
         let bad = |ov: &str| err_text(Config::from_toml_str_with_overrides("", &[ov.to_string()]));
         let msg = bad("run.iteration=3");
-        assert!(msg.contains("run.iteration") && msg.contains("did you mean `run.iterations`"), "{msg}");
+        assert!(
+            msg.contains("run.iteration") && msg.contains("did you mean `run.iterations`"),
+            "{msg}"
+        );
         let msg = bad("run.iterations.x=3");
         assert!(msg.contains("not a section"), "{msg}");
         let msg = bad("run.iterations");
@@ -946,7 +987,8 @@ mod tests {
         let back = Config::from_toml_str(&text).expect("reparse");
         assert_eq!(back, cfg);
         assert!(text.contains("method = \"empirical_cvar\""), "{text}");
-        let json: serde_json::Value = serde_json::from_str(&cfg.to_json().expect("json")).expect("parse");
+        let json: serde_json::Value =
+            serde_json::from_str(&cfg.to_json().expect("json")).expect("parse");
         assert_eq!(json["seed"], 61);
         assert_eq!(json["env"]["terrain"]["num_types"], 6);
         assert_eq!(json["runtime"]["platform"], "cpu");
@@ -954,7 +996,8 @@ mod tests {
 
     #[test]
     fn event_specs_follow_replayable_order() {
-        let cfg = Config::from_toml_str("[env.events]\nreplayable = [\"push\", \"friction\"]\n").expect("cfg");
+        let cfg = Config::from_toml_str("[env.events]\nreplayable = [\"push\", \"friction\"]\n")
+            .expect("cfg");
         let specs = cfg.event_specs();
         assert_eq!(specs.len(), 2);
         assert_eq!((specs[0].name.as_str(), specs[0].payload_size), ("push", 9));

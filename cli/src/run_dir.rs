@@ -101,7 +101,10 @@ impl RunDir {
             return Ok(());
         }
         if !root.is_dir() {
-            return Err(bad_input(format!("--out {}: exists and is not a directory", root.display())));
+            return Err(bad_input(format!(
+                "--out {}: exists and is not a directory",
+                root.display()
+            )));
         }
         let non_empty = std::fs::read_dir(root)
             .with_context(|| format!("reading {}", root.display()))?
@@ -117,10 +120,13 @@ impl RunDir {
         }
         // --overwrite empties only what is recognisably a run dir: never a home directory or a
         // folder of someone's files that happened to be named as --out.
-        let is_run_dir = root.join("manifest.json").is_file() || root.join("config.resolved.toml").is_file();
+        let is_run_dir =
+            root.join("manifest.json").is_file() || root.join("config.resolved.toml").is_file();
         if non_empty && overwrite && is_run_dir {
             if let Some(busy) = lock_holder(root) {
-                return Err(bad_input(format!("--overwrite refuses to replace a live run: {busy}")));
+                return Err(bad_input(format!(
+                    "--overwrite refuses to replace a live run: {busy}"
+                )));
             }
         }
         if non_empty && overwrite && !is_run_dir {
@@ -138,7 +144,9 @@ impl RunDir {
     pub fn create(root: &Path, overwrite: bool) -> anyhow::Result<RunDir> {
         Self::check_new(root, overwrite)?;
         if root.is_dir() {
-            for entry in std::fs::read_dir(root).with_context(|| format!("reading {}", root.display()))? {
+            for entry in
+                std::fs::read_dir(root).with_context(|| format!("reading {}", root.display()))?
+            {
                 let path = entry?.path();
                 if path.is_dir() {
                     std::fs::remove_dir_all(&path)
@@ -148,7 +156,8 @@ impl RunDir {
                 .with_context(|| format!("removing {}", path.display()))?;
             }
         }
-        std::fs::create_dir_all(root).with_context(|| format!("creating run directory {}", root.display()))?;
+        std::fs::create_dir_all(root)
+            .with_context(|| format!("creating run directory {}", root.display()))?;
         let run = RunDir::at(root);
         std::fs::create_dir_all(run.checkpoints_dir())?;
         std::fs::create_dir_all(run.tb_dir())?;
@@ -212,7 +221,8 @@ impl RunDir {
         let path = self.manifest();
         let text = std::fs::read_to_string(&path)
             .map_err(|e| bad_input(format!("cannot read {}: {e}", path.display())))?;
-        serde_json::from_str(&text).map_err(|e| bad_input(format!("{} is corrupt: {e}", path.display())))
+        serde_json::from_str(&text)
+            .map_err(|e| bad_input(format!("{} is corrupt: {e}", path.display())))
     }
 
     /// Replace `manifest.json` atomically.
@@ -270,11 +280,13 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
     let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
     {
-        let mut f = std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+        let mut f =
+            std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
         f.write_all(bytes).with_context(|| format!("writing {}", tmp.display()))?;
         f.sync_all().with_context(|| format!("syncing {}", tmp.display()))?;
     }
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
+    std::fs::rename(&tmp, path)
+        .with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
     sync_dir(dir);
     Ok(())
 }
@@ -373,7 +385,10 @@ mod tests {
         let held = lock(&root, "train").expect("first lock");
         let err = lock(&root, "resume").expect_err("a second writer must be refused");
         let msg = format!("{err:#}");
-        assert!(msg.contains("in use") && msg.contains(&format!("pid {}", std::process::id())), "{msg}");
+        assert!(
+            msg.contains("in use") && msg.contains(&format!("pid {}", std::process::id())),
+            "{msg}"
+        );
         assert!(msg.contains("(train)"), "{msg}");
         assert_eq!(crate::error::exit_code_for(&err), crate::error::EXIT_BAD_INPUT);
         let err = RunDir::check_new(&root, true).expect_err("overwrite of a live run");

@@ -21,7 +21,7 @@ use crate::curriculum::Curriculum;
 use crate::error::{Interrupted, bad_input};
 use crate::logging::progress::{KeyMetrics, Progress};
 use crate::logging::{IterationRecord, MetricsLine, RunLogs};
-use crate::run_dir::{RunDir, RunManifest, RUN_FORMAT, unix_now};
+use crate::run_dir::{RUN_FORMAT, RunDir, RunManifest, unix_now};
 use crate::types::{Spec, StepResult};
 
 /// A repeat of the stop signal within this window is the same request delivered twice, not a
@@ -46,19 +46,24 @@ pub fn install_stop_flag() -> anyhow::Result<Arc<AtomicBool>> {
     static FIRST_NS: AtomicU64 = AtomicU64::new(0);
     let flag = Arc::new(AtomicBool::new(false));
     monotonic_ns(); // fix the clock's origin outside the handler
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM, signal_hook::consts::SIGUSR1] {
+    for sig in
+        [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM, signal_hook::consts::SIGUSR1]
+    {
         let flag = Arc::clone(&flag);
         let handler = move || {
             let now = monotonic_ns();
             match FIRST_NS.compare_exchange(0, now, Ordering::SeqCst, Ordering::SeqCst) {
                 Ok(_) => flag.store(true, Ordering::SeqCst),
-                Err(first) if now.saturating_sub(first) > REPEAT_WINDOW_NS => signal_hook::low_level::exit(130),
+                Err(first) if now.saturating_sub(first) > REPEAT_WINDOW_NS => {
+                    signal_hook::low_level::exit(130)
+                }
                 Err(_) => {} // the same request, delivered again
             }
         };
         // SAFETY: the handler only touches atomics, reads the monotonic clock and calls the
         // async-signal-safe `_exit` (signal_hook::low_level::exit).
-        unsafe { signal_hook::low_level::register(sig, handler) }.context("installing the signal handler")?;
+        unsafe { signal_hook::low_level::register(sig, handler) }
+            .context("installing the signal handler")?;
     }
     Ok(flag)
 }
@@ -76,8 +81,9 @@ impl ResumePoint {
     /// the config was not edited). Touches nothing; every failure is bad input.
     pub fn load(run: &RunDir) -> anyhow::Result<ResumePoint> {
         let manifest = run.read_manifest()?;
-        let cfg_text = std::fs::read(run.config_resolved())
-            .map_err(|e| bad_input(format!("cannot read {}: {e}", run.config_resolved().display())))?;
+        let cfg_text = std::fs::read(run.config_resolved()).map_err(|e| {
+            bad_input(format!("cannot read {}: {e}", run.config_resolved().display()))
+        })?;
         let cfg_sha = checkpoint::sha256_bytes(&cfg_text);
         if cfg_sha != manifest.config_sha256 {
             return Err(bad_input(format!(
@@ -92,7 +98,10 @@ impl ResumePoint {
             None => None,
             Some(rel) => {
                 let dir = run.root().join(rel);
-                let m = checkpoint::verify_with_digest(&dir, manifest.last_checkpoint_sha256.as_deref())?;
+                let m = checkpoint::verify_with_digest(
+                    &dir,
+                    manifest.last_checkpoint_sha256.as_deref(),
+                )?;
                 Some((dir, m))
             }
         };
@@ -157,7 +166,12 @@ impl Trainer {
     }
 
     /// Continue a run from a verified [`ResumePoint`]: restores the backend and the curriculum.
-    pub fn resume(run: RunDir, cfg: Config, mut backend: Box<dyn Backend>, at: ResumePoint) -> anyhow::Result<Trainer> {
+    pub fn resume(
+        run: RunDir,
+        cfg: Config,
+        mut backend: Box<dyn Backend>,
+        at: ResumePoint,
+    ) -> anyhow::Result<Trainer> {
         let spec = checked_spec(&cfg, backend.as_ref())?;
         let (curriculum, iteration, env_steps) = match &at.checkpoint {
             None => (new_curriculum(&cfg, &spec)?, 0, 0),
@@ -166,9 +180,11 @@ impl Trainer {
                     .restore(&dir.join(checkpoint::BACKEND_DIR))
                     .with_context(|| format!("restoring the backend from {}", dir.display()))?;
                 let path = dir.join(checkpoint::CURRICULUM_FILE);
-                let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
-                let curriculum: Curriculum = serde_json::from_str(&text)
-                    .map_err(|e| bad_input(format!("{} does not hold a curriculum state: {e}", path.display())))?;
+                let text = std::fs::read_to_string(&path)
+                    .with_context(|| format!("reading {}", path.display()))?;
+                let curriculum: Curriculum = serde_json::from_str(&text).map_err(|e| {
+                    bad_input(format!("{} does not hold a curriculum state: {e}", path.display()))
+                })?;
                 (curriculum, m.iteration, m.env_steps)
             }
         };
@@ -216,14 +232,23 @@ impl Trainer {
         Ok(summary)
     }
 
-    fn run_inner(&mut self, stop: &AtomicBool, progress: &mut Progress, started: Instant) -> anyhow::Result<RunSummary> {
+    fn run_inner(
+        &mut self,
+        stop: &AtomicBool,
+        progress: &mut Progress,
+        started: Instant,
+    ) -> anyhow::Result<RunSummary> {
         let total = self.cfg.run.iterations;
         let first = self.iteration;
         let key = KeyMetrics::find(&self.spec.metric_names);
         let resume_at = self.resumed.then_some(self.iteration);
         let mut logs = RunLogs::open(&self.run, self.cfg.run.episode_log, resume_at)?;
         if self.resumed {
-            progress.println(&format!("resuming {} at iteration {}/{total}", self.run.root().display(), self.iteration));
+            progress.println(&format!(
+                "resuming {} at iteration {}/{total}",
+                self.run.root().display(),
+                self.iteration
+            ));
             if self.cfg.run.compact_checkpoints && self.iteration > 0 {
                 progress.println(
                     "the checkpoint is compact (run.compact_checkpoints): the env recomputed what it left out; \
@@ -251,7 +276,10 @@ impl Trainer {
             let it = self.iteration;
 
             let plan = self.curriculum.plan();
-            let mut result = self.backend.step(&plan).with_context(|| format!("iteration {it}: backend step failed"))?;
+            let mut result = self
+                .backend
+                .step(&plan)
+                .with_context(|| format!("iteration {it}: backend step failed"))?;
             self.check_finite(it, &result)?;
             for ep in &mut result.episodes {
                 ep.iteration = it;
@@ -260,7 +288,11 @@ impl Trainer {
             // failure (exit 1), not bad input.
             self.curriculum
                 .observe(it, &result.episodes, &result.occupancy, &result.resets)
-                .map_err(|e| anyhow::anyhow!("iteration {it}: the curriculum rejected the backend's results: {e:#}"))?;
+                .map_err(|e| {
+                    anyhow::anyhow!(
+                        "iteration {it}: the curriculum rejected the backend's results: {e:#}"
+                    )
+                })?;
             self.env_steps += self.spec.steps_per_iteration;
 
             let seconds = mark.elapsed().saturating_sub(excluded).as_secs_f64();
@@ -284,7 +316,12 @@ impl Trainer {
                 resets: &result.resets,
             })?;
             self.iteration += 1;
-            progress.update(self.iteration, self.env_steps, metrics.steps_per_s, &key.describe(&result.metrics));
+            progress.update(
+                self.iteration,
+                self.env_steps,
+                metrics.steps_per_s,
+                &key.describe(&result.metrics),
+            );
 
             if self.iteration % self.cfg.run.checkpoint_every == 0 || self.iteration == total {
                 let started_checkpoint = Instant::now();
@@ -368,9 +405,12 @@ impl Trainer {
             env_steps: self.env_steps,
             git_revision: self.git_revision.clone(),
         };
-        let curriculum = serde_json::to_string(&self.curriculum).context("serializing the curriculum state")?;
+        let curriculum =
+            serde_json::to_string(&self.curriculum).context("serializing the curriculum state")?;
         let (_, digest) = checkpoint::write(&self.run, &meta, self.backend.as_mut(), &curriculum)
-            .with_context(|| format!("writing checkpoint {}", crate::run_dir::checkpoint_name(self.iteration)))?;
+            .with_context(|| {
+            format!("writing checkpoint {}", crate::run_dir::checkpoint_name(self.iteration))
+        })?;
         self.last_checkpoint = Some(self.iteration);
         self.write_run_manifest(Some(digest))
     }
@@ -431,5 +471,11 @@ fn checked_spec(cfg: &Config, backend: &dyn Backend) -> anyhow::Result<Spec> {
 }
 
 fn new_curriculum(cfg: &Config, spec: &Spec) -> anyhow::Result<Curriculum> {
-    Curriculum::new(&cfg.curriculum, cfg.safety_critic.alpha, spec.dims, &spec.events, spec.steps_per_iteration)
+    Curriculum::new(
+        &cfg.curriculum,
+        cfg.safety_critic.alpha,
+        spec.dims,
+        &spec.events,
+        spec.steps_per_iteration,
+    )
 }

@@ -11,25 +11,13 @@ use psc::curriculum::priority::{ContextSignals, Transform, context_distribution}
 use psc::curriculum::{Curriculum, CurriculumConfig, Method};
 use psc::types::{Dims, EpisodeRecord, EventRealization, EventSpec, Plan};
 
-const METHODS: [Method; 6] = [
-    Method::Baseline,
-    Method::Plr,
-    Method::Lp,
-    Method::Psc,
-    Method::QcMean,
-    Method::EmpiricalCvar,
-];
+const METHODS: [Method; 6] =
+    [Method::Baseline, Method::Plr, Method::Lp, Method::Psc, Method::QcMean, Method::EmpiricalCvar];
 
 fn events() -> Vec<EventSpec> {
     vec![
-        EventSpec {
-            name: "friction".into(),
-            payload_size: 1,
-        },
-        EventSpec {
-            name: "push".into(),
-            payload_size: 2,
-        },
+        EventSpec { name: "friction".into(), payload_size: 1 },
+        EventSpec { name: "push".into(), payload_size: 2 },
     ]
 }
 
@@ -46,13 +34,7 @@ struct RawEpisode {
 fn raw_episode() -> impl Strategy<Value = RawEpisode> {
     (
         (0u32..100, 0u32..100, 0u32..100),
-        (
-            -2.0f32..5.0,
-            0.0f32..5.0,
-            0.0f32..5.0,
-            0.0f32..5.0,
-            0.0f32..5.0,
-        ),
+        (-2.0f32..5.0, 0.0f32..5.0, 0.0f32..5.0, 0.0f32..5.0, 0.0f32..5.0),
         prop::bool::weighted(0.1),
         prop::option::of((0.4f32..1.2, prop::option::of(0u32..100))),
         prop::option::of((-1.0f32..1.0, -1.0f32..1.0)),
@@ -71,21 +53,13 @@ fn to_record(raw: &RawEpisode, d: &Dims, iteration: u64, env: u32) -> EpisodeRec
     let mut events = BTreeMap::new();
     if let Some((mu, slot)) = raw.friction {
         let replayed_slot = slot.map(|s| s % d.r as u32);
-        events.insert(
-            "friction".to_string(),
-            EventRealization {
-                payload: vec![mu],
-                replayed_slot,
-            },
-        );
+        events
+            .insert("friction".to_string(), EventRealization { payload: vec![mu], replayed_slot });
     }
     if let Some((x, y)) = raw.push {
         events.insert(
             "push".to_string(),
-            EventRealization {
-                payload: vec![x, y],
-                replayed_slot: None,
-            },
+            EventRealization { payload: vec![x, y], replayed_slot: None },
         );
     }
     EpisodeRecord {
@@ -121,13 +95,7 @@ fn setup() -> impl Strategy<Value = Setup> {
         prop::sample::select(METHODS.to_vec()),
         (1usize..=2, 1usize..=4, 1usize..=3, 1usize..=4),
         (0.0f64..=1.0, 0.0f64..1.0, 0.0f64..1.0, 0.0f64..1.0),
-        (
-            0.05f64..2.0,
-            0.0f64..=1.0,
-            0.1f64..2.0,
-            1u64..=3,
-            1usize..=5,
-        ),
+        (0.05f64..2.0, 0.0f64..=1.0, 0.1f64..2.0, 1u64..=3, 1usize..=5),
         0.0f64..=1.0,
     )
         .prop_map(
@@ -148,14 +116,7 @@ fn setup() -> impl Strategy<Value = Setup> {
                         event_replay_prob: replay,
                         replay_before_graduation: false,
                     },
-                    dims: Dims {
-                        t,
-                        l,
-                        b,
-                        e: 2,
-                        r,
-                        p: 2,
-                    },
+                    dims: Dims { t, l, b, e: 2, r, p: 2 },
                 }
             },
         )
@@ -202,11 +163,7 @@ fn check_plan(c: &Curriculum, plan: &Plan) -> Result<(), TestCaseError> {
     for row in plan.evt_probs.lanes(ndarray::Axis(4)) {
         let s: f32 = row.iter().sum();
         prop_assert!(row.iter().all(|&p| p >= 0.0));
-        prop_assert!(
-            s == 0.0 || (s - 1.0).abs() < 1e-5,
-            "replay row sums to {}",
-            s
-        );
+        prop_assert!(s == 0.0 || (s - 1.0).abs() < 1e-5, "replay row sums to {}", s);
     }
     if c.method() == Method::Baseline {
         prop_assert_eq!(plan.evt_replay_prob, 0.0);

@@ -11,10 +11,7 @@ use psc::types::{Dims, EpisodeRecord, EventSpec};
 use serde_json::{Value, json};
 
 fn psc(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_psc"))
-        .args(args)
-        .output()
-        .unwrap()
+    Command::new(env!("CARGO_BIN_EXE_psc")).args(args).output().unwrap()
 }
 
 /// One JSON line of episodes.jsonl (the `EpisodeRecord` format).
@@ -48,20 +45,10 @@ fn write(dir: &tempfile::TempDir, name: &str, lines: &[String]) -> PathBuf {
 }
 
 fn replay_json(path: &Path, method: &str, extra: &[&str]) -> Value {
-    let mut args = vec![
-        "curriculum",
-        "replay",
-        path.to_str().unwrap(),
-        "--method",
-        method,
-    ];
+    let mut args = vec!["curriculum", "replay", path.to_str().unwrap(), "--method", method];
     args.extend_from_slice(extra);
     let out = psc(&args);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     serde_json::from_slice(&out.stdout).unwrap()
 }
 
@@ -87,10 +74,7 @@ fn psc_replay_hand_computed() {
     let contexts = report["contexts"].as_array().unwrap();
     assert_eq!(contexts.len(), 4);
     // S = (1, 3, –, 3) → S̃ = (0, 1, 0, 1); p = 0.3/4 + 0.7·(0, ½, 0, ½).
-    let probs: Vec<f64> = contexts
-        .iter()
-        .map(|c| c["probability"].as_f64().unwrap())
-        .collect();
+    let probs: Vec<f64> = contexts.iter().map(|c| c["probability"].as_f64().unwrap()).collect();
     for (p, want) in probs.iter().zip([0.075, 0.425, 0.075, 0.425]) {
         assert!((p - want).abs() < 1e-12, "{probs:?}");
     }
@@ -102,29 +86,17 @@ fn psc_replay_hand_computed() {
     assert!(contexts.iter().all(|c| c["admissible"] == true));
     // Context (0, 1, 1) holds two friction realizations with scores 2 and 4 → 1/3, 2/3.
     let candidates = report["replay_candidates"].as_array().unwrap();
-    let z: Vec<&Value> = candidates
-        .iter()
-        .filter(|c| c["level"] == 1 && c["bucket"] == 1)
-        .collect();
+    let z: Vec<&Value> =
+        candidates.iter().filter(|c| c["level"] == 1 && c["bucket"] == 1).collect();
     assert_eq!(z.len(), 2);
-    assert_eq!(
-        (z[0]["slot"].as_u64(), z[0]["score"].as_f64()),
-        (Some(1), Some(4.0))
-    );
+    assert_eq!((z[0]["slot"].as_u64(), z[0]["score"].as_f64()), (Some(1), Some(4.0)));
     assert!((z[0]["probability"].as_f64().unwrap() - 2.0 / 3.0).abs() < 1e-7);
     assert_eq!(z[0]["payload"], json!([1.0]));
     // The empirical-CVaR ablation replays the same file with G_0^c: S = (1, 2, –, 6).
     let report = replay_json(&path, "empirical_cvar", &[]);
-    let scores: Vec<Value> = report["contexts"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|c| c["score"].clone())
-        .collect();
-    assert_eq!(
-        scores,
-        vec![json!(1.0), json!(2.0), Value::Null, json!(6.0)]
-    );
+    let scores: Vec<Value> =
+        report["contexts"].as_array().unwrap().iter().map(|c| c["score"].clone()).collect();
+    assert_eq!(scores, vec![json!(1.0), json!(2.0), Value::Null, json!(6.0)]);
 }
 
 /// A multi-iteration file: every method's replay equals the library fed the same records.
@@ -154,18 +126,8 @@ fn replay_uses_the_same_bookkeeping_as_the_library() {
     }
     let dir = tempfile::tempdir().unwrap();
     let path = write(&dir, "episodes.jsonl", &lines);
-    let dims = Dims {
-        t: 2,
-        l: 3,
-        b: 2,
-        e: 1,
-        r: 64,
-        p: 1,
-    };
-    let events = [EventSpec {
-        name: "friction".into(),
-        payload_size: 1,
-    }];
+    let dims = Dims { t: 2, l: 3, b: 2, e: 1, r: 64, p: 1 };
+    let events = [EventSpec { name: "friction".into(), payload_size: 1 }];
     let steps =
         (records.iter().map(|r| u64::from(r.length)).sum::<u64>() as f64 / 7.0).round() as u64;
     for (method, name) in [
@@ -175,17 +137,11 @@ fn replay_uses_the_same_bookkeeping_as_the_library() {
         (Method::Baseline, "baseline"),
     ] {
         // Without --config the command uses the default settings.
-        let cfg = CurriculumConfig {
-            method,
-            ..CurriculumConfig::default()
-        };
+        let cfg = CurriculumConfig { method, ..CurriculumConfig::default() };
         let mut c = Curriculum::new(&cfg, 0.05, dims, &events, steps).unwrap();
         for it in 0..7u64 {
-            let group: Vec<EpisodeRecord> = records
-                .iter()
-                .filter(|r| r.iteration == it)
-                .cloned()
-                .collect();
+            let group: Vec<EpisodeRecord> =
+                records.iter().filter(|r| r.iteration == it).cloned().collect();
             let (occ, resets) = occupancy_from_episodes(&dims, &group);
             c.observe(it, &group, &occ, &resets).unwrap();
         }
@@ -222,16 +178,9 @@ fn table_format_and_top() {
         ),
         "{text}"
     );
-    assert!(
-        text.contains("probability") && text.contains("replay candidates"),
-        "{text}"
-    );
+    assert!(text.contains("probability") && text.contains("replay candidates"), "{text}");
     // Three non-empty (context, event) buffers, one candidate each.
-    assert_eq!(
-        text.lines().filter(|l| l.contains("friction")).count(),
-        3,
-        "{text}"
-    );
+    assert_eq!(text.lines().filter(|l| l.contains("friction")).count(), 3, "{text}");
     let report = replay_json(&path, "psc", &["--top", "1"]);
     assert_eq!(report["replay_candidates"].as_array().unwrap().len(), 3);
 }
@@ -240,10 +189,7 @@ fn assert_bad_input(args: &[&str], expected: &str) {
     let out = psc(args);
     assert_eq!(out.status.code(), Some(2), "{args:?}");
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        stderr.contains(expected),
-        "expected {expected:?} in {stderr}"
-    );
+    assert!(stderr.contains(expected), "expected {expected:?} in {stderr}");
     assert_eq!(stderr.lines().count(), 1, "one message: {stderr}");
     assert!(out.stdout.is_empty());
 }
@@ -258,26 +204,14 @@ fn bad_input_exits_2_with_one_clear_message() {
     wrong_payload[2] = record.to_string();
     let p = write(&dir, "payload.jsonl", &wrong_payload);
     assert_bad_input(
-        &[
-            "curriculum",
-            "replay",
-            p.to_str().unwrap(),
-            "--method",
-            "psc",
-        ],
+        &["curriculum", "replay", p.to_str().unwrap(), "--method", "psc"],
         "payload.jsonl line 3: env 2, context (terrain_type 0, level 1, bucket 1): event 'friction' has a payload of 2 values, expected 1",
     );
     let mut garbage = good.clone();
     garbage[1] = "{\"iteration\": 0, \"score_cvar\": NaN}".into();
     let p = write(&dir, "garbage.jsonl", &garbage);
     assert_bad_input(
-        &[
-            "curriculum",
-            "replay",
-            p.to_str().unwrap(),
-            "--method",
-            "psc",
-        ],
+        &["curriculum", "replay", p.to_str().unwrap(), "--method", "psc"],
         "garbage.jsonl line 2: not an episode record",
     );
     let mut order = good.clone();
@@ -285,48 +219,24 @@ fn bad_input_exits_2_with_one_clear_message() {
     order.push(line(2, 0, (0, 0, 0), 10, 1.0, 1.0, 0.1, 1.0, 0.7, None));
     let p = write(&dir, "order.jsonl", &order);
     assert_bad_input(
-        &[
-            "curriculum",
-            "replay",
-            p.to_str().unwrap(),
-            "--method",
-            "lp",
-        ],
+        &["curriculum", "replay", p.to_str().unwrap(), "--method", "lp"],
         "line 6: iteration 2 after iteration 3",
     );
     let mut slot = good;
     slot[0] = line(0, 0, (0, 0, 0), 10, 1.0, 1.0, 0.1, 1.0, 0.7, Some(64));
     let p = write(&dir, "slot.jsonl", &slot);
     assert_bad_input(
-        &[
-            "curriculum",
-            "replay",
-            p.to_str().unwrap(),
-            "--method",
-            "plr",
-        ],
+        &["curriculum", "replay", p.to_str().unwrap(), "--method", "plr"],
         "line 1: env 0, context (terrain_type 0, level 0, bucket 0): event 'friction' names replay slot 64",
     );
     let p = write(&dir, "empty.jsonl", &[]);
     assert_bad_input(
-        &[
-            "curriculum",
-            "replay",
-            p.to_str().unwrap(),
-            "--method",
-            "psc",
-        ],
+        &["curriculum", "replay", p.to_str().unwrap(), "--method", "psc"],
         "holds no episode records",
     );
     let missing = dir.path().join("missing.jsonl");
     assert_bad_input(
-        &[
-            "curriculum",
-            "replay",
-            missing.to_str().unwrap(),
-            "--method",
-            "psc",
-        ],
+        &["curriculum", "replay", missing.to_str().unwrap(), "--method", "psc"],
         "cannot open",
     );
 }
@@ -368,23 +278,10 @@ fn replay_with_a_run_config() {
         }
     }
     let path = write(&dir, "episodes.jsonl", &lines);
-    let dims = Dims {
-        t: 2,
-        l: 4,
-        b: 2,
-        e: 2,
-        r: 4,
-        p: 9,
-    };
+    let dims = Dims { t: 2, l: 4, b: 2, e: 2, r: 4, p: 9 };
     let events = [
-        EventSpec {
-            name: "push".into(),
-            payload_size: 9,
-        },
-        EventSpec {
-            name: "friction".into(),
-            payload_size: 1,
-        },
+        EventSpec { name: "push".into(), payload_size: 9 },
+        EventSpec { name: "friction".into(), payload_size: 1 },
     ];
     let expected = |method: Method| {
         let cfg = CurriculumConfig {
@@ -395,11 +292,8 @@ fn replay_with_a_run_config() {
         };
         let mut c = Curriculum::new(&cfg, 0.5, dims, &events, 24).unwrap();
         for it in 0..6u64 {
-            let group: Vec<EpisodeRecord> = records
-                .iter()
-                .filter(|r| r.iteration == it)
-                .cloned()
-                .collect();
+            let group: Vec<EpisodeRecord> =
+                records.iter().filter(|r| r.iteration == it).cloned().collect();
             let (occ, resets) = occupancy_from_episodes(&dims, &group);
             c.observe(it, &group, &occ, &resets).unwrap();
         }
@@ -415,20 +309,12 @@ fn replay_with_a_run_config() {
         ];
         all.extend_from_slice(args);
         let out = psc(&all);
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
         let report: Value = serde_json::from_slice(&out.stdout).unwrap();
         assert_eq!(report["method"], name);
         let c = expected(method);
         let contexts: Vec<ContextRow> = serde_json::from_value(report["contexts"].clone()).unwrap();
-        assert_eq!(
-            contexts.len(),
-            16,
-            "the config's grid, including the never-reached level 3"
-        );
+        assert_eq!(contexts.len(), 16, "the config's grid, including the never-reached level 3");
         assert_eq!(contexts, c.contexts(), "{name}");
         let candidates: Vec<ReplayCandidate> =
             serde_json::from_value(report["replay_candidates"].clone()).unwrap();
@@ -437,36 +323,17 @@ fn replay_with_a_run_config() {
     };
     // LP with 2-iteration stages over 6 iterations: the table has moved off uniform.
     let lp = check(&[], Method::Lp, "lp");
-    let admissible: Vec<f64> = lp
-        .iter()
-        .filter(|r| r.admissible && r.terrain_type == 0)
-        .map(|r| r.probability)
-        .collect();
-    assert!(
-        admissible.iter().any(|&p| (p - admissible[0]).abs() > 1e-6),
-        "{admissible:?}"
-    );
+    let admissible: Vec<f64> =
+        lp.iter().filter(|r| r.admissible && r.terrain_type == 0).map(|r| r.probability).collect();
+    assert!(admissible.iter().any(|&p| (p - admissible[0]).abs() > 1e-6), "{admissible:?}");
     // α = 0.5 from the config: k = ⌈0.5·n⌉ of the buffered G_0^c.
-    check(
-        &["--method", "empirical_cvar"],
-        Method::EmpiricalCvar,
-        "empirical_cvar",
-    );
+    check(&["--method", "empirical_cvar"], Method::EmpiricalCvar, "empirical_cvar");
     check(&["--set", "curriculum.method=plr"], Method::Plr, "plr");
     // A record outside the config's grid is rejected.
-    let outside = write(
-        &dir,
-        "outside.jsonl",
-        &[line(0, 0, (2, 0, 0), 10, 1.0, 1.0, 0.1, 1.0, 0.7, None)],
-    );
+    let outside =
+        write(&dir, "outside.jsonl", &[line(0, 0, (2, 0, 0), 10, 1.0, 1.0, 0.1, 1.0, 0.7, None)]);
     assert_bad_input(
-        &[
-            "curriculum",
-            "replay",
-            outside.to_str().unwrap(),
-            "--config",
-            config.to_str().unwrap(),
-        ],
+        &["curriculum", "replay", outside.to_str().unwrap(), "--config", config.to_str().unwrap()],
         "outside.jsonl line 1: env 0, context (terrain_type 2, level 0, bucket 0): unknown context: terrain_type 2 is outside 0..2",
     );
     // Neither --method nor --config.

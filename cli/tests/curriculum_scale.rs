@@ -21,10 +21,7 @@ fn episodes(d: &Dims, events: &[EventSpec], iteration: u64, n: usize) -> Vec<Epi
                     let payload = (0..e.payload_size).map(|j| x + j as f32).collect();
                     (
                         e.name.clone(),
-                        EventRealization {
-                            payload,
-                            replayed_slot: (k % 3 == 0).then_some(1),
-                        },
+                        EventRealization { payload, replayed_slot: (k % 3 == 0).then_some(1) },
                     )
                 })
                 .collect();
@@ -55,38 +52,19 @@ fn episodes(d: &Dims, events: &[EventSpec], iteration: u64, n: usize) -> Vec<Epi
 #[test]
 #[ignore = "timing at paper scale; run in release with --ignored --nocapture"]
 fn paper_scale_costs() {
-    let d = Dims {
-        t: 20,
-        l: 10,
-        b: 3,
-        e: 4,
-        r: 64,
-        p: 9,
-    };
-    let events: Vec<EventSpec> = [
-        ("friction", 1),
-        ("base_mass", 1),
-        ("base_com", 3),
-        ("push", 9),
-    ]
-    .iter()
-    .map(|(n, s)| EventSpec {
-        name: n.to_string(),
-        payload_size: *s,
-    })
-    .collect();
+    let d = Dims { t: 20, l: 10, b: 3, e: 4, r: 64, p: 9 };
+    let events: Vec<EventSpec> = [("friction", 1), ("base_mass", 1), ("base_com", 3), ("push", 9)]
+        .iter()
+        .map(|(n, s)| EventSpec { name: n.to_string(), payload_size: *s })
+        .collect();
     let occ = Array3::from_elem((d.t, d.l, d.b), 327.68f32);
     let resets = Array3::from_elem((d.t, d.l, d.b), 1);
     for method in [Method::Psc, Method::EmpiricalCvar, Method::Plr, Method::Lp] {
-        let cfg = CurriculumConfig {
-            method,
-            ..CurriculumConfig::default()
-        };
+        let cfg = CurriculumConfig { method, ..CurriculumConfig::default() };
         let mut c = Curriculum::new(&cfg, 0.05, d, &events, 196_608).unwrap();
         // Fill every score ring (128) and event ring (64): 600 contexts × 128 episodes.
         for it in 0..100 {
-            c.observe(it, &episodes(&d, &events, it, 800), &occ, &resets)
-                .unwrap();
+            c.observe(it, &episodes(&d, &events, it, 800), &occ, &resets).unwrap();
         }
         let records = episodes(&d, &events, 100, 200);
         let t = Instant::now();

@@ -39,20 +39,13 @@ fn code(o: &Output) -> i32 {
 }
 
 fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
+    format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
 }
 
 fn trained() -> (tempfile::TempDir, PathBuf) {
     let tmp = tempfile::tempdir().expect("tmp");
     std::fs::write(tmp.path().join("cfg.toml"), CONFIG).expect("cfg");
-    let o = psc(
-        tmp.path(),
-        &["train", "--config", "cfg.toml", "--out", "run"],
-    );
+    let o = psc(tmp.path(), &["train", "--config", "cfg.toml", "--out", "run"]);
     assert_eq!(code(&o), 0, "{}", text(&o));
     let run = tmp.path().join("run");
     (tmp, run)
@@ -70,17 +63,11 @@ fn evaluates_last_checkpoint_into_eval_dir() {
     let s = summary(&run.join("eval/summary.json"));
     assert_eq!(s["checkpoint"]["id"], "iter_000006");
     assert_eq!(s["backend"], "fake");
-    let names: Vec<&String> = s["conditions"]
-        .as_object()
-        .expect("conditions")
-        .keys()
-        .collect();
+    let names: Vec<&String> = s["conditions"].as_object().expect("conditions").keys().collect();
     assert_eq!(names.len(), 6);
     let out = String::from_utf8_lossy(&o.stdout);
     assert!(out.contains("iter_000006 (iteration 6) — 12 envs"), "{out}");
-    for c in [
-        "clean_v1", "clean_v2", "clean_v3", "noise_v1", "noise_v2", "noise_v3",
-    ] {
+    for c in ["clean_v1", "clean_v2", "clean_v3", "noise_v1", "noise_v2", "noise_v3"] {
         assert!(out.lines().any(|l| l.starts_with(c)), "{c} missing:\n{out}");
     }
 }
@@ -92,10 +79,7 @@ fn named_checkpoint_is_evaluated() {
     let (tmp, run) = trained();
     let o = psc(tmp.path(), &["eval", "run", "--checkpoint", "3"]);
     assert_eq!(code(&o), 0, "{}", text(&o));
-    assert_eq!(
-        summary(&run.join("eval/summary.json"))["checkpoint"]["id"],
-        "iter_000003"
-    );
+    assert_eq!(summary(&run.join("eval/summary.json"))["checkpoint"]["id"], "iter_000003");
     assert!(String::from_utf8_lossy(&o.stdout).contains("iter_000003 (iteration 3)"));
 }
 
@@ -105,27 +89,14 @@ fn bad_input_exits_2_and_writes_nothing() {
     let cases: Vec<(Vec<&str>, &str)> = vec![
         (vec!["eval", "nowhere"], "not a directory"),
         (vec!["eval", "."], "not a PSC run directory"),
-        (
-            vec!["eval", "run", "--checkpoint", "5"],
-            "no complete checkpoint iter_000005",
-        ),
-        (
-            vec!["eval", "run", "--set", "env.num_envs=4"],
-            "only eval.* and runtime.*",
-        ),
-        (
-            vec!["eval", "run", "--set", "eval.num_envz=4"],
-            "unknown config key",
-        ),
+        (vec!["eval", "run", "--checkpoint", "5"], "no complete checkpoint iter_000005"),
+        (vec!["eval", "run", "--set", "env.num_envs=4"], "only eval.* and runtime.*"),
+        (vec!["eval", "run", "--set", "eval.num_envz=4"], "unknown config key"),
     ];
     for (args, want) in cases {
         let o = psc(tmp.path(), &args);
         assert_eq!(code(&o), 2, "{args:?}: {}", text(&o));
-        assert!(
-            text(&o).contains(want),
-            "{args:?}: want `{want}` in\n{}",
-            text(&o)
-        );
+        assert!(text(&o).contains(want), "{args:?}: want `{want}` in\n{}", text(&o));
     }
     // A tampered checkpoint file fails its checksum.
     let state = run.join("checkpoints/iter_000006/curriculum.json");

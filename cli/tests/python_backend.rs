@@ -15,8 +15,6 @@ use common::test_venv;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-
-
 const CONFIG: &str = r#"
 seed = 3
 [run]
@@ -194,7 +192,15 @@ fn api_version_mismatch_and_missing_venv_are_bad_input() {
 fn terrain_goes_through_call_api() {
     let Some(sb) = Sandbox::new() else { return };
     let o = sb
-        .cmd(&["terrain", "--config", "cfg.toml", "--set", "env.terrain.num_types=7", "--out", "t.png"])
+        .cmd(&[
+            "terrain",
+            "--config",
+            "cfg.toml",
+            "--set",
+            "env.terrain.num_types=7",
+            "--out",
+            "t.png",
+        ])
         .output()
         .expect("run");
     assert_eq!(code(&o), 0, "{}", stderr(&o));
@@ -223,7 +229,8 @@ fn sigint_during_a_python_step_finishes_it_checkpoints_and_exits_130() {
     assert_eq!(code(&o), 130, "{}", stderr(&o));
     assert!(!stderr(&o).contains("KeyboardInterrupt"), "{}", stderr(&o));
     let m: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(sb.path("run/manifest.json")).expect("m")).expect("json");
+        serde_json::from_str(&std::fs::read_to_string(sb.path("run/manifest.json")).expect("m"))
+            .expect("json");
     let done = m["iteration"].as_u64().expect("it");
     assert!(done >= 2, "the step in flight was finished: {done}");
     assert_eq!(lines(&metrics).len() as u64, done);

@@ -15,7 +15,8 @@ fn call_api_round_trip() {
     let pipeline = common::write_pipeline(dir.path());
     // SAFETY: set before the interpreter starts; this test binary runs only this test.
     unsafe { std::env::set_var("PSC_JAX_PIPELINE", &pipeline) };
-    let cfg = Config::from_toml_str("[runtime]\nplatform = \"cpu\"\ncompilation_cache = false\n").expect("cfg");
+    let cfg = Config::from_toml_str("[runtime]\nplatform = \"cpu\"\ncompilation_cache = false\n")
+        .expect("cfg");
     let settings = RuntimeSettings::new(&cfg, Some(&venv)).expect("settings");
     assert_eq!(settings.platform, Platform::Cpu);
     let rt = PythonRuntime::start(&settings).expect("start");
@@ -31,7 +32,10 @@ fn call_api_round_trip() {
     let rt2 = PythonRuntime::start(&settings).expect("restart");
     let err = rt2.call_api("render_terrain", &["not json", "x"]).expect_err("bad json");
     let msg = format!("{err:#}");
-    assert!(msg.contains("jax_pipeline.api.render_terrain failed") && msg.contains("JSONDecodeError"), "{msg}");
+    assert!(
+        msg.contains("jax_pipeline.api.render_terrain failed") && msg.contains("JSONDecodeError"),
+        "{msg}"
+    );
     let err = rt2.call_api("no_such_function", &[]).expect_err("missing");
     assert!(format!("{err:#}").contains("AttributeError"), "{err:#}");
     assert_eq!(std::env::var("JAX_PLATFORMS").as_deref(), Ok("cpu"));

@@ -34,8 +34,7 @@ fn make_run(
     let Some(success) = success else { return };
     let mut conditions = serde_json::Map::new();
     for (c, s) in CONDS.iter().zip(success) {
-        let mut v =
-            serde_json::json!({"success_pct": s, "episodes": 200, "assignment_sha256": format!("hash-{}", &c[6..])});
+        let mut v = serde_json::json!({"success_pct": s, "episodes": 200, "assignment_sha256": format!("hash-{}", &c[6..])});
         if c.starts_with("clean") {
             v["diagnostics"] = serde_json::json!({"spearman_mean_return": {"value": 0.0}});
         }
@@ -117,7 +116,10 @@ fn tables_by_hand_with_missing_runs_and_mixed_checkpoints() {
     }
     // LP's seed 23 was evaluated at iteration 8: flagged.
     assert!(md.contains("MIXED CHECKPOINTS: runs of LP were evaluated at different checkpoints: iteration 10 (seeds 13, 19); iteration 8 (seeds 23)"), "{md}");
-    assert!(md.contains("LP seed 23 was evaluated at iteration 8, not at its final iteration 10"), "{md}");
+    assert!(
+        md.contains("LP seed 23 was evaluated at iteration 8, not at its final iteration 10"),
+        "{md}"
+    );
     assert!(md.contains("Figures were skipped: PSC_BACKEND=fake"), "{md}");
     assert!(md.contains("| Baseline | 19 | 10/10 | — | MISSING: no eval/summary.json |"), "{md}");
 
@@ -128,7 +130,8 @@ fn tables_by_hand_with_missing_runs_and_mixed_checkpoints() {
     assert!(tex.contains("$-3.00{\\pm}2.00$"), "{tex}");
     // JSON and CSV of everything.
     let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("json")).expect("json");
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("json"))
+            .expect("json");
     assert_eq!(summary["seeds"], serde_json::json!([13, 19, 23]));
     assert_eq!(summary["labels"], serde_json::json!(["baseline", "lp", "psc"]));
     let csv = std::fs::read_to_string(out.join("runs.csv")).expect("csv");
@@ -144,7 +147,8 @@ fn different_assignments_are_flagged_and_no_runs_is_bad_input() {
     make_run(&runs, "lp", "lp", 13, 10, cn(90.0, 90.0), None);
     // Re-hash LP's clean_v2 as if evaluated on another grid.
     let p = runs.join("lp/seed_13/eval/summary.json");
-    let mut v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&p).expect("r")).expect("j");
+    let mut v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&p).expect("r")).expect("j");
     v["conditions"]["clean_v2"]["assignment_sha256"] = serde_json::json!("other-grid");
     std::fs::write(&p, v.to_string()).expect("w");
     let out = d.path().join("rep");

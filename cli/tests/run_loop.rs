@@ -76,7 +76,8 @@ fn metrics_without_timing(run: &Path) -> Vec<serde_json::Value> {
 }
 
 fn manifest(run: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(run.join("manifest.json")).expect("manifest")).expect("json")
+    serde_json::from_str(&std::fs::read_to_string(run.join("manifest.json")).expect("manifest"))
+        .expect("json")
 }
 
 fn checkpoint_iters(run: &Path) -> Vec<u64> {
@@ -111,10 +112,12 @@ fn checkpoints_at_cadence_and_end() {
     assert!(run.join("config.resolved.toml").is_file());
     let alloc = std::fs::read_to_string(run.join("allocation.jsonl")).expect("alloc");
     assert_eq!(alloc.lines().count(), 10);
-    let first: serde_json::Value = serde_json::from_str(alloc.lines().next().expect("line")).expect("json");
+    let first: serde_json::Value =
+        serde_json::from_str(alloc.lines().next().expect("line")).expect("json");
     assert_eq!(first["occupancy"].as_array().expect("T").len(), 2);
     assert_eq!(first["env_steps"], 8.0 * 24.0);
-    let level_sum: f64 = first["level"].as_array().expect("L").iter().map(|v| v.as_f64().expect("f")).sum();
+    let level_sum: f64 =
+        first["level"].as_array().expect("L").iter().map(|v| v.as_f64().expect("f")).sum();
     assert!((level_sum - 1.0).abs() < 1e-12);
     let episodes = std::fs::read_to_string(run.join("episodes.jsonl")).expect("episodes");
     assert!(episodes.lines().count() > 0);
@@ -135,10 +138,17 @@ fn checkpoints_at_cadence_and_end() {
 #[test]
 fn nan_stops_keeps_last_good_checkpoint() {
     let sb = Sandbox::new();
-    let o = sb.cmd(&["train", "--config", "cfg.toml", "--out", "run"]).env("PSC_FAKE_NAN_AT", "7").output().expect("run");
+    let o = sb
+        .cmd(&["train", "--config", "cfg.toml", "--out", "run"])
+        .env("PSC_FAKE_NAN_AT", "7")
+        .output()
+        .expect("run");
     assert_eq!(code(&o), 1, "{}", stderr(&o));
     let err = stderr(&o);
-    assert!(err.contains("iteration 7") && err.contains("`loss/value`") && err.contains("NaN"), "{err}");
+    assert!(
+        err.contains("iteration 7") && err.contains("`loss/value`") && err.contains("NaN"),
+        "{err}"
+    );
     assert!(err.contains("iter_000006"), "{err}");
     let run = sb.path("run");
     assert_eq!(checkpoint_iters(&run), vec![3, 6]);
@@ -159,7 +169,11 @@ fn wait_for_lines(path: &Path, n: usize, child: &mut Child) {
         if let Ok(Some(status)) = child.try_wait() {
             panic!("psc exited early with {status}");
         }
-        assert!(t0.elapsed() < Duration::from_secs(60), "timed out waiting for {n} lines in {}", path.display());
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "timed out waiting for {n} lines in {}",
+            path.display()
+        );
         std::thread::sleep(Duration::from_millis(20));
     }
 }
@@ -222,7 +236,10 @@ fn a_signal_delivered_twice_at_once_still_checkpoints_a_later_second_one_exits()
     let o = child.wait_with_output().expect("wait");
     assert_eq!(code(&o), 130, "{}", stderr(&o));
     let done = manifest(&run)["iteration"].as_u64().expect("iteration");
-    assert!(done >= 4 && checkpoint_iters(&run).contains(&done), "no checkpoint after a doubled SIGTERM");
+    assert!(
+        done >= 4 && checkpoint_iters(&run).contains(&done),
+        "no checkpoint after a doubled SIGTERM"
+    );
 
     let mut child = spawn_train(&sb, "run2", 1500);
     wait_for_lines(&sb.path("run2").join("metrics.jsonl"), 1, &mut child);
@@ -349,7 +366,11 @@ fn corrupt_checkpoint_refuses_resume() {
     let metrics_before = std::fs::read_to_string(run.join("metrics.jsonl")).expect("m");
     let o = sb.cmd(&["resume", "run"]).output().expect("resume");
     assert_eq!(code(&o), 2, "{}", stderr(&o));
-    assert!(stderr(&o).contains("corrupt") && stderr(&o).contains("python/fake_state.json"), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("corrupt") && stderr(&o).contains("python/fake_state.json"),
+        "{}",
+        stderr(&o)
+    );
     // Nothing was touched: logs are not truncated, the tampered file is still there.
     assert_eq!(std::fs::read_to_string(run.join("metrics.jsonl")).expect("m"), metrics_before);
     assert_eq!(std::fs::read(&state).expect("read"), bytes);
@@ -376,7 +397,8 @@ fn config_command_prints_resolved() {
     assert_eq!(v["seed"], 19);
     assert_eq!(v["ppo"]["steps_per_env"], 24);
     let o = sb.cmd(&["config", "cfg.toml"]).output().expect("run");
-    let back = psc::config::Config::from_toml_str(&String::from_utf8_lossy(&o.stdout)).expect("reparse");
+    let back =
+        psc::config::Config::from_toml_str(&String::from_utf8_lossy(&o.stdout)).expect("reparse");
     assert_eq!(back.env.num_envs, 8);
 }
 
@@ -389,7 +411,11 @@ fn a_live_run_dir_has_one_writer() {
     // A second writer is refused (exit 2, naming the holder) and changes nothing.
     let o = sb.cmd(&["resume", "run"]).output().expect("resume");
     assert_eq!(code(&o), 2, "{}", stderr(&o));
-    assert!(stderr(&o).contains("in use") && stderr(&o).contains(&format!("pid {}", child.id())), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("in use") && stderr(&o).contains(&format!("pid {}", child.id())),
+        "{}",
+        stderr(&o)
+    );
     let o = sb
         .cmd(&["train", "--config", "cfg.toml", "--out", "run", "--overwrite"])
         .output()

@@ -150,7 +150,10 @@ fn alive(pid: i32) -> bool {
 }
 
 fn headers(log: &Path, step: &str) -> usize {
-    read(log).lines().filter(|l| l.starts_with("=== psc sweep") && l.contains(&format!("| step {step} |"))).count()
+    read(log)
+        .lines()
+        .filter(|l| l.starts_with("=== psc sweep") && l.contains(&format!("| step {step} |")))
+        .count()
 }
 
 #[test]
@@ -200,7 +203,11 @@ fn sweep_runs_everything_then_a_killed_sweep_continues_without_redoing_finished_
     let o = sb.sweep(&[]).output().expect("rerun");
     assert_eq!(code(&o), 0, "{}\n{}", text(&o.stdout), text(&o.stderr));
     assert_eq!(mtime(&first.join("manifest.json")), first_manifest, "a finished run was retrained");
-    assert_eq!(mtime(&first.join("eval/summary.json")), first_summary, "a finished run was re-evaluated");
+    assert_eq!(
+        mtime(&first.join("eval/summary.json")),
+        first_summary,
+        "a finished run was re-evaluated"
+    );
     assert_eq!(headers(&first.join("log.txt"), "train"), 1);
     assert_eq!(headers(&second.join("log.txt"), "train"), 1);
     assert_eq!(headers(&second.join("log.txt"), "resume"), 1, "{}", read(&second.join("log.txt")));
@@ -234,7 +241,11 @@ fn sweep_runs_everything_then_a_killed_sweep_continues_without_redoing_finished_
     // The resumed run's metrics cover every iteration exactly once.
     let its: Vec<u64> = read(&second.join("metrics.jsonl"))
         .lines()
-        .map(|l| serde_json::from_str::<serde_json::Value>(l).expect("line")["iteration"].as_u64().expect("it"))
+        .map(|l| {
+            serde_json::from_str::<serde_json::Value>(l).expect("line")["iteration"]
+                .as_u64()
+                .expect("it")
+        })
         .collect();
     assert_eq!(its, [0, 1, 2, 3, 4, 5]);
     // The report ran over the cohort.
@@ -321,7 +332,11 @@ fn one_run_per_gpu_at_a_time_and_the_device_is_logged() {
     // The two GPUs did work at the same time (otherwise the test shows nothing).
     let overlap = spans.iter().any(|a| spans.iter().any(|b| a.0 != b.0 && a.1 < b.2 && b.1 < a.2));
     assert!(overlap, "{spans:?}");
-    assert!(text(&o.stdout).contains("GPU 0") && text(&o.stdout).contains("GPU 1"), "{}", text(&o.stdout));
+    assert!(
+        text(&o.stdout).contains("GPU 0") && text(&o.stdout).contains("GPU 1"),
+        "{}",
+        text(&o.stdout)
+    );
 }
 
 #[test]
@@ -359,7 +374,11 @@ fn bad_specs_and_overrides_exit_2_before_anything_runs() {
     assert_eq!(code(&o), 2, "{}", text(&o.stderr));
     assert!(text(&o.stderr).contains("ppo.epochz"), "{}", text(&o.stderr));
     assert!(!sb.path("out").exists());
-    std::fs::write(sb.path("bad.toml"), "name = \"s\"\nbase = \"cfg.toml\"\nseeds = [1]\nmethodz = 1\n").expect("w");
+    std::fs::write(
+        sb.path("bad.toml"),
+        "name = \"s\"\nbase = \"cfg.toml\"\nseeds = [1]\nmethodz = 1\n",
+    )
+    .expect("w");
     let o = sb.cmd(&["sweep", "bad.toml"]).output().expect("sweep");
     assert_eq!(code(&o), 2);
     assert!(text(&o.stderr).contains("methodz"), "{}", text(&o.stderr));
@@ -394,28 +413,46 @@ fn fake_slurm_bin(dir: &Path) -> PathBuf {
 fn slurm_scripts_are_written_submitted_and_their_task_body_trains_and_requeues() {
     let sb = Sandbox::new(SPEC);
     // Without sbatch: scripts and instructions.
-    let o = sb.sweep(&["--slurm", "--set", "run.iterations=30"]).env("PATH", "/usr/bin:/bin").output().expect("slurm");
+    let o = sb
+        .sweep(&["--slurm", "--set", "run.iterations=30"])
+        .env("PATH", "/usr/bin:/bin")
+        .output()
+        .expect("slurm");
     assert_eq!(code(&o), 0, "{}", text(&o.stderr));
     assert!(text(&o.stdout).contains("sbatch is not on PATH"), "{}", text(&o.stdout));
     let array = read(&sb.path("out/s/slurm/array.sbatch"));
     assert!(array.contains("#SBATCH --array=0-3\n"), "{array}");
     assert!(array.contains("--only-index \"$SLURM_ARRAY_TASK_ID\""), "{array}");
     assert!(array.contains("--set run.iterations=30"), "{array}");
-    let syntax = Command::new("bash").arg("-n").arg(sb.path("out/s/slurm/array.sbatch")).status().expect("bash -n");
+    let syntax = Command::new("bash")
+        .arg("-n")
+        .arg(sb.path("out/s/slurm/array.sbatch"))
+        .status()
+        .expect("bash -n");
     assert!(syntax.success());
 
     // With a stand-in sbatch on PATH: the array, then the report with afterok on the array id.
     let bin = fake_slurm_bin(sb.dir.path());
     let path = format!("{}:/usr/bin:/bin", bin.display());
-    let o = sb.sweep(&["--slurm", "--set", "run.iterations=30"]).env("PATH", &path).output().expect("slurm");
+    let o = sb
+        .sweep(&["--slurm", "--set", "run.iterations=30"])
+        .env("PATH", &path)
+        .output()
+        .expect("slurm");
     assert_eq!(code(&o), 0, "{}", text(&o.stderr));
     let calls = read(&sb.path("slurm_calls.txt"));
     let lines: Vec<&str> = calls.lines().collect();
     assert_eq!(lines.len(), 2, "{calls}");
-    assert_eq!(lines[0], format!("sbatch --parsable {}", sb.path("out/s/slurm/array.sbatch").display()));
+    assert_eq!(
+        lines[0],
+        format!("sbatch --parsable {}", sb.path("out/s/slurm/array.sbatch").display())
+    );
     assert_eq!(
         lines[1],
-        format!("sbatch --parsable --dependency=afterok:4001 {}", sb.path("out/s/slurm/report.sbatch").display())
+        format!(
+            "sbatch --parsable --dependency=afterok:4001 {}",
+            sb.path("out/s/slurm/report.sbatch").display()
+        )
     );
     assert!(text(&o.stdout).contains("submitted array job 4001"), "{}", text(&o.stdout));
 

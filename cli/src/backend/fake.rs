@@ -59,7 +59,11 @@ impl FakeOptions {
     pub fn from_env() -> anyhow::Result<FakeOptions> {
         let parse = |name: &str| -> anyhow::Result<Option<u64>> {
             match std::env::var(name) {
-                Ok(v) => v.trim().parse::<u64>().map(Some).with_context(|| format!("{name}={v}: expected an integer")),
+                Ok(v) => v
+                    .trim()
+                    .parse::<u64>()
+                    .map(Some)
+                    .with_context(|| format!("{name}={v}: expected an integer")),
                 Err(_) => Ok(None),
             }
         };
@@ -195,7 +199,8 @@ impl Backend for FakeBackend {
         let it = self.state.iteration;
         // One RNG stream per iteration, keyed by seed and iteration: a restored run continues
         // with the same draws.
-        let mut rng = ChaCha8Rng::seed_from_u64(self.state.seed ^ it.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let mut rng =
+            ChaCha8Rng::seed_from_u64(self.state.seed ^ it.wrapping_mul(0x9E37_79B9_7F4A_7C15));
         let n = self.state.envs.len();
         let mut occupancy = Array3::<f32>::zeros((d.t, d.l, d.b));
         let mut resets = Array3::<i32>::zeros((d.t, d.l, d.b));
@@ -279,7 +284,8 @@ impl Backend for FakeBackend {
             resets[[tau, env.level as usize, env.bucket as usize]] += 1;
         }
         // Metrics: deterministic functions of seed, iteration and state.
-        let mean_level = self.state.envs.iter().map(|e| e.level as f64).sum::<f64>() / n.max(1) as f64;
+        let mean_level =
+            self.state.envs.iter().map(|e| e.level as f64).sum::<f64>() / n.max(1) as f64;
         let mean_return = if episodes.is_empty() {
             0.0
         } else {
@@ -296,7 +302,8 @@ impl Backend for FakeBackend {
             1.0 - 0.001 * x,
             mean_return,
             episodes.iter().map(|e| e.length as f64).sum::<f64>() / episodes.len().max(1) as f64,
-            episodes.iter().map(|e| e.safety_return as f64).sum::<f64>() / episodes.len().max(1) as f64,
+            episodes.iter().map(|e| e.safety_return as f64).sum::<f64>()
+                / episodes.len().max(1) as f64,
             mean_level,
         ]
         .into_iter()
@@ -318,14 +325,17 @@ impl Backend for FakeBackend {
 
     fn save(&mut self, dir: &Path) -> anyhow::Result<()> {
         let path = dir.join(STATE_FILE);
-        let text = serde_json::to_string(&self.state).context("serializing the fake backend state")?;
+        let text =
+            serde_json::to_string(&self.state).context("serializing the fake backend state")?;
         std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))
     }
 
     fn restore(&mut self, dir: &Path) -> anyhow::Result<()> {
         let path = dir.join(STATE_FILE);
-        let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
-        let state: FakeState = serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("reading {}", path.display()))?;
+        let state: FakeState =
+            serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
         anyhow::ensure!(
             state.envs.len() == self.state.envs.len(),
             "fake state in {} has {} envs, the config {}",
@@ -387,7 +397,11 @@ mod tests {
             // Every completed episode is followed by exactly one new start.
             assert_eq!(r.resets.sum() as usize, r.episodes.len());
             for e in &r.episodes {
-                assert!((e.terrain_type as usize) < d.t && (e.level as usize) < d.l && (e.bucket as usize) < d.b);
+                assert!(
+                    (e.terrain_type as usize) < d.t
+                        && (e.level as usize) < d.l
+                        && (e.bucket as usize) < d.b
+                );
                 assert_eq!(e.terrain_type as usize, e.env as usize * d.t / 12);
                 assert_eq!(e.events.len(), d.e);
                 assert_eq!(e.events["push"].payload.len(), 9);

@@ -46,7 +46,8 @@ pub fn assignment_sha256(cfg: &Config, v: u32) -> String {
     let t = cfg.env.terrain.num_types;
     let c = cfg.eval.commands.len().max(1);
     let counts = level_counts(v, cfg.env.terrain.num_levels, n);
-    let level: Vec<i32> = counts.iter().enumerate().flat_map(|(l, &k)| std::iter::repeat_n(l as i32, k)).collect();
+    let level: Vec<i32> =
+        counts.iter().enumerate().flat_map(|(l, &k)| std::iter::repeat_n(l as i32, k)).collect();
     let lcm = t / gcd(t, c) * c;
     let mut h = Sha256::new();
     h.update(format!("psc-eval-assignment-v1 n={n}\n").as_bytes());
@@ -74,11 +75,17 @@ fn unit(parts: &str) -> f64 {
 }
 
 /// Evaluate `run_dir` (fake): write `eval/summary.json` and `eval/conditions.csv`.
-pub fn evaluate(run_dir: &Path, checkpoint_iter: Option<u64>, overrides: &[String]) -> anyhow::Result<()> {
+pub fn evaluate(
+    run_dir: &Path,
+    checkpoint_iter: Option<u64>,
+    overrides: &[String],
+) -> anyhow::Result<()> {
     let run = RunDir::open(run_dir)?;
     for o in overrides {
         if !o.trim_start().starts_with("eval.") {
-            return Err(bad_input(format!("--set {o}: only eval.* keys may be overridden at evaluation")));
+            return Err(bad_input(format!(
+                "--set {o}: only eval.* keys may be overridden at evaluation"
+            )));
         }
     }
     let cfg = Config::load(&run.config_resolved(), overrides)?;
@@ -87,7 +94,10 @@ pub fn evaluate(run_dir: &Path, checkpoint_iter: Option<u64>, overrides: &[Strin
         Some(it) => run.checkpoint(it),
         None => {
             let rel = manifest.last_checkpoint.clone().ok_or_else(|| {
-                bad_input(format!("{} has no complete checkpoint yet: train it first", run_dir.display()))
+                bad_input(format!(
+                    "{} has no complete checkpoint yet: train it first",
+                    run_dir.display()
+                ))
             })?;
             run.root().join(rel)
         }
@@ -99,16 +109,21 @@ pub fn evaluate(run_dir: &Path, checkpoint_iter: Option<u64>, overrides: &[Strin
     let manifest_sha256 = checkpoint::sha256_file(&ck_dir.join(checkpoint::MANIFEST_FILE))?;
     let method = cfg.curriculum.method.name();
     let id = checkpoint_name(ck.iteration);
-    let key = |cond: &str, what: &str| format!("{}|{method}|{cond}|{}|{what}", cfg.seed, ck.iteration);
+    let key =
+        |cond: &str, what: &str| format!("{}|{method}|{cond}|{}|{what}", cfg.seed, ck.iteration);
 
     let mut conditions = serde_json::Map::new();
-    let mut csv = String::from("condition,noisy,occupancy,episodes,successes,failures,success_pct,assignment_sha256\n");
+    let mut csv = String::from(
+        "condition,noisy,occupancy,episodes,successes,failures,success_pct,assignment_sha256\n",
+    );
     let mut pcts = Vec::new();
     for noisy in [false, true] {
         for &v in &cfg.eval.occupancy {
             let name = format!("{}_v{v}", if noisy { "noise" } else { "clean" });
             let u = unit(&key(&name, "success"));
-            let target = 80.0 + 15.0 * u - 1.5 * f64::from(v.saturating_sub(1)) - if noisy { 2.0 } else { 0.0 };
+            let target = 80.0 + 15.0 * u
+                - 1.5 * f64::from(v.saturating_sub(1))
+                - if noisy { 2.0 } else { 0.0 };
             let episodes = (cfg.eval.num_envs as u64).max(1) * 2;
             let successes = ((episodes as f64) * target / 100.0).round() as u64;
             let pct = 100.0 * successes as f64 / episodes as f64;
@@ -128,7 +143,10 @@ pub fn evaluate(run_dir: &Path, checkpoint_iter: Option<u64>, overrides: &[Strin
             if !noisy {
                 c["diagnostics"] = fake_diagnostics(&|what: &str| unit(&key(&name, what)));
             }
-            csv.push_str(&format!("{name},{noisy},{v},{episodes},{successes},{},{pct},{hash}\n", episodes - successes));
+            csv.push_str(&format!(
+                "{name},{noisy},{v},{episodes},{successes},{},{pct},{hash}\n",
+                episodes - successes
+            ));
             conditions.insert(name, c);
         }
     }
@@ -144,12 +162,20 @@ pub fn evaluate(run_dir: &Path, checkpoint_iter: Option<u64>, overrides: &[Strin
                         "pooled_conditions": ["clean_v1", "clean_v2", "clean_v3"]},
     });
     let eval_dir = run.eval_dir();
-    std::fs::create_dir_all(&eval_dir).with_context(|| format!("creating {}", eval_dir.display()))?;
+    std::fs::create_dir_all(&eval_dir)
+        .with_context(|| format!("creating {}", eval_dir.display()))?;
     write_atomic(&eval_dir.join("conditions.csv"), csv.as_bytes())?;
-    write_atomic(&eval_dir.join("summary.json"), serde_json::to_string_pretty(&summary)?.as_bytes())?;
+    write_atomic(
+        &eval_dir.join("summary.json"),
+        serde_json::to_string_pretty(&summary)?.as_bytes(),
+    )?;
     #[allow(clippy::print_stderr)]
     {
-        eprintln!("fake evaluation of {} at {id} → {}", run_dir.display(), eval_dir.join("summary.json").display());
+        eprintln!(
+            "fake evaluation of {} at {id} → {}",
+            run_dir.display(),
+            eval_dir.join("summary.json").display()
+        );
     }
     Ok(())
 }
@@ -182,8 +208,11 @@ mod tests {
         // From jax_pipeline/evaluation/grid.py (assign + assignment_sha256, 1-based occupancy levels), computed
         // for these configs: the fake evaluation must name the same assignment as the real one.
         let paper = Config::from_toml_str("").unwrap();
-        let quick =
-            Config::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/quickstart.toml"), &[]).unwrap();
+        let quick = Config::load(
+            &Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/quickstart.toml"),
+            &[],
+        )
+        .unwrap();
         let cases = [
             (&quick, 1, "9c33bc8c17bdf47320ab22945d12dd657eb409250894ec5fbfbfde427ba272df"),
             (&quick, 3, "a4a93ee6a0c87ac705b7cd59b28fa490965c69d11361af2420d6ce6cc4e859bf"),

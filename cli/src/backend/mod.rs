@@ -62,14 +62,17 @@ pub struct PythonChoice {
 /// `jax_pipeline.api.Session` built from the resolved config.
 pub fn create(cfg: &Config, python: &PythonChoice) -> anyhow::Result<Box<dyn Backend>> {
     match BackendKind::from_env()? {
-        BackendKind::Fake => Ok(Box::new(fake::FakeBackend::new(cfg, fake::FakeOptions::from_env()?)?)),
+        BackendKind::Fake => {
+            Ok(Box::new(fake::FakeBackend::new(cfg, fake::FakeOptions::from_env()?)?))
+        }
         BackendKind::Python => create_python(cfg, python),
     }
 }
 
 #[cfg(feature = "python")]
 fn create_python(cfg: &Config, python: &PythonChoice) -> anyhow::Result<Box<dyn Backend>> {
-    let runtime = python::PythonRuntime::start(&python::RuntimeSettings::new(cfg, python.venv.as_deref())?)?;
+    let runtime =
+        python::PythonRuntime::start(&python::RuntimeSettings::new(cfg, python.venv.as_deref())?)?;
     Ok(Box::new(python::PythonSession::new(&runtime, cfg)?))
 }
 

@@ -132,7 +132,8 @@ fn query_venv(venv: &Path) -> anyhow::Result<VenvInfo> {
             String::from_utf8_lossy(&out.stderr).trim()
         )));
     }
-    serde_json::from_slice(&out.stdout).with_context(|| format!("parsing what {} reported", python.display()))
+    serde_json::from_slice(&out.stdout)
+        .with_context(|| format!("parsing what {} reported", python.display()))
 }
 
 /// Set a variable for the interpreter about to start.
@@ -162,7 +163,8 @@ fn apply_jax_env(s: &RuntimeSettings) -> anyhow::Result<()> {
     set_env("XLA_CLIENT_MEM_FRACTION", &format!("{}", s.mem_fraction));
     remove_env("XLA_PYTHON_CLIENT_MEM_FRACTION");
     if let Some(dir) = &s.cache_dir {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating the JAX cache dir {}", dir.display()))?;
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("creating the JAX cache dir {}", dir.display()))?;
         set_env("JAX_COMPILATION_CACHE_DIR", &dir.to_string_lossy());
         // Cache every compiled program, including the quick ones of small CPU configs.
         if std::env::var_os("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS").is_none() {
@@ -171,7 +173,11 @@ fn apply_jax_env(s: &RuntimeSettings) -> anyhow::Result<()> {
     }
     if !s.xla_flags.is_empty() {
         let existing = std::env::var("XLA_FLAGS").unwrap_or_default();
-        let flags = if existing.is_empty() { s.xla_flags.clone() } else { format!("{existing} {}", s.xla_flags) };
+        let flags = if existing.is_empty() {
+            s.xla_flags.clone()
+        } else {
+            format!("{existing} {}", s.xla_flags)
+        };
         set_env("XLA_FLAGS", &flags);
     }
     Ok(())
@@ -271,7 +277,11 @@ impl DeviceInfo {
     /// One line for logs and the manifest: `gpu: cuda:0 NVIDIA H100 80GB HBM3 (jax 0.11.2)`.
     pub fn describe(&self) -> String {
         let first = self.devices.first().map(String::as_str).unwrap_or("no device");
-        let more = if self.devices.len() > 1 { format!(" (+{} more)", self.devices.len() - 1) } else { String::new() };
+        let more = if self.devices.len() > 1 {
+            format!(" (+{} more)", self.devices.len() - 1)
+        } else {
+            String::new()
+        };
         format!("{}: {first}{more} (jax {})", self.backend, self.jax_version)
     }
 }
@@ -279,14 +289,24 @@ impl DeviceInfo {
 /// Whether this machine shows an NVIDIA GPU to processes (driver loaded, a device node present).
 pub fn gpu_visible() -> bool {
     Path::new("/dev/nvidia0").exists()
-        || std::fs::read_dir("/proc/driver/nvidia/gpus").map(|mut d| d.next().is_some()).unwrap_or(false)
+        || std::fs::read_dir("/proc/driver/nvidia/gpus")
+            .map(|mut d| d.next().is_some())
+            .unwrap_or(false)
 }
 
 /// Never run silently on the wrong device: `gpu` needs JAX's GPU backend; `auto` on a machine that
 /// shows a GPU that JAX could not use is an error naming JAX's reason (JAX itself would only log it
 /// and fall back to the CPU). Bad input (exit 2): nothing has been written yet.
-pub fn check_device(platform: Platform, device: &DeviceInfo, gpu_visible: bool) -> anyhow::Result<()> {
-    let reason = if device.gpu_error.is_empty() { "no reason given".to_string() } else { device.gpu_error.clone() };
+pub fn check_device(
+    platform: Platform,
+    device: &DeviceInfo,
+    gpu_visible: bool,
+) -> anyhow::Result<()> {
+    let reason = if device.gpu_error.is_empty() {
+        "no reason given".to_string()
+    } else {
+        device.gpu_error.clone()
+    };
     match platform {
         Platform::Gpu if device.backend != "gpu" => Err(bad_input(format!(
             "runtime.platform = \"gpu\" but JAX has no GPU backend here (it got {}): {reason}",
@@ -312,11 +332,14 @@ impl PythonRuntime {
     /// Start the interpreter (once per process; later calls reuse it and must ask for the same
     /// settings) and import `jax_pipeline.api`, checking its `API_VERSION`.
     pub fn start(settings: &RuntimeSettings) -> anyhow::Result<PythonRuntime> {
-        let mut started = STARTED.lock().map_err(|_| anyhow::anyhow!("Python start-up lock poisoned"))?;
+        let mut started =
+            STARTED.lock().map_err(|_| anyhow::anyhow!("Python start-up lock poisoned"))?;
         let info = query_venv(&settings.venv)?;
         match &*started {
             Some(first) if first != settings => {
-                anyhow::bail!("Python was already started in this process with other settings ({first:?})")
+                anyhow::bail!(
+                    "Python was already started in this process with other settings ({first:?})"
+                )
             }
             Some(_) => {}
             None => {
@@ -325,25 +348,40 @@ impl PythonRuntime {
             }
         }
         let rt = Python::attach(|py| -> anyhow::Result<PythonRuntime> {
-            let embedded: (u32, u32) = py_result(py, (|| -> PyResult<(u32, u32)> {
-                let v = py.import("sys")?.getattr("version_info")?;
-                Ok((v.getattr("major")?.extract()?, v.getattr("minor")?.extract()?))
-            })())?;
+            let embedded: (u32, u32) = py_result(
+                py,
+                (|| -> PyResult<(u32, u32)> {
+                    let v = py.import("sys")?.getattr("version_info")?;
+                    Ok((v.getattr("major")?.extract()?, v.getattr("minor")?.extract()?))
+                })(),
+            )?;
             if embedded != info.version {
                 return Err(bad_input(format!(
                     "the venv {} is Python {}.{}, but this psc embeds Python {}.{}; rebuild with \
                      `make build` (PYO3_PYTHON={}/bin/python) or put the venv's base interpreter's \
                      lib/ first on LD_LIBRARY_PATH",
-                    info.prefix, info.version.0, info.version.1, embedded.0, embedded.1,
+                    info.prefix,
+                    info.version.0,
+                    info.version.1,
+                    embedded.0,
+                    embedded.1,
                     settings.venv.display()
                 )));
             }
-            let bridge = py_result(py, PyModule::from_code(py, &cstring(BRIDGE)?, c"psc_bridge.py", c"psc_bridge"))?;
+            let bridge = py_result(
+                py,
+                PyModule::from_code(py, &cstring(BRIDGE)?, c"psc_bridge.py", c"psc_bridge"),
+            )?;
             let (pipeline_dir, force) = match repo_pipeline_dir() {
                 Some((dir, force)) => (dir.to_string_lossy().into_owned(), force),
                 None => (String::new(), false),
             };
-            py_result(py, bridge.getattr("setup").and_then(|f| f.call1((info.site_dirs.clone(), pipeline_dir, force))))?;
+            py_result(
+                py,
+                bridge
+                    .getattr("setup")
+                    .and_then(|f| f.call1((info.site_dirs.clone(), pipeline_dir, force))),
+            )?;
             let api = py.import("jax_pipeline.api").map_err(|e| {
                 bad_input(format!(
                     "cannot import jax_pipeline.api from the venv {}: {}; run `make venv`",
@@ -361,9 +399,13 @@ impl PythonRuntime {
             }
             let info: String = py_result(
                 py,
-                bridge.getattr("call_api").and_then(|f| f.call1((&api, "runtime_info"))).and_then(|v| v.extract()),
+                bridge
+                    .getattr("call_api")
+                    .and_then(|f| f.call1((&api, "runtime_info")))
+                    .and_then(|v| v.extract()),
             )?;
-            let device: DeviceInfo = serde_json::from_str(&info).context("parsing jax_pipeline.api.runtime_info")?;
+            let device: DeviceInfo =
+                serde_json::from_str(&info).context("parsing jax_pipeline.api.runtime_info")?;
             check_device(settings.platform, &device, gpu_visible())?;
             // After every import (importing `signal` installs Python's SIGINT handler).
             py_result(py, bridge.getattr("reset_sigint").and_then(|f| f.call0()))?;
@@ -378,7 +420,10 @@ impl PythonRuntime {
     /// carrying the traceback.
     pub fn call_api(&self, name: &str, args: &[&str]) -> anyhow::Result<String> {
         Python::attach(|py| {
-            let mut items: Vec<Py<PyAny>> = vec![self.api.clone_ref(py).into_any(), name.into_pyobject(py)?.into_any().unbind()];
+            let mut items: Vec<Py<PyAny>> = vec![
+                self.api.clone_ref(py).into_any(),
+                name.into_pyobject(py)?.into_any().unbind(),
+            ];
             for a in args {
                 items.push(a.into_pyobject(py)?.into_any().unbind());
             }
@@ -401,9 +446,11 @@ pub fn py_error(py: Python<'_>, err: PyErr) -> anyhow::Error {
     let formatted = (|| -> PyResult<String> {
         let tb = py.import("traceback")?;
         // (type, value, traceback): on Python 3.11 the traceback is not attached to the value.
-        let lines = tb
-            .getattr("format_exception")?
-            .call1((err.get_type(py), err.value(py), err.traceback(py)))?;
+        let lines = tb.getattr("format_exception")?.call1((
+            err.get_type(py),
+            err.value(py),
+            err.traceback(py),
+        ))?;
         let lines: Vec<String> = lines.extract()?;
         Ok(lines.concat())
     })();
@@ -435,10 +482,13 @@ fn repo_pipeline_dir() -> Option<(PathBuf, bool)> {
             return Some((PathBuf::from(p), true));
         }
     }
-    [Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join("jax_pipeline"), PathBuf::from("jax_pipeline")]
-        .into_iter()
-        .find(|p| p.join("jax_pipeline").join("__init__.py").is_file())
-        .map(|p| (std::path::absolute(&p).unwrap_or(p), false))
+    [
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join("jax_pipeline"),
+        PathBuf::from("jax_pipeline"),
+    ]
+    .into_iter()
+    .find(|p| p.join("jax_pipeline").join("__init__.py").is_file())
+    .map(|p| (std::path::absolute(&p).unwrap_or(p), false))
 }
 
 /// Header of the arrays the bridge returns from `step`.
@@ -477,9 +527,17 @@ fn decode(h: &ArrayHeader, bytes: &[u8]) -> anyhow::Result<Blob> {
     );
     let four = |c: &[u8]| [c[0], c[1], c[2], c[3]];
     Ok(match h.dtype.as_str() {
-        "<f4" => Blob::F32(ArrayD::from_shape_vec(shape, bytes.chunks_exact(4).map(|c| f32::from_le_bytes(four(c))).collect())?),
-        "<i4" => Blob::I32(ArrayD::from_shape_vec(shape, bytes.chunks_exact(4).map(|c| i32::from_le_bytes(four(c))).collect())?),
-        "|u1" => Blob::Bool(ArrayD::from_shape_vec(shape, bytes.iter().map(|b| *b != 0).collect())?),
+        "<f4" => Blob::F32(ArrayD::from_shape_vec(
+            shape,
+            bytes.chunks_exact(4).map(|c| f32::from_le_bytes(four(c))).collect(),
+        )?),
+        "<i4" => Blob::I32(ArrayD::from_shape_vec(
+            shape,
+            bytes.chunks_exact(4).map(|c| i32::from_le_bytes(four(c))).collect(),
+        )?),
+        "|u1" => {
+            Blob::Bool(ArrayD::from_shape_vec(shape, bytes.iter().map(|b| *b != 0).collect())?)
+        }
         other => anyhow::bail!("`{}`: unexpected dtype {other}", h.name),
     })
 }
@@ -540,11 +598,12 @@ impl PythonSession {
                 Err(e) => return Err(py_error(py, e).context("creating jax_pipeline.api.Session")),
             };
             let spec = rt.bridge.bind(py).getattr("spec_json").and_then(|f| f.call1((&session,)));
-            let spec: String = py_result(py, spec.and_then(|s| s.extract())).context("Session.spec()")?;
+            let spec: String =
+                py_result(py, spec.and_then(|s| s.extract())).context("Session.spec()")?;
             Ok((session.unbind(), spec))
         })?;
-        let mut spec: Spec =
-            serde_json::from_str(&spec_json).with_context(|| format!("Session.spec() returned {spec_json}"))?;
+        let mut spec: Spec = serde_json::from_str(&spec_json)
+            .with_context(|| format!("Session.spec() returned {spec_json}"))?;
         spec.device = rt.device.describe();
         Ok(PythonSession { session, bridge: rt.bridge.clone_ref_attached(), spec })
     }
@@ -562,7 +621,8 @@ impl PythonSession {
         let b = |k: &str| blobs.bool(&format!("episodes/{k}"));
         let env = i("env")?;
         let n = env.len();
-        let (terrain_type, level, bucket, length) = (i("terrain_type")?, i("level")?, i("bucket")?, i("length")?);
+        let (terrain_type, level, bucket, length) =
+            (i("terrain_type")?, i("level")?, i("bucket")?, i("length")?);
         let (ret, distance, safety_return) = (f("return")?, f("distance")?, f("safety_return")?);
         let (score_cvar, score_mean, abs_gae) = (f("score_cvar")?, f("score_mean")?, f("abs_gae")?);
         let (collisions, contacts) = (i("collisions")?, i("contacts")?);
@@ -582,9 +642,16 @@ impl PythonSession {
                 "payload" => vec![n, e, p],
                 _ => vec![n, e],
             };
-            anyhow::ensure!(shape == want, "episodes/{name} has shape {shape:?}, expected {want:?}");
+            anyhow::ensure!(
+                shape == want,
+                "episodes/{name} has shape {shape:?}, expected {want:?}"
+            );
         }
-        for (name, a) in [("terrain_type", terrain_type.len()), ("return", ret.len()), ("terminated", terminated.len())] {
+        for (name, a) in [
+            ("terrain_type", terrain_type.len()),
+            ("return", ret.len()),
+            ("terminated", terminated.len()),
+        ] {
             anyhow::ensure!(a == n, "episodes/{name} has {a} entries, episodes/env {n}");
         }
         let u = |v: i32, what: &str| -> anyhow::Result<u32> {
@@ -674,8 +741,14 @@ impl Backend for PythonSession {
         })
         .map_err(|e| Python::attach(|py| py_error(py, e)))
         .context("Session.step")?;
-        let header: StepHeader = serde_json::from_str(&header).context("parsing the step header")?;
-        anyhow::ensure!(header.arrays.len() == blobs.len(), "step header lists {} arrays, got {}", header.arrays.len(), blobs.len());
+        let header: StepHeader =
+            serde_json::from_str(&header).context("parsing the step header")?;
+        anyhow::ensure!(
+            header.arrays.len() == blobs.len(),
+            "step header lists {} arrays, got {}",
+            header.arrays.len(),
+            blobs.len()
+        );
         let mut map = BTreeMap::new();
         for (h, bytes) in header.arrays.iter().zip(&blobs) {
             map.insert(h.name.clone(), decode(h, bytes)?);
@@ -683,7 +756,9 @@ impl Backend for PythonSession {
         let blobs = Blobs(map);
         let d = self.spec.dims;
         let grid = |a: &ArrayD<f32>| -> anyhow::Result<Array3<f32>> {
-            a.clone().into_dimensionality().with_context(|| format!("occupancy has shape {:?}", a.shape()))
+            a.clone()
+                .into_dimensionality()
+                .with_context(|| format!("occupancy has shape {:?}", a.shape()))
         };
         let occupancy = grid(blobs.f32("occupancy")?)?;
         let resets: Array3<i32> = blobs
@@ -691,7 +766,11 @@ impl Backend for PythonSession {
             .clone()
             .into_dimensionality()
             .context("resets must be [T, L, B]")?;
-        anyhow::ensure!(occupancy.shape() == [d.t, d.l, d.b], "occupancy has shape {:?}", occupancy.shape());
+        anyhow::ensure!(
+            occupancy.shape() == [d.t, d.l, d.b],
+            "occupancy has shape {:?}",
+            occupancy.shape()
+        );
         anyhow::ensure!(resets.shape() == [d.t, d.l, d.b], "resets has shape {:?}", resets.shape());
         Ok(StepResult {
             metrics: blobs.f32("metrics")?.iter().copied().collect(),
@@ -754,12 +833,16 @@ mod tests {
 
     #[test]
     fn device_check_refuses_a_silent_cpu_fallback() {
-        let cpu = device("cpu", "ValueError: XLA_CLIENT_MEM_FRACTION is specified together with ...");
+        let cpu =
+            device("cpu", "ValueError: XLA_CLIENT_MEM_FRACTION is specified together with ...");
         let gpu = device("gpu", "");
         // auto on a GPU machine whose GPU JAX cannot use: an error that carries JAX's reason
         let err = check_device(Platform::Auto, &cpu, true).unwrap_err();
         assert_eq!(crate::error::exit_code_for(&err), crate::error::EXIT_BAD_INPUT);
-        assert!(format!("{err:#}").contains("XLA_CLIENT_MEM_FRACTION is specified together"), "{err:#}");
+        assert!(
+            format!("{err:#}").contains("XLA_CLIENT_MEM_FRACTION is specified together"),
+            "{err:#}"
+        );
         // gpu without a GPU backend: an error, on any machine
         assert!(check_device(Platform::Gpu, &cpu, false).is_err());
         assert!(check_device(Platform::Gpu, &cpu, true).is_err());

@@ -98,9 +98,8 @@ fn replay(args: &ReplayArgs) -> anyhow::Result<ExitCode> {
     let setup = match &args.config {
         Some(path) => config_setup(path, &args.overrides, args.method)?,
         None => {
-            let method = args
-                .method
-                .ok_or_else(|| bad_input("give --method NAME or --config FILE"))?;
+            let method =
+                args.method.ok_or_else(|| bad_input("give --method NAME or --config FILE"))?;
             infer_setup(&args.records, method)?
         }
     };
@@ -113,10 +112,7 @@ fn replay(args: &ReplayArgs) -> anyhow::Result<ExitCode> {
     )?;
     let (iterations_replayed, episodes) = feed(&mut curriculum, &args.records)?;
     if episodes == 0 {
-        return Err(bad_input(format!(
-            "{} holds no episode records",
-            args.records.display()
-        )));
+        return Err(bad_input(format!("{} holds no episode records", args.records.display())));
     }
     let report = ReplayReport {
         method: curriculum.method(),
@@ -145,27 +141,18 @@ fn read_records(
     let shown = path.display().to_string();
     let file =
         std::fs::File::open(path).map_err(|e| bad_input(format!("cannot open {shown}: {e}")))?;
-    Ok(BufReader::new(file)
-        .lines()
-        .enumerate()
-        .filter_map(move |(i, line)| {
-            let line_no = i + 1;
-            match line {
-                Err(e) => Some(Err(bad_input(format!(
-                    "{shown} line {line_no}: cannot read: {e}"
-                )))),
-                Ok(text) if text.trim().is_empty() => None,
-                Ok(text) => Some(
-                    serde_json::from_str::<EpisodeRecord>(&text)
-                        .map(|r| (line_no, r))
-                        .map_err(|e| {
-                            bad_input(format!(
-                                "{shown} line {line_no}: not an episode record: {e}"
-                            ))
-                        }),
-                ),
+    Ok(BufReader::new(file).lines().enumerate().filter_map(move |(i, line)| {
+        let line_no = i + 1;
+        match line {
+            Err(e) => Some(Err(bad_input(format!("{shown} line {line_no}: cannot read: {e}")))),
+            Ok(text) if text.trim().is_empty() => None,
+            Ok(text) => {
+                Some(serde_json::from_str::<EpisodeRecord>(&text).map(|r| (line_no, r)).map_err(
+                    |e| bad_input(format!("{shown} line {line_no}: not an episode record: {e}")),
+                ))
             }
-        }))
+        }
+    }))
 }
 
 /// The run config's grid, events, α and settings (`--method` overrides its method).
@@ -202,9 +189,7 @@ fn infer_setup(path: &Path, method: Method) -> anyhow::Result<Setup> {
         b = b.max(r.bucket as usize + 1);
         for (name, realization) in &r.events {
             // The first record fixes an event's payload size; `observe` rejects the others.
-            payload_sizes
-                .entry(name.clone())
-                .or_insert(realization.payload.len());
+            payload_sizes.entry(name.clone()).or_insert(realization.payload.len());
         }
         if last_iteration != Some(r.iteration) {
             iterations += 1;
@@ -213,15 +198,9 @@ fn infer_setup(path: &Path, method: Method) -> anyhow::Result<Setup> {
         steps += u64::from(r.length);
     }
     if iterations == 0 {
-        return Err(bad_input(format!(
-            "{} holds no episode records",
-            path.display()
-        )));
+        return Err(bad_input(format!("{} holds no episode records", path.display())));
     }
-    let config = CurriculumConfig {
-        method,
-        ..CurriculumConfig::default()
-    };
+    let config = CurriculumConfig { method, ..CurriculumConfig::default() };
     let events: Vec<EventSpec> = payload_sizes
         .into_iter()
         .map(|(name, payload_size)| EventSpec { name, payload_size })
@@ -290,9 +269,7 @@ fn optional(x: Option<f64>) -> String {
 /// The readable form of the report.
 fn table(report: &ReplayReport) -> String {
     let mut s = String::new();
-    let after = report
-        .iteration
-        .map_or_else(|| "-".to_string(), |i| i.to_string());
+    let after = report.iteration.map_or_else(|| "-".to_string(), |i| i.to_string());
     s.push_str(&format!(
         "curriculum {} after iteration {after} ({} iterations, {} episodes replayed)\n\n",
         report.method, report.iterations_replayed, report.episodes

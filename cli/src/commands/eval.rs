@@ -69,10 +69,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<ExitCode> {
     let job = prepare(&args)?;
     let _lock = crate::run_dir::lock(job.run.root(), "eval")?;
     let (summary, out_dir) = match kind {
-        BackendKind::Python => (
-            evaluate_python(&job, args.venv.as_deref())?,
-            job.out_dir.clone(),
-        ),
+        BackendKind::Python => (evaluate_python(&job, args.venv.as_deref())?, job.out_dir.clone()),
         BackendKind::Fake => {
             crate::backend::fake_eval::evaluate(&args.run_dir, args.checkpoint, &args.set)?;
             let path = job.run.eval_dir().join("summary.json");
@@ -86,10 +83,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<ExitCode> {
     println!("{}", format_table(&job, &summary));
     #[allow(clippy::print_stderr)]
     {
-        eprintln!(
-            "wrote {}/{{summary.json, conditions.csv, diagnostics.csv}}",
-            out_dir.display()
-        );
+        eprintln!("wrote {}/{{summary.json, conditions.csv, diagnostics.csv}}", out_dir.display());
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -108,7 +102,8 @@ pub fn prepare(args: &EvalArgs) -> anyhow::Result<EvalJob> {
     }
     let cfg = Config::load(&run.config_resolved(), &args.set)?;
     check_eval_config(&cfg)?;
-    let (iteration, dir, manifest, is_last) = resolve_checkpoint(&run, &run_manifest, args.checkpoint)?;
+    let (iteration, dir, manifest, is_last) =
+        resolve_checkpoint(&run, &run_manifest, args.checkpoint)?;
     if manifest.iteration != iteration {
         return Err(bad_input(format!(
             "checkpoint {}: its manifest says iteration {}, its name says {iteration}",
@@ -178,9 +173,7 @@ pub fn check_eval_config(cfg: &Config) -> anyhow::Result<()> {
         problems.push("eval.horizon must be ≥ 1".to_string());
     }
     if ev.timeout_s.is_nan() || ev.timeout_s < control_dt {
-        problems.push(format!(
-            "eval.timeout_s must be at least one control step ({control_dt} s)"
-        ));
+        problems.push(format!("eval.timeout_s must be at least one control step ({control_dt} s)"));
     }
     if ev.noise_multiplier.is_nan() || ev.noise_multiplier < 0.0 {
         problems.push("eval.noise_multiplier must be ≥ 0".to_string());
@@ -198,10 +191,7 @@ pub fn check_eval_config(cfg: &Config) -> anyhow::Result<()> {
     if problems.is_empty() {
         Ok(())
     } else {
-        Err(bad_input(format!(
-            "invalid evaluation config: {}",
-            problems.join("; ")
-        )))
+        Err(bad_input(format!("invalid evaluation config: {}", problems.join("; "))))
     }
 }
 
@@ -228,15 +218,8 @@ pub fn select_checkpoint(
     iter: Option<u64>,
 ) -> anyhow::Result<(u64, PathBuf)> {
     let available = || {
-        let its: Vec<String> = checkpoint::list(run)
-            .iter()
-            .map(|(it, _)| it.to_string())
-            .collect();
-        if its.is_empty() {
-            "none".to_string()
-        } else {
-            its.join(", ")
-        }
+        let its: Vec<String> = checkpoint::list(run).iter().map(|(it, _)| it.to_string()).collect();
+        if its.is_empty() { "none".to_string() } else { its.join(", ") }
     };
     match iter {
         Some(it) => {
@@ -281,10 +264,7 @@ fn evaluate_python(job: &EvalJob, venv: Option<&Path>) -> anyhow::Result<Value> 
     let rt = PythonRuntime::start(&RuntimeSettings::new(&job.cfg, venv)?)?;
     let ckpt = job.checkpoint_dir.to_string_lossy().into_owned();
     let out = job.out_dir.to_string_lossy().into_owned();
-    let text = rt.call_api(
-        "evaluate",
-        &[&job.cfg.to_json()?, &ckpt, &out, &job.checkpoint_id],
-    )?;
+    let text = rt.call_api("evaluate", &[&job.cfg.to_json()?, &ckpt, &out, &job.checkpoint_id])?;
     serde_json::from_str(&text).context("jax_pipeline.api.evaluate returned invalid JSON")
 }
 
@@ -391,12 +371,7 @@ mod tests {
     #[test]
     fn overrides_limited_to_eval_and_runtime() {
         check_overrides(&["eval.num_envs=10".into(), "runtime.platform=cpu".into()]).expect("ok");
-        for bad in [
-            "seed=19",
-            "env.num_envs=4",
-            "curriculum.method=plr",
-            "evaluation.x=1",
-        ] {
+        for bad in ["seed=19", "env.num_envs=4", "curriculum.method=plr", "evaluation.x=1"] {
             let e = check_overrides(&[bad.to_string()]).expect_err(bad);
             assert_eq!(exit_code_for(&e), EXIT_BAD_INPUT);
             assert!(format!("{e}").contains("only eval.* and runtime.*"), "{e}");
@@ -428,11 +403,7 @@ mod tests {
         .expect("cfg");
         let mut fb = FakeBackend::new(&cfg, FakeOptions::default()).expect("fake");
         for &it in its {
-            let meta = CheckpointMeta {
-                iteration: it,
-                env_steps: 10 * it,
-                git_revision: None,
-            };
+            let meta = CheckpointMeta { iteration: it, env_steps: 10 * it, git_revision: None };
             checkpoint::write(&run, &meta, &mut fb, "{}").expect("write");
         }
         (tmp, run)
@@ -442,10 +413,7 @@ mod tests {
     fn select_last_or_named_checkpoint() {
         let (_tmp, run) = run_with_checkpoints(&[2, 4]);
         let last = run.checkpoint(4);
-        assert_eq!(
-            select_checkpoint(&run, Some(&last), None).expect("last"),
-            (4, last.clone())
-        );
+        assert_eq!(select_checkpoint(&run, Some(&last), None).expect("last"), (4, last.clone()));
         assert_eq!(
             select_checkpoint(&run, Some(&last), Some(2)).expect("2"),
             (2, run.checkpoint(2))
@@ -479,10 +447,7 @@ mod tests {
             venv: None,
         };
         let last = prepare(&args(None, None)).expect("last");
-        assert_eq!(
-            (last.iteration, last.checkpoint_id.as_str()),
-            (4, "iter_000004")
-        );
+        assert_eq!((last.iteration, last.checkpoint_id.as_str()), (4, "iter_000004"));
         assert_eq!(last.out_dir, run.eval_dir());
         assert_eq!(last.cfg.eval.steps, 7);
         let named_last = prepare(&args(Some(4), None)).expect("4");
@@ -528,17 +493,8 @@ mod tests {
             "{t}"
         );
         assert!(clean.contains("undef"), "{t}");
-        assert!(
-            lines[3].starts_with("clean_v2") && lines[3].contains("—"),
-            "{t}"
-        );
-        assert!(
-            lines[7].starts_with("noise_v3") && lines[7].contains("80.00"),
-            "{t}"
-        );
-        assert!(
-            lines[8].starts_with("mean") && lines[8].contains("87.25"),
-            "{t}"
-        );
+        assert!(lines[3].starts_with("clean_v2") && lines[3].contains("—"), "{t}");
+        assert!(lines[7].starts_with("noise_v3") && lines[7].contains("80.00"), "{t}");
+        assert!(lines[8].starts_with("mean") && lines[8].contains("87.25"), "{t}");
     }
 }

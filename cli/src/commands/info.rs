@@ -27,7 +27,10 @@ pub fn run(args: InfoArgs) -> anyhow::Result<ExitCode> {
     let checkpoints: Vec<u64> = checkpoint::list(&run).into_iter().map(|(it, _)| it).collect();
     let last_status = match &manifest.last_checkpoint {
         None => "none yet".to_string(),
-        Some(rel) => match checkpoint::verify_with_digest(&run.root().join(rel), manifest.last_checkpoint_sha256.as_deref()) {
+        Some(rel) => match checkpoint::verify_with_digest(
+            &run.root().join(rel),
+            manifest.last_checkpoint_sha256.as_deref(),
+        ) {
             Ok(_) => "checksums ok".to_string(),
             Err(e) => format!("CORRUPT: {e}"),
         },
@@ -65,7 +68,9 @@ pub fn run(args: InfoArgs) -> anyhow::Result<ExitCode> {
     println!("run dir      {}", run.root().display());
     println!("method       {}   seed {}", manifest.method, manifest.seed);
     if manifest.model {
-        println!("kind         shipped model (`psc model`): parameters only; `psc eval … --out DIR`, not resumable");
+        println!(
+            "kind         shipped model (`psc model`): parameters only; `psc eval … --out DIR`, not resumable"
+        );
     }
     println!(
         "config       {} envs, {} levels x {} types, {} command buckets, {} env steps/iteration, platform {}",
@@ -86,13 +91,13 @@ pub fn run(args: InfoArgs) -> anyhow::Result<ExitCode> {
         manifest.env_steps,
         if manifest.finished { ", finished" } else { "" }
     );
-    println!(
-        "checkpoint   {} ({last_status})",
-        manifest.last_checkpoint.as_deref().unwrap_or("-")
-    );
+    println!("checkpoint   {} ({last_status})", manifest.last_checkpoint.as_deref().unwrap_or("-"));
     let list: Vec<String> = checkpoints.iter().map(u64::to_string).collect();
     println!("checkpoints  {}", if list.is_empty() { "-".to_string() } else { list.join(", ") });
-    println!("eval         {}", if eval_summary.is_file() { "present (eval/summary.json)" } else { "none" });
+    println!(
+        "eval         {}",
+        if eval_summary.is_file() { "present (eval/summary.json)" } else { "none" }
+    );
     if let Some(m) = &last_metrics {
         let it = m.get("iteration").and_then(|v| v.as_u64()).unwrap_or(0);
         // The headline metrics; the rest is one `tail -1 metrics.jsonl` away.

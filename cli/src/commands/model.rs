@@ -38,7 +38,10 @@ pub fn run(args: ModelArgs) -> anyhow::Result<ExitCode> {
     let run = RunDir::open(&args.run_dir)?;
     let manifest = run.read_manifest()?;
     if args.out.exists() {
-        return Err(bad_input(format!("--out {} already exists; choose a new directory", args.out.display())));
+        return Err(bad_input(format!(
+            "--out {} already exists; choose a new directory",
+            args.out.display()
+        )));
     }
     let cfg = Config::load(&run.config_resolved(), &[])?;
     let (iteration, dir, src, _) = resolve_checkpoint(&run, &manifest, args.checkpoint)?;
@@ -52,7 +55,8 @@ pub fn run(args: ModelArgs) -> anyhow::Result<ExitCode> {
         let _ = std::fs::remove_dir_all(&tmp);
     }
     let bytes = result?;
-    std::fs::rename(&tmp, &args.out).with_context(|| format!("publishing {}", args.out.display()))?;
+    std::fs::rename(&tmp, &args.out)
+        .with_context(|| format!("publishing {}", args.out.display()))?;
     #[allow(clippy::print_stderr)]
     {
         eprintln!(
@@ -80,13 +84,23 @@ fn assemble(
 ) -> anyhow::Result<u64> {
     let out = RunDir::at(tmp);
     let ckpt = out.checkpoint(iteration);
-    std::fs::create_dir_all(ckpt.join(checkpoint::BACKEND_DIR)).with_context(|| format!("creating {}", tmp.display()))?;
+    std::fs::create_dir_all(ckpt.join(checkpoint::BACKEND_DIR))
+        .with_context(|| format!("creating {}", tmp.display()))?;
     std::fs::copy(run.config_resolved(), out.config_resolved())?;
     // No curriculum.json: the curriculum state (score and replay buffers, 11 MB at paper scale) is
     // training state, like the optimizer's; evaluation does not read it.
-    let bytes = strip(cfg, &src_dir.join(checkpoint::BACKEND_DIR), &ckpt.join(checkpoint::BACKEND_DIR), venv)?;
+    let bytes = strip(
+        cfg,
+        &src_dir.join(checkpoint::BACKEND_DIR),
+        &ckpt.join(checkpoint::BACKEND_DIR),
+        venv,
+    )?;
 
-    let cm = CheckpointManifest { files: checkpoint::hash_files(&ckpt)?, created_unix: unix_now(), ..src.clone() };
+    let cm = CheckpointManifest {
+        files: checkpoint::hash_files(&ckpt)?,
+        created_unix: unix_now(),
+        ..src.clone()
+    };
     let text = format!("{}\n", serde_json::to_string_pretty(&cm)?);
     write_atomic(&ckpt.join(checkpoint::MANIFEST_FILE), text.as_bytes())?;
 
@@ -101,7 +115,10 @@ fn assemble(
             for entry in std::fs::read_dir(&eval_dir)? {
                 let path = entry?.path();
                 if path.is_file() {
-                    std::fs::copy(&path, out.eval_dir().join(path.file_name().unwrap_or_default()))?;
+                    std::fs::copy(
+                        &path,
+                        out.eval_dir().join(path.file_name().unwrap_or_default()),
+                    )?;
                 }
             }
             break;
@@ -131,7 +148,8 @@ fn strip(cfg: &Config, src: &Path, dst: &Path, venv: Option<&Path>) -> anyhow::R
         "params_only",
         &[&cpu.to_json()?, &src.to_string_lossy(), &dst.to_string_lossy()],
     )?;
-    let v: serde_json::Value = serde_json::from_str(&text).context("jax_pipeline.api.params_only returned invalid JSON")?;
+    let v: serde_json::Value = serde_json::from_str(&text)
+        .context("jax_pipeline.api.params_only returned invalid JSON")?;
     Ok(v["bytes"].as_u64().unwrap_or(0))
 }
 

@@ -79,7 +79,9 @@ impl FigureRenderer for PythonFigures {
             Ok(json) => match serde_json::from_str::<Vec<PathBuf>>(&json) {
                 Ok(paths) if !paths.is_empty() => Figures::Written(paths),
                 Ok(_) => Figures::Skipped("report_figures drew nothing (see figures.txt)".into()),
-                Err(e) => Figures::Skipped(format!("report_figures returned {json:?}, not a list of paths: {e}")),
+                Err(e) => Figures::Skipped(format!(
+                    "report_figures returned {json:?}, not a list of paths: {e}"
+                )),
             },
             Err(e) => Figures::Skipped(format!("report_figures failed: {e:#}")),
         }

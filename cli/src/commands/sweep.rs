@@ -44,7 +44,8 @@ pub struct SweepArgs {
 }
 
 pub fn run(args: SweepArgs) -> anyhow::Result<ExitCode> {
-    let overrides = args.set.iter().map(|s| Override::parse_cli(s)).collect::<anyhow::Result<Vec<_>>>()?;
+    let overrides =
+        args.set.iter().map(|s| Override::parse_cli(s)).collect::<anyhow::Result<Vec<_>>>()?;
     let gpus = args.gpus.as_deref().map(devices::parse_gpu_list).transpose()?;
     if args.jobs == Some(0) {
         return Err(crate::error::bad_input("--jobs must be at least 1"));

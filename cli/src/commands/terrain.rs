@@ -43,5 +43,7 @@ fn render(cfg: &Config, args: &TerrainArgs) -> anyhow::Result<()> {
 
 #[cfg(not(feature = "python"))]
 fn render(_cfg: &Config, _args: &TerrainArgs) -> anyhow::Result<()> {
-    Err(crate::error::bad_input("this psc was built without the `python` feature; rebuild with `make build`"))
+    Err(crate::error::bad_input(
+        "this psc was built without the `python` feature; rebuild with `make build`",
+    ))
 }

@@ -39,27 +39,19 @@ pub fn allocation_row(iteration: u64, occupancy: &Array3<f32>) -> AllocationRow 
         f64::from(occupancy[[tau, level, bucket]]).max(0.0)
     };
     let per_level = |tau: usize, level: usize| (0..b).map(|k| occ(tau, level, k)).sum::<f64>();
-    let per_type: Vec<f64> = (0..t)
-        .map(|tau| (0..l).map(|lv| per_level(tau, lv)).sum())
-        .collect();
+    let per_type: Vec<f64> = (0..t).map(|tau| (0..l).map(|lv| per_level(tau, lv)).sum()).collect();
     let total: f64 = per_type.iter().sum();
     AllocationRow {
         iteration,
         env_steps: total,
-        level: (0..l)
-            .map(|lv| ratio((0..t).map(|tau| per_level(tau, lv)).sum(), total))
-            .collect(),
+        level: (0..l).map(|lv| ratio((0..t).map(|tau| per_level(tau, lv)).sum(), total)).collect(),
         type_level: (0..t)
             .map(|tau| (0..l).map(|lv| ratio(per_level(tau, lv), total)).collect())
             .collect(),
         context: (0..t)
             .map(|tau| {
                 (0..l)
-                    .map(|lv| {
-                        (0..b)
-                            .map(|k| ratio(occ(tau, lv, k), per_type[tau]))
-                            .collect()
-                    })
+                    .map(|lv| (0..b).map(|k| ratio(occ(tau, lv, k), per_type[tau])).collect())
                     .collect()
             })
             .collect(),
@@ -79,10 +71,7 @@ mod tests {
         assert_eq!(row.env_steps, 100.0);
         assert_eq!(row.level, vec![0.3, 0.7]);
         assert_eq!(row.type_level, vec![vec![0.3, 0.1], vec![0.0, 0.6]]);
-        assert_eq!(
-            row.context,
-            vec![vec![vec![0.75], vec![0.25]], vec![vec![0.0], vec![1.0]]]
-        );
+        assert_eq!(row.context, vec![vec![vec![0.75], vec![0.25]], vec![vec![0.0], vec![1.0]]]);
         let json = serde_json::to_value(&row).expect("serializable");
         assert_eq!(json["level"][1], 0.7);
     }

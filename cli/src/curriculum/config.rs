@@ -138,27 +138,21 @@ impl CurriculumConfig {
             if v.is_finite() && (0.0..=1.0).contains(&v) {
                 Ok(())
             } else {
-                Err(bad_input(format!(
-                    "curriculum.{key} = {v} must lie in [0, 1]"
-                )))
+                Err(bad_input(format!("curriculum.{key} = {v} must lie in [0, 1]")))
             }
         };
         let positive = |key: &str, v: f64| -> anyhow::Result<()> {
             if v.is_finite() && v > 0.0 {
                 Ok(())
             } else {
-                Err(bad_input(format!(
-                    "curriculum.{key} = {v} must be a positive number"
-                )))
+                Err(bad_input(format!("curriculum.{key} = {v} must be a positive number")))
             }
         };
         let weight = |key: &str, v: f64| -> anyhow::Result<()> {
             if v.is_finite() && v >= 0.0 {
                 Ok(())
             } else {
-                Err(bad_input(format!(
-                    "curriculum.{key} = {v} must be a finite number ≥ 0"
-                )))
+                Err(bad_input(format!("curriculum.{key} = {v} must be a finite number ≥ 0")))
             }
         };
         unit("epsilon", self.epsilon)?;
@@ -225,25 +219,13 @@ mod tests {
 
     #[test]
     fn invalid_values_name_their_key() {
-        let cfg = CurriculumConfig {
-            epsilon: 1.5,
-            ..Default::default()
-        };
+        let cfg = CurriculumConfig { epsilon: 1.5, ..Default::default() };
         let err = cfg.validate().expect_err("epsilon 1.5 must be rejected");
         assert!(err.to_string().contains("curriculum.epsilon"), "{err}");
-        assert_eq!(
-            crate::error::exit_code_for(&err),
-            crate::error::EXIT_BAD_INPUT
-        );
-        let cfg = CurriculumConfig {
-            plr_beta: 0.0,
-            ..Default::default()
-        };
+        assert_eq!(crate::error::exit_code_for(&err), crate::error::EXIT_BAD_INPUT);
+        let cfg = CurriculumConfig { plr_beta: 0.0, ..Default::default() };
         assert!(cfg.validate().is_err());
-        let cfg = CurriculumConfig {
-            buffer_size: 0,
-            ..Default::default()
-        };
+        let cfg = CurriculumConfig { buffer_size: 0, ..Default::default() };
         assert!(cfg.validate().is_err());
     }
 }

@@ -36,10 +36,7 @@ pub struct EventReplay {
 
 impl EventReplay {
     pub fn new(num_contexts: usize, num_events: usize, capacity: usize) -> Self {
-        EventReplay {
-            num_events,
-            buffers: vec![Ring::new(capacity); num_contexts * num_events],
-        }
+        EventReplay { num_events, buffers: vec![Ring::new(capacity); num_contexts * num_events] }
     }
 
     /// Store a realization used in an episode of context `ctx` (flat index).
@@ -50,7 +47,13 @@ impl EventReplay {
     /// Store a realization an episode of `ctx` used. A replayed one (`replayed_slot`) that still
     /// sits in its slot gets the new score there instead of a second copy in a new slot; one whose
     /// slot has since been overwritten, and every fresh draw, is pushed (evicting the oldest).
-    pub fn store(&mut self, ctx: usize, event: usize, realization: StoredRealization, replayed_slot: Option<u32>) {
+    pub fn store(
+        &mut self,
+        ctx: usize,
+        event: usize,
+        realization: StoredRealization,
+        replayed_slot: Option<u32>,
+    ) {
         let idx = ctx * self.num_events + event;
         if let Some(slot) = replayed_slot {
             if let Some(stored) = self.buffers[idx].get_mut(slot as usize) {
@@ -77,17 +80,11 @@ impl EventReplay {
         if slots.is_empty() {
             return probs;
         }
-        let weights: Vec<f64> = slots
-            .iter()
-            .map(|s| s.score.map_or(0.0, |x| f64::from(x).max(0.0)))
-            .collect();
+        let weights: Vec<f64> =
+            slots.iter().map(|s| s.score.map_or(0.0, |x| f64::from(x).max(0.0))).collect();
         let total: f64 = weights.iter().sum();
         for (r, w) in weights.iter().enumerate() {
-            probs[r] = if total > 0.0 {
-                w / total
-            } else {
-                1.0 / slots.len() as f64
-            };
+            probs[r] = if total > 0.0 { w / total } else { 1.0 / slots.len() as f64 };
         }
         probs
     }
@@ -101,10 +98,9 @@ impl EventReplay {
             plan.evt_payload = plan.evt_payload.as_standard_layout().into_owned();
             plan.evt_probs = plan.evt_probs.as_standard_layout().into_owned();
         }
-        let (Some(payload), Some(probs)) = (
-            plan.evt_payload.as_slice_mut(),
-            plan.evt_probs.as_slice_mut(),
-        ) else {
+        let (Some(payload), Some(probs)) =
+            (plan.evt_payload.as_slice_mut(), plan.evt_probs.as_slice_mut())
+        else {
             return; // unreachable: both arrays are in standard layout now
         };
         for ctx in 0..t * l * b {
@@ -128,10 +124,7 @@ impl EventReplay {
     pub fn is_consistent(&self, num_contexts: usize, num_events: usize, capacity: usize) -> bool {
         self.num_events == num_events
             && self.buffers.len() == num_contexts * num_events
-            && self
-                .buffers
-                .iter()
-                .all(|ring| ring.capacity() == capacity && ring.is_consistent())
+            && self.buffers.iter().all(|ring| ring.capacity() == capacity && ring.is_consistent())
     }
 }
 
@@ -145,9 +138,7 @@ pub fn sample_event(
     rng: &mut impl Rng,
 ) -> Option<usize> {
     let (tau, level, bucket) = context;
-    let probs = plan
-        .evt_probs
-        .slice(ndarray::s![tau, level, bucket, event, ..]);
+    let probs = plan.evt_probs.slice(ndarray::s![tau, level, bucket, event, ..]);
     let total: f64 = probs.iter().map(|&p| f64::from(p)).sum();
     let replay = rng.random::<f64>() < f64::from(plan.evt_replay_prob);
     if !replay || total.is_nan() || total <= 0.0 {
@@ -175,10 +166,7 @@ mod tests {
     use crate::types::Dims;
 
     fn realization(x: f32, score: Option<f32>) -> StoredRealization {
-        StoredRealization {
-            payload: vec![x, -x],
-            score,
-        }
+        StoredRealization { payload: vec![x, -x], score }
     }
 
     #[test]
@@ -220,37 +208,19 @@ mod tests {
 
     #[test]
     fn plan_tables_are_zero_padded() {
-        let dims = Dims {
-            t: 1,
-            l: 2,
-            b: 1,
-            e: 1,
-            r: 2,
-            p: 3,
-        };
+        let dims = Dims { t: 1, l: 2, b: 1, e: 1, r: 2, p: 3 };
         let mut replay = EventReplay::new(2, 1, 2);
         replay.push(1, 0, realization(0.5, Some(1.0)));
         let mut plan = Plan::uniform(&dims);
         replay.fill_plan(&mut plan);
         assert_eq!(
-            plan.evt_payload
-                .slice(ndarray::s![0, 1, 0, 0, 0, ..])
-                .to_vec(),
+            plan.evt_payload.slice(ndarray::s![0, 1, 0, 0, 0, ..]).to_vec(),
             vec![0.5, -0.5, 0.0]
         );
-        assert_eq!(
-            plan.evt_probs.slice(ndarray::s![0, 1, 0, 0, ..]).to_vec(),
-            vec![1.0, 0.0]
-        );
-        assert_eq!(
-            plan.evt_probs.slice(ndarray::s![0, 0, 0, 0, ..]).to_vec(),
-            vec![0.0, 0.0]
-        );
+        assert_eq!(plan.evt_probs.slice(ndarray::s![0, 1, 0, 0, ..]).to_vec(), vec![1.0, 0.0]);
+        assert_eq!(plan.evt_probs.slice(ndarray::s![0, 0, 0, 0, ..]).to_vec(), vec![0.0, 0.0]);
         assert!(
-            plan.evt_payload
-                .slice(ndarray::s![0, 0, .., .., .., ..])
-                .iter()
-                .all(|&x| x == 0.0)
+            plan.evt_payload.slice(ndarray::s![0, 0, .., .., .., ..]).iter().all(|&x| x == 0.0)
         );
     }
 }

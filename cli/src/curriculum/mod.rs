@@ -229,9 +229,7 @@ impl Curriculum {
         occupancy: &Array3<f32>,
         resets: &Array3<i32>,
     ) -> anyhow::Result<()> {
-        self.state
-            .check_iteration(iteration, occupancy, resets)
-            .map_err(bad_input)?;
+        self.state.check_iteration(iteration, occupancy, resets).map_err(bad_input)?;
         for (i, record) in episodes.iter().enumerate() {
             if let Some(problem) = self.state.record_problem(record) {
                 return Err(bad_input(format!(
@@ -318,9 +316,7 @@ impl Curriculum {
             graduated_envs: s.graduated_envs.len(),
             buffered_realizations: (0..n)
                 .map(|ctx| {
-                    (0..s.dims.e)
-                        .map(|e| s.event_replay.buffer(ctx, e).len())
-                        .sum::<usize>()
+                    (0..s.dims.e).map(|e| s.event_replay.buffer(ctx, e).len()).sum::<usize>()
                 })
                 .sum(),
             replayed_fraction: (s.realizations_observed > 0)
@@ -389,11 +385,7 @@ fn check_setup(
         ));
     }
     if events.len() != dims.e {
-        return Err(format!(
-            "{} event specs for E = {} event types",
-            events.len(),
-            dims.e
-        ));
+        return Err(format!("{} event specs for E = {} event types", events.len(), dims.e));
     }
     if dims.r != cfg.event_buffer_size {
         return Err(format!(
@@ -456,10 +448,7 @@ impl State {
         let c = &self.config;
         match c.method {
             Method::Baseline => Transform::Uniform,
-            Method::Plr => Transform::RankStaleness {
-                beta: c.plr_beta,
-                rho: c.plr_rho,
-            },
+            Method::Plr => Transform::RankStaleness { beta: c.plr_beta, rho: c.plr_rho },
             Method::Lp => Transform::Softmax { beta: c.lp_beta },
             Method::Psc | Method::QcMean | Method::EmpiricalCvar => Transform::SafetyMixture {
                 epsilon: c.epsilon,
@@ -505,18 +494,15 @@ impl State {
                 resets.dim()
             ));
         }
-        if let Some((idx, v)) = occupancy
-            .indexed_iter()
-            .find(|(_, v)| !(v.is_finite() && **v >= 0.0))
+        if let Some((idx, v)) =
+            occupancy.indexed_iter().find(|(_, v)| !(v.is_finite() && **v >= 0.0))
         {
             return Err(format!(
                 "occupancy{idx:?} = {v} in iteration {iteration} (must be finite and ≥ 0)"
             ));
         }
         if let Some((idx, v)) = resets.indexed_iter().find(|(_, v)| **v < 0) {
-            return Err(format!(
-                "resets{idx:?} = {v} in iteration {iteration} (must be ≥ 0)"
-            ));
+            return Err(format!("resets{idx:?} = {v} in iteration {iteration} (must be ≥ 0)"));
         }
         Ok(())
     }
@@ -544,9 +530,7 @@ impl State {
             ("abs_gae", r.abs_gae),
         ] {
             if !value.is_finite() {
-                return Some(format!(
-                    "{field} is {value} (episode scores must be finite)"
-                ));
+                return Some(format!("{field} is {value} (episode scores must be finite)"));
             }
         }
         for (name, realization) in &r.events {
@@ -567,10 +551,7 @@ impl State {
             if let Some(x) = realization.payload.iter().find(|x| !x.is_finite()) {
                 return Some(format!("event '{name}' has a non-finite payload value {x}"));
             }
-            if let Some(slot) = realization
-                .replayed_slot
-                .filter(|&slot| slot as usize >= d.r)
-            {
+            if let Some(slot) = realization.replayed_slot.filter(|&slot| slot as usize >= d.r) {
                 return Some(format!(
                     "event '{name}' names replay slot {slot}, but there are R = {} slots",
                     d.r
@@ -600,11 +581,7 @@ impl State {
                 }
                 // a_ℓ: env steps since the level was last selected (an episode started there).
                 let stale = &mut self.levels[tau * l + level].staleness;
-                *stale = if started {
-                    0
-                } else {
-                    stale.saturating_add(self.steps_per_iteration)
-                };
+                *stale = if started { 0 } else { stale.saturating_add(self.steps_per_iteration) };
             }
         }
         for r in episodes {
@@ -660,10 +637,7 @@ impl State {
         let n = d.num_contexts();
         let sizes_ok = self.admitted_level.len() == d.t
             && self.admitted_level.iter().all(|&x| (x as usize) < d.l)
-            && self
-                .graduated_envs
-                .values()
-                .all(|&tau| (tau as usize) < d.t)
+            && self.graduated_envs.values().all(|&tau| (tau as usize) < d.t)
             && self.scores.len() == n
             && self
                 .scores

@@ -45,12 +45,7 @@ pub enum Transform {
     /// U over the support (Baseline).
     Uniform,
     /// Eq. 9–10 (PSC, QC-mean, empirical CVaR).
-    SafetyMixture {
-        epsilon: f64,
-        lambda_score: f64,
-        lambda_staleness: f64,
-        lambda_coverage: f64,
-    },
+    SafetyMixture { epsilon: f64, lambda_score: f64, lambda_staleness: f64, lambda_coverage: f64 },
     /// PLR's rank transform with temperature β, mixed with staleness by ρ.
     RankStaleness { beta: f64, rho: f64 },
     /// LP's softmax with temperature β.
@@ -83,12 +78,7 @@ pub fn context_distribution(
     let sig: Vec<ContextSignals> = admissible.iter().map(|&i| signals[i]).collect();
     let probs = match transform {
         Transform::Uniform => uniform(sig.len()),
-        Transform::SafetyMixture {
-            epsilon,
-            lambda_score,
-            lambda_staleness,
-            lambda_coverage,
-        } => {
+        Transform::SafetyMixture { epsilon, lambda_score, lambda_staleness, lambda_coverage } => {
             let score = min_max_normalize(&sig.iter().map(|s| s.score).collect::<Vec<_>>());
             let stale =
                 min_max_normalize(&sig.iter().map(|s| Some(s.staleness)).collect::<Vec<_>>());
@@ -104,11 +94,9 @@ pub fn context_distribution(
             epsilon_mixture(&priority, epsilon)
         }
         Transform::RankStaleness { beta, rho } => rank_staleness(&sig, beta, rho),
-        Transform::Softmax { beta } => softmax(
-            &sig.iter()
-                .map(|s| s.score.unwrap_or(0.0) / beta)
-                .collect::<Vec<_>>(),
-        ),
+        Transform::Softmax { beta } => {
+            softmax(&sig.iter().map(|s| s.score.unwrap_or(0.0) / beta).collect::<Vec<_>>())
+        }
     };
     for (&i, p) in admissible.iter().zip(probs) {
         table[i] = p;
@@ -131,10 +119,7 @@ pub fn min_max_normalize(values: &[Option<f64>]) -> Vec<f64> {
     if hi <= lo || same_value(hi, lo) {
         return vec![0.0; values.len()];
     }
-    values
-        .iter()
-        .map(|v| v.map_or(0.0, |x| (x - lo) / (hi - lo)))
-        .collect()
+    values.iter().map(|v| v.map_or(0.0, |x| (x - lo) / (hi - lo))).collect()
 }
 
 /// Eq. 9 over the support: ε·U + (1 − ε)·P/ΣP, and U alone when ΣP = 0 (uninformative priorities).
@@ -144,10 +129,7 @@ pub fn epsilon_mixture(priority: &[f64], epsilon: f64) -> Vec<f64> {
     if total.is_nan() || total <= 0.0 || total.is_infinite() {
         return uniform(n);
     }
-    priority
-        .iter()
-        .map(|p| epsilon / n as f64 + (1.0 - epsilon) * p / total)
-        .collect()
+    priority.iter().map(|p| epsilon / n as f64 + (1.0 - epsilon) * p / total).collect()
 }
 
 /// Competition ranks (rank 1 = highest score). Tied scores (equal within the relative tolerance
@@ -172,10 +154,8 @@ pub fn competition_ranks(scores: &[f64]) -> Vec<usize> {
 
 /// PLR's score distribution P_S: h = rank^(−1/β), normalized.
 pub fn rank_weights(scores: &[f64], beta: f64) -> Vec<f64> {
-    let h: Vec<f64> = competition_ranks(scores)
-        .iter()
-        .map(|&r| (r as f64).powf(-1.0 / beta))
-        .collect();
+    let h: Vec<f64> =
+        competition_ranks(scores).iter().map(|&r| (r as f64).powf(-1.0 / beta)).collect();
     let total: f64 = h.iter().sum();
     h.iter().map(|x| x / total).collect()
 }
@@ -194,23 +174,13 @@ fn rank_staleness(sig: &[ContextSignals], beta: f64, rho: f64) -> Vec<f64> {
     if scored.is_empty() {
         return uniform(sig.len());
     }
-    let scores: Vec<f64> = scored
-        .iter()
-        .map(|&i| sig[i].score.unwrap_or(0.0))
-        .collect();
+    let scores: Vec<f64> = scored.iter().map(|&i| sig[i].score.unwrap_or(0.0)).collect();
     let staleness: Vec<f64> = scored.iter().map(|&i| sig[i].staleness).collect();
     let p_score = rank_weights(&scores, beta);
     let p_stale = staleness_weights(&staleness);
     let seen = scored.len() as f64 / sig.len() as f64;
     let unseen = sig.len() - scored.len();
-    let mut probs = vec![
-        if unseen > 0 {
-            (1.0 - seen) / unseen as f64
-        } else {
-            0.0
-        };
-        sig.len()
-    ];
+    let mut probs = vec![if unseen > 0 { (1.0 - seen) / unseen as f64 } else { 0.0 }; sig.len()];
     for (k, &i) in scored.iter().enumerate() {
         probs[i] = seen * ((1.0 - rho) * p_score[k] + rho * p_stale[k]);
     }
@@ -237,11 +207,7 @@ mod tests {
     }
 
     fn sig(score: Option<f64>, staleness: f64, coverage: f64) -> ContextSignals {
-        ContextSignals {
-            score,
-            staleness,
-            coverage,
-        }
+        ContextSignals { score, staleness, coverage }
     }
 
     const PSC: Transform = Transform::SafetyMixture {
@@ -253,35 +219,20 @@ mod tests {
 
     #[test]
     fn min_max_hand_computed() {
-        close(
-            &min_max_normalize(&[Some(1.0), Some(3.0), Some(2.0)]),
-            &[0.0, 1.0, 0.5],
-        );
+        close(&min_max_normalize(&[Some(1.0), Some(3.0), Some(2.0)]), &[0.0, 1.0, 0.5]);
         // Missing entries get 0 and do not take part in min/max.
-        close(
-            &min_max_normalize(&[Some(-1.0), None, Some(3.0)]),
-            &[0.0, 0.0, 1.0],
-        );
+        close(&min_max_normalize(&[Some(-1.0), None, Some(3.0)]), &[0.0, 0.0, 1.0]);
         // A constant signal normalizes to 0, also up to float noise.
         close(&min_max_normalize(&[Some(2.0), Some(2.0)]), &[0.0, 0.0]);
-        close(
-            &min_max_normalize(&[Some(0.1), Some(0.1 + 1e-17)]),
-            &[0.0, 0.0],
-        );
-        close(
-            &min_max_normalize(&[Some(0.3), Some(0.1 + 0.2)]),
-            &[0.0, 0.0],
-        );
+        close(&min_max_normalize(&[Some(0.1), Some(0.1 + 1e-17)]), &[0.0, 0.0]);
+        close(&min_max_normalize(&[Some(0.3), Some(0.1 + 0.2)]), &[0.0, 0.0]);
         close(&min_max_normalize(&[None, None]), &[0.0, 0.0]);
     }
 
     #[test]
     fn epsilon_mixture_hand_computed() {
         // ε = 0.3, P = (1, 3, 0): 0.1 + 0.7·(1/4, 3/4, 0).
-        close(
-            &epsilon_mixture(&[1.0, 3.0, 0.0], 0.3),
-            &[0.275, 0.625, 0.1],
-        );
+        close(&epsilon_mixture(&[1.0, 3.0, 0.0], 0.3), &[0.275, 0.625, 0.1]);
         // ΣP = 0 → uniform, whatever ε.
         close(&epsilon_mixture(&[0.0, 0.0], 0.3), &[0.5, 0.5]);
         close(&epsilon_mixture(&[0.0, 2.0], 1.0), &[0.5, 0.5]);
@@ -303,15 +254,7 @@ mod tests {
             sig(Some(9.0), 0.0, 0.1),
         ];
         let p = context_distribution(&[true, true, true, false], &signals, PSC);
-        close(
-            &p,
-            &[
-                0.1 + 0.7 / 31.0,
-                0.1 + 0.7 * 21.0 / 31.0,
-                0.1 + 0.7 * 9.0 / 31.0,
-                0.0,
-            ],
-        );
+        close(&p, &[0.1 + 0.7 / 31.0, 0.1 + 0.7 * 21.0 / 31.0, 0.1 + 0.7 * 9.0 / 31.0, 0.0]);
         close(&[p.iter().sum::<f64>()], &[1.0]);
     }
 
@@ -328,15 +271,9 @@ mod tests {
         assert_eq!(competition_ranks(&[0.5, 0.9, 0.5, 0.1]), vec![2, 1, 2, 4]);
         assert_eq!(competition_ranks(&[0.3, 0.1 + 0.2]), vec![1, 1]);
         // β = 1: h = (1/3, 1, 1/2) / (11/6).
-        close(
-            &rank_weights(&[0.2, 0.9, 0.5], 1.0),
-            &[2.0 / 11.0, 6.0 / 11.0, 3.0 / 11.0],
-        );
+        close(&rank_weights(&[0.2, 0.9, 0.5], 1.0), &[2.0 / 11.0, 6.0 / 11.0, 3.0 / 11.0]);
         // β = 0.5: h = rank^-2 = (1/9, 1, 1/4), Σ = 49/36.
-        close(
-            &rank_weights(&[0.2, 0.9, 0.5], 0.5),
-            &[4.0 / 49.0, 36.0 / 49.0, 9.0 / 49.0],
-        );
+        close(&rank_weights(&[0.2, 0.9, 0.5], 0.5), &[4.0 / 49.0, 36.0 / 49.0, 9.0 / 49.0]);
         // β = 0.1: rank 2 gets 2^-10 of rank 1.
         let w = rank_weights(&[1.0, 0.0], 0.1);
         close(&[w[1] / w[0]], &[1.0 / 1024.0]);
@@ -346,23 +283,13 @@ mod tests {
     fn plr_mixture_hand_computed() {
         // All scored: β = 1, ρ = 0.1; scores (0.2, 0.9, 0.5) → P_S = (2, 6, 3)/11;
         // staleness (1, 0, 3) → P_C = (1/4, 0, 3/4).
-        let signals = [
-            sig(Some(0.2), 1.0, 0.0),
-            sig(Some(0.9), 0.0, 0.0),
-            sig(Some(0.5), 3.0, 0.0),
-        ];
-        let plr = Transform::RankStaleness {
-            beta: 1.0,
-            rho: 0.1,
-        };
+        let signals =
+            [sig(Some(0.2), 1.0, 0.0), sig(Some(0.9), 0.0, 0.0), sig(Some(0.5), 3.0, 0.0)];
+        let plr = Transform::RankStaleness { beta: 1.0, rho: 0.1 };
         let p = context_distribution(&[true; 3], &signals, plr);
         close(
             &p,
-            &[
-                0.9 * 2.0 / 11.0 + 0.1 * 0.25,
-                0.9 * 6.0 / 11.0,
-                0.9 * 3.0 / 11.0 + 0.1 * 0.75,
-            ],
+            &[0.9 * 2.0 / 11.0 + 0.1 * 0.25, 0.9 * 6.0 / 11.0, 0.9 * 3.0 / 11.0 + 0.1 * 0.75],
         );
         // Staleness all zero → P_C uniform.
         let signals = [sig(Some(0.2), 0.0, 0.0), sig(Some(0.9), 0.0, 0.0)];
@@ -382,27 +309,12 @@ mod tests {
             sig(None, 0.0, 0.0),
             sig(Some(7.0), 0.0, 0.0), // outside the support
         ];
-        let plr = Transform::RankStaleness {
-            beta: 1.0,
-            rho: 0.5,
-        };
+        let plr = Transform::RankStaleness { beta: 1.0, rho: 0.5 };
         let p = context_distribution(&[true, true, true, true, false], &signals, plr);
-        close(
-            &p,
-            &[
-                0.5 * (0.5 / 3.0 + 0.25),
-                0.25,
-                0.5 * (0.5 * 2.0 / 3.0 + 0.25),
-                0.25,
-                0.0,
-            ],
-        );
+        close(&p, &[0.5 * (0.5 / 3.0 + 0.25), 0.25, 0.5 * (0.5 * 2.0 / 3.0 + 0.25), 0.25, 0.0]);
         // Nothing scored: uniform.
         let signals = [sig(None, 0.0, 0.0); 2];
-        close(
-            &context_distribution(&[true; 2], &signals, plr),
-            &[0.5, 0.5],
-        );
+        close(&context_distribution(&[true; 2], &signals, plr), &[0.5, 0.5]);
     }
 
     #[test]
@@ -431,9 +343,6 @@ mod tests {
             &context_distribution(&[true, false, true], &signals, Transform::Uniform),
             &[0.5, 0.0, 0.5],
         );
-        close(
-            &context_distribution(&[false; 3], &signals, PSC),
-            &[0.0, 0.0, 0.0],
-        );
+        close(&context_distribution(&[false; 3], &signals, PSC), &[0.0, 0.0, 0.0]);
     }
 }

@@ -88,14 +88,9 @@ impl LearningProgress {
 
     pub fn is_consistent(&self, num_contexts: usize) -> bool {
         self.stage_iterations >= 1
-            && [
-                self.sums.len(),
-                self.counts.len(),
-                self.previous.len(),
-                self.progress.len(),
-            ]
-            .iter()
-            .all(|&n| n == num_contexts)
+            && [self.sums.len(), self.counts.len(), self.previous.len(), self.progress.len()]
+                .iter()
+                .all(|&n| n == num_contexts)
     }
 }
 
@@ -130,21 +125,14 @@ mod tests {
         assert_eq!((lp.stage(), lp.progress(0)), (0, None));
         feed(&mut lp, 2..3, Some(1.0), Some(2.0));
         // Stage 0 closed after iteration 2: one estimate per context, LP still undefined.
-        assert_eq!(
-            (lp.stage(), lp.progress(0), lp.progress(1)),
-            (1, None, None)
-        );
+        assert_eq!((lp.stage(), lp.progress(0), lp.progress(1)), (1, None, None));
         // Stage 1: context 0 returns (2, 3, 4) → R_1 = 3 → LP = 3 − 1 = 2;
         // context 1 returns 1 each → LP = 1 − 2 = −1 (signed).
         lp.begin_iteration(3);
         lp.record(0, 2.0);
         lp.record(1, 1.0);
         lp.end_iteration(3);
-        assert_eq!(
-            lp.progress(0),
-            None,
-            "the table only changes at the stage boundary"
-        );
+        assert_eq!(lp.progress(0), None, "the table only changes at the stage boundary");
         lp.begin_iteration(4);
         lp.record(0, 3.0);
         lp.record(1, 1.0);
@@ -153,10 +141,7 @@ mod tests {
         lp.record(0, 4.0);
         lp.record(1, 1.0);
         lp.end_iteration(5);
-        assert_eq!(
-            (lp.stage(), lp.progress(0), lp.progress(1)),
-            (2, Some(2.0), Some(-1.0))
-        );
+        assert_eq!((lp.stage(), lp.progress(0), lp.progress(1)), (2, Some(2.0), Some(-1.0)));
         // Stage 2: only context 0 has episodes → context 1's LP becomes undefined.
         feed(&mut lp, 6..9, Some(3.0), None);
         assert_eq!((lp.progress(0), lp.progress(1)), (Some(0.0), None));

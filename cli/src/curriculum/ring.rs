@@ -21,11 +21,7 @@ pub struct Ring<T> {
 impl<T> Ring<T> {
     /// An empty ring. `capacity` must be ≥ 1 (checked by the curriculum config).
     pub fn new(capacity: usize) -> Self {
-        Ring {
-            capacity,
-            items: Vec::new(),
-            next: 0,
-        }
+        Ring { capacity, items: Vec::new(), next: 0 }
     }
 
     pub fn capacity(&self) -> usize {
@@ -62,11 +58,7 @@ impl<T> Ring<T> {
 
     /// The items from oldest to newest.
     pub fn iter_fifo(&self) -> impl Iterator<Item = &T> {
-        let split = if self.items.len() < self.capacity {
-            0
-        } else {
-            self.next
-        };
+        let split = if self.items.len() < self.capacity { 0 } else { self.next };
         self.items[split..].iter().chain(self.items[..split].iter())
     }
 
@@ -111,11 +103,7 @@ mod tests {
         ring.push('b');
         assert_eq!(ring.iter_fifo().copied().collect::<String>(), "ab");
         assert!(ring.is_consistent());
-        let broken: Ring<char> = Ring {
-            capacity: 4,
-            items: vec!['a'],
-            next: 3,
-        };
+        let broken: Ring<char> = Ring { capacity: 4, items: vec!['a'], next: 3 };
         assert!(!broken.is_consistent());
     }
 }

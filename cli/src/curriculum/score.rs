@@ -33,9 +33,8 @@ pub fn tail_count(alpha: f64, n: usize) -> usize {
 
 /// S_j(z) of Eq. 8: the mean of the buffered episode scores, `None` for an empty buffer.
 pub fn buffer_mean<'a>(scores: impl IntoIterator<Item = &'a f32>) -> Option<f64> {
-    let (sum, n) = scores
-        .into_iter()
-        .fold((0.0_f64, 0_usize), |(s, n), &x| (s + f64::from(x), n + 1));
+    let (sum, n) =
+        scores.into_iter().fold((0.0_f64, 0_usize), |(s, n), &x| (s + f64::from(x), n + 1));
     (n > 0).then(|| sum / n as f64)
 }
 

@@ -15,34 +15,17 @@ const E: f64 = std::f64::consts::E;
 
 fn events() -> Vec<EventSpec> {
     vec![
-        EventSpec {
-            name: "friction".into(),
-            payload_size: 1,
-        },
-        EventSpec {
-            name: "push".into(),
-            payload_size: 3,
-        },
+        EventSpec { name: "friction".into(), payload_size: 1 },
+        EventSpec { name: "push".into(), payload_size: 3 },
     ]
 }
 
 fn dims(t: usize, l: usize, b: usize) -> Dims {
-    Dims {
-        t,
-        l,
-        b,
-        e: 2,
-        r: 4,
-        p: 3,
-    }
+    Dims { t, l, b, e: 2, r: 4, p: 3 }
 }
 
 fn config(method: Method) -> CurriculumConfig {
-    CurriculumConfig {
-        method,
-        event_buffer_size: 4,
-        ..Default::default()
-    }
+    CurriculumConfig { method, event_buffer_size: 4, ..Default::default() }
 }
 
 fn new(method: Method, d: Dims) -> Curriculum {
@@ -78,38 +61,22 @@ fn with_event(
     payload: Vec<f32>,
     slot: Option<u32>,
 ) -> EpisodeRecord {
-    r.events.insert(
-        name.into(),
-        EventRealization {
-            payload,
-            replayed_slot: slot,
-        },
-    );
+    r.events.insert(name.into(), EventRealization { payload, replayed_slot: slot });
     r
 }
 
 /// Occupancy and resets at every context: the whole grid visited, every level selected.
 fn everywhere(d: Dims) -> (Array3<f32>, Array3<i32>) {
-    (
-        Array3::from_elem((d.t, d.l, d.b), 1.0),
-        Array3::from_elem((d.t, d.l, d.b), 1),
-    )
+    (Array3::from_elem((d.t, d.l, d.b), 1.0), Array3::from_elem((d.t, d.l, d.b), 1))
 }
 
 fn nowhere(d: Dims) -> (Array3<f32>, Array3<i32>) {
-    (
-        Array3::zeros((d.t, d.l, d.b)),
-        Array3::zeros((d.t, d.l, d.b)),
-    )
+    (Array3::zeros((d.t, d.l, d.b)), Array3::zeros((d.t, d.l, d.b)))
 }
 
 fn ctx_probs(c: &Curriculum, tau: usize) -> Vec<f64> {
     let plan = c.plan();
-    plan.ctx_probs
-        .slice(ndarray::s![tau, .., ..])
-        .iter()
-        .map(|&p| f64::from(p))
-        .collect()
+    plan.ctx_probs.slice(ndarray::s![tau, .., ..]).iter().map(|&p| f64::from(p)).collect()
 }
 
 fn assert_close(got: &[f64], want: &[f64]) {
@@ -127,10 +94,7 @@ fn fresh_plans() {
     assert_close(&ctx_probs(&psc, 1), &[0.5, 0.5, 0.0, 0.0, 0.0, 0.0]);
     let plan = psc.plan();
     assert_eq!(plan.evt_replay_prob, 0.4);
-    assert!(
-        plan.evt_probs.iter().all(|&p| p == 0.0),
-        "empty buffers → draw fresh"
-    );
+    assert!(plan.evt_probs.iter().all(|&p| p == 0.0), "empty buffers → draw fresh");
     // The Baseline is exactly the uniform plan: all levels, no replay.
     assert_eq!(new(Method::Baseline, d).plan(), Plan::uniform(&d));
 }
@@ -170,30 +134,16 @@ fn staleness_and_coverage_hand_computed() {
     let mut c = new(Method::Psc, d);
     let (occ, mut resets) = nowhere(d);
     resets[[0, 0, 0]] = 2;
-    let episodes = [
-        record(0, 0, 0),
-        record(0, 0, 0),
-        record(0, 0, 0),
-        record(0, 2, 0),
-    ];
+    let episodes = [record(0, 0, 0), record(0, 0, 0), record(0, 0, 0), record(0, 2, 0)];
     c.observe(0, &episodes, &occ, &resets).unwrap();
     let rows = c.contexts();
-    assert_eq!(
-        rows.iter().map(|r| r.staleness).collect::<Vec<_>>(),
-        vec![0, 100, 100]
-    );
-    assert_close(
-        &rows.iter().map(|r| r.coverage).collect::<Vec<_>>(),
-        &[0.25, 1.0, 0.5],
-    );
+    assert_eq!(rows.iter().map(|r| r.staleness).collect::<Vec<_>>(), vec![0, 100, 100]);
+    assert_close(&rows.iter().map(|r| r.coverage).collect::<Vec<_>>(), &[0.25, 1.0, 0.5]);
     let (occ, mut resets) = nowhere(d);
     resets[[0, 1, 0]] = 1;
     c.observe(1, &[], &occ, &resets).unwrap();
     let rows = c.contexts();
-    assert_eq!(
-        rows.iter().map(|r| r.staleness).collect::<Vec<_>>(),
-        vec![100, 0, 200]
-    );
+    assert_eq!(rows.iter().map(|r| r.staleness).collect::<Vec<_>>(), vec![100, 0, 200]);
 }
 
 /// One τ, two levels × two buckets, every level selected in the iteration (staleness constant 0)
@@ -219,10 +169,7 @@ fn psc_and_ablations_differ_only_in_the_score() {
     let table = |method| {
         let mut c = new(method, d);
         c.observe(0, &safety_records(), &occ, &resets).unwrap();
-        (
-            ctx_probs(&c, 0),
-            c.contexts().iter().map(|r| r.score).collect::<Vec<_>>(),
-        )
+        (ctx_probs(&c, 0), c.contexts().iter().map(|r| r.score).collect::<Vec<_>>())
     };
     // PSC: S = (1, 3, –, 3) → S̃ = (0, 1, 0, 1), P = 0.7·S̃, p = 0.3/4 + 0.7·P/ΣP.
     let (p, s) = table(Method::Psc);
@@ -235,10 +182,7 @@ fn psc_and_ablations_differ_only_in_the_score() {
     // → S̃ = (0, 0.2, 0, 1), P = (0, 0.14, 0, 0.7).
     let (p, s) = table(Method::EmpiricalCvar);
     assert_eq!(s, vec![Some(1.0), Some(2.0), None, Some(6.0)]);
-    assert_close(
-        &p,
-        &[0.075, 0.075 + 0.7 / 6.0, 0.075, 0.075 + 0.7 * 5.0 / 6.0],
-    );
+    assert_close(&p, &[0.075, 0.075 + 0.7 / 6.0, 0.075, 0.075 + 0.7 * 5.0 / 6.0]);
 }
 
 #[test]
@@ -250,13 +194,7 @@ fn psc_staleness_and_coverage_enter_the_priority() {
     let (mut occ, mut resets) = nowhere(d);
     occ[[0, 1, 0]] = 1.0; // level 1 admitted, but nothing started there
     resets[[0, 0, 0]] = 1;
-    c.observe(
-        0,
-        &[record(0, 0, 0), record(0, 0, 0), record(0, 0, 0)],
-        &occ,
-        &resets,
-    )
-    .unwrap();
+    c.observe(0, &[record(0, 0, 0), record(0, 0, 0), record(0, 0, 0)], &occ, &resets).unwrap();
     // S̃ = 0 (constant 0 at level 0, unscored level 1); a = (0, 100) → ã = (0, 1);
     // u = (1/4, 1) → ũ = (0, 1). P = (0, 0.3), p = (0.15, 0.15 + 0.7).
     assert_close(&ctx_probs(&c, 0), &[0.15, 0.85]);
@@ -265,18 +203,9 @@ fn psc_staleness_and_coverage_enter_the_priority() {
 #[test]
 fn plr_table_through_observe() {
     let d = dims(1, 1, 3);
-    let cfg = CurriculumConfig {
-        plr_beta: 1.0,
-        plr_rho: 0.1,
-        ..config(Method::Plr)
-    };
+    let cfg = CurriculumConfig { plr_beta: 1.0, plr_rho: 0.1, ..config(Method::Plr) };
     let mut c = Curriculum::new(&cfg, 0.05, d, &events(), 100).unwrap();
-    let mut episodes = vec![
-        record(0, 0, 0),
-        record(0, 0, 1),
-        record(0, 0, 2),
-        record(0, 0, 2),
-    ];
+    let mut episodes = vec![record(0, 0, 0), record(0, 0, 1), record(0, 0, 2), record(0, 0, 2)];
     for (r, gae) in episodes.iter_mut().zip([0.2, 0.9, 0.4, 0.6]) {
         r.abs_gae = gae;
     }
@@ -284,21 +213,14 @@ fn plr_table_through_observe() {
     c.observe(0, &episodes, &occ, &resets).unwrap();
     // Mean |GAE| (0.2, 0.9, 0.5) → ranks (3, 1, 2) → P_S = (2, 6, 3)/11; staleness all 0 → P_C
     // uniform; P = 0.9·P_S + 0.1/3.
-    let want: Vec<f64> = [2.0, 6.0, 3.0]
-        .iter()
-        .map(|h| 0.9 * h / 11.0 + 0.1 / 3.0)
-        .collect();
+    let want: Vec<f64> = [2.0, 6.0, 3.0].iter().map(|h| 0.9 * h / 11.0 + 0.1 / 3.0).collect();
     assert_close(&ctx_probs(&c, 0), &want);
 }
 
 #[test]
 fn lp_table_changes_at_stage_boundaries() {
     let d = dims(1, 1, 2);
-    let cfg = CurriculumConfig {
-        lp_stage_iterations: 2,
-        lp_beta: 0.5,
-        ..config(Method::Lp)
-    };
+    let cfg = CurriculumConfig { lp_stage_iterations: 2, lp_beta: 0.5, ..config(Method::Lp) };
     let mut c = Curriculum::new(&cfg, 0.05, d, &events(), 100).unwrap();
     let (occ, resets) = everywhere(d);
     let episodes = |r0: f32, r1: f32| {
@@ -322,10 +244,7 @@ fn lp_table_changes_at_stage_boundaries() {
     assert_eq!(c.contexts()[1].score, Some(-0.5));
     // LP replays uniformly over the filled slots.
     let plan = c.plan();
-    assert_eq!(
-        plan.evt_probs.slice(ndarray::s![0, 0, 1, 0, ..]).to_vec(),
-        vec![0.25; 4]
-    );
+    assert_eq!(plan.evt_probs.slice(ndarray::s![0, 0, 1, 0, ..]).to_vec(), vec![0.25; 4]);
     assert_eq!(c.summary().lp_stage, 2);
 }
 
@@ -339,11 +258,7 @@ fn baseline_never_replays_and_stays_uniform() {
     c.observe(0, &[r], &occ, &resets).unwrap();
     assert_eq!(c.plan(), Plan::uniform(&d));
     assert!(c.replay_candidates(5).is_empty());
-    assert!(
-        c.contexts()
-            .iter()
-            .all(|r| r.admissible && r.score.is_none())
-    );
+    assert!(c.contexts().iter().all(|r| r.admissible && r.score.is_none()));
     assert_eq!(c.summary().replayed_fraction, Some(1.0));
 }
 
@@ -366,32 +281,22 @@ fn event_replay_buffers_through_observe() {
     c.observe(0, &episodes, &occ, &resets).unwrap();
     let plan = c.plan();
     // FIFO: realizations 3..=6 remain, in physical slots (5, 6, 3, 4).
-    let payload: Vec<f32> = plan
-        .evt_payload
-        .slice(ndarray::s![0, 0, 0, 0, .., 0])
-        .to_vec();
+    let payload: Vec<f32> = plan.evt_payload.slice(ndarray::s![0, 0, 0, 0, .., 0]).to_vec();
     assert_eq!(payload, vec![0.5, 0.6, 0.3, 0.4]);
     let probs: Vec<f32> = plan.evt_probs.slice(ndarray::s![0, 0, 0, 0, ..]).to_vec();
     assert_eq!(probs, vec![5.0 / 18.0, 6.0 / 18.0, 3.0 / 18.0, 4.0 / 18.0]);
     // The push payload (size 3 = P) is copied whole; friction (size 1) is zero-padded.
     assert_eq!(
-        plan.evt_payload
-            .slice(ndarray::s![0, 0, 0, 1, 1, ..])
-            .to_vec(),
+        plan.evt_payload.slice(ndarray::s![0, 0, 0, 1, 1, ..]).to_vec(),
         vec![6.0, 0.0, 1.0]
     );
     assert_eq!(
-        plan.evt_payload
-            .slice(ndarray::s![0, 0, 0, 0, 1, ..])
-            .to_vec(),
+        plan.evt_payload.slice(ndarray::s![0, 0, 0, 0, 1, ..]).to_vec(),
         vec![0.6, 0.0, 0.0]
     );
     let top = c.replay_candidates(2);
     assert_eq!(top.len(), 4); // 2 events × top 2
-    assert_eq!(
-        (top[0].event.as_str(), top[0].slot, top[0].score),
-        ("friction", 1, Some(6.0))
-    );
+    assert_eq!((top[0].event.as_str(), top[0].slot, top[0].score), ("friction", 1, Some(6.0)));
     assert_eq!((top[1].slot, top[1].payload.clone()), (0, vec![0.5]));
     assert!((top[0].probability - 6.0 / 18.0).abs() < 1e-12);
     let summary = c.summary();
@@ -429,10 +334,7 @@ fn reference_sampler_replays_at_the_configured_rate() {
     assert!((rate - 0.4).abs() < 0.01, "replay rate {rate}");
     // Slots by score 1 : 3 → 0.25 / 0.75 of the replays; never an empty slot.
     let replays = (draws - fresh) as f64;
-    assert!(
-        (counts[0] as f64 / replays - 0.25).abs() < 0.015,
-        "{counts:?}"
-    );
+    assert!((counts[0] as f64 / replays - 0.25).abs() < 0.015, "{counts:?}");
     assert_eq!(counts[2] + counts[3], 0);
     // An empty buffer (level 1) and the push event (never seen) always draw fresh.
     assert!((0..1000).all(|_| sample_event(&plan, (0, 1, 0), 0, &mut rng).is_none()));
@@ -456,27 +358,13 @@ fn bad_records_are_rejected_with_a_clear_message_and_no_change() {
         (record(0, 0, 5), "bucket 5 is outside 0..2"),
         (nan, "score_cvar is NaN"),
         (inf, "return is inf"),
-        (
-            with_event(record(0, 0, 0), "gravity", vec![1.0], None),
-            "unknown event 'gravity'",
-        ),
-        (
-            with_event(record(0, 0, 0), "push", vec![1.0], None),
-            "payload of 1 values, expected 3",
-        ),
-        (
-            with_event(record(0, 0, 0), "friction", vec![f32::NAN], None),
-            "non-finite payload",
-        ),
-        (
-            with_event(record(0, 0, 0), "friction", vec![0.5], Some(4)),
-            "replay slot 4",
-        ),
+        (with_event(record(0, 0, 0), "gravity", vec![1.0], None), "unknown event 'gravity'"),
+        (with_event(record(0, 0, 0), "push", vec![1.0], None), "payload of 1 values, expected 3"),
+        (with_event(record(0, 0, 0), "friction", vec![f32::NAN], None), "non-finite payload"),
+        (with_event(record(0, 0, 0), "friction", vec![0.5], Some(4)), "replay slot 4"),
     ];
     for (bad, expected) in cases {
-        let err = c
-            .observe(1, &[record(0, 0, 1), bad], &occ, &resets)
-            .expect_err(expected);
+        let err = c.observe(1, &[record(0, 0, 1), bad], &occ, &resets).expect_err(expected);
         let msg = err.to_string();
         assert!(msg.contains(expected), "{msg}");
         assert!(msg.contains("episode record 1 of iteration 1"), "{msg}");
@@ -487,24 +375,14 @@ fn bad_records_are_rejected_with_a_clear_message_and_no_change() {
             "a rejected update must not change the state"
         );
     }
-    let err = c
-        .observe(0, &[], &occ, &resets)
-        .expect_err("iteration 0 again");
-    assert!(
-        err.to_string().contains("iterations must increase"),
-        "{err}"
-    );
-    let err = c
-        .observe(1, &[], &Array3::zeros((2, 3, 1)), &resets)
-        .expect_err("wrong shape");
+    let err = c.observe(0, &[], &occ, &resets).expect_err("iteration 0 again");
+    assert!(err.to_string().contains("iterations must increase"), "{err}");
+    let err = c.observe(1, &[], &Array3::zeros((2, 3, 1)), &resets).expect_err("wrong shape");
     assert!(err.to_string().contains("[T, L, B]"), "{err}");
     let mut negative = occ.clone();
     negative[[1, 1, 1]] = -1.0;
     assert!(c.observe(1, &[], &negative, &resets).is_err());
-    assert_eq!(
-        exit_code_for(&c.check_record(&record(9, 0, 0)).unwrap_err()),
-        EXIT_BAD_INPUT
-    );
+    assert_eq!(exit_code_for(&c.check_record(&record(9, 0, 0)).unwrap_err()), EXIT_BAD_INPUT);
 }
 
 #[test]
@@ -530,12 +408,7 @@ fn busy_iteration(it: u64) -> Vec<EpisodeRecord> {
                 vec![0.1 * k as f32 + 0.3],
                 None,
             );
-            r = with_event(
-                r,
-                "push",
-                vec![0.2, -0.1 * k as f32, 1.0 / 3.0],
-                Some(k % 4),
-            );
+            r = with_event(r, "push", vec![0.2, -0.1 * k as f32, 1.0 / 3.0], Some(k % 4));
             r.ret = 0.37 * k as f32 + it as f32 / 7.0;
             r.score_cvar = 0.1 + 0.3 * ((k as f32) * 1.7 + it as f32).sin().abs();
             r.score_mean = r.score_cvar / 3.0;
@@ -559,10 +432,7 @@ fn serde_round_trip_restores_the_state_exactly() {
         Method::QcMean,
         Method::EmpiricalCvar,
     ] {
-        let cfg = CurriculumConfig {
-            lp_stage_iterations: 2,
-            ..config(method)
-        };
+        let cfg = CurriculumConfig { lp_stage_iterations: 2, ..config(method) };
         let mut a = Curriculum::new(&cfg, 0.05, d, &events(), 96).unwrap();
         for it in 0..4 {
             let episodes = busy_iteration(it);
@@ -648,10 +518,7 @@ fn a_replayed_realization_is_rescored_in_its_slot_not_duplicated() {
         .collect();
     c.observe(1, &replays, &occ, &resets).unwrap();
     let plan = c.plan();
-    let payload: Vec<f32> = plan
-        .evt_payload
-        .slice(ndarray::s![0, 0, 0, 0, .., 0])
-        .to_vec();
+    let payload: Vec<f32> = plan.evt_payload.slice(ndarray::s![0, 0, 0, 0, .., 0]).to_vec();
     assert_eq!(payload, vec![0.7, 0.9, 0.0, 0.0]);
     let probs: Vec<f32> = plan.evt_probs.slice(ndarray::s![0, 0, 0, 0, ..]).to_vec();
     assert_eq!(probs, vec![1.0 / 3.0, 2.0 / 3.0, 0.0, 0.0]);

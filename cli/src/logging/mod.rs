@@ -52,7 +52,8 @@ impl JsonlWriter {
 
     /// Write one line.
     pub fn write<T: Serialize>(&mut self, value: &T) -> anyhow::Result<()> {
-        serde_json::to_writer(&mut self.out, value).with_context(|| format!("writing {}", self.path.display()))?;
+        serde_json::to_writer(&mut self.out, value)
+            .with_context(|| format!("writing {}", self.path.display()))?;
         self.out.write_all(b"\n").with_context(|| format!("writing {}", self.path.display()))?;
         self.out.flush().with_context(|| format!("writing {}", self.path.display()))
     }
@@ -105,7 +106,8 @@ pub struct MetricsLine<'a> {
 }
 
 /// Fields of `metrics.jsonl` that measure time and so differ between otherwise identical runs.
-pub const TIMING_FIELDS: [&str; 5] = ["wall_time", "iteration_seconds", "steps_per_s", "python_seconds", "rust_seconds"];
+pub const TIMING_FIELDS: [&str; 5] =
+    ["wall_time", "iteration_seconds", "steps_per_s", "python_seconds", "rust_seconds"];
 
 impl Serialize for MetricsLine<'_> {
     fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
@@ -130,7 +132,11 @@ impl Serialize for MetricsLine<'_> {
 /// [`crate::curriculum::AllocationRow`] (its per-τ `context` view is left out: it is `occupancy`
 /// normalized per τ, and at paper scale it would triple the file); the raw `[T][L][B]`
 /// `occupancy` (env steps) and `resets` (episode starts) follow.
-pub fn allocation_line(iteration: u64, occupancy: &ndarray::Array3<f32>, resets: &ndarray::Array3<i32>) -> serde_json::Value {
+pub fn allocation_line(
+    iteration: u64,
+    occupancy: &ndarray::Array3<f32>,
+    resets: &ndarray::Array3<i32>,
+) -> serde_json::Value {
     let row = crate::curriculum::allocation_row(iteration, occupancy);
     serde_json::json!({
         "iteration": iteration,
@@ -194,7 +200,10 @@ mod tests {
         let mut w = JsonlWriter::append(&tmp.path().join("a.jsonl")).expect("open");
         w.write(&serde_json::json!({"iteration": 0})).expect("w");
         w.write(&serde_json::json!({"iteration": 1})).expect("w");
-        assert_eq!(std::fs::read_to_string(tmp.path().join("a.jsonl")).expect("r").lines().count(), 2);
+        assert_eq!(
+            std::fs::read_to_string(tmp.path().join("a.jsonl")).expect("r").lines().count(),
+            2
+        );
     }
 }
 
@@ -220,7 +229,11 @@ impl RunLogs {
     /// Open the logs of `run`. When resuming at `resume_at` (the next iteration), the JSONL logs
     /// are first cut back to the iterations before it and the new TensorBoard file starts with a
     /// SessionLog START there.
-    pub fn open(run: &crate::run_dir::RunDir, episode_log: bool, resume_at: Option<u64>) -> anyhow::Result<RunLogs> {
+    pub fn open(
+        run: &crate::run_dir::RunDir,
+        episode_log: bool,
+        resume_at: Option<u64>,
+    ) -> anyhow::Result<RunLogs> {
         if let Some(next) = resume_at {
             for path in [run.metrics(), run.episodes(), run.allocation()] {
                 truncate_jsonl(&path, next)?;
@@ -249,7 +262,8 @@ impl RunLogs {
             }
         }
         self.allocation.write(&allocation_line(m.iteration, rec.occupancy, rec.resets))?;
-        let mut scalars: Vec<(&str, f32)> = m.names.iter().map(String::as_str).zip(m.values.iter().copied()).collect();
+        let mut scalars: Vec<(&str, f32)> =
+            m.names.iter().map(String::as_str).zip(m.values.iter().copied()).collect();
         scalars.push(("perf/steps_per_s", m.steps_per_s as f32));
         scalars.push(("perf/python_seconds", m.python_seconds as f32));
         scalars.push(("perf/rust_seconds", m.rust_seconds as f32));

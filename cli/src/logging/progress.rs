@@ -34,10 +34,20 @@ impl KeyMetrics {
             ret: by(&["episode/return", "train/return", "return", "mean_return"], &|n| {
                 n.contains("return") && !n.contains("safety")
             }),
-            level: by(&["episode/terrain_level", "terrain/level", "terrain/mean_level", "mean_level", "level"], &|n| n.contains("level")),
-            safety_loss: by(&["loss/safety", "loss/safety_critic", "safety/loss", "safety_loss"], &|n| {
-                n.contains("safety") && n.contains("loss")
-            }),
+            level: by(
+                &[
+                    "episode/terrain_level",
+                    "terrain/level",
+                    "terrain/mean_level",
+                    "mean_level",
+                    "level",
+                ],
+                &|n| n.contains("level"),
+            ),
+            safety_loss: by(
+                &["loss/safety", "loss/safety_critic", "safety/loss", "safety_loss"],
+                &|n| n.contains("safety") && n.contains("loss"),
+            ),
         }
     }
 
@@ -112,7 +122,8 @@ impl Progress {
             steps_per_s,
             human_duration(eta)
         );
-        let plain_due = done == self.start_iteration + 1 || done == self.total || done % self.plain_every == 0;
+        let plain_due =
+            done == self.start_iteration + 1 || done == self.total || done % self.plain_every == 0;
         match &self.bar {
             Some(bar) => {
                 bar.set_position(done);
@@ -201,13 +212,23 @@ mod tests {
 
     #[test]
     fn finds_key_metrics() {
-        let names: Vec<String> = ["loss/policy", "loss/safety", "episode/safety_return", "episode/return", "terrain/level"]
-            .map(String::from)
-            .to_vec();
+        let names: Vec<String> = [
+            "loss/policy",
+            "loss/safety",
+            "episode/safety_return",
+            "episode/return",
+            "terrain/level",
+        ]
+        .map(String::from)
+        .to_vec();
         let k = KeyMetrics::find(&names);
         assert_eq!(k, KeyMetrics { ret: Some(3), level: Some(4), safety_loss: Some(1) });
-        assert_eq!(k.describe(&[0.0, 0.25, 9.0, 3.5, 1.0]), "return 3.500  level 1.000  safety loss 0.250");
-        let other: Vec<String> = ["mean_task_return", "safety_critic_loss"].map(String::from).to_vec();
+        assert_eq!(
+            k.describe(&[0.0, 0.25, 9.0, 3.5, 1.0]),
+            "return 3.500  level 1.000  safety loss 0.250"
+        );
+        let other: Vec<String> =
+            ["mean_task_return", "safety_critic_loss"].map(String::from).to_vec();
         let k = KeyMetrics::find(&other);
         assert_eq!(k, KeyMetrics { ret: Some(0), level: None, safety_loss: Some(1) });
     }
@@ -222,4 +243,3 @@ mod tests {
         assert_eq!(human_duration(Duration::from_secs(9)), "9s");
     }
 }
-

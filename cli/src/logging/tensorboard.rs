@@ -40,7 +40,8 @@ impl EventWriter {
         let last = last_file_secs(dir);
         let secs = (now as u64).max(last.map_or(0, |s| s + 1));
         let host = hostname();
-        let path = dir.join(format!("events.out.tfevents.{secs:010}.{host}.{}.0", std::process::id()));
+        let path =
+            dir.join(format!("events.out.tfevents.{secs:010}.{host}.{}.0", std::process::id()));
         let file = File::create(&path).with_context(|| format!("creating {}", path.display()))?;
         let mut w = EventWriter { path, out: BufWriter::new(file) };
         w.write_event(&encode_event(now, 0, EventBody::FileVersion("brain.Event:2")))?;
@@ -54,7 +55,12 @@ impl EventWriter {
     }
 
     /// One event holding several scalars at `step`.
-    pub fn add_scalars(&mut self, step: i64, wall_time: f64, values: &[(&str, f32)]) -> anyhow::Result<()> {
+    pub fn add_scalars(
+        &mut self,
+        step: i64,
+        wall_time: f64,
+        values: &[(&str, f32)],
+    ) -> anyhow::Result<()> {
         self.write_event(&encode_event(wall_time, step, EventBody::Summary(values)))
     }
 
@@ -91,7 +97,8 @@ fn hostname() -> String {
         .ok()
         .or_else(|| std::env::var("HOSTNAME").ok())
         .unwrap_or_else(|| "localhost".to_string());
-    let clean: String = raw.trim().chars().filter(|c| c.is_ascii_alphanumeric() || *c == '-').collect();
+    let clean: String =
+        raw.trim().chars().filter(|c| c.is_ascii_alphanumeric() || *c == '-').collect();
     if clean.is_empty() { "localhost".to_string() } else { clean }
 }
 
@@ -217,7 +224,10 @@ mod tests {
         let rec = tfrecord(&e);
         assert_eq!(rec.len(), e.len() + 16);
         assert_eq!(u64::from_le_bytes(rec[0..8].try_into().expect("8")), e.len() as u64);
-        assert_eq!(u32::from_le_bytes(rec[8..12].try_into().expect("4")), masked_crc32c(&rec[0..8]));
+        assert_eq!(
+            u32::from_le_bytes(rec[8..12].try_into().expect("4")),
+            masked_crc32c(&rec[0..8])
+        );
         let n = rec.len();
         assert_eq!(u32::from_le_bytes(rec[n - 4..].try_into().expect("4")), masked_crc32c(&e));
     }

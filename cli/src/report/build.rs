@@ -28,8 +28,16 @@ pub struct Cohort {
 
 /// Table order: the paper's methods first, then the ablations, then anything else by name.
 pub fn label_rank(label: &str) -> (usize, String) {
-    const ORDER: [&str; 8] =
-        ["baseline", "plr", "lp", "psc", "qc_mean", "empirical_cvar", "qc_mean_nocontact", "psc_nocontact"];
+    const ORDER: [&str; 8] = [
+        "baseline",
+        "plr",
+        "lp",
+        "psc",
+        "qc_mean",
+        "empirical_cvar",
+        "qc_mean_nocontact",
+        "psc_nocontact",
+    ];
     let rank = ORDER.iter().position(|m| *m == label).unwrap_or(ORDER.len());
     (rank, label.to_string())
 }
@@ -85,9 +93,11 @@ impl Cohort {
             }
             map.insert(key, r);
         }
-        let mut labels: Vec<String> = map.keys().map(|(l, _)| l.clone()).collect::<BTreeSet<_>>().into_iter().collect();
+        let mut labels: Vec<String> =
+            map.keys().map(|(l, _)| l.clone()).collect::<BTreeSet<_>>().into_iter().collect();
         labels.sort_by_key(|l| label_rank(l));
-        let seeds: Vec<u64> = map.keys().map(|(_, s)| *s).collect::<BTreeSet<_>>().into_iter().collect();
+        let seeds: Vec<u64> =
+            map.keys().map(|(_, s)| *s).collect::<BTreeSet<_>>().into_iter().collect();
         let fake: Vec<String> = map
             .iter()
             .filter(|(_, r)| r.eval.as_ref().and_then(|e| e.backend.as_deref()) == Some("fake"))
@@ -110,15 +120,24 @@ impl Cohort {
             return Some("no run directory".into());
         };
         let Some(eval) = &run.eval else {
-            return Some(format!("{} ({})", run.eval_problem.as_deref().unwrap_or("not evaluated"), run.dir.display()));
+            return Some(format!(
+                "{} ({})",
+                run.eval_problem.as_deref().unwrap_or("not evaluated"),
+                run.dir.display()
+            ));
         };
         let absent: Vec<&str> = conditions
             .iter()
             .copied()
             .filter(|c| eval.conditions.get(*c).and_then(|r| r.success_pct).is_none())
             .collect();
-        (!absent.is_empty())
-            .then(|| format!("no success_pct for {} in eval/summary.json ({})", absent.join(", "), run.dir.display()))
+        (!absent.is_empty()).then(|| {
+            format!(
+                "no success_pct for {} in eval/summary.json ({})",
+                absent.join(", "),
+                run.dir.display()
+            )
+        })
     }
 
     /// `MISSING: …` lines for `labels` × every cohort seed.
@@ -135,7 +154,13 @@ impl Cohort {
     }
 
     fn success(&self, label: &str, seed: u64, condition: &str) -> Option<f64> {
-        self.runs.get(&(label.to_string(), seed))?.eval.as_ref()?.conditions.get(condition)?.success_pct
+        self.runs
+            .get(&(label.to_string(), seed))?
+            .eval
+            .as_ref()?
+            .conditions
+            .get(condition)?
+            .success_pct
     }
 
     /// Warn when runs of one label (or the labels among themselves) were evaluated at different
@@ -171,7 +196,10 @@ impl Cohort {
                 let parts: Vec<String> = groups
                     .iter()
                     .map(|(k, seeds)| {
-                        format!("{k} (seeds {})", seeds.iter().map(u64::to_string).collect::<Vec<_>>().join(", "))
+                        format!(
+                            "{k} (seeds {})",
+                            seeds.iter().map(u64::to_string).collect::<Vec<_>>().join(", ")
+                        )
                     })
                     .collect();
                 self.warnings.push(format!(
@@ -207,8 +235,10 @@ impl Cohort {
                 }
             }
             if hashes.len() > 1 {
-                let parts: Vec<String> =
-                    hashes.iter().map(|(h, who)| format!("{}… ({})", &h[..h.len().min(12)], who.join(", "))).collect();
+                let parts: Vec<String> = hashes
+                    .iter()
+                    .map(|(h, who)| format!("{}… ({})", &h[..h.len().min(12)], who.join(", ")))
+                    .collect();
                 flags.insert(
                     cond,
                     format!(
@@ -218,7 +248,10 @@ impl Cohort {
                     ),
                 );
             } else if !without.is_empty() {
-                flags.insert(cond, format!("{cond}: no assignment_sha256 for {}", without.join(", ")));
+                flags.insert(
+                    cond,
+                    format!("{cond}: no assignment_sha256 for {}", without.join(", ")),
+                );
             }
         }
         flags
@@ -240,7 +273,8 @@ impl Cohort {
                 .labels
                 .iter()
                 .map(|l| {
-                    let xs: Vec<f64> = self.seeds.iter().filter_map(|&s| self.success(l, s, cond)).collect();
+                    let xs: Vec<f64> =
+                        self.seeds.iter().filter_map(|&s| self.success(l, s, cond)).collect();
                     mean_sd(&xs).map(|m| Cell::stat(m, n, 2)).unwrap_or(Cell::Missing)
                 })
                 .collect();
@@ -269,8 +303,10 @@ impl Cohort {
         self.seeds
             .iter()
             .filter_map(|&s| {
-                let xs: Vec<f64> = CONDITIONS.iter().filter_map(|c| self.success(label, s, c)).collect();
-                (xs.len() == CONDITIONS.len()).then(|| (s, xs.iter().sum::<f64>() / xs.len() as f64))
+                let xs: Vec<f64> =
+                    CONDITIONS.iter().filter_map(|c| self.success(label, s, c)).collect();
+                (xs.len() == CONDITIONS.len())
+                    .then(|| (s, xs.iter().sum::<f64>() / xs.len() as f64))
             })
             .collect()
     }
@@ -291,7 +327,10 @@ impl Cohort {
             } else if !has_ref {
                 Cell::text("no PSC runs")
             } else {
-                let d: Vec<f64> = stats::paired_differences(&means, &reference).into_iter().map(|(_, d)| d).collect();
+                let d: Vec<f64> = stats::paired_differences(&means, &reference)
+                    .into_iter()
+                    .map(|(_, d)| d)
+                    .collect();
                 mean_sd(&d).map(|m| Cell::stat(m, n, 2)).unwrap_or(Cell::Missing)
             };
             rows.push(Row { group: None, label: display_name(l), cells: vec![success, delta] });
@@ -325,7 +364,9 @@ impl Cohort {
         let eval = self.runs.get(&(label.to_string(), seed))?.eval.as_ref()?;
         match eval.pooled.get(key) {
             Some(Diagnostic::Value(v)) => return Some(Ok(*v)),
-            Some(Diagnostic::Undefined { reason }) => return Some(Err(format!("clean_pooled: {reason}"))),
+            Some(Diagnostic::Undefined { reason }) => {
+                return Some(Err(format!("clean_pooled: {reason}")));
+            }
             None => {}
         }
         let mut values = Vec::new();
@@ -337,7 +378,11 @@ impl Cohort {
                 None => {}
             }
         }
-        if !values.is_empty() { Some(Ok(values.iter().sum::<f64>() / values.len() as f64)) } else { reason.map(Err) }
+        if !values.is_empty() {
+            Some(Ok(values.iter().sum::<f64>() / values.len() as f64))
+        } else {
+            reason.map(Err)
+        }
     }
 
     /// Table 3: critic diagnostics per method with diagnostics: mean ± s.d. and 95 % t-interval.
@@ -349,8 +394,9 @@ impl Cohort {
         ];
         let mut with_diag = Vec::new();
         for l in &self.labels {
-            let has_any =
-                DIAGNOSTICS.iter().any(|(k, _, _)| self.seeds.iter().any(|&s| self.seed_diagnostic(l, s, k).is_some()));
+            let has_any = DIAGNOSTICS.iter().any(|(k, _, _)| {
+                self.seeds.iter().any(|&s| self.seed_diagnostic(l, s, k).is_some())
+            });
             if !has_any {
                 continue;
             }
@@ -366,7 +412,11 @@ impl Cohort {
                     }
                 }
                 if !undefined.is_empty() {
-                    notes.push(format!("{} {name} undefined for {}", display_name(l), undefined.join(", ")));
+                    notes.push(format!(
+                        "{} {name} undefined for {}",
+                        display_name(l),
+                        undefined.join(", ")
+                    ));
                 }
                 let cells = match mean_sd(&xs) {
                     Some(m) => vec![
@@ -391,7 +441,10 @@ impl Cohort {
                     && with_diag.contains(l)
                     && DIAGNOSTICS.iter().all(|(k, _, _)| self.seed_diagnostic(l, s, k).is_none())
                 {
-                    notes.push(format!("{} seed {s}: eval/summary.json has no diagnostics", display_name(l)));
+                    notes.push(format!(
+                        "{} seed {s}: eval/summary.json has no diagnostics",
+                        display_name(l)
+                    ));
                 }
             }
         }
@@ -441,7 +494,11 @@ mod tests {
             seed,
             iteration: Some(10),
             configured_iterations: Some(10),
-            eval: Some(EvalSummary { checkpoint_id: Some(ckpt.into()), conditions, ..Default::default() }),
+            eval: Some(EvalSummary {
+                checkpoint_id: Some(ckpt.into()),
+                conditions,
+                ..Default::default()
+            }),
             eval_problem: None,
         }
     }
@@ -467,7 +524,10 @@ mod tests {
         let md = t.markdown();
         // LP: mean 91, s.d. of {90, 92} = √2 = 1.41; PSC has one seed: bold, n=1, no s.d.
         assert!(md.contains("| Clean | v1 | 91.00 ± 1.41 | **93.00** (n=1) |"), "{md}");
-        assert!(md.contains("MISSING: PSC seed 19 — no eval/summary.json (/runs/psc/seed_19)"), "{md}");
+        assert!(
+            md.contains("MISSING: PSC seed 19 — no eval/summary.json (/runs/psc/seed_19)"),
+            "{md}"
+        );
         // Listed under every table.
         assert!(c.ablation_table().markdown().contains("MISSING: PSC seed 19"));
     }
@@ -503,7 +563,10 @@ mod tests {
         ]);
         let w = c.warnings.join("\n");
         assert!(w.contains("MIXED CHECKPOINTS: runs of PSC were evaluated at different checkpoints: iteration 10 (seeds 13); iteration 8 (seeds 19)"), "{w}");
-        assert!(w.contains("PSC seed 19 was evaluated at iteration 8, not at its final iteration 10"), "{w}");
+        assert!(
+            w.contains("PSC seed 19 was evaluated at iteration 8, not at its final iteration 10"),
+            "{w}"
+        );
         let md = c.success_table().markdown();
         assert!(md.contains("| Clean | v1 † |"), "{md}");
         assert!(md.contains("clean_v1: runs were evaluated on 2 different assignments"), "{md}");
@@ -521,33 +584,49 @@ mod tests {
                 let d = &mut e.conditions.get_mut(*c).unwrap().diagnostics;
                 // Clean conditions differ by ±0.05 around the seed value: the mean is the seed value.
                 d.insert("spearman".into(), Diagnostic::Value(sp + 0.05 * (i as f64 - 1.0)));
-                d.insert("collision_auprc_gain".into(), Diagnostic::Undefined { reason: "no collisions".into() });
+                d.insert(
+                    "collision_auprc_gain".into(),
+                    Diagnostic::Undefined { reason: "no collisions".into() },
+                );
             }
             runs.push(r);
         }
         let c = Cohort::new(runs);
         let md = c.diagnostics_table().markdown();
-        assert!(md.contains("| PSC | Spearman(μ̂, G_t^c) | 0.800 ± 0.100 | [0.552, 1.048] |"), "{md}");
+        assert!(
+            md.contains("| PSC | Spearman(μ̂, G_t^c) | 0.800 ± 0.100 | [0.552, 1.048] |"),
+            "{md}"
+        );
         assert!(
             md.contains("| | Collision AUPRC gain | undefined | undefined |")
                 || md.contains("|  | Collision AUPRC gain | undefined | undefined |"),
             "{md}"
         );
         assert!(md.contains("Contact top-decile lift | MISSING | MISSING |"), "{md}");
-        assert!(md.contains("PSC Collision AUPRC gain undefined for seed 13 (clean_v3: no collisions)"), "{md}");
+        assert!(
+            md.contains("PSC Collision AUPRC gain undefined for seed 13 (clean_v3: no collisions)"),
+            "{md}"
+        );
     }
 
     #[test]
     fn pooled_diagnostics_take_precedence() {
         let mut r = run("psc", 13, flat(93.0), "iter_000010", "h");
         let e = r.eval.as_mut().unwrap();
-        e.conditions.get_mut("clean_v1").unwrap().diagnostics.insert("spearman".into(), Diagnostic::Value(0.1));
+        e.conditions
+            .get_mut("clean_v1")
+            .unwrap()
+            .diagnostics
+            .insert("spearman".into(), Diagnostic::Value(0.1));
         e.pooled.insert("spearman".into(), Diagnostic::Value(0.6));
         let mut r2 = run("psc", 19, flat(93.0), "iter_000010", "h");
         r2.eval.as_mut().unwrap().pooled.insert("spearman".into(), Diagnostic::Value(0.8));
         let md = Cohort::new(vec![r, r2]).diagnostics_table().markdown();
         // mean 0.7, s = √0.02 = 0.141; 12.7062·0.141421/√2 = 1.27062 → [−0.571, 1.971].
-        assert!(md.contains("| PSC | Spearman(μ̂, G_t^c) | 0.700 ± 0.141 | [-0.571, 1.971] |"), "{md}");
+        assert!(
+            md.contains("| PSC | Spearman(μ̂, G_t^c) | 0.700 ± 0.141 | [-0.571, 1.971] |"),
+            "{md}"
+        );
     }
 
     #[test]

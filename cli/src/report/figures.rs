@@ -19,7 +19,8 @@ use std::path::Path;
 use crate::report::build::Cohort;
 
 /// Fields of metrics.jsonl that are bookkeeping, not learning curves (steps/s is kept).
-const NOT_CURVES: [&str; 5] = ["env_steps", "wall_time", "iteration_seconds", "python_seconds", "rust_seconds"];
+const NOT_CURVES: [&str; 5] =
+    ["env_steps", "wall_time", "iteration_seconds", "python_seconds", "rust_seconds"];
 
 /// Most points per curve handed to the plotting code.
 pub const MAX_CURVE_POINTS: usize = 500;
@@ -30,7 +31,8 @@ pub fn read_curves(path: &Path) -> Option<BTreeMap<String, Vec<f64>>> {
     let mut rows: Vec<(f64, BTreeMap<String, f64>)> = Vec::new();
     for line in std::io::BufReader::new(f).lines() {
         let Ok(line) = line else { break };
-        let Ok(serde_json::Value::Object(o)) = serde_json::from_str::<serde_json::Value>(&line) else {
+        let Ok(serde_json::Value::Object(o)) = serde_json::from_str::<serde_json::Value>(&line)
+        else {
             continue;
         };
         let Some(it) = o.get("iteration").and_then(serde_json::Value::as_f64) else {
@@ -48,7 +50,8 @@ pub fn read_curves(path: &Path) -> Option<BTreeMap<String, Vec<f64>>> {
     if rows.is_empty() {
         return None;
     }
-    let names: std::collections::BTreeSet<String> = rows.iter().flat_map(|(_, v)| v.keys().cloned()).collect();
+    let names: std::collections::BTreeSet<String> =
+        rows.iter().flat_map(|(_, v)| v.keys().cloned()).collect();
     let bins = rows.len().min(MAX_CURVE_POINTS);
     let mut cols: BTreeMap<String, Vec<f64>> = BTreeMap::new();
     for b in 0..bins {
@@ -58,7 +61,11 @@ pub fn read_curves(path: &Path) -> Option<BTreeMap<String, Vec<f64>>> {
         };
         cols.entry("iteration".into()).or_default().push(mean(chunk.iter().map(|r| r.0).collect()));
         for n in &names {
-            let xs: Vec<f64> = chunk.iter().filter_map(|r| r.1.get(n).copied()).filter(|x| x.is_finite()).collect();
+            let xs: Vec<f64> = chunk
+                .iter()
+                .filter_map(|r| r.1.get(n).copied())
+                .filter(|x| x.is_finite())
+                .collect();
             cols.entry(n.clone()).or_default().push(mean(xs));
         }
     }
@@ -94,7 +101,8 @@ pub fn read_allocation(path: &Path) -> Result<Vec<Vec<f64>>, String> {
         if line.trim().is_empty() {
             continue;
         }
-        let v: serde_json::Value = serde_json::from_str(&line).map_err(|e| format!("allocation.jsonl: {e}"))?;
+        let v: serde_json::Value =
+            serde_json::from_str(&line).map_err(|e| format!("allocation.jsonl: {e}"))?;
         let it = v
             .get("iteration")
             .and_then(serde_json::Value::as_u64)
@@ -135,7 +143,9 @@ pub fn read_allocation(path: &Path) -> Result<Vec<Vec<f64>>, String> {
 
 /// `[T][L][B]` (or `[T][L]`) occupancy → `[L][T]` summed over buckets.
 fn level_by_type(occ: &serde_json::Value) -> Result<Vec<Vec<f64>>, String> {
-    let bad = || "allocation.jsonl: `occupancy` must be a [T][L][B] (or [T][L]) array of numbers".to_string();
+    let bad = || {
+        "allocation.jsonl: `occupancy` must be a [T][L][B] (or [T][L]) array of numbers".to_string()
+    };
     let types = occ.as_array().ok_or_else(bad)?;
     let mut per_type: Vec<Vec<f64>> = Vec::new();
     for t in types {
@@ -176,14 +186,18 @@ pub fn figure_data(cohort: &Cohort) -> (serde_json::Value, Vec<String>) {
         }
         match read_allocation(&run.dir.join("allocation.jsonl")) {
             Ok(a) => {
-                let entry = allocation.entry(label.clone()).or_insert_with(|| serde_json::json!({}));
+                let entry =
+                    allocation.entry(label.clone()).or_insert_with(|| serde_json::json!({}));
                 entry[seed.to_string()] = serde_json::to_value(a).unwrap_or_default();
             }
             Err(e) => no_alloc.push(format!("{label} seed {seed} ({e})")),
         }
     }
     if !no_alloc.is_empty() {
-        notes.push(format!("no late-training allocation for {}: the ΔA figure leaves them out", no_alloc.join(", ")));
+        notes.push(format!(
+            "no late-training allocation for {}: the ΔA figure leaves them out",
+            no_alloc.join(", ")
+        ));
     }
     let data = serde_json::json!({
         "curves": curves,
@@ -216,7 +230,9 @@ pub fn allocation_tv(data: &serde_json::Value, a: &str, b: &str) -> Option<(Vec<
     let per_seed: Vec<(u64, f64)> = pa
         .iter()
         .filter_map(|(s, x)| {
-            pb.get(s).filter(|y| y.len() == x.len()).map(|y| (*s, crate::report::stats::total_variation(x, y)))
+            pb.get(s)
+                .filter(|y| y.len() == x.len())
+                .map(|y| (*s, crate::report::stats::total_variation(x, y)))
         })
         .collect();
     let mean_of = |m: &BTreeMap<u64, Vec<f64>>| -> Option<Vec<f64>> {
@@ -245,7 +261,11 @@ mod tests {
         // 20 iterations (0..=19): the last 10 % are iterations 18 and 19. T = 2, L = 2, B = 2.
         let mut text = String::new();
         for it in 0..20 {
-            let occ = if it >= 18 { "[[[1,1],[0,2]],[[4,0],[0,0]]]" } else { "[[[100,0],[0,0]],[[0,0],[0,0]]]" };
+            let occ = if it >= 18 {
+                "[[[1,1],[0,2]],[[4,0],[0,0]]]"
+            } else {
+                "[[[100,0],[0,0]],[[0,0],[0,0]]]"
+            };
             text.push_str(&format!("{{\"iteration\": {it}, \"occupancy\": {occ}}}\n"));
         }
         std::fs::write(&p, text).unwrap();
@@ -262,7 +282,9 @@ mod tests {
         let p = d.path().join("metrics.jsonl");
         let mut text = String::new();
         for it in 0..1000 {
-            text.push_str(&format!("{{\"iteration\": {it}, \"reward\": {it}, \"loss\": {{\"policy\": 1.0}}}}\n"));
+            text.push_str(&format!(
+                "{{\"iteration\": {it}, \"reward\": {it}, \"loss\": {{\"policy\": 1.0}}}}\n"
+            ));
         }
         std::fs::write(&p, text).unwrap();
         let c = read_curves(&p).unwrap();

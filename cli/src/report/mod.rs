@@ -66,9 +66,13 @@ pub struct ReportOutput {
 }
 
 /// Build the report for the runs under `opts.dirs` into `opts.out`.
-pub fn generate(opts: &ReportOptions, renderer: &dyn FigureRenderer) -> anyhow::Result<ReportOutput> {
+pub fn generate(
+    opts: &ReportOptions,
+    renderer: &dyn FigureRenderer,
+) -> anyhow::Result<ReportOutput> {
     // A `report_with` sibling that does not exist yet is reported, not fatal.
-    let (present, absent): (Vec<PathBuf>, Vec<PathBuf>) = opts.dirs.iter().cloned().partition(|d| d.is_dir());
+    let (present, absent): (Vec<PathBuf>, Vec<PathBuf>) =
+        opts.dirs.iter().cloned().partition(|d| d.is_dir());
     if present.is_empty() {
         return Err(bad_input(format!(
             "none of {} exists",
@@ -88,7 +92,8 @@ pub fn generate(opts: &ReportOptions, renderer: &dyn FigureRenderer) -> anyhow::
     let cohort = Cohort::new(found);
     warnings.extend(cohort.warnings.iter().cloned());
 
-    std::fs::create_dir_all(&opts.out).with_context(|| format!("cannot create {}", opts.out.display()))?;
+    std::fs::create_dir_all(&opts.out)
+        .with_context(|| format!("cannot create {}", opts.out.display()))?;
     let tables = vec![cohort.success_table(), cohort.ablation_table(), cohort.diagnostics_table()];
 
     let (fig_data, fig_notes) = figures::figure_data(&cohort);
@@ -110,7 +115,12 @@ pub fn generate(opts: &ReportOptions, renderer: &dyn FigureRenderer) -> anyhow::
 
     let tex: String = tables.iter().map(Table::latex).collect::<Vec<_>>().join("\n");
     let tex_path = opts.out.join("tables.tex");
-    write(&tex_path, &format!("% Written by `psc report`. Needs \\usepackage{{booktabs,multirow,graphicx}}.\n{tex}"))?;
+    write(
+        &tex_path,
+        &format!(
+            "% Written by `psc report`. Needs \\usepackage{{booktabs,multirow,graphicx}}.\n{tex}"
+        ),
+    )?;
     files.push(tex_path);
 
     let summary = serde_json::json!({
@@ -198,7 +208,9 @@ fn markdown(
     for n in fig_notes {
         s.push_str(&format!("- note: {n}\n"));
     }
-    s.push_str("\n## Runs\n\nEvery run the report found, with the checkpoint its evaluation used.\n\n");
+    s.push_str(
+        "\n## Runs\n\nEvery run the report found, with the checkpoint its evaluation used.\n\n",
+    );
     s.push_str(
         "| Method | Seed | Iterations | Evaluated checkpoint | Evaluation | Run dir |\n|---|---|---|---|---|---|\n",
     );
@@ -208,28 +220,38 @@ fn markdown(
             (Some(i), None) => i.to_string(),
             _ => "?".into(),
         };
-        let ck = r.eval.as_ref().and_then(|e| e.checkpoint_id.clone()).unwrap_or_else(|| "—".into());
+        let ck =
+            r.eval.as_ref().and_then(|e| e.checkpoint_id.clone()).unwrap_or_else(|| "—".into());
         let ev = match (&r.eval, &r.eval_problem) {
             (Some(_), _) => "ok".to_string(),
             (None, Some(p)) => format!("MISSING: {p}"),
             (None, None) => "MISSING".into(),
         };
-        s.push_str(&format!("| {} | {seed} | {its} | {ck} | {ev} | `{}` |\n", display_name(label), r.dir.display()));
+        s.push_str(&format!(
+            "| {} | {seed} | {its} | {ck} | {ev} | `{}` |\n",
+            display_name(label),
+            r.dir.display()
+        ));
     }
     s
 }
 
 /// One row per run × condition; diagnostics as columns (empty when absent or undefined).
 fn runs_csv(cohort: &Cohort) -> String {
-    let mut s =
-        String::from("label,method,seed,run_dir,checkpoint_id,condition,success_pct,episodes,assignment_sha256");
+    let mut s = String::from(
+        "label,method,seed,run_dir,checkpoint_id,condition,success_pct,episodes,assignment_sha256",
+    );
     for (k, _, _) in DIAGNOSTICS {
         s.push(',');
         s.push_str(k);
     }
     s.push('\n');
     let q = |x: &str| {
-        if x.contains([',', '"', '\n']) { format!("\"{}\"", x.replace('"', "\"\"")) } else { x.to_string() }
+        if x.contains([',', '"', '\n']) {
+            format!("\"{}\"", x.replace('"', "\"\""))
+        } else {
+            x.to_string()
+        }
     };
     for ((label, seed), r) in &cohort.runs {
         let ck = r.eval.as_ref().and_then(|e| e.checkpoint_id.clone()).unwrap_or_default();

@@ -14,7 +14,8 @@ use std::path::{Path, PathBuf};
 use serde::Serialize;
 
 /// The six evaluation conditions, in table order (clean/noise × occupancy v = 1, 2, 3).
-pub const CONDITIONS: [&str; 6] = ["clean_v1", "clean_v2", "clean_v3", "noise_v1", "noise_v2", "noise_v3"];
+pub const CONDITIONS: [&str; 6] =
+    ["clean_v1", "clean_v2", "clean_v3", "noise_v1", "noise_v2", "noise_v3"];
 
 /// The clean conditions, over which the critic diagnostics are computed (DESIGN.md §7).
 pub const CLEAN_CONDITIONS: [&str; 3] = ["clean_v1", "clean_v2", "clean_v3"];
@@ -78,21 +79,24 @@ fn diagnostic_paths(key: &str) -> [&str; 2] {
 fn parse_diagnostics(d: &serde_json::Value) -> BTreeMap<String, Diagnostic> {
     let mut out = BTreeMap::new();
     for (key, _, _) in DIAGNOSTICS {
-        let found =
-            diagnostic_paths(key).iter().find_map(|path| path.split('.').try_fold(d, |node, seg| node.get(seg)));
+        let found = diagnostic_paths(key)
+            .iter()
+            .find_map(|path| path.split('.').try_fold(d, |node, seg| node.get(seg)));
         let diag = match found {
             Some(serde_json::Value::Number(n)) => n.as_f64().map(Diagnostic::Value),
             Some(serde_json::Value::Null) => Some(Diagnostic::Undefined { reason: "null".into() }),
-            Some(serde_json::Value::Object(o)) => match o.get("value").and_then(serde_json::Value::as_f64) {
-                Some(val) => Some(Diagnostic::Value(val)),
-                None => Some(Diagnostic::Undefined {
-                    reason: o
-                        .get("reason")
-                        .and_then(serde_json::Value::as_str)
-                        .unwrap_or("no reason given")
-                        .to_string(),
-                }),
-            },
+            Some(serde_json::Value::Object(o)) => {
+                match o.get("value").and_then(serde_json::Value::as_f64) {
+                    Some(val) => Some(Diagnostic::Value(val)),
+                    None => Some(Diagnostic::Undefined {
+                        reason: o
+                            .get("reason")
+                            .and_then(serde_json::Value::as_str)
+                            .unwrap_or("no reason given")
+                            .to_string(),
+                    }),
+                }
+            }
             _ => None,
         };
         if let Some(diag) = diag {
@@ -107,8 +111,11 @@ impl EvalSummary {
     /// types count as absent. Also accepts the flat form (conditions at the top level,
     /// `checkpoint_id`, diagnostics keyed `collision_auprc_gain`).
     pub fn from_json(v: &serde_json::Value) -> EvalSummary {
-        let id =
-            v.get("checkpoint").and_then(|c| c.get("id")).or_else(|| v.get("checkpoint_id")).and_then(|c| match c {
+        let id = v
+            .get("checkpoint")
+            .and_then(|c| c.get("id"))
+            .or_else(|| v.get("checkpoint_id"))
+            .and_then(|c| match c {
                 serde_json::Value::String(s) => Some(s.clone()),
                 serde_json::Value::Number(n) => Some(n.to_string()),
                 _ => None,
@@ -121,7 +128,11 @@ impl EvalSummary {
                 .and_then(serde_json::Value::as_u64),
             backend: v.get("backend").and_then(serde_json::Value::as_str).map(str::to_string),
             conditions: BTreeMap::new(),
-            pooled: v.get("diagnostics").and_then(|d| d.get("clean_pooled")).map(parse_diagnostics).unwrap_or_default(),
+            pooled: v
+                .get("diagnostics")
+                .and_then(|d| d.get("clean_pooled"))
+                .map(parse_diagnostics)
+                .unwrap_or_default(),
         };
         let holder = v.get("conditions").filter(|c| c.is_object()).unwrap_or(v);
         for name in CONDITIONS {
@@ -129,7 +140,10 @@ impl EvalSummary {
             let r = ConditionResult {
                 success_pct: c.get("success_pct").and_then(serde_json::Value::as_f64),
                 episodes: c.get("episodes").and_then(serde_json::Value::as_u64),
-                assignment_sha256: c.get("assignment_sha256").and_then(serde_json::Value::as_str).map(str::to_string),
+                assignment_sha256: c
+                    .get("assignment_sha256")
+                    .and_then(serde_json::Value::as_str)
+                    .map(str::to_string),
                 diagnostics: c.get("diagnostics").map(parse_diagnostics).unwrap_or_default(),
             };
             s.conditions.insert(name.to_string(), r);
@@ -230,9 +244,11 @@ pub fn load_run(dir: &Path) -> anyhow::Result<RunInfo> {
     let seed = cfg
         .get("seed")
         .and_then(toml::Value::as_integer)
-        .ok_or_else(|| anyhow::anyhow!("config.resolved.toml has no integer `seed`"))? as u64;
-    let configured_iterations =
-        crate::sweep::plan::lookup(&cfg, "run.iterations").and_then(toml::Value::as_integer).map(|n| n as u64);
+        .ok_or_else(|| anyhow::anyhow!("config.resolved.toml has no integer `seed`"))?
+        as u64;
+    let configured_iterations = crate::sweep::plan::lookup(&cfg, "run.iterations")
+        .and_then(toml::Value::as_integer)
+        .map(|n| n as u64);
     let dir_name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     let label = match (dir_name.strip_prefix("seed_"), dir.parent().and_then(Path::file_name)) {
         (Some(_), Some(parent)) => parent.to_string_lossy().into_owned(),
@@ -248,7 +264,16 @@ pub fn load_run(dir: &Path) -> anyhow::Result<RunInfo> {
             Err(e) => (None, Some(format!("eval/summary.json is unreadable: {e}"))),
         },
     };
-    Ok(RunInfo { dir: dir.to_path_buf(), label, method, seed, iteration, configured_iterations, eval, eval_problem })
+    Ok(RunInfo {
+        dir: dir.to_path_buf(),
+        label,
+        method,
+        seed,
+        iteration,
+        configured_iterations,
+        eval,
+        eval_problem,
+    })
 }
 
 #[cfg(test)]
@@ -273,10 +298,16 @@ mod tests {
         assert_eq!(c.episodes, Some(812));
         assert_eq!(c.diagnostics["spearman"], Diagnostic::Value(0.77));
         assert_eq!(c.diagnostics["contact_auprc_gain"], Diagnostic::Value(0.4));
-        assert_eq!(c.diagnostics["collision_auprc_gain"], Diagnostic::Undefined { reason: "no collisions".into() });
+        assert_eq!(
+            c.diagnostics["collision_auprc_gain"],
+            Diagnostic::Undefined { reason: "no collisions".into() }
+        );
         assert_eq!(s.conditions["noise_v3"].success_pct, Some(88.0));
         assert!(!s.conditions.contains_key("clean_v2"));
-        let s = EvalSummary { checkpoint_id: Some("run-x/iter_000012@sha".into()), ..Default::default() };
+        let s = EvalSummary {
+            checkpoint_id: Some("run-x/iter_000012@sha".into()),
+            ..Default::default()
+        };
         assert_eq!(s.checkpoint_iteration(), Some(12));
     }
 
@@ -299,7 +330,10 @@ mod tests {
         assert_eq!(s.checkpoint_iteration(), Some(12));
         let d = &s.conditions["clean_v1"].diagnostics;
         assert_eq!(d["spearman"], Diagnostic::Value(0.5));
-        assert_eq!(d["collision_auprc_gain"], Diagnostic::Undefined { reason: "no positive state".into() });
+        assert_eq!(
+            d["collision_auprc_gain"],
+            Diagnostic::Undefined { reason: "no positive state".into() }
+        );
         assert_eq!(d["collision_top_decile_lift"], Diagnostic::Value(3.0));
         assert_eq!(d["contact_top_decile_lift"], Diagnostic::Value(1.5));
         assert_eq!(s.pooled["spearman"], Diagnostic::Value(0.75));
@@ -317,7 +351,9 @@ mod tests {
             std::fs::write(p.join("checkpoints/iter_000004/manifest.json"), "{}").unwrap();
             std::fs::write(
                 p.join("config.resolved.toml"),
-                format!("seed = {seed}\n[run]\niterations = 4\n[curriculum]\nmethod = \"{method}\"\n"),
+                format!(
+                    "seed = {seed}\n[run]\niterations = 4\n[curriculum]\nmethod = \"{method}\"\n"
+                ),
             )
             .unwrap();
         };
@@ -325,7 +361,8 @@ mod tests {
         mk("solo", "lp", 19);
         let (runs, warnings) = discover(&[d.path().to_path_buf()]).unwrap();
         assert!(warnings.is_empty());
-        let got: Vec<_> = runs.iter().map(|r| (r.label.as_str(), r.method.as_str(), r.seed)).collect();
+        let got: Vec<_> =
+            runs.iter().map(|r| (r.label.as_str(), r.method.as_str(), r.seed)).collect();
         assert_eq!(got, [("lp", "lp", 19), ("psc_alpha0.01", "psc", 13)]);
         assert_eq!(runs[0].eval_problem.as_deref(), Some("no eval/summary.json"));
         assert!(discover(&[d.path().join("nope")]).is_err());

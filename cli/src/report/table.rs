@@ -73,7 +73,8 @@ impl Cell {
                     Some(sd) => format!("{mean:.decimals$}{{\\pm}}{sd:.decimals$}"),
                     None => format!("{mean:.decimals$}"),
                 };
-                let mut s = if *bold { format!("$\\mathbf{{{body}}}$") } else { format!("${body}$") };
+                let mut s =
+                    if *bold { format!("$\\mathbf{{{body}}}$") } else { format!("${body}$") };
                 if n < expected_n {
                     s.push_str(&format!("\\textsuperscript{{n={n}}}"));
                 }
@@ -138,7 +139,11 @@ impl Table {
             let mut cells = Vec::new();
             if has_group {
                 let g = r.group.as_deref();
-                cells.push(if g != last_group { g.unwrap_or("").to_string() } else { String::new() });
+                cells.push(if g != last_group {
+                    g.unwrap_or("").to_string()
+                } else {
+                    String::new()
+                });
                 last_group = g;
             }
             cells.push(r.label.clone());
@@ -160,7 +165,10 @@ impl Table {
         let mut s = String::from("\\begin{table}[t]\n\\centering\n");
         s.push_str(&format!("\\caption{{{}}}\n", latex_escape(&self.caption)));
         s.push_str(&format!("\\label{{tab:psc_{}}}\n\\small\n", self.id));
-        s.push_str(&format!("\\begin{{tabular}}{{@{{}}{lead}{}@{{}}}}\n\\toprule\n", "c".repeat(self.columns.len())));
+        s.push_str(&format!(
+            "\\begin{{tabular}}{{@{{}}{lead}{}@{{}}}}\n\\toprule\n",
+            "c".repeat(self.columns.len())
+        ));
         let mut head = Vec::new();
         if has_group {
             head.push(String::new());
@@ -177,7 +185,8 @@ impl Table {
                     if i > 0 {
                         s.push_str("\\midrule\n");
                     }
-                    let span = self.rows[i..].iter().take_while(|x| x.group.as_deref() == g).count();
+                    let span =
+                        self.rows[i..].iter().take_while(|x| x.group.as_deref() == g).count();
                     cells.push(format!(
                         "\\multirow{{{span}}}{{*}}{{\\rotatebox[origin=c]{{90}}{{{}}}}}",
                         latex_escape(g.unwrap_or(""))
@@ -286,7 +295,14 @@ mod tests {
                     group: Some("Noise".into()),
                     label: "v1".into(),
                     cells: vec![
-                        Cell::Stat { mean: 92.27, sd: Some(1.78), n: 5, expected_n: 6, decimals: 2, bold: false },
+                        Cell::Stat {
+                            mean: 92.27,
+                            sd: Some(1.78),
+                            n: 5,
+                            expected_n: 6,
+                            decimals: 2,
+                            bold: false,
+                        },
                         Cell::Missing,
                     ],
                 },

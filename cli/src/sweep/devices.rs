@@ -38,7 +38,8 @@ pub fn parse_gpu_list(arg: &str) -> anyhow::Result<Vec<String>> {
     if arg.trim().eq_ignore_ascii_case("none") {
         return Ok(Vec::new());
     }
-    let ids: Vec<String> = arg.split(',').map(|s| s.trim().to_string()).filter(|s| !s.is_empty()).collect();
+    let ids: Vec<String> =
+        arg.split(',').map(|s| s.trim().to_string()).filter(|s| !s.is_empty()).collect();
     if ids.is_empty() {
         return Err(bad_input(format!("--gpus {arg:?}: list GPU ids, e.g. --gpus 0,1 (or none)")));
     }
@@ -48,7 +49,9 @@ pub fn parse_gpu_list(arg: &str) -> anyhow::Result<Vec<String>> {
             return Err(bad_input(format!("--gpus: {id:?} is not a GPU index or UUID")));
         }
         if !seen.insert(id) {
-            return Err(bad_input(format!("--gpus lists GPU {id} twice: each GPU runs one run at a time")));
+            return Err(bad_input(format!(
+                "--gpus lists GPU {id} twice: each GPU runs one run at a time"
+            )));
         }
     }
     Ok(ids)
@@ -56,7 +59,10 @@ pub fn parse_gpu_list(arg: &str) -> anyhow::Result<Vec<String>> {
 
 /// GPUs visible to this process: `CUDA_VISIBLE_DEVICES` when set (empty, `-1` or `NoDevFiles`
 /// mean none), else the indices `nvidia-smi -L` lists, else none.
-pub fn detect_gpus(cuda_visible: Option<&str>, nvidia_smi_l: impl FnOnce() -> Option<String>) -> Vec<String> {
+pub fn detect_gpus(
+    cuda_visible: Option<&str>,
+    nvidia_smi_l: impl FnOnce() -> Option<String>,
+) -> Vec<String> {
     if let Some(v) = cuda_visible {
         let v = v.trim();
         if v.is_empty() || v == "-1" || v.eq_ignore_ascii_case("NoDevFiles") {
@@ -85,7 +91,8 @@ pub fn allowed_cpus() -> Vec<usize> {
     unsafe {
         let mut set: libc::cpu_set_t = std::mem::zeroed();
         if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) == 0 {
-            let cpus: Vec<usize> = (0..libc::CPU_SETSIZE as usize).filter(|&c| libc::CPU_ISSET(c, &set)).collect();
+            let cpus: Vec<usize> =
+                (0..libc::CPU_SETSIZE as usize).filter(|&c| libc::CPU_ISSET(c, &set)).collect();
             if !cpus.is_empty() {
                 return cpus;
             }
@@ -100,7 +107,12 @@ pub fn allowed_cpus() -> Vec<usize> {
 pub fn make_slots(gpus: &[String], jobs: Option<usize>, cpus: &[usize]) -> Vec<Slot> {
     if !gpus.is_empty() {
         let k = jobs.unwrap_or(gpus.len()).clamp(1, gpus.len());
-        return gpus.iter().take(k).enumerate().map(|(id, g)| Slot { id, gpu: Some(g.clone()), cpus: None }).collect();
+        return gpus
+            .iter()
+            .take(k)
+            .enumerate()
+            .map(|(id, g)| Slot { id, gpu: Some(g.clone()), cpus: None })
+            .collect();
     }
     let k = jobs.unwrap_or(1).max(1);
     (0..k).map(|id| Slot { id, gpu: None, cpus: cpu_share(cpus, k, id) }).collect()

@@ -48,7 +48,8 @@ pub fn step_args(plan: &SweepPlan, run: &PlannedRun, step: Step) -> Vec<String> 
     let dir = run.run_dir.display().to_string();
     match step {
         Step::Train => {
-            let mut a = vec!["train".into(), "--config".into(), plan.spec.base.display().to_string()];
+            let mut a =
+                vec!["train".into(), "--config".into(), plan.spec.base.display().to_string()];
             for s in run.train_set_args() {
                 a.push("--set".into());
                 a.push(s);
@@ -114,7 +115,8 @@ fn partial_log_path(run_dir: &Path) -> PathBuf {
 /// `status::RunStatus::Restart`), so that `psc train` finds no existing run.
 pub fn clear_for_restart(run_dir: &Path) -> anyhow::Result<()> {
     let old_log = std::fs::read(run_dir.join("log.txt")).unwrap_or_default();
-    std::fs::remove_dir_all(run_dir).with_context(|| format!("cannot clear {} for a restart", run_dir.display()))?;
+    std::fs::remove_dir_all(run_dir)
+        .with_context(|| format!("cannot clear {} for a restart", run_dir.display()))?;
     if !old_log.is_empty() {
         let p = partial_log_path(run_dir);
         let mut f = OpenOptions::new().create(true).append(true).open(&p)?;
@@ -133,7 +135,8 @@ pub fn spawn(
     slot: &Slot,
 ) -> anyhow::Result<RunningStep> {
     let parent = run.run_dir.parent().context("run dir has no parent")?;
-    std::fs::create_dir_all(parent).with_context(|| format!("cannot create {}", parent.display()))?;
+    std::fs::create_dir_all(parent)
+        .with_context(|| format!("cannot create {}", parent.display()))?;
     let log = run.run_dir.join("log.txt");
     let log_now = if run.run_dir.exists() { log.clone() } else { partial_log_path(&run.run_dir) };
     let mut file = OpenOptions::new()
@@ -146,7 +149,11 @@ pub fn spawn(
     if let Some(v) = &plan.venv {
         env.push(("VIRTUAL_ENV".into(), v.display().to_string()));
     }
-    let visible = env.iter().find(|(k, _)| k == "CUDA_VISIBLE_DEVICES").map(|(_, v)| v.as_str()).unwrap_or("");
+    let visible = env
+        .iter()
+        .find(|(k, _)| k == "CUDA_VISIBLE_DEVICES")
+        .map(|(_, v)| v.as_str())
+        .unwrap_or("");
     writeln!(
         file,
         "=== psc sweep {} | run {} (index {}) | step {} | device {} (CUDA_VISIBLE_DEVICES={visible:?}) | {}",
@@ -187,14 +194,25 @@ pub fn spawn(
                     libc::_exit(130);
                 }
             }
-            if pin.is_some() && libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
+            if pin.is_some()
+                && libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0
+            {
                 return Err(std::io::Error::last_os_error());
             }
             Ok(())
         });
     }
-    let child = cmd.spawn().with_context(|| format!("cannot start {} {}", program.display(), step.name()))?;
-    Ok(RunningStep { step, child, started: Instant::now(), log_now, log, run_dir: run.run_dir.clone() })
+    let child = cmd
+        .spawn()
+        .with_context(|| format!("cannot start {} {}", program.display(), step.name()))?;
+    Ok(RunningStep {
+        step,
+        child,
+        started: Instant::now(),
+        log_now,
+        log,
+        run_dir: run.run_dir.clone(),
+    })
 }
 
 impl RunningStep {
@@ -223,7 +241,12 @@ impl RunningStep {
             None => "killed by a signal".into(),
         };
         if let Ok(mut f) = OpenOptions::new().append(true).open(&self.log_now) {
-            let _ = writeln!(f, "=== {} finished: {status} after {secs:.1} s ({})", self.step.name(), utc_now());
+            let _ = writeln!(
+                f,
+                "=== {} finished: {status} after {secs:.1} s ({})",
+                self.step.name(),
+                utc_now()
+            );
         }
     }
 
@@ -251,13 +274,17 @@ pub fn shell_words(args: &[String]) -> String {
 
 /// One argument quoted for a POSIX shell when needed.
 pub fn shell_quote(a: &str) -> String {
-    let plain = !a.is_empty() && a.chars().all(|c| c.is_ascii_alphanumeric() || "-_./=:,@%+".contains(c));
+    let plain =
+        !a.is_empty() && a.chars().all(|c| c.is_ascii_alphanumeric() || "-_./=:,@%+".contains(c));
     if plain { a.to_string() } else { format!("'{}'", a.replace('\'', "'\\''")) }
 }
 
 /// Current UTC time as `YYYY-MM-DD HH:MM:SS UTC` (no time-zone database needed).
 pub fn utc_now() -> String {
-    let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
     format_utc(secs)
 }
 

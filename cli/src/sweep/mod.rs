@@ -71,7 +71,10 @@ pub fn run(opts: &SweepOptions, figures: &dyn FigureRenderer) -> anyhow::Result<
 
     let gpus = match &opts.gpus {
         Some(g) => g.clone(),
-        None => devices::detect_gpus(std::env::var("CUDA_VISIBLE_DEVICES").ok().as_deref(), devices::nvidia_smi_list),
+        None => devices::detect_gpus(
+            std::env::var("CUDA_VISIBLE_DEVICES").ok().as_deref(),
+            devices::nvidia_smi_list,
+        ),
     };
     if let Some(i) = opts.only_index {
         if i >= plan.runs.len() {
@@ -89,7 +92,8 @@ pub fn run(opts: &SweepOptions, figures: &dyn FigureRenderer) -> anyhow::Result<
         return finish(&outcome);
     }
 
-    std::fs::create_dir_all(&plan.sweep_dir).with_context(|| format!("cannot create {}", plan.sweep_dir.display()))?;
+    std::fs::create_dir_all(&plan.sweep_dir)
+        .with_context(|| format!("cannot create {}", plan.sweep_dir.display()))?;
     let _lock = SweepLock::acquire(&plan.sweep_dir)?;
     let slots = devices::make_slots(&gpus, opts.jobs, &devices::allowed_cpus());
     printer.status(&format!(
@@ -139,9 +143,18 @@ fn finish(outcome: &SweepOutcome) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::from(if failed { EXIT_RUN_FAILURE } else { EXIT_OK }))
 }
 
-fn run_slurm(plan: &SweepPlan, program: &Path, out: &Path, printer: &Printer) -> anyhow::Result<ExitCode> {
-    let pending: Vec<usize> =
-        plan.runs.iter().filter(|r| !status::inspect(r, plan.spec.eval).is_done()).map(|r| r.index).collect();
+fn run_slurm(
+    plan: &SweepPlan,
+    program: &Path,
+    out: &Path,
+    printer: &Printer,
+) -> anyhow::Result<ExitCode> {
+    let pending: Vec<usize> = plan
+        .runs
+        .iter()
+        .filter(|r| !status::inspect(r, plan.spec.eval).is_done())
+        .map(|r| r.index)
+        .collect();
     let out = std::path::absolute(out).unwrap_or_else(|_| out.to_path_buf());
     let scripts = slurm::write_scripts(plan, &pending, program, &out, &report_dirs(plan, &out))?;
     printer.result(&format!(
@@ -216,11 +229,19 @@ pub fn summary_table(outcome: &SweepOutcome) -> String {
             Outcome::Interrupted { step } => format!("interrupted during {step}"),
             Outcome::NotStarted => "not started".to_string(),
         };
-        t.push_str(&format!("{:<32} {:<16} {}\n", format!("{}/seed_{}", r.label, r.seed), r.devices(), what));
+        t.push_str(&format!(
+            "{:<32} {:<16} {}\n",
+            format!("{}/seed_{}", r.label, r.seed),
+            r.devices(),
+            what
+        ));
     }
     let n = outcome.records.len();
-    let done =
-        outcome.records.iter().filter(|r| matches!(r.outcome, Outcome::AlreadyDone | Outcome::Completed)).count();
+    let done = outcome
+        .records
+        .iter()
+        .filter(|r| matches!(r.outcome, Outcome::AlreadyDone | Outcome::Completed))
+        .count();
     t.push_str(&format!("{done} of {n} runs done, {} failed", failures.len()));
     if outcome.interrupted {
         t.push_str(" — interrupted: re-run the same command to continue");

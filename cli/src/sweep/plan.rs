@@ -60,7 +60,11 @@ pub struct SweepPlan {
 /// Expand `spec` into runs under `out`. `cli_overrides` apply to every run, after the spec's own.
 /// Each condition's config is loaded and validated exactly as `psc train` will (unknown keys,
 /// wrong types → bad input, exit 2) before anything runs.
-pub fn expand(spec: &SweepSpec, out: &Path, cli_overrides: &[Override]) -> anyhow::Result<SweepPlan> {
+pub fn expand(
+    spec: &SweepSpec,
+    out: &Path,
+    cli_overrides: &[Override],
+) -> anyhow::Result<SweepPlan> {
     let out = std::path::absolute(out).unwrap_or_else(|_| out.to_path_buf());
     let sweep_dir = out.join(&spec.name);
     let mut runs = Vec::new();
@@ -84,7 +88,13 @@ pub fn expand(spec: &SweepSpec, out: &Path, cli_overrides: &[Override]) -> anyho
             });
         }
     }
-    Ok(SweepPlan { spec: spec.clone(), sweep_dir, cli_overrides: cli_overrides.to_vec(), runs, venv: None })
+    Ok(SweepPlan {
+        spec: spec.clone(),
+        sweep_dir,
+        cli_overrides: cli_overrides.to_vec(),
+        runs,
+        venv: None,
+    })
 }
 
 /// The value at a dotted path of a TOML table.
@@ -104,7 +114,9 @@ pub fn same_value(a: &toml::Value, b: &toml::Value) -> bool {
     match (a, b) {
         (Integer(x), Float(y)) | (Float(y), Integer(x)) => (*x as f64 - y).abs() <= 1e-12 * y.abs(),
         (Float(x), Float(y)) => (x - y).abs() <= 1e-12 * x.abs().max(y.abs()),
-        (Array(x), Array(y)) => x.len() == y.len() && x.iter().zip(y).all(|(p, q)| same_value(p, q)),
+        (Array(x), Array(y)) => {
+            x.len() == y.len() && x.iter().zip(y).all(|(p, q)| same_value(p, q))
+        }
         _ => a == b,
     }
 }
@@ -138,7 +150,10 @@ mod tests {
             ]
         );
         assert_eq!(plan.runs[3].run_dir, d.path().join("out/s/b/seed_19"));
-        assert_eq!(plan.runs[1].train_set_args(), ["curriculum.method=lp", "ppo.epochs=2", "seed=19"]);
+        assert_eq!(
+            plan.runs[1].train_set_args(),
+            ["curriculum.method=lp", "ppo.epochs=2", "seed=19"]
+        );
         // The command line beats the spec.
         let cli = [Override::parse_cli("run.iterations=3").unwrap()];
         let plan = expand(&spec, &d.path().join("out"), &cli).unwrap();

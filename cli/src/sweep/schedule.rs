@@ -92,13 +92,18 @@ struct Job {
 }
 
 fn unix_ms() -> u128 {
-    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_millis()).unwrap_or(0)
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_millis())
+        .unwrap_or(0)
 }
 
 /// SIGINT/SIGTERM/SIGUSR1 → a flag the loop polls.
 pub fn install_stop_flag() -> anyhow::Result<Arc<AtomicBool>> {
     let flag = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM, signal_hook::consts::SIGUSR1] {
+    for sig in
+        [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM, signal_hook::consts::SIGUSR1]
+    {
         signal_hook::flag::register(sig, Arc::clone(&flag))?;
     }
     Ok(flag)
@@ -177,15 +182,20 @@ pub fn execute(
                 Ok(Some(status)) => Some(status.code()),
                 Ok(None) => None,
                 Err(e) => {
-                    printer.status(&format!("cannot wait for {}: {e}", plan.runs[runs[job.run]].name()));
+                    printer.status(&format!(
+                        "cannot wait for {}: {e}",
+                        plan.runs[runs[job.run]].name()
+                    ));
                     Some(None)
                 }
             };
             let Some(code) = exit else { continue };
             let Some(job) = slot_job.take() else { continue };
-            let next = finish_step(plan, runs, &mut records, job, code, &slots[s], interrupted, printer);
+            let next =
+                finish_step(plan, runs, &mut records, job, code, &slots[s], interrupted, printer);
             if let Some(step) = next {
-                *slot_job = launch(program, plan, runs, &mut records, step.0, step.1, &slots[s], printer);
+                *slot_job =
+                    launch(program, plan, runs, &mut records, step.0, step.1, &slots[s], printer);
             }
         }
 
@@ -198,8 +208,11 @@ pub fn execute(
                         RunStatus::New => Step::Train,
                         RunStatus::Restart { .. } => {
                             if let Err(e) = exec::clear_for_restart(&run.run_dir) {
-                                records[k].outcome =
-                                    Outcome::Failed { step: Some("train"), exit_code: None, reason: format!("{e:#}") };
+                                records[k].outcome = Outcome::Failed {
+                                    step: Some("train"),
+                                    exit_code: None,
+                                    reason: format!("{e:#}"),
+                                };
                                 continue;
                             }
                             Step::Train
@@ -211,11 +224,13 @@ pub fn execute(
                             continue;
                         }
                         RunStatus::Conflict { reason } => {
-                            records[k].outcome = Outcome::Failed { step: None, exit_code: None, reason };
+                            records[k].outcome =
+                                Outcome::Failed { step: None, exit_code: None, reason };
                             continue;
                         }
                     };
-                    *slot_job = launch(program, plan, runs, &mut records, k, step, &slots[s], printer);
+                    *slot_job =
+                        launch(program, plan, runs, &mut records, k, step, &slots[s], printer);
                 }
             }
         }
@@ -233,7 +248,10 @@ pub fn execute(
             last_refresh = Instant::now();
         }
         let failed = records.iter().filter(|r| r.outcome.is_failure()).count();
-        let done = records.iter().filter(|r| matches!(r.outcome, Outcome::AlreadyDone | Outcome::Completed)).count();
+        let done = records
+            .iter()
+            .filter(|r| matches!(r.outcome, Outcome::AlreadyDone | Outcome::Completed))
+            .count();
         printer.set_counts((done + failed) as u64, done, running, failed);
         if running == 0 && (interrupted || queue.is_empty()) {
             break;
@@ -266,11 +284,16 @@ fn launch(
                 slot.device(),
                 rs.log.display()
             ));
-            let bar = printer.run_bar(&format!("{} [{}]", run.name(), slot.device()), run.iterations);
+            let bar =
+                printer.run_bar(&format!("{} [{}]", run.name(), slot.device()), run.iterations);
             Some(Job { run: k, step: rs, bar, started_unix_ms: unix_ms() })
         }
         Err(e) => {
-            records[k].outcome = Outcome::Failed { step: Some(step.name()), exit_code: None, reason: format!("{e:#}") };
+            records[k].outcome = Outcome::Failed {
+                step: Some(step.name()),
+                exit_code: None,
+                reason: format!("{e:#}"),
+            };
             printer.status(&format!("FAILED {} {}: {e:#}", run.name(), step.name()));
             None
         }
@@ -302,7 +325,12 @@ fn finish_step(
         finished_unix_ms: unix_ms(),
     });
     let fail = |records: &mut [RunRecord], reason: String| {
-        printer.status(&format!("FAILED {} {}: {reason} (log {})", run.name(), step.name(), job.step.log.display()));
+        printer.status(&format!(
+            "FAILED {} {}: {reason} (log {})",
+            run.name(),
+            step.name(),
+            job.step.log.display()
+        ));
         records[k].outcome = Outcome::Failed { step: Some(step.name()), exit_code: code, reason };
         None
     };
@@ -328,7 +356,10 @@ fn finish_step(
             if reached < run.iterations {
                 return fail(
                     records,
-                    format!("exited 0 but manifest.json says {reached} of {} iterations", run.iterations),
+                    format!(
+                        "exited 0 but manifest.json says {reached} of {} iterations",
+                        run.iterations
+                    ),
                 );
             }
             if !plan.spec.eval {

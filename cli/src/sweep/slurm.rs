@@ -178,7 +178,8 @@ pub fn write_scripts(
     report_dirs: &[PathBuf],
 ) -> anyhow::Result<SlurmScripts> {
     let dir = plan.sweep_dir.join("slurm");
-    std::fs::create_dir_all(dir.join("logs")).with_context(|| format!("cannot create {}", dir.display()))?;
+    std::fs::create_dir_all(dir.join("logs"))
+        .with_context(|| format!("cannot create {}", dir.display()))?;
     let mut tsv = String::from("index\tlabel\tseed\trun_dir\n");
     for r in &plan.runs {
         tsv.push_str(&format!("{}\t{}\t{}\t{}\n", r.index, r.label, r.seed, r.run_dir.display()));
@@ -211,7 +212,9 @@ fn submit_script(array: Option<&Path>, report: &Path) -> String {
             shell_quote(&a.display().to_string())
         ),
         None => {
-            format!("#!/bin/bash\n# Every run is finished: only the report job.\nset -eu\nsbatch --parsable {report}\n")
+            format!(
+                "#!/bin/bash\n# Every run is finished: only the report job.\nset -eu\nsbatch --parsable {report}\n"
+            )
         }
     }
 }
@@ -227,7 +230,8 @@ fn write_file(p: &Path, text: &str, executable: bool) -> anyhow::Result<()> {
 
 /// Whether `sbatch` is on `PATH`.
 pub fn sbatch_available() -> bool {
-    std::env::var_os("PATH").is_some_and(|paths| std::env::split_paths(&paths).any(|d| d.join("sbatch").is_file()))
+    std::env::var_os("PATH")
+        .is_some_and(|paths| std::env::split_paths(&paths).any(|d| d.join("sbatch").is_file()))
 }
 
 /// Job ids of a submission.
@@ -254,9 +258,17 @@ pub fn submit(scripts: &SlurmScripts) -> anyhow::Result<Submitted> {
 
 /// `sbatch --parsable ARGS` → the job id (`--parsable` prints `id` or `id;cluster`).
 fn sbatch(args: &[String]) -> anyhow::Result<String> {
-    let out = Command::new("sbatch").arg("--parsable").args(args).output().context("cannot run sbatch")?;
+    let out = Command::new("sbatch")
+        .arg("--parsable")
+        .args(args)
+        .output()
+        .context("cannot run sbatch")?;
     if !out.status.success() {
-        anyhow::bail!("sbatch {} failed: {}", args.join(" "), String::from_utf8_lossy(&out.stderr).trim());
+        anyhow::bail!(
+            "sbatch {} failed: {}",
+            args.join(" "),
+            String::from_utf8_lossy(&out.stderr).trim()
+        );
     }
     let text = String::from_utf8_lossy(&out.stdout);
     let id = text.trim().split(';').next().unwrap_or("").trim().to_string();
@@ -332,7 +344,8 @@ mod tests {
             p.sweep_dir.join("report").display()
         );
         assert!(s.ends_with(&expected), "{s}");
-        let scripts = write_scripts(&p, &[0, 2], Path::new("/x/psc"), &d.path().join("out"), &dirs).unwrap();
+        let scripts =
+            write_scripts(&p, &[0, 2], Path::new("/x/psc"), &d.path().join("out"), &dirs).unwrap();
         let submit = std::fs::read_to_string(&scripts.submit).unwrap();
         assert!(submit.contains("sbatch --parsable --dependency=afterok:$jid"), "{submit}");
         let tsv = std::fs::read_to_string(scripts.dir.join("plan.tsv")).unwrap();

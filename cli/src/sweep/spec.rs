@@ -44,7 +44,9 @@ impl Override {
     /// one, like `psc`, is a bare string — the same rule as `psc train --set`).
     pub fn parse_cli(arg: &str) -> anyhow::Result<Override> {
         let Some((key, raw)) = arg.split_once('=') else {
-            return Err(bad_input(format!("--set {arg:?}: expected key=value, e.g. --set run.iterations=4")));
+            return Err(bad_input(format!(
+                "--set {arg:?}: expected key=value, e.g. --set run.iterations=4"
+            )));
         };
         let key = key.trim();
         validate_key(key).map_err(|e| bad_input(format!("--set {arg:?}: {e}")))?;
@@ -71,7 +73,11 @@ pub fn value_to_arg(v: &toml::Value) -> String {
     match v {
         toml::Value::String(s) => {
             // Bare when reading it back gives the same string; quoted otherwise ("13", "true").
-            if !s.is_empty() && parse_value(s) == toml::Value::String(s.clone()) { s.clone() } else { toml_inline(v) }
+            if !s.is_empty() && parse_value(s) == toml::Value::String(s.clone()) {
+                s.clone()
+            } else {
+                toml_inline(v)
+            }
         }
         _ => toml_inline(v),
     }
@@ -104,7 +110,9 @@ fn validate_key(key: &str) -> Result<(), String> {
     }
     for seg in key.split('.') {
         if seg.is_empty() || !seg.chars().all(|c| c.is_ascii_alphanumeric() || c == '_') {
-            return Err(format!("key {key:?} is not a dotted config path (segments of letters, digits, '_')"));
+            return Err(format!(
+                "key {key:?} is not a dotted config path (segments of letters, digits, '_')"
+            ));
         }
     }
     if key == "seed" {
@@ -122,7 +130,9 @@ pub fn validate_dir_name(what: &str, name: &str) -> anyhow::Result<()> {
     if ok {
         Ok(())
     } else {
-        Err(bad_input(format!("{what} {name:?} cannot be a directory name: use letters, digits, '.', '_' or '-'")))
+        Err(bad_input(format!(
+            "{what} {name:?} cannot be a directory name: use letters, digits, '.', '_' or '-'"
+        )))
     }
 }
 
@@ -263,14 +273,16 @@ impl SweepSpec {
     pub fn load(path: &Path) -> anyhow::Result<SweepSpec> {
         let text = std::fs::read_to_string(path)
             .map_err(|e| bad_input(format!("cannot read sweep spec {}: {e}", path.display())))?;
-        let abs = std::path::absolute(path).map_err(|e| bad_input(format!("sweep spec {}: {e}", path.display())))?;
+        let abs = std::path::absolute(path)
+            .map_err(|e| bad_input(format!("sweep spec {}: {e}", path.display())))?;
         SweepSpec::parse(&text, &abs)
     }
 
     /// Parse spec text; `path` (absolute) anchors the relative `base` path.
     pub fn parse(text: &str, path: &Path) -> anyhow::Result<SweepSpec> {
-        let raw: RawSpec = toml::from_str(text)
-            .map_err(|e| bad_input(format!("sweep spec {}: {}", path.display(), describe_toml_error(text, &e))))?;
+        let raw: RawSpec = toml::from_str(text).map_err(|e| {
+            bad_input(format!("sweep spec {}: {}", path.display(), describe_toml_error(text, &e)))
+        })?;
         let where_ = path.display().to_string();
         let err = |msg: String| bad_input(format!("sweep spec {where_}: {msg}"));
 
@@ -309,7 +321,9 @@ impl SweepSpec {
             if let Some(ms) = &axis.methods {
                 for m in ms {
                     if !raw.methods.contains_key(m) {
-                        return Err(err(format!("axes[{i}].methods names {m:?}, which has no [methods.{m}] table")));
+                        return Err(err(format!(
+                            "axes[{i}].methods names {m:?}, which has no [methods.{m}] table"
+                        )));
                     }
                 }
             }
@@ -326,8 +340,10 @@ impl SweepSpec {
                 if !applies {
                     continue;
                 }
-                let axis_label =
-                    axis.label.clone().unwrap_or_else(|| axis.key.rsplit('.').next().unwrap_or(&axis.key).into());
+                let axis_label = axis
+                    .label
+                    .clone()
+                    .unwrap_or_else(|| axis.key.rsplit('.').next().unwrap_or(&axis.key).into());
                 let mut next = Vec::new();
                 for (label, ovs) in &variants {
                     for v in &axis.values {
@@ -349,7 +365,10 @@ impl SweepSpec {
         let mut labels = std::collections::BTreeSet::new();
         for c in &conditions {
             if !labels.insert(c.label.clone()) {
-                return Err(err(format!("two runs would be labelled {:?}; rename a method or an axis label", c.label)));
+                return Err(err(format!(
+                    "two runs would be labelled {:?}; rename a method or an axis label",
+                    c.label
+                )));
             }
         }
         for other in &raw.report_with {
@@ -371,7 +390,10 @@ impl SweepSpec {
     }
 }
 
-fn to_overrides(table_name: &str, table: &BTreeMap<String, toml::Value>) -> Result<Vec<Override>, String> {
+fn to_overrides(
+    table_name: &str,
+    table: &BTreeMap<String, toml::Value>,
+) -> Result<Vec<Override>, String> {
     let mut out = Vec::new();
     for (k, v) in table {
         validate_key(k).map_err(|e| format!("[{table_name}] {e}"))?;
@@ -533,7 +555,10 @@ values = [true, false]
             ("name = \"x\"\nbase = \"nope.toml\"\nseeds = [1]\n[methods.a]\n", "does not exist"),
             ("name = \"x\"\nbase = \"base.toml\"\nseeds = []\n[methods.a]\n", "seeds"),
             ("name = \"x\"\nbase = \"base.toml\"\nseeds = [1, 1]\n[methods.a]\n", "twice"),
-            ("name = \"x\"\nbase = \"base.toml\"\nseeds = [1]\nmethods = {}\n", "at least one method"),
+            (
+                "name = \"x\"\nbase = \"base.toml\"\nseeds = [1]\nmethods = {}\n",
+                "at least one method",
+            ),
             ("name = \"a/b\"\nbase = \"base.toml\"\nseeds = [1]\n[methods.a]\n", "directory name"),
             ("name = \"x\"\nbase = \"base.toml\"\nseeds = [1]\n[methods.a]\nseed = 3\n", "seeds"),
             (
@@ -554,8 +579,14 @@ values = [true, false]
             let back = Override::parse_cli(&o.to_set_arg()).unwrap();
             assert_eq!(o, back, "{raw}");
         }
-        assert_eq!(Override::parse_cli("curriculum.method=psc").unwrap().value, toml::Value::String("psc".into()));
-        assert_eq!(Override { key: "a".into(), value: toml::Value::String("13".into()) }.to_set_arg(), "a=\"13\"");
+        assert_eq!(
+            Override::parse_cli("curriculum.method=psc").unwrap().value,
+            toml::Value::String("psc".into())
+        );
+        assert_eq!(
+            Override { key: "a".into(), value: toml::Value::String("13".into()) }.to_set_arg(),
+            "a=\"13\""
+        );
         assert!(Override::parse_cli("noequals").is_err());
         assert!(Override::parse_cli("seed=3").is_err());
     }

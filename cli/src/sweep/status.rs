@@ -174,7 +174,10 @@ mod tests {
         assert_eq!(inspect(&r, true), RunStatus::New);
         std::fs::create_dir_all(&r.run_dir).unwrap();
         assert!(matches!(inspect(&r, true), RunStatus::Restart { .. }));
-        write(&r.run_dir.join("config.resolved.toml"), "seed = 13\n[curriculum]\nmethod = \"psc\"\n");
+        write(
+            &r.run_dir.join("config.resolved.toml"),
+            "seed = 13\n[curriculum]\nmethod = \"psc\"\n",
+        );
         write(&r.run_dir.join("manifest.json"), r#"{"iteration": 5}"#);
         // A checkpoint being written (no manifest yet) does not count.
         std::fs::create_dir_all(r.run_dir.join("checkpoints/iter_000006")).unwrap();
@@ -191,13 +194,30 @@ mod tests {
     fn a_run_dir_of_another_config_is_a_conflict() {
         let d = tempfile::tempdir().unwrap();
         let r = run(d.path());
-        write(&r.run_dir.join("config.resolved.toml"), "seed = 13\n[curriculum]\nmethod = \"lp\"\n");
+        write(
+            &r.run_dir.join("config.resolved.toml"),
+            "seed = 13\n[curriculum]\nmethod = \"lp\"\n",
+        );
         let s = inspect(&r, true);
-        assert!(matches!(&s, RunStatus::Conflict { reason } if reason.contains("curriculum.method")), "{s:?}");
-        write(&r.run_dir.join("config.resolved.toml"), "seed = 19\n[curriculum]\nmethod = \"psc\"\n");
-        assert!(matches!(inspect(&r, true), RunStatus::Conflict { reason } if reason.contains("seed")));
-        write(&r.run_dir.join("config.resolved.toml"), "seed = 13\n[run]\niterations = 4\n[curriculum]\nmethod = \"psc\"\n");
+        assert!(
+            matches!(&s, RunStatus::Conflict { reason } if reason.contains("curriculum.method")),
+            "{s:?}"
+        );
+        write(
+            &r.run_dir.join("config.resolved.toml"),
+            "seed = 19\n[curriculum]\nmethod = \"psc\"\n",
+        );
+        assert!(
+            matches!(inspect(&r, true), RunStatus::Conflict { reason } if reason.contains("seed"))
+        );
+        write(
+            &r.run_dir.join("config.resolved.toml"),
+            "seed = 13\n[run]\niterations = 4\n[curriculum]\nmethod = \"psc\"\n",
+        );
         let s = inspect(&r, true);
-        assert!(matches!(&s, RunStatus::Conflict { reason } if reason.contains("trains 4 iterations")), "{s:?}");
+        assert!(
+            matches!(&s, RunStatus::Conflict { reason } if reason.contains("trains 4 iterations")),
+            "{s:?}"
+        );
     }
 }

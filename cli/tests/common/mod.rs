@@ -123,12 +123,14 @@ pub fn test_venv() -> Option<PathBuf> {
     let found = candidates.into_iter().flatten().find(|v| v.join("bin/python").exists());
     if found.is_none() {
         let required = std::env::var("PSC_REQUIRE_PYTHON_TESTS").is_ok_and(|v| v == "1");
-        assert!(!required, "no Python venv for the python-backend tests: run `make venv` or set PSC_TEST_VENV");
+        assert!(
+            !required,
+            "no Python venv for the python-backend tests: run `make venv` or set PSC_TEST_VENV"
+        );
         eprintln!("SKIPPED: no Python venv (set PSC_TEST_VENV or run `make venv`)");
     }
     found
 }
-
 
 /// Write the throwaway package under `dir/pipeline/jax_pipeline` and return `dir/pipeline`.
 pub fn write_pipeline(dir: &Path) -> PathBuf {
@@ -136,6 +138,7 @@ pub fn write_pipeline(dir: &Path) -> PathBuf {
     std::fs::create_dir_all(&pkg).expect("mkdir");
     std::fs::write(pkg.join("__init__.py"), "").expect("init");
     std::fs::write(pkg.join("api.py"), API).expect("api");
-    std::fs::write(pkg.join("config.py"), "class ConfigError(ValueError):\n    pass\n").expect("config");
+    std::fs::write(pkg.join("config.py"), "class ConfigError(ValueError):\n    pass\n")
+        .expect("config");
     dir.join("pipeline")
 }
