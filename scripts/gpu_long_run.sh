@@ -8,7 +8,8 @@
 # logged). The device returns files up to a size and a count limit (4 MB parts of two archives stay
 # under both). Put the run .tgz into .gpu/long/ before the next call
 # and the next call — on a fresh machine — unpacks it and `psc resume`s. When the run has finished
-# (or with EVAL=1) it evaluates the last checkpoint on the six-condition grid (EVAL_SECONDS at most).
+# (or with EVAL=1) it evaluates the last checkpoint on the six-condition grid (EVAL_SECONDS at most);
+# EVAL=skip leaves evaluation to a later call (when training and evaluation don't fit one job).
 #
 #   METHOD=psc SEED=13 TRAIN_SECONDS=500 scripts/gpu_long_run.sh     carry: [".whl", ".gpu"]
 #
@@ -61,7 +62,7 @@ tar czf "$RUNS/$name.tgz" -C "$RUN" "${keep[@]}"
 split -b 4m "$RUNS/$name.tgz" "$OUT/$name.tgz.part_"
 echo "=== $name.tgz: $(du -sh "$RUNS/$name.tgz" | cut -f1) in $(ls "$OUT/$name.tgz.part_"* | wc -l) parts"
 
-if [ "$EVAL" = 1 ] || grep -q '"finished": *true' "$RUN/manifest.json"; then
+if [ "$EVAL" = 1 ] || { [ "$EVAL" != skip ] && grep -q '"finished": *true' "$RUN/manifest.json"; }; then
   echo "=== psc eval (six conditions) of $ckpt"
   erc=0
   timeout --signal=TERM "$EVAL_SECONDS" "$PSC" eval "$RUN" --venv "$prefix" > "$RUNS/${name}_eval.log" 2>&1 || erc=$?
