@@ -431,7 +431,7 @@ fn slurm_scripts_are_written_submitted_and_their_task_body_trains_and_requeues()
         .expect("bash -n");
     assert!(syntax.success());
 
-    // With a stand-in sbatch on PATH: the array, then the report with afterok on the array id.
+    // With a stand-in sbatch on PATH: the array, then the report with afterany on the array id.
     let bin = fake_slurm_bin(sb.dir.path());
     let path = format!("{}:/usr/bin:/bin", bin.display());
     let o = sb
@@ -450,7 +450,7 @@ fn slurm_scripts_are_written_submitted_and_their_task_body_trains_and_requeues()
     assert_eq!(
         lines[1],
         format!(
-            "sbatch --parsable --dependency=afterok:4001 {}",
+            "sbatch --parsable --dependency=afterany:4001 {}",
             sb.path("out/s/slurm/report.sbatch").display()
         )
     );
@@ -482,6 +482,33 @@ fn slurm_scripts_are_written_submitted_and_their_task_body_trains_and_requeues()
     assert_eq!(calls.trim(), "scontrol requeue 4001_2", "{calls}");
     assert!(read(&run.join("log.txt")).contains("=== train finished: exit code 130"));
     assert!(manifest_iteration(&run) < 30);
+    // SIGTERM (scancel, preemption) makes the run checkpoint too, but the task must not requeue
+    // itself: a cancelled task stays cancelled, and a preempted one is Slurm's to requeue.
+    std::fs::remove_file(sb.path("slurm_calls.txt")).expect("rm");
+    let before = manifest_iteration(&run);
+    let mut task = Command::new("bash")
+        .arg(sb.path("out/s/slurm/array.sbatch"))
+        .current_dir(sb.dir.path())
+        .env("PATH", &path)
+        .env("PSC_BACKEND", "fake")
+        .env("PSC_FAKE_SLEEP_MS", "60")
+        .env("SLURM_ARRAY_TASK_ID", "2")
+        .env("SLURM_ARRAY_JOB_ID", "4001")
+        .env_remove("CUDA_VISIBLE_DEVICES")
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("task");
+    wait_until("task resumed and checkpointed", Duration::from_secs(60), || {
+        manifest_iteration(&run) >= before + 2
+    });
+    // SAFETY: kill(2) on our own child (the batch shell).
+    unsafe { libc::kill(task.id() as i32, libc::SIGTERM) };
+    let status = wait_exit(&mut task, Duration::from_secs(30));
+    assert_eq!(status.code(), Some(130), "a terminated task passes psc's exit code on");
+    assert!(!sb.path("slurm_calls.txt").exists(), "SIGTERM must not requeue the task");
+    assert!(read(&run.join("log.txt")).contains("=== resume finished: exit code 130"));
+    assert!(manifest_iteration(&run) < 30);
     // The requeued task resumes and finishes (no signal this time).
     let o = Command::new("bash")
         .arg(sb.path("out/s/slurm/array.sbatch"))
@@ -496,7 +523,7 @@ fn slurm_scripts_are_written_submitted_and_their_task_body_trains_and_requeues()
     assert_eq!(code(&o), 0, "{}\n{}", text(&o.stdout), text(&o.stderr));
     assert_eq!(manifest_iteration(&run), 30);
     assert!(run.join("eval/summary.json").is_file());
-    assert_eq!(headers(&run.join("log.txt"), "resume"), 1);
+    assert_eq!(headers(&run.join("log.txt"), "resume"), 2);
     // Only that run was touched.
     assert!(!sb.run_dir("a", 13).exists());
 }

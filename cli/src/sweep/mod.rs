@@ -168,11 +168,14 @@ fn run_slurm(
         if let Some(a) = &ids.array_job {
             printer.result(&format!("submitted array job {a} ({} tasks)", pending.len()));
         }
-        printer.result(&format!("submitted report job {} (afterok)", ids.report_job));
+        printer.result(&format!(
+            "submitted report job {} (after every array task has ended)",
+            ids.report_job
+        ));
     } else {
         printer.result(&format!(
             "sbatch is not on PATH here; on the cluster's login node run:\n  bash {}\n\
-             (it submits {} and then {} with --dependency=afterok:<array job id>)",
+             (it submits {} and then {} with --dependency=afterany:<array job id>)",
             scripts.submit.display(),
             scripts
                 .array

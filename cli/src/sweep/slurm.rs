@@ -5,10 +5,12 @@
 //! `psc sweep SPEC --out OUT --only-index i`, which trains or resumes run `i` and evaluates it.
 //! `--signal=B:USR1@<s>` makes Slurm signal the batch shell `s` seconds before the time limit;
 //! the shell passes the signal to `psc`, which has its child checkpoint and exit 130, and then the
-//! task requeues itself (`scontrol requeue`) to continue from that checkpoint. `--requeue` lets
-//! Slurm requeue it after node failure or preemption (where every process gets SIGTERM, which the
-//! run also answers with a checkpoint). `report.sbatch` runs `psc report` once the array has
-//! succeeded (`--dependency=afterok:<array job id>`).
+//! task requeues itself (`scontrol requeue`) to continue from that checkpoint. SIGTERM (preemption,
+//! `scontrol requeue`, `scancel`, node shutdown) is passed on too, so the run checkpoints, but the
+//! task does not requeue itself: Slurm decides whether it comes back (`--requeue` allows it to),
+//! and a task the user cancelled stays cancelled. `report.sbatch` runs `psc report` once every
+//! array task has ended, successfully or not (`--dependency=afterany:<array job id>`): the report
+//! lists the runs that are missing, and a re-submission retrains only those.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -79,11 +81,9 @@ pub fn array_script(plan: &SweepPlan, pending: &[usize], program: &Path, out: &P
     for l in lines {
         t.push_str(&format!("#SBATCH {l}\n"));
     }
-    t.push_str("\nset -u\n");
-    for l in &s.setup {
-        t.push_str(l);
-        t.push('\n');
-    }
+    t.push('\n');
+    push_setup(&mut t, &s.setup);
+    t.push_str("set -u\n");
     let mut cmd = vec![
         shell_quote(&program.display().to_string()),
         "sweep".into(),
@@ -103,10 +103,13 @@ pub fn array_script(plan: &SweepPlan, pending: &[usize], program: &Path, out: &P
     cmd.push("\"$SLURM_ARRAY_TASK_ID\"".into());
     t.push_str(&format!(
         r#"
-# Slurm signals this shell (B:) {before} s before the time limit: pass it on to psc, whose run
-# checkpoints and exits 130, and requeue this task so that it resumes from that checkpoint.
-stop=0
-trap 'stop=1; kill -USR1 "$pid" 2>/dev/null' USR1 TERM
+# Slurm signals only this shell (B:), {before} s before the time limit, with USR1: pass it on to
+# psc, whose run checkpoints and exits 130, then requeue this task so that it resumes from that
+# checkpoint. SIGTERM (preemption, `scontrol requeue`, `scancel`) is passed on as well so the run
+# checkpoints before Slurm's KillWait runs out, but whether the task comes back is Slurm's call.
+requeue=0
+trap 'requeue=1; kill -USR1 "$pid" 2>/dev/null' USR1
+trap 'kill -TERM "$pid" 2>/dev/null' TERM
 {cmd} &
 pid=$!
 while :; do
@@ -115,7 +118,7 @@ while :; do
   if [ "$rc" -gt 128 ] && kill -0 "$pid" 2>/dev/null; then continue; fi
   break
 done
-if [ "$stop" = 1 ] && [ "$rc" != 0 ]; then
+if [ "$requeue" = 1 ] && [ "$rc" != 0 ]; then
   echo "psc stopped (exit $rc) before the time limit; requeueing ${{SLURM_ARRAY_JOB_ID}}_${{SLURM_ARRAY_TASK_ID}}"
   scontrol requeue "${{SLURM_ARRAY_JOB_ID}}_${{SLURM_ARRAY_TASK_ID}}"
   exit 0
@@ -128,14 +131,24 @@ exit "$rc"
     t
 }
 
+/// The `[slurm] setup` lines, before `set -u`: module systems and venv activation scripts may
+/// read variables that are unset in a batch job.
+fn push_setup(t: &mut String, setup: &[String]) {
+    for l in setup {
+        t.push_str(l);
+        t.push('\n');
+    }
+}
+
 /// The text of `report.sbatch`: `psc report` over the cohort (and its `report_with` sweeps).
 pub fn report_script(plan: &SweepPlan, program: &Path, report_dirs: &[PathBuf]) -> String {
     let s = &plan.spec.slurm;
     let slurm_dir = plan.sweep_dir.join("slurm");
     let mut t = String::from("#!/bin/bash\n");
     t.push_str(&format!(
-        "# Written by `psc sweep --slurm` ({}): tables and figures of sweep {:?} once its array\n\
-         # has finished (submitted with --dependency=afterok:<array job id>).\n",
+        "# Written by `psc sweep --slurm` ({}): tables and figures of sweep {:?} once every task\n\
+         # of its array has ended (submitted with --dependency=afterany:<array job id>); runs\n\
+         # that failed are listed as missing.\n",
         utc_now(),
         plan.spec.name
     ));
@@ -155,11 +168,9 @@ pub fn report_script(plan: &SweepPlan, program: &Path, report_dirs: &[PathBuf]) 
     for l in lines {
         t.push_str(&format!("#SBATCH {l}\n"));
     }
-    t.push_str("\nset -eu\n");
-    for l in &s.setup {
-        t.push_str(l);
-        t.push('\n');
-    }
+    t.push('\n');
+    push_setup(&mut t, &s.setup);
+    t.push_str("set -eu\n");
     let mut cmd = vec![shell_quote(&program.display().to_string()), "report".to_string()];
     cmd.extend(report_dirs.iter().map(|d| shell_quote(&d.display().to_string())));
     cmd.push("--out".into());
@@ -208,7 +219,7 @@ fn submit_script(array: Option<&Path>, report: &Path) -> String {
             "#!/bin/bash\n# Submit the run array, then the report job that waits for it.\nset -eu\n\
              jid=$(sbatch --parsable {})\njid=${{jid%%;*}}\n\
              echo \"array job $jid\"\n\
-             sbatch --parsable --dependency=afterok:$jid {report}\n",
+             sbatch --parsable --dependency=afterany:$jid {report}\n",
             shell_quote(&a.display().to_string())
         ),
         None => {
@@ -241,7 +252,8 @@ pub struct Submitted {
     pub report_job: String,
 }
 
-/// Submit with `sbatch --parsable`: the array first, then the report job depending on it.
+/// Submit with `sbatch --parsable`: the array first, then the report job, which starts once every
+/// array task has ended (`afterany`: failed runs are listed as missing in the report).
 pub fn submit(scripts: &SlurmScripts) -> anyhow::Result<Submitted> {
     let array_job = match &scripts.array {
         Some(a) => Some(sbatch(&[a.display().to_string()])?),
@@ -249,7 +261,7 @@ pub fn submit(scripts: &SlurmScripts) -> anyhow::Result<Submitted> {
     };
     let mut args = Vec::new();
     if let Some(id) = &array_job {
-        args.push(format!("--dependency=afterok:{id}"));
+        args.push(format!("--dependency=afterany:{id}"));
     }
     args.push(scripts.report.display().to_string());
     let report_job = sbatch(&args)?;
@@ -315,7 +327,8 @@ mod tests {
             "#SBATCH --requeue\n",
             "#SBATCH --qos=normal\n",
             "module load cuda\n",
-            "trap 'stop=1; kill -USR1 \"$pid\" 2>/dev/null' USR1 TERM\n",
+            "trap 'requeue=1; kill -USR1 \"$pid\" 2>/dev/null' USR1\n",
+            "trap 'kill -TERM \"$pid\" 2>/dev/null' TERM\n",
             "scontrol requeue \"${SLURM_ARRAY_JOB_ID}_${SLURM_ARRAY_TASK_ID}\"",
         ] {
             assert!(s.contains(needle), "missing {needle:?} in\n{s}");
@@ -327,7 +340,7 @@ mod tests {
         );
         assert!(s.contains(&expected_cmd), "{s}");
         // #SBATCH lines must come before the first command, or sbatch ignores them.
-        let first_cmd = s.find("\nset -u").unwrap();
+        let first_cmd = s.find("\nmodule load cuda\nset -u\n").unwrap();
         assert!(s.rfind("#SBATCH").unwrap() < first_cmd);
     }
 
@@ -347,7 +360,7 @@ mod tests {
         let scripts =
             write_scripts(&p, &[0, 2], Path::new("/x/psc"), &d.path().join("out"), &dirs).unwrap();
         let submit = std::fs::read_to_string(&scripts.submit).unwrap();
-        assert!(submit.contains("sbatch --parsable --dependency=afterok:$jid"), "{submit}");
+        assert!(submit.contains("sbatch --parsable --dependency=afterany:$jid"), "{submit}");
         let tsv = std::fs::read_to_string(scripts.dir.join("plan.tsv")).unwrap();
         assert_eq!(tsv.lines().count(), 5);
         assert!(tsv.contains("3\tpsc\t19\t"));
