@@ -102,6 +102,8 @@ pub struct RunningStep {
     /// `RUN_DIR/log.txt`.
     pub log: PathBuf,
     run_dir: PathBuf,
+    /// Whether [`RunningStep::interrupt`] has signalled the child already.
+    interrupted: bool,
 }
 
 /// The partial log of a fresh run, written beside its (not yet existing) run dir.
@@ -212,6 +214,7 @@ pub fn spawn(
         log_now,
         log,
         run_dir: run.run_dir.clone(),
+        interrupted: false,
     })
 }
 
@@ -250,8 +253,13 @@ impl RunningStep {
         }
     }
 
-    /// Forward SIGINT (the child checkpoints and exits 130).
-    pub fn interrupt(&self) {
+    /// Forward SIGINT (the child checkpoints and exits 130), once: a second SIGINT would make
+    /// the child exit without a checkpoint, and one stop request often arrives as several
+    /// signals (under Slurm, SIGTERM to every process of the job plus the batch shell's relay).
+    pub fn interrupt(&mut self) {
+        if std::mem::replace(&mut self.interrupted, true) {
+            return;
+        }
         if let Ok(pid) = libc::pid_t::try_from(self.child.id()) {
             // SAFETY: kill(2) with a pid of our own child.
             unsafe {

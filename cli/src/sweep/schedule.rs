@@ -167,7 +167,7 @@ pub fn execute(
                 printer.status("interrupt: letting running runs checkpoint and stop (re-run the sweep to continue)");
             }
             interrupted = true;
-            for job in jobs.iter().flatten() {
+            for job in jobs.iter_mut().flatten() {
                 job.step.interrupt();
             }
         }
