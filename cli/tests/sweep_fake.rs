@@ -412,10 +412,10 @@ fn fake_slurm_bin(dir: &Path) -> PathBuf {
 #[test]
 fn slurm_scripts_are_written_submitted_and_their_task_body_trains_and_requeues() {
     let sb = Sandbox::new(SPEC);
-    // Without sbatch: scripts and instructions.
+    // Without sbatch (a PATH without it, even where Slurm is installed): scripts and instructions.
     let o = sb
         .sweep(&["--slurm", "--set", "run.iterations=30"])
-        .env("PATH", "/usr/bin:/bin")
+        .env("PATH", sb.path("no-bin"))
         .output()
         .expect("slurm");
     assert_eq!(code(&o), 0, "{}", text(&o.stderr));
