@@ -3,6 +3,8 @@
 #   make demo   fresh machine → venv + build → the quickstart cohort (4 curricula × 2 seeds, CPU JAX):
 #               trained, evaluated and reported under runs/quickstart/
 #   make test   fresh machine → venv + build → cargo tests + pytest (pipeline) + pytest (integration)
+#               + `psc sweep --slurm` on a real single-node Slurm (installs the Debian Slurm
+#               packages if missing; needs root or sudo)
 #
 # Needs only python3 (3.11+, with its shared libpython, as pyenv/Debian provide) and cargo.
 # JAX's persistent compilation cache lives in .cache/jax (ignored by git), so repeated runs and
@@ -17,7 +19,8 @@ PSC := $(CARGO_TARGET_DIR)/release/psc
 export PYO3_PYTHON := $(VENV_PY)
 export JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.cache/jax
 
-.PHONY: venv build demo test test-rust test-python test-integration clean gpu-bundle
+.PHONY: venv build demo test test-rust test-python test-integration test-slurm slurm-packages clean \
+	gpu-bundle
 
 venv: $(VENV)/.installed
 
@@ -40,7 +43,7 @@ demo: build
 	@$(VENV_PY) scripts/demo_summary.py runs runs/model_eval
 	@echo "report: runs/quickstart/report/report.md"
 
-test: build test-rust test-python test-integration
+test: build test-rust test-python test-integration test-slurm
 
 # All features: the fake-backend loop tests and the embedded-Python tests (which must not skip).
 test-rust: build
@@ -52,7 +55,24 @@ test-python: venv
 # The real binary driving real CPU JAX. `-P`: don't put the cwd on sys.path (the repo's
 # jax_pipeline/ project dir would shadow the installed package).
 test-integration: build
-	PSC_BIN=$(PSC) JAX_PLATFORMS=cpu $(VENV_PY) -P -m pytest -q tests
+	PSC_BIN=$(PSC) JAX_PLATFORMS=cpu $(VENV_PY) -P -m pytest -q tests --ignore=tests/slurm
+
+# Slurm, its accounting daemon and database, installed once (a no-op when they are there).
+SLURM_PACKAGES := slurmctld slurmd slurmdbd slurm-client munge mariadb-server
+SUDO := $(if $(filter 0,$(shell id -u)),,sudo)
+slurm-packages:
+	@n=$$(dpkg-query -W -f='$${db:Status-Status}\n' $(SLURM_PACKAGES) 2>/dev/null | grep -cx installed); \
+	if [ "$$n" != $(words $(SLURM_PACKAGES)) ]; then \
+		$(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get update -q && \
+		$(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends \
+			$(SLURM_PACKAGES); \
+	fi
+
+# tests/slurm/cluster.sh starts a private single-node Slurm (as root: slurmd runs the jobs) and
+# stops it at the end; no cache or bytecode is written into the checkout by the root process.
+test-slurm: build slurm-packages
+	$(SUDO) env PSC_BIN=$(PSC) PYTHONDONTWRITEBYTECODE=1 $(VENV_PY) -P -m pytest -q -p no:cacheprovider \
+		tests/slurm
 
 clean:
 	rm -rf $(CARGO_TARGET_DIR) $(VENV) .cache runs
