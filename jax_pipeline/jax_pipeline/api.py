@@ -365,3 +365,30 @@ def render_terrain(config_json: str, out_png: str) -> None:
     from jax_pipeline.env import terrain
 
     terrain.render_terrain(config_lib.from_json(config_json), out_png)
+
+
+# ---------------------------------------------------------------------------------------------
+# Deployment: `psc export` (ONNX + weights + metadata, verified) and `psc play` (trajectory, video).
+# ---------------------------------------------------------------------------------------------
+
+
+def export_onnx(config_json: str, checkpoint_dir: str, out_dir: str, provenance_json: str) -> dict:
+    """Export the teacher of ``checkpoint_dir`` into the existing, empty ``out_dir``
+    (``policy.onnx``, ``policy.safetensors``, ``policy.json``; docs/export.md) after verifying the
+    ONNX graph against the JAX policy; raises ``export.ExportVerificationError`` (nothing written)
+    when it does not match. ``provenance_json``: what Rust knows of the run (config hash, checkpoint,
+    versions), copied into policy.json. Returns policy.json's ``verification`` and ``sha256``."""
+    from jax_pipeline.export.checkpoint_export import export_checkpoint
+
+    doc = export_checkpoint(config_lib.from_json(config_json), checkpoint_dir, out_dir,
+                            json.loads(provenance_json))
+    return {"verification": doc["verification"], "sha256": doc["sha256"],
+            "onnx": {"inputs": doc["onnx"]["inputs"], "outputs": doc["onnx"]["outputs"]}}
+
+
+def play(config_json: str, checkpoint_dir: str, options_json: str) -> dict:
+    """Deterministic rollout of ``checkpoint_dir``'s policy in one terrain cell; writes the
+    trajectory ``.npz`` and, with ``options["video"]``, an MP4 (jax_pipeline.play)."""
+    from jax_pipeline import play as play_lib
+
+    return play_lib.play(config_lib.from_json(config_json), checkpoint_dir, json.loads(options_json))

@@ -178,6 +178,12 @@ def _cached_env(canonical_config_json: str):
     return _default_env(config_lib.from_json(canonical_config_json))
 
 
+def training_env(cfg: config_lib.Config):
+    """The MJX env a checkpoint of ``cfg`` was trained in (cached per config; holds no run state):
+    the template that ``load_params`` checks a saved state against."""
+    return _cached_env(_env_key(cfg))
+
+
 class _Program(NamedTuple):
     env: Any
     init: Callable
@@ -209,7 +215,7 @@ class Evaluator:
         t0 = time.perf_counter()
         self.cfg = cfg
         self._make_env = make_env
-        train_env = make_env(cfg) if make_env else _cached_env(_env_key(cfg))
+        train_env = make_env(cfg) if make_env else training_env(cfg)
         self.networks = nets.make_networks(
             cfg, train_env.obs_size, train_env.critic_obs_size, train_env.action_size
         )
