@@ -35,6 +35,11 @@ pub enum Command {
     /// Write a shipped model: a run dir with one parameters-only checkpoint (a few MB), its config
     /// and evaluation — evaluable by `psc eval`, not resumable.
     Model(commands::model::ModelArgs),
+    /// Export a checkpoint's policy for a robot: ONNX (verified against JAX), safetensors weights
+    /// and the observation/action interface as JSON.
+    Export(commands::export::ExportArgs),
+    /// Roll a policy out deterministically in one terrain cell: trajectory (.npz) and MP4 video.
+    Play(commands::play::PlayArgs),
     /// Render the terrain of a config as a PNG heatmap.
     Terrain(commands::terrain::TerrainArgs),
     /// Print the resolved config (file + --set overrides + defaults).

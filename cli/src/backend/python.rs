@@ -49,6 +49,9 @@ pub struct RuntimeSettings {
     /// `None`: no persistent compilation cache.
     pub cache_dir: Option<PathBuf>,
     pub xla_flags: String,
+    /// Further variables for the interpreter's environment (e.g. `MUJOCO_GL` for rendering), set
+    /// before it starts unless the user already set them.
+    pub extra_env: Vec<(String, String)>,
 }
 
 impl RuntimeSettings {
@@ -62,7 +65,22 @@ impl RuntimeSettings {
             mem_fraction: rt.mem_fraction,
             cache_dir: rt.compilation_cache.then(|| compilation_cache_dir(&rt.cache_dir)),
             xla_flags: rt.xla_flags.clone(),
+            extra_env: Vec::new(),
         })
+    }
+
+    /// With `MUJOCO_GL` for offscreen rendering, unless the user set it: `egl` where JAX runs on
+    /// the GPU (or `auto` on a machine that shows one), `osmesa` (software) otherwise.
+    pub fn with_mujoco_gl(mut self) -> RuntimeSettings {
+        if std::env::var_os("MUJOCO_GL").is_none() {
+            let gl = match self.platform {
+                Platform::Gpu => "egl",
+                Platform::Auto if gpu_visible() => "egl",
+                _ => "osmesa",
+            };
+            self.extra_env.push(("MUJOCO_GL".to_string(), gl.to_string()));
+        }
+        self
     }
 }
 
@@ -169,6 +187,11 @@ fn apply_jax_env(s: &RuntimeSettings) -> anyhow::Result<()> {
         // Cache every compiled program, including the quick ones of small CPU configs.
         if std::env::var_os("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS").is_none() {
             set_env("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0");
+        }
+    }
+    for (key, value) in &s.extra_env {
+        if std::env::var_os(key).is_none() {
+            set_env(key, value);
         }
     }
     if !s.xla_flags.is_empty() {
@@ -434,6 +457,55 @@ impl PythonRuntime {
         .map_err(|e| Python::attach(|py| py_error(py, e)))
         .with_context(|| format!("jax_pipeline.api.{name} failed"))
     }
+}
+
+/// Python exception classes that are the user's input or set-up, not a bug: they become one
+/// message without traceback. (module, class, bad input?) — bad input exits 2, the rest 1.
+const USER_FACING_ERRORS: [(&str, &str, bool); 3] = [
+    ("jax_pipeline.config", "ConfigError", true),
+    ("jax_pipeline.learner.checkpoint", "CheckpointError", true),
+    ("jax_pipeline.export.verify", "ExportVerificationError", false),
+];
+
+impl PythonRuntime {
+    /// [`PythonRuntime::call_api`], except that the exceptions of [`USER_FACING_ERRORS`] become
+    /// their message alone: a config/checkpoint problem (or a missing GL backend, a `ConfigError`)
+    /// is bad input (exit 2); a failed export verification is a run failure (exit 1) whose message
+    /// carries the numbers.
+    pub fn call_api_checked(&self, name: &str, args: &[&str]) -> anyhow::Result<String> {
+        let result = Python::attach(|py| -> Result<String, (Option<(String, bool)>, PyErr)> {
+            let run = || -> PyResult<String> {
+                let mut items: Vec<Py<PyAny>> = vec![
+                    self.api.clone_ref(py).into_any(),
+                    name.into_pyobject(py)?.into_any().unbind(),
+                ];
+                for a in args {
+                    items.push(a.into_pyobject(py)?.into_any().unbind());
+                }
+                let tuple = PyTuple::new(py, items)?;
+                self.bridge.bind(py).getattr("call_api")?.call1(tuple)?.extract::<String>()
+            };
+            run().map_err(|e| (user_facing(py, &e), e))
+        });
+        match result {
+            Ok(text) => Ok(text),
+            Err((Some((msg, true)), _)) => Err(bad_input(msg)),
+            Err((Some((msg, false)), _)) => Err(anyhow::anyhow!(msg)),
+            Err((None, e)) => Err(Python::attach(|py| py_error(py, e)))
+                .with_context(|| format!("jax_pipeline.api.{name} failed")),
+        }
+    }
+}
+
+/// The message of `err` and whether it is bad input, if it is one of [`USER_FACING_ERRORS`].
+fn user_facing(py: Python<'_>, err: &PyErr) -> Option<(String, bool)> {
+    for (module, class, bad) in USER_FACING_ERRORS {
+        let Ok(cls) = py.import(module).and_then(|m| m.getattr(class)) else { continue };
+        if err.value(py).is_instance(&cls).unwrap_or(false) {
+            return Some((err.value(py).to_string(), bad));
+        }
+    }
+    None
 }
 
 /// `PyResult` → `anyhow::Result`, keeping the Python traceback.
@@ -806,6 +878,7 @@ mod tests {
             mem_fraction: 0.6,
             cache_dir: None,
             xla_flags: String::new(),
+            extra_env: Vec::new(),
         }
     }
 

@@ -104,29 +104,7 @@ pub fn prepare(args: &EvalArgs) -> anyhow::Result<EvalJob> {
     check_eval_config(&cfg)?;
     let (iteration, dir, manifest, is_last) =
         resolve_checkpoint(&run, &run_manifest, args.checkpoint)?;
-    if manifest.iteration != iteration {
-        return Err(bad_input(format!(
-            "checkpoint {}: its manifest says iteration {}, its name says {iteration}",
-            dir.display(),
-            manifest.iteration
-        )));
-    }
-    if manifest.api_version != crate::API_VERSION {
-        return Err(bad_input(format!(
-            "checkpoint {} was written by Python API version {}, this psc speaks {}; evaluate it \
-             with the psc/jax_pipeline that trained it",
-            dir.display(),
-            manifest.api_version,
-            crate::API_VERSION
-        )));
-    }
-    if !dir.join(checkpoint::BACKEND_DIR).is_dir() {
-        return Err(bad_input(format!(
-            "checkpoint {} has no {}/ directory (the learner's state)",
-            dir.display(),
-            checkpoint::BACKEND_DIR
-        )));
-    }
+    check_checkpoint(&dir, iteration, &manifest)?;
     let out_dir = match &args.out {
         Some(out) => out.clone(),
         None if is_last => run.eval_dir(),
@@ -141,6 +119,39 @@ pub fn prepare(args: &EvalArgs) -> anyhow::Result<EvalJob> {
         manifest,
         out_dir,
     })
+}
+
+/// A verified checkpoint is usable by this psc: its manifest names its own iteration, it was
+/// written by this Python API version, and it holds the learner's state.
+pub fn check_checkpoint(
+    dir: &Path,
+    iteration: u64,
+    manifest: &CheckpointManifest,
+) -> anyhow::Result<()> {
+    if manifest.iteration != iteration {
+        return Err(bad_input(format!(
+            "checkpoint {}: its manifest says iteration {}, its name says {iteration}",
+            dir.display(),
+            manifest.iteration
+        )));
+    }
+    if manifest.api_version != crate::API_VERSION {
+        return Err(bad_input(format!(
+            "checkpoint {} was written by Python API version {}, this psc speaks {}; use it \
+             with the psc/jax_pipeline that trained it",
+            dir.display(),
+            manifest.api_version,
+            crate::API_VERSION
+        )));
+    }
+    if !dir.join(checkpoint::BACKEND_DIR).is_dir() {
+        return Err(bad_input(format!(
+            "checkpoint {} has no {}/ directory (the learner's state)",
+            dir.display(),
+            checkpoint::BACKEND_DIR
+        )));
+    }
+    Ok(())
 }
 
 /// `--set` may change how the evaluation runs (`eval.*`, `runtime.*`), never the trained model.

@@ -7,8 +7,10 @@ use crate::cli::{Cli, Command};
 pub mod config;
 pub mod curriculum;
 pub mod eval;
+pub mod export;
 pub mod info;
 pub mod model;
+pub mod play;
 pub mod report;
 pub mod resume;
 pub mod sweep;
@@ -26,6 +28,8 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Curriculum(cmd) => curriculum::run(cmd),
         Command::Info(args) => info::run(args),
         Command::Model(args) => model::run(args),
+        Command::Export(args) => export::run(args),
+        Command::Play(args) => play::run(args),
         Command::Terrain(args) => terrain::run(args),
         Command::Config(args) => config::run(args),
     }
