@@ -4,7 +4,8 @@
 #               trained, evaluated and reported under runs/quickstart/
 #   make test   fresh machine → venv + build → cargo tests + pytest (pipeline) + pytest (integration)
 #
-# Needs only python3 (3.11+, with its shared libpython, as pyenv/Debian provide) and cargo.
+# Needs only python3 (3.11+, with its shared libpython, as pyenv/Debian provide) and cargo; `make test`
+# also installs OSMesa from Debian packages where it is missing (render-deps).
 # JAX's persistent compilation cache lives in .cache/jax (ignored by git), so repeated runs and
 # tests skip most XLA compilation.
 
@@ -17,7 +18,7 @@ PSC := $(CARGO_TARGET_DIR)/release/psc
 export PYO3_PYTHON := $(VENV_PY)
 export JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.cache/jax
 
-.PHONY: venv build demo test test-rust test-python test-integration clean gpu-bundle
+.PHONY: venv build render-deps demo test test-rust test-python test-integration clean gpu-bundle
 
 venv: $(VENV)/.installed
 
@@ -40,18 +41,27 @@ demo: build
 	@$(VENV_PY) scripts/demo_summary.py runs runs/model_eval
 	@echo "report: runs/quickstart/report/report.md"
 
-test: build test-rust test-python test-integration
+test: build render-deps test-rust test-python test-integration
+
+# OSMesa, MuJoCo's software GL backend, for the render tests (`psc play --video` on a CPU machine):
+# installed from Debian packages when the library is missing (needs root or sudo), else nothing.
+RENDER_PACKAGES := libosmesa6 libgl1-mesa-dri
+render-deps:
+	@if { ldconfig -p 2>/dev/null || /sbin/ldconfig -p; } | grep -q 'libOSMesa\.so'; then :; \
+	else echo "installing $(RENDER_PACKAGES) (OSMesa for the render tests)"; \
+		SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+		$$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq $(RENDER_PACKAGES); fi
 
 # All features: the fake-backend loop tests and the embedded-Python tests (which must not skip).
 test-rust: build
 	PSC_REQUIRE_PYTHON_TESTS=1 PSC_TEST_VENV=$(CURDIR)/$(VENV) cargo test --release --locked --all-features
 
-test-python: venv
+test-python: venv render-deps
 	cd jax_pipeline && JAX_PLATFORMS=cpu $(VENV_PY) -m pytest -q tests
 
 # The real binary driving real CPU JAX. `-P`: don't put the cwd on sys.path (the repo's
 # jax_pipeline/ project dir would shadow the installed package).
-test-integration: build
+test-integration: build render-deps
 	PSC_BIN=$(PSC) JAX_PLATFORMS=cpu $(VENV_PY) -P -m pytest -q tests
 
 clean:
