@@ -21,6 +21,8 @@ pub enum Command {
     Train(commands::train::TrainArgs),
     /// Continue a run from its last complete checkpoint.
     Resume(commands::resume::ResumeArgs),
+    /// Distill a student (robot observations, recurrent policy) from a trained teacher with DAgger.
+    Distill(commands::distill::DistillArgs),
     /// Evaluate a run on the six-condition grid (clean/noise × occupancy v ∈ {1,2,3}).
     Eval(commands::eval::EvalArgs),
     /// Train, evaluate and report a cohort of runs from a sweep spec.

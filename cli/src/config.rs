@@ -47,6 +47,9 @@ pub struct Config {
     pub safety_critic: SafetyCriticConfig,
     pub curriculum: CurriculumConfig,
     pub eval: EvalConfig,
+    /// `[distill]`: only a student's config (`psc distill`) has it; a teacher's has none.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub distill: Option<DistillConfig>,
 }
 
 impl Default for Config {
@@ -60,6 +63,7 @@ impl Default for Config {
             safety_critic: SafetyCriticConfig::default(),
             curriculum: CurriculumConfig::default(),
             eval: EvalConfig::default(),
+            distill: None,
         }
     }
 }
@@ -493,6 +497,119 @@ impl Default for EvalConfig {
     }
 }
 
+/// `[distill]`: teacher–student distillation with DAgger (docs/distillation.md). Defaults equal
+/// `configs/distill.toml` and `jax_pipeline/jax_pipeline/config.py`'s `DistillConfig`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DistillConfig {
+    /// Control steps per env per iteration (the rollout the GRU is unrolled over).
+    pub steps_per_env: u64,
+    pub epochs: u32,
+    /// The envs are split into this many minibatches (whole sequences).
+    pub minibatches: u32,
+    pub learning_rate: f64,
+    pub max_grad_norm: f64,
+    /// DAgger mixing: the teacher's action runs with probability β, linear from `beta_start` at
+    /// iteration 0 to 0 at `beta_iterations`.
+    pub beta_start: f64,
+    pub beta_iterations: u64,
+    /// The first this many control steps of every episode carry no loss.
+    pub loss_mask_steps: u64,
+    /// The student's GRU belief state size and its MLP head.
+    pub gru_size: u32,
+    pub head_hidden: Vec<u32>,
+    /// The safety critic (from the teacher) keeps learning on the student's transitions.
+    pub safety_critic_learning: bool,
+    pub safety_learning_rate: f64,
+    /// Perception-noise model of the student's height scan (at `env.noise_scale` = 1).
+    pub scan_point_noise_std: f64,
+    pub scan_offset_z_std: f64,
+    pub scan_offset_xy_std: f64,
+    pub scan_drift_z_std: f64,
+    pub scan_drift_xy_std: f64,
+    pub scan_missing_prob: f64,
+    pub scan_fill_value: f64,
+    pub scan_outage_prob: f64,
+    pub scan_outage_steps: u64,
+}
+
+impl Default for DistillConfig {
+    fn default() -> Self {
+        DistillConfig {
+            steps_per_env: 24,
+            epochs: 2,
+            minibatches: 4,
+            learning_rate: 5.0e-4,
+            max_grad_norm: 1.0,
+            beta_start: 1.0,
+            beta_iterations: 20,
+            loss_mask_steps: 1,
+            gru_size: 256,
+            head_hidden: vec![256, 128],
+            safety_critic_learning: true,
+            safety_learning_rate: 3.0e-4,
+            scan_point_noise_std: 0.02,
+            scan_offset_z_std: 0.05,
+            scan_offset_xy_std: 0.03,
+            scan_drift_z_std: 0.02,
+            scan_drift_xy_std: 0.02,
+            scan_missing_prob: 0.05,
+            scan_fill_value: 0.0,
+            scan_outage_prob: 0.002,
+            scan_outage_steps: 25,
+        }
+    }
+}
+
+impl DistillConfig {
+    /// Range checks of `[distill]` (appended to [`Config::validate`]'s list).
+    fn problems(&self, num_envs: usize) -> Vec<String> {
+        let mut out = Vec::new();
+        let mut need = |ok: bool, msg: &str| {
+            if !ok {
+                out.push(msg.to_string());
+            }
+        };
+        let positive = |x: f64| x.is_finite() && x > 0.0;
+        let nonneg = |x: f64| x.is_finite() && x >= 0.0;
+        let prob = |x: f64| (0.0..=1.0).contains(&x);
+        need(self.steps_per_env >= 1, "distill.steps_per_env must be ≥ 1");
+        need(self.epochs >= 1, "distill.epochs must be ≥ 1");
+        need(
+            self.minibatches >= 1 && num_envs % self.minibatches as usize == 0,
+            "distill.minibatches must be ≥ 1 and divide env.num_envs",
+        );
+        need(positive(self.learning_rate), "distill.learning_rate must be finite and > 0");
+        need(positive(self.max_grad_norm), "distill.max_grad_norm must be finite and > 0");
+        need(
+            positive(self.safety_learning_rate),
+            "distill.safety_learning_rate must be finite and > 0",
+        );
+        need(prob(self.beta_start), "distill.beta_start must be in [0, 1]");
+        need(self.gru_size >= 1, "distill.gru_size must be ≥ 1");
+        need(
+            !self.head_hidden.is_empty() && self.head_hidden.iter().all(|&h| h >= 1),
+            "distill.head_hidden must list ≥ 1 layer sizes, each ≥ 1",
+        );
+        for (name, v) in [
+            ("scan_point_noise_std", self.scan_point_noise_std),
+            ("scan_offset_z_std", self.scan_offset_z_std),
+            ("scan_offset_xy_std", self.scan_offset_xy_std),
+            ("scan_drift_z_std", self.scan_drift_z_std),
+            ("scan_drift_xy_std", self.scan_drift_xy_std),
+        ] {
+            need(nonneg(v), &format!("distill.{name} must be finite and ≥ 0"));
+        }
+        need(prob(self.scan_missing_prob), "distill.scan_missing_prob must be in [0, 1]");
+        need(prob(self.scan_outage_prob), "distill.scan_outage_prob must be in [0, 1]");
+        need(
+            (-1.0..=1.0).contains(&self.scan_fill_value),
+            "distill.scan_fill_value must lie in the scan's range [-1, 1]",
+        );
+        out
+    }
+}
+
 impl Config {
     /// Load `path`, apply `--set` overrides (`key=value`, dotted keys), check and type it.
     /// Every failure is a [`crate::error::BadInput`] naming the file and the offending key.
@@ -501,6 +618,30 @@ impl Config {
             .map_err(|e| bad_input(format!("cannot read config file {}: {e}", path.display())))?;
         Self::from_toml_str_with_overrides(&text, overrides)
             .with_context(|| format!("in config file {}", path.display()))
+            .map_err(|e| bad_input(flatten(&e)))
+    }
+
+    /// A student's config (`psc distill`): the teacher's resolved config `base` (TOML text), the
+    /// distillation file `path` laid over it key by key (its keys win), then the `--set` overrides.
+    /// The file must have a `[distill]` section. Errors are bad input.
+    pub fn load_over(base: &str, path: &Path, overrides: &[String]) -> anyhow::Result<Config> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| bad_input(format!("cannot read config file {}: {e}", path.display())))?;
+        let parse = |t: &str, what: &str| -> anyhow::Result<toml::Table> {
+            toml::from_str(t).map_err(|e| bad_input(format!("{what}: invalid TOML: {e}")))
+        };
+        let overlay = parse(&text, &path.display().to_string())?;
+        if !overlay.contains_key("distill") {
+            return Err(bad_input(format!(
+                "{} has no [distill] section; a distillation config sets at least one [distill] key \
+                 (see configs/distill.toml)",
+                path.display()
+            )));
+        }
+        let mut merged = toml::Value::Table(parse(base, "the teacher's config.resolved.toml")?);
+        merge_into(&mut merged, toml::Value::Table(overlay));
+        Self::from_value_with_overrides(merged, overrides)
+            .with_context(|| format!("in config file {} over the teacher's config", path.display()))
             .map_err(|e| bad_input(flatten(&e)))
     }
 
@@ -516,7 +657,13 @@ impl Config {
     ) -> anyhow::Result<Config> {
         let table: toml::Table =
             toml::from_str(text).map_err(|e| bad_input(format!("invalid TOML: {e}")))?;
-        let mut value = toml::Value::Table(table);
+        Self::from_value_with_overrides(toml::Value::Table(table), overrides)
+    }
+
+    fn from_value_with_overrides(
+        mut value: toml::Value,
+        overrides: &[String],
+    ) -> anyhow::Result<Config> {
         let schema = schema();
         for ov in overrides {
             apply_override(&mut value, &schema, ov)?;
@@ -569,9 +716,11 @@ impl Config {
             .collect()
     }
 
-    /// Env steps per PPO iteration (`num_envs × steps_per_env`).
+    /// Env steps per iteration: `num_envs × ppo.steps_per_env`, or `× distill.steps_per_env` for a
+    /// student.
     pub fn steps_per_iteration(&self) -> u64 {
-        self.env.num_envs as u64 * self.ppo.steps_per_env
+        let steps = self.distill.as_ref().map_or(self.ppo.steps_per_env, |d| d.steps_per_env);
+        self.env.num_envs as u64 * steps
     }
 
     /// Range checks that serde types cannot express. Errors are [`crate::error::BadInput`].
@@ -627,7 +776,9 @@ impl Config {
         let positive = |x: f64| x.is_finite() && x > 0.0;
         need(
             self.ppo.minibatches == 0
-                || self.steps_per_iteration() % u64::from(self.ppo.minibatches) == 0,
+                || (self.env.num_envs as u64 * self.ppo.steps_per_env)
+                    % u64::from(self.ppo.minibatches)
+                    == 0,
             "ppo.minibatches must divide env.num_envs × ppo.steps_per_env",
         );
         need(
@@ -698,6 +849,9 @@ impl Config {
                 problems.push(format!("env.events.replayable: `{name}` listed twice"));
             }
         }
+        if let Some(d) = &self.distill {
+            problems.extend(d.problems(self.env.num_envs));
+        }
         if problems.is_empty() {
             Ok(())
         } else {
@@ -714,9 +868,27 @@ pub fn payload_size(name: &str) -> Option<usize> {
 /// The schema as a value tree: the default config serialized to TOML values. Tables are
 /// sections; everything else is a leaf key.
 fn schema() -> toml::Value {
+    // The optional `[distill]` section is part of the schema (a default config leaves it out).
+    let full = Config { distill: Some(DistillConfig::default()), ..Config::default() };
     // Serializing plain structs of numbers, strings and arrays cannot fail.
-    toml::Value::try_from(Config::default())
-        .unwrap_or_else(|_| toml::Value::Table(toml::Table::new()))
+    toml::Value::try_from(full).unwrap_or_else(|_| toml::Value::Table(toml::Table::new()))
+}
+
+/// Lay `overlay` over `base`: tables merge key by key, anything else replaces.
+fn merge_into(base: &mut toml::Value, overlay: toml::Value) {
+    match (base, overlay) {
+        (toml::Value::Table(b), toml::Value::Table(o)) => {
+            for (k, v) in o {
+                match b.get_mut(&k) {
+                    Some(existing) => merge_into(existing, v),
+                    None => {
+                        b.insert(k, v);
+                    }
+                }
+            }
+        }
+        (b, o) => *b = o,
+    }
 }
 
 /// One error line from an error chain (the outer context first), so [`bad_input`] keeps it all.
@@ -868,7 +1040,44 @@ mod tests {
                 }
             }
         }
-        walk(&schema(), &file, "");
+        // A teacher's config has no [distill] section: the default tree leaves it out.
+        walk(&toml::Value::try_from(Config::default()).expect("tree"), &file, "");
+    }
+
+    #[test]
+    fn distill_toml_lists_every_distill_key_at_its_default() {
+        let text = std::fs::read_to_string(repo_file("configs/distill.toml")).expect("read");
+        let file: toml::Table = toml::from_str(&text).expect("toml");
+        let want = toml::Value::try_from(DistillConfig::default()).expect("tree");
+        assert_eq!(file.get("distill"), Some(&want), "configs/distill.toml [distill] = defaults");
+    }
+
+    #[test]
+    fn student_config_lays_the_file_over_the_teacher() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let teacher = Config::from_toml_str("seed = 5\n[env]\nnum_envs = 8\nnoise_scale = 0.5\n")
+            .expect("teacher")
+            .to_toml_string()
+            .expect("toml");
+        let file = dir.path().join("d.toml");
+        std::fs::write(&file, "[env]\nnum_envs = 4\n[distill]\nminibatches = 2\n").expect("write");
+        let cfg = Config::load_over(&teacher, &file, &["distill.gru_size=8".into()]).expect("load");
+        assert_eq!((cfg.seed, cfg.env.num_envs, cfg.env.noise_scale), (5, 4, 0.5));
+        let d = cfg.distill.as_ref().expect("distill");
+        assert_eq!((d.minibatches, d.gru_size, d.steps_per_env), (2, 8, 24));
+        assert_eq!(cfg.steps_per_iteration(), 4 * 24);
+        // The resolved student config round-trips, [distill] included.
+        assert_eq!(Config::from_toml_str(&cfg.to_toml_string().expect("s")).expect("p"), cfg);
+        // No [distill] in the file, an unknown distill key, a bad value: bad input.
+        std::fs::write(&file, "[env]\nnum_envs = 4\n").expect("write");
+        let e = Config::load_over(&teacher, &file, &[]).expect_err("no distill");
+        assert!(format!("{e}").contains("no [distill] section"), "{e}");
+        std::fs::write(&file, "[distill]\ngru_sise = 3\n").expect("write");
+        let e = Config::load_over(&teacher, &file, &[]).expect_err("typo");
+        assert!(format!("{e}").contains("distill.gru_size"), "{e}");
+        std::fs::write(&file, "[distill]\nminibatches = 3\n").expect("write");
+        let e = Config::load_over(&teacher, &file, &[]).expect_err("minibatches");
+        assert!(format!("{e}").contains("distill.minibatches"), "{e}");
     }
 
     #[test]

@@ -212,6 +212,9 @@ impl RunDir {
     pub fn checkpoint(&self, iteration: u64) -> PathBuf {
         self.checkpoints_dir().join(checkpoint_name(iteration))
     }
+    pub fn teacher_dir(&self) -> PathBuf {
+        self.root.join(TEACHER_DIR)
+    }
     pub fn eval_dir(&self) -> PathBuf {
         self.root.join("eval")
     }
@@ -270,9 +273,35 @@ pub struct RunManifest {
     /// A shipped model (`psc model`): parameters only; evaluable, never resumed.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub model: bool,
+    /// A student (`psc distill`): the teacher it is distilled from.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub teacher: Option<TeacherRecord>,
     /// Unix time of the last update.
     pub updated_unix: f64,
 }
+
+/// Where a student's teacher came from, as `psc distill` found it (docs/distillation.md).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TeacherRecord {
+    /// The teacher's run (or model) directory, as an absolute path at distillation time.
+    pub run_dir: String,
+    /// Its checkpoint the parameters were taken from (`checkpoints/iter_NNNNNN`).
+    pub checkpoint: String,
+    pub iteration: u64,
+    /// sha256 of the teacher's `config.resolved.toml` (its manifest's `config_sha256`).
+    pub config_sha256: String,
+    /// sha256 of that checkpoint's `manifest.json` (which lists the sha256 of every file).
+    pub checkpoint_sha256: String,
+    /// The teacher's training curriculum (`psc`, `baseline`, …) and seed.
+    pub method: String,
+    pub seed: u64,
+    /// sha256 of `RUN_DIR/teacher/params.msgpack`, the copy the student reads.
+    pub params_sha256: String,
+}
+
+/// The student's copy of its teacher: `RUN_DIR/teacher/` (params.msgpack, teacher.json,
+/// config.resolved.toml).
+pub const TEACHER_DIR: &str = "teacher";
 
 /// Write `bytes` to `path` atomically: a temp file in the same directory, fsync, rename.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {

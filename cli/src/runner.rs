@@ -139,11 +139,23 @@ pub struct Trainer {
     git_revision: Option<String>,
     config_sha256: String,
     resumed: bool,
+    /// A student's teacher (kept in every manifest the run writes).
+    teacher: Option<crate::run_dir::TeacherRecord>,
 }
 
 impl Trainer {
     /// A new run in a freshly created run dir: writes `config.resolved.toml` and the manifest.
     pub fn start(run: RunDir, cfg: Config, backend: Box<dyn Backend>) -> anyhow::Result<Trainer> {
+        Self::start_with_teacher(run, cfg, backend, None)
+    }
+
+    /// [`Trainer::start`] for a student (`psc distill`): the manifest records its teacher.
+    pub fn start_with_teacher(
+        run: RunDir,
+        cfg: Config,
+        backend: Box<dyn Backend>,
+        teacher: Option<crate::run_dir::TeacherRecord>,
+    ) -> anyhow::Result<Trainer> {
         let spec = checked_spec(&cfg, backend.as_ref())?;
         let curriculum = new_curriculum(&cfg, &spec)?;
         let resolved = cfg.to_toml_string()?;
@@ -160,6 +172,7 @@ impl Trainer {
             git_revision: crate::run_dir::git_revision(),
             config_sha256: crate::checkpoint::sha256_bytes(resolved.as_bytes()),
             resumed: false,
+            teacher,
         };
         t.write_run_manifest(None)?;
         Ok(t)
@@ -201,6 +214,7 @@ impl Trainer {
             git_revision: crate::run_dir::git_revision(),
             config_sha256: at.manifest.config_sha256.clone(),
             resumed: true,
+            teacher: at.manifest.teacher.clone(),
         })
     }
 
@@ -257,7 +271,8 @@ impl Trainer {
             }
         }
         progress.println(&format!(
-            "training {} on {}: {} envs, {} env steps per iteration, {} iterations (the first one also compiles)",
+            "{} {} on {}: {} envs, {} env steps per iteration, {} iterations (the first one also compiles)",
+            if self.cfg.distill.is_some() { "distilling a student with" } else { "training" },
             self.cfg.curriculum.method.name(),
             self.spec.device,
             self.spec.num_envs,
@@ -434,6 +449,7 @@ impl Trainer {
             finished: self.last_checkpoint == Some(self.cfg.run.iterations),
             device: self.spec.device.clone(),
             model: false,
+            teacher: self.teacher.clone(),
             updated_unix: unix_now(),
         };
         self.run.write_manifest(&m)

@@ -365,3 +365,24 @@ def render_terrain(config_json: str, out_png: str) -> None:
     from jax_pipeline.env import terrain
 
     terrain.render_terrain(config_lib.from_json(config_json), out_png)
+
+
+# ---------------------------------------------------------------------------------------------
+# Distillation (`psc distill`): the student's session and the teacher's frozen parameters.
+# ---------------------------------------------------------------------------------------------
+
+
+def DistillSession(config_json: str, teacher_dir: str):  # noqa: N802 - constructed like a class
+    """A student run (jax_pipeline.distill.session.DistillSession): the interface of `Session`,
+    with the teacher's parameters read from ``teacher_dir`` (STUDENT_RUN/teacher)."""
+    from jax_pipeline.distill.session import DistillSession as _DistillSession
+
+    return _DistillSession(config_json, teacher_dir)
+
+
+def extract_teacher(teacher_config_json: str, state_dir: str, out_dir: str) -> dict:
+    """`psc distill`: copy the teacher checkpoint's parameters (``state_dir``, a checkpoint's
+    ``python/``) into the empty ``out_dir`` (STUDENT_RUN/teacher); returns the teacher's sizes."""
+    from jax_pipeline.distill import teacher
+
+    return teacher.extract(teacher_config_json, state_dir, out_dir)

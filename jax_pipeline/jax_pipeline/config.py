@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import tomllib
+import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -206,6 +207,43 @@ class EvalConfig:
 
 
 @dataclass(frozen=True)
+class DistillConfig:
+    """Teacher-student distillation (DAgger) of `psc distill` (docs/distillation.md).
+
+    Present only in a student's config; a teacher's config has no ``[distill]`` section."""
+
+    # Rollout length per iteration (control steps per env); truncated BPTT runs over it.
+    steps_per_env: int = 24
+    epochs: int = 2
+    # Minibatches split the envs (whole sequences), so the GRU is unrolled over full rollouts.
+    minibatches: int = 4
+    learning_rate: float = 5.0e-4
+    max_grad_norm: float = 1.0
+    # DAgger mixing: an env step runs the teacher's action with probability beta, which falls
+    # linearly from beta_start at iteration 0 to 0 at iteration beta_iterations.
+    beta_start: float = 1.0
+    beta_iterations: int = 20
+    # The first loss_mask_steps control steps of every episode carry no loss.
+    loss_mask_steps: int = 1
+    # Student policy: GRU belief state of gru_size, then an ELU MLP head on [obs, hidden].
+    gru_size: int = 256
+    head_hidden: tuple[int, ...] = (256, 128)
+    # The safety critic starts from the teacher's and keeps learning on the student's transitions.
+    safety_critic_learning: bool = True
+    safety_learning_rate: float = 3.0e-4
+    # Perception-noise model of the student's height scan (magnitudes at env.noise_scale = 1).
+    scan_point_noise_std: float = 0.02
+    scan_offset_z_std: float = 0.05
+    scan_offset_xy_std: float = 0.03
+    scan_drift_z_std: float = 0.02
+    scan_drift_xy_std: float = 0.02
+    scan_missing_prob: float = 0.05
+    scan_fill_value: float = 0.0
+    scan_outage_prob: float = 0.002
+    scan_outage_steps: int = 25
+
+
+@dataclass(frozen=True)
 class Config:
     seed: int = 13
     run: RunConfig = field(default_factory=RunConfig)
@@ -215,6 +253,8 @@ class Config:
     safety_critic: SafetyCriticConfig = field(default_factory=SafetyCriticConfig)
     curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
+    # Only a student's config (`psc distill`) has this section.
+    distill: DistillConfig | None = None
 
 
 class ConfigError(ValueError):
@@ -228,6 +268,13 @@ def _convert(tp: Any, value: Any, path: str) -> Any:
             raise ConfigError(f"{path}: expected a table, got {value!r}")
         return _build(tp, value, path)
     origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        members = [a for a in typing.get_args(tp) if a is not type(None)]
+        if value is None:
+            return None
+        if len(members) != 1:
+            raise ConfigError(f"{path}: unsupported type {tp}")
+        return _convert(members[0], value, path)
     if origin is tuple:
         args = typing.get_args(tp)
         if not isinstance(value, (list, tuple)):
@@ -294,5 +341,9 @@ def from_toml(path: str | Path, overrides: dict[str, Any] | None = None) -> Conf
 
 
 def to_dict(cfg: Any) -> dict[str, Any]:
-    """The config as plain JSON-able data (tuples become lists)."""
-    return json.loads(json.dumps(dataclasses.asdict(cfg)))
+    """The config as plain JSON-able data (tuples become lists); an absent optional section
+    (``distill`` of a teacher's config) is left out, as Rust leaves it out."""
+    data = json.loads(json.dumps(dataclasses.asdict(cfg)))
+    if isinstance(data, dict):
+        data = {k: v for k, v in data.items() if v is not None}
+    return data

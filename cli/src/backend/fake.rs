@@ -137,7 +137,7 @@ impl FakeBackend {
         Ok(FakeBackend {
             spec,
             options,
-            steps_per_env: cfg.ppo.steps_per_env,
+            steps_per_env: cfg.steps_per_iteration() / (cfg.env.num_envs.max(1) as u64),
             state: FakeState { seed: cfg.seed, iteration: 0, envs, skill: 0.0 },
         })
     }

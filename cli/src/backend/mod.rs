@@ -69,15 +69,46 @@ pub fn create(cfg: &Config, python: &PythonChoice) -> anyhow::Result<Box<dyn Bac
     }
 }
 
-#[cfg(feature = "python")]
+/// The backend of a student run (`psc distill`, or `psc resume` of one): the fake one under
+/// `PSC_BACKEND=fake` (it ignores the teacher), else `jax_pipeline.api.DistillSession` reading the
+/// teacher's parameters from `teacher_dir` (`RUN_DIR/teacher`).
+pub fn create_student(
+    cfg: &Config,
+    python: &PythonChoice,
+    teacher_dir: &Path,
+) -> anyhow::Result<Box<dyn Backend>> {
+    match BackendKind::from_env()? {
+        BackendKind::Fake => {
+            Ok(Box::new(fake::FakeBackend::new(cfg, fake::FakeOptions::from_env()?)?))
+        }
+        BackendKind::Python => create_python_with(cfg, python, Some(teacher_dir)),
+    }
+}
+
 fn create_python(cfg: &Config, python: &PythonChoice) -> anyhow::Result<Box<dyn Backend>> {
+    create_python_with(cfg, python, None)
+}
+
+#[cfg(feature = "python")]
+fn create_python_with(
+    cfg: &Config,
+    python: &PythonChoice,
+    teacher_dir: Option<&Path>,
+) -> anyhow::Result<Box<dyn Backend>> {
     let runtime =
         python::PythonRuntime::start(&python::RuntimeSettings::new(cfg, python.venv.as_deref())?)?;
-    Ok(Box::new(python::PythonSession::new(&runtime, cfg)?))
+    Ok(Box::new(match teacher_dir {
+        None => python::PythonSession::new(&runtime, cfg)?,
+        Some(dir) => python::PythonSession::new_student(&runtime, cfg, dir)?,
+    }))
 }
 
 #[cfg(not(feature = "python"))]
-fn create_python(_cfg: &Config, _python: &PythonChoice) -> anyhow::Result<Box<dyn Backend>> {
+fn create_python_with(
+    _cfg: &Config,
+    _python: &PythonChoice,
+    _teacher_dir: Option<&Path>,
+) -> anyhow::Result<Box<dyn Backend>> {
     Err(bad_input(
         "this psc was built without the `python` feature; rebuild with `make build` \
          (or set PSC_BACKEND=fake for the test backend)",

@@ -585,9 +585,33 @@ impl std::fmt::Debug for PythonSession {
 impl PythonSession {
     /// `api.Session(config_json)` and its `spec()`.
     pub fn new(rt: &PythonRuntime, cfg: &Config) -> anyhow::Result<PythonSession> {
+        Self::open(rt, cfg, None)
+    }
+
+    /// `api.DistillSession(config_json, teacher_dir)`: a student run whose teacher's parameters
+    /// are in `teacher_dir` (`RUN_DIR/teacher`).
+    pub fn new_student(
+        rt: &PythonRuntime,
+        cfg: &Config,
+        teacher_dir: &Path,
+    ) -> anyhow::Result<PythonSession> {
+        Self::open(rt, cfg, Some(teacher_dir))
+    }
+
+    fn open(
+        rt: &PythonRuntime,
+        cfg: &Config,
+        teacher_dir: Option<&Path>,
+    ) -> anyhow::Result<PythonSession> {
         let json = cfg.to_json()?;
         let (session, spec_json) = Python::attach(|py| -> anyhow::Result<(Py<PyAny>, String)> {
-            let created = rt.api.bind(py).getattr("Session").and_then(|cls| cls.call1((json,)));
+            let api = rt.api.bind(py);
+            let created = match teacher_dir {
+                None => api.getattr("Session").and_then(|cls| cls.call1((json,))),
+                Some(dir) => api
+                    .getattr("DistillSession")
+                    .and_then(|f| f.call1((json, dir.to_string_lossy().into_owned()))),
+            };
             let session = match created {
                 Ok(s) => s,
                 // The Python side's own config checks (jax_pipeline.config.ConfigError) are the
@@ -595,7 +619,9 @@ impl PythonSession {
                 Err(e) if is_config_error(py, &e) => {
                     return Err(bad_input(format!("invalid config: {}", e.value(py))));
                 }
-                Err(e) => return Err(py_error(py, e).context("creating jax_pipeline.api.Session")),
+                Err(e) => {
+                    return Err(py_error(py, e).context("creating the jax_pipeline.api session"));
+                }
             };
             let spec = rt.bridge.bind(py).getattr("spec_json").and_then(|f| f.call1((&session,)));
             let spec: String =

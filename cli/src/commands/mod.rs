@@ -6,6 +6,7 @@ use crate::cli::{Cli, Command};
 
 pub mod config;
 pub mod curriculum;
+pub mod distill;
 pub mod eval;
 pub mod info;
 pub mod model;
@@ -20,6 +21,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::Train(args) => train::run(args),
         Command::Resume(args) => resume::run(args),
+        Command::Distill(args) => distill::run(args),
         Command::Eval(args) => eval::run(args),
         Command::Sweep(args) => sweep::run(args),
         Command::Report(args) => report::run(args),

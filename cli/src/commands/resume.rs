@@ -45,7 +45,20 @@ pub fn run(args: ResumeArgs) -> anyhow::Result<ExitCode> {
         }
         return Ok(ExitCode::SUCCESS);
     }
-    let backend = backend::create(&cfg, &PythonChoice { venv: args.venv.clone() })?;
+    let python = PythonChoice { venv: args.venv.clone() };
+    let backend = match (&cfg.distill, &at.manifest.teacher) {
+        (None, _) => backend::create(&cfg, &python)?,
+        (Some(_), Some(teacher)) => {
+            let dir = crate::commands::distill::verify_teacher_copy(&run, teacher)?;
+            backend::create_student(&cfg, &python, &dir)?
+        }
+        (Some(_), None) => {
+            return Err(crate::error::bad_input(format!(
+                "{}: its config has [distill] but its manifest names no teacher",
+                run.root().display()
+            )));
+        }
+    };
     let stop = runner::install_stop_flag()?;
     let mut trainer = Trainer::resume(run, cfg, backend, at)?;
     trainer.run(&stop)?;

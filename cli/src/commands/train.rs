@@ -31,6 +31,14 @@ pub struct TrainArgs {
 /// written, so bad input leaves an existing run dir untouched.
 pub fn run(args: TrainArgs) -> anyhow::Result<ExitCode> {
     let cfg = Config::load(&args.config, &args.set)?;
+    if cfg.distill.is_some() {
+        return Err(crate::error::bad_input(format!(
+            "{} has a [distill] section: a student is distilled from a teacher with `psc distill \
+             --teacher RUN_DIR --config {} --out DIR`",
+            args.config.display(),
+            args.config.display()
+        )));
+    }
     RunDir::check_new(&args.out, args.overwrite)?;
     let backend = backend::create(&cfg, &PythonChoice { venv: args.venv.clone() })?;
     let stop = runner::install_stop_flag()?;

@@ -237,6 +237,15 @@ class RoughTerrainEnv:
             evt_replay_prob=jnp.zeros((), jnp.float32),
         )
 
+    def height_scan_shifted(self, qpos: jax.Array, offset: jax.Array) -> jax.Array:
+        """The policy's height scan f32[N, 187] read as if the base stood at its position plus
+        ``offset`` f32[N, 3] (x, y, z in the world frame): the scan of a map that is misregistered by
+        ``offset`` (the student's perception model, jax_pipeline.distill.perception). A zero offset
+        gives the clean scan of the observation."""
+        rot = observations.quat_to_mat(qpos[:, 3:7])
+        return observations.height_scan(self._heights, self.terrain.scale, qpos[:, :3] + offset,
+                                        observations.yaw_of(rot))
+
     def _check_plan(self, plan: PlanArrays) -> None:
         d = self.dims
         want = {"ctx_probs": (d.t, d.l, d.b), "evt_payload": (d.t, d.l, d.b, d.e, d.r, d.p),

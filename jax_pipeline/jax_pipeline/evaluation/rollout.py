@@ -82,6 +82,12 @@ def load_params(cfg: config_lib.Config, train_env: Any, networks: nets.Networks,
     ``jax.eval_shape`` from the training config (no compile, no device memory), the saved treedef
     and the params' shapes/dtypes are checked against it, and only the param leaves are kept.
     """
+    return load_params_of(state_template(cfg, train_env, networks), state_dir)
+
+
+def load_params_of(template: Any, state_dir: Path) -> dict:
+    """The ``params`` field of the saved state in ``state_dir`` whose full structure is
+    ``template`` (a TrainingState, or a student's DistillState): checked leaf by leaf."""
     state_dir = Path(state_dir)
     meta_file, data_file = state_dir / "state.json", state_dir / "state.msgpack"
     for f in (meta_file, data_file):
@@ -97,7 +103,6 @@ def load_params(cfg: config_lib.Config, train_env: Any, networks: nets.Networks,
         raise ckpt_lib.CheckpointError(
             f"evaluate: {meta_file} has format {meta.get('format')!r}, expected {ckpt_lib.STATE_FORMAT!r}"
         )
-    template = state_template(cfg, train_env, networks)
     with_path, treedef = jax.tree_util.tree_flatten_with_path(template)
     if meta.get("treedef") != ckpt_lib._treedef_text(treedef) or len(meta.get("leaves", [])) != len(with_path):
         raise ckpt_lib.CheckpointError(
@@ -186,6 +191,12 @@ class _Program(NamedTuple):
 
 
 def _build_program(env: Any, tail_count: int, chunk_steps: int) -> _Program:
+    cfg = getattr(env, "cfg", None)
+    if cfg is not None and cfg.distill is not None:
+        from jax_pipeline.distill import evaluation as student_eval
+
+        init, chunk = student_eval.make_program(env, cfg, tail_count, chunk_steps)
+        return _Program(env, init, chunk, empty_plan(env.dims))
     return _Program(env, jax.jit(env.init), make_chunk(env, tail_count, chunk_steps), empty_plan(env.dims))
 
 
@@ -213,7 +224,12 @@ class Evaluator:
         self.networks = nets.make_networks(
             cfg, train_env.obs_size, train_env.critic_obs_size, train_env.action_size
         )
-        self.params = load_params(cfg, train_env, self.networks, Path(state_dir))
+        if cfg.distill is not None:  # a student (psc distill): its own params and observation
+            from jax_pipeline.distill import evaluation as student_eval
+
+            self.params = student_eval.load_student_params(cfg, train_env, Path(state_dir))
+        else:
+            self.params = load_params(cfg, train_env, self.networks, Path(state_dir))
         self.tail_count = sc.cvar_tail_count(cfg.safety_critic.alpha, cfg.safety_critic.num_quantiles)
         if cfg.eval.steps < 1:
             raise config_lib.ConfigError(f"eval.steps must be >= 1, got {cfg.eval.steps}")

@@ -1,0 +1,198 @@
+"""`DistillSession`: one student run on the device, with the interface of `api.Session`.
+
+Rust drives it exactly like a training session (spec / step(plan) / save / restore /
+export_policy): one jitted DAgger iteration per `psc` iteration, the same plan tables, episode
+records, occupancy and resets, so the curriculum bookkeeping, logs, checkpoints and resume are the
+training ones. The teacher's parameters are read from the student run dir's ``teacher/`` directory
+at construction and are not part of the checkpointed state (they never change).
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import time
+from typing import Any
+
+import jax
+import numpy as np
+
+from jax_pipeline import config as config_lib
+from jax_pipeline.distill import iteration as iteration_lib
+from jax_pipeline.distill import student as student_lib
+from jax_pipeline.distill import teacher as teacher_lib
+from jax_pipeline.env import observations
+from jax_pipeline.learner import checkpoint
+from jax_pipeline.learner import episodes as episodes_lib
+from jax_pipeline.learner import networks as nets
+from jax_pipeline.learner.state import strip_weak_types
+
+
+def validate_distill_config(cfg: config_lib.Config) -> None:
+    d = cfg.distill
+    if d is None:
+        raise config_lib.ConfigError("a distillation needs a [distill] section in its config")
+    problems = []
+    if d.steps_per_env < 1 or d.epochs < 1 or d.minibatches < 1:
+        problems.append("distill.steps_per_env, distill.epochs and distill.minibatches must be >= 1")
+    elif cfg.env.num_envs % d.minibatches:
+        problems.append(f"distill.minibatches = {d.minibatches} must divide env.num_envs = {cfg.env.num_envs}")
+    if not d.learning_rate > 0 or not d.safety_learning_rate > 0 or not d.max_grad_norm > 0:
+        problems.append("distill.learning_rate, distill.safety_learning_rate, distill.max_grad_norm must be > 0")
+    if not 0.0 <= d.beta_start <= 1.0 or d.beta_iterations < 0:
+        problems.append("distill.beta_start must lie in [0, 1] and distill.beta_iterations be >= 0")
+    if d.gru_size < 1 or not d.head_hidden or min(d.head_hidden) < 1 or d.loss_mask_steps < 0:
+        problems.append("distill.gru_size >= 1, distill.head_hidden non-empty sizes >= 1, "
+                        "distill.loss_mask_steps >= 0")
+    stds = (d.scan_point_noise_std, d.scan_offset_z_std, d.scan_offset_xy_std, d.scan_drift_z_std,
+            d.scan_drift_xy_std)
+    if min(stds) < 0 or not 0 <= d.scan_missing_prob <= 1 or not 0 <= d.scan_outage_prob <= 1 \
+            or d.scan_outage_steps < 0:
+        problems.append("distill.scan_*: standard deviations >= 0, probabilities in [0, 1], "
+                        "outage steps >= 0")
+    if problems:
+        raise config_lib.ConfigError("invalid [distill]: " + "; ".join(problems))
+
+
+def check_teacher(cfg: config_lib.Config, env: Any, teacher: dict) -> None:
+    """The teacher must fit this env and this config's safety critic (ConfigError otherwise)."""
+    policy = nets.policy_from_params(teacher["policy"])
+    obs_in = int(teacher["policy"]["params"]["mlp"]["hidden_0"]["kernel"].shape[0])
+    if obs_in != env.obs_size or policy.action_size != env.action_size:
+        raise config_lib.ConfigError(
+            f"the teacher's policy maps {obs_in} observations to {policy.action_size} actions; this env "
+            f"has {env.obs_size} and {env.action_size} (a teacher of another observation layout)")
+    if teacher["safety"] is not None:
+        s = nets.safety_from_params(teacher["safety"])
+        s_in = int(teacher["safety"]["params"]["mlp"]["hidden_0"]["kernel"].shape[0])
+        if s_in != env.critic_obs_size:
+            raise config_lib.ConfigError(f"the teacher's safety critic reads {s_in} critic observations, "
+                                         f"this env has {env.critic_obs_size}")
+        if tuple(s.hidden) != tuple(cfg.safety_critic.hidden) or s.num_quantiles != cfg.safety_critic.num_quantiles:
+            raise config_lib.ConfigError(
+                f"the teacher's safety critic has hidden {list(s.hidden)} and {s.num_quantiles} quantiles; "
+                f"the config says {list(cfg.safety_critic.hidden)} and {cfg.safety_critic.num_quantiles} "
+                "(leave safety_critic.* at the teacher's values)")
+    elif cfg.curriculum.method == "psc":
+        raise config_lib.ConfigError("curriculum.method = \"psc\" needs the teacher's safety critic, and "
+                                     "this teacher has none (safety_critic.enabled = false)")
+
+
+def safety_module(cfg: config_lib.Config) -> nets.SafetyCritic | None:
+    if not cfg.safety_critic.enabled:
+        return None
+    return nets.SafetyCritic(tuple(cfg.safety_critic.hidden), cfg.safety_critic.num_quantiles)
+
+
+def student_module(cfg: config_lib.Config, action_size: int) -> student_lib.StudentPolicy:
+    return student_lib.make_student(cfg.distill.gru_size, cfg.distill.head_hidden, action_size)
+
+
+class _Program:
+    def __init__(self, cfg: config_lib.Config, env: Any):
+        self.cfg, self.env = cfg, env
+        self.student = student_module(cfg, env.action_size)
+        self.safety = safety_module(cfg)
+        donate = () if jax.default_backend() == "cpu" else (0,)
+        self.iteration = jax.jit(iteration_lib.make_distill_iteration(cfg, env, self.student, self.safety),
+                                 donate_argnums=donate)
+        self.init = jax.jit(functools.partial(iteration_lib.init_distill_state, cfg, env, self.student))
+        self.rebuild = jax.jit(env.rebuild) if hasattr(env, "rebuild") else (lambda s: s)
+
+
+@functools.lru_cache(maxsize=4)
+def _program_for(canonical_config_json: str, env: Any = None) -> _Program:
+    cfg = config_lib.from_json(canonical_config_json)
+    if env is None:
+        from jax_pipeline.env import RoughTerrainEnv  # late: the MJX import is slow
+        env = RoughTerrainEnv(cfg)
+    return _Program(cfg, env)
+
+
+class DistillSession:
+    """A student run: env + student + (teacher's) safety critic + DistillState on the device."""
+
+    def __init__(self, config_json: str, teacher_dir: str, *, env: Any = None) -> None:
+        from jax_pipeline import api  # the shared plan checks and constants
+
+        cfg = config_lib.from_json(config_json)
+        validate_distill_config(cfg)
+        structure = {**config_lib.to_dict(cfg), "seed": 0}
+        program = _program_for(json.dumps(structure, sort_keys=True), env)
+        self.cfg, self._program, self.env = cfg, program, program.env
+        self.dims = tuple(int(x) for x in self.env.dims)
+        if self.dims[4] != cfg.curriculum.event_buffer_size:
+            raise config_lib.ConfigError("the env's replay-slot count differs from curriculum.event_buffer_size")
+        self.teacher = teacher_lib.load(teacher_dir)
+        check_teacher(cfg, self.env, self.teacher)
+        self.metric_names = iteration_lib.metric_names(self.env.reward_names, self.env.cost_names)
+        self.capacity = episodes_lib.episode_capacity(self.env.num_envs, cfg.distill.steps_per_env)
+        self.steps_per_iteration = self.env.num_envs * cfg.distill.steps_per_env
+        self._api = api
+        self._state = strip_weak_types(
+            program.init(self.teacher, api.uniform_plan(self.dims), jax.random.PRNGKey(cfg.seed)))
+
+    def spec(self) -> dict:
+        t, l, b, e, r, p = self.dims
+        return {
+            "api_version": self._api.API_VERSION,
+            "metric_names": list(self.metric_names),
+            "dims": {"t": t, "l": l, "b": b, "e": e, "r": r, "p": p},
+            "events": [{"name": n, "payload_size": int(s)}
+                       for n, s in zip(self.env.event_names, self.env.payload_sizes)],
+            "num_envs": int(self.env.num_envs),
+            "steps_per_iteration": int(self.steps_per_iteration),
+        }
+
+    def step(self, plan: dict[str, np.ndarray]) -> dict:
+        start = time.perf_counter()
+        plan_arrays = self._api.Session.plan_arrays(self, plan)
+        self._state, out = self._program.iteration(self._state, plan_arrays, self.teacher["policy"])
+        host = jax.device_get(out)
+        n = min(int(host.episode_count), self.capacity)
+        episodes = {k: np.asarray(v[:n], dtype=self._api.EPISODE_DTYPES[k]) for k, v in host.episodes.items()}
+        seconds = time.perf_counter() - start
+        metrics = np.concatenate([np.asarray(host.metrics, np.float32),
+                                  np.asarray([seconds, self.steps_per_iteration / seconds], np.float32)])
+        return {"metrics": metrics, "episodes": episodes, "occupancy": np.asarray(host.occupancy, np.float32),
+                "resets": np.asarray(host.resets, np.int32), "python_seconds": seconds}
+
+    def save(self, path: str) -> None:
+        drop = None
+        env_drop = getattr(self.env, "checkpoint_drop", None)
+        if self.cfg.run.compact_checkpoints and env_drop is not None:
+            drop = lambda p: p.startswith(".env_state") and env_drop(p[len(".env_state"):])  # noqa: E731
+        checkpoint.save_state(self._state, path, drop=drop, extra={
+            "api_version": self._api.API_VERSION, "iteration": int(self._state.iteration),
+            "num_envs": int(self.env.num_envs), "seed": self.cfg.seed, "student": True})
+
+    def restore(self, path: str) -> None:
+        restored = checkpoint.restore_state(self._state, path)
+        if checkpoint.is_compact(path):
+            restored = restored.replace(env_state=self._program.rebuild(restored.env_state))
+        self._state = restored
+
+    def export_policy(self, path: str) -> None:
+        """student.msgpack-style export: policy.msgpack (the student's variables) + policy.json."""
+        params = self._state.params["student"]
+        meta = {
+            "kind": "student",
+            "obs_size": student_lib.STUDENT_OBS_SIZE,
+            "obs_layout": [list(t) for t in student_lib.STUDENT_OBS_LAYOUT],
+            "action_size": int(self.env.action_size),
+            "hidden_size": int(self.cfg.distill.gru_size),
+            "interface": "apply(params, obs, hidden) -> (action, hidden); hidden = zeros at episode start",
+            "recurrent": "flax.linen.GRUCell (gates r, z, n), then ELU MLP head on [obs, hidden]",
+            "head_hidden": list(self.cfg.distill.head_hidden),
+            "action_scale": self.cfg.env.action_scale,
+            "joint_targets": "default_joint_pos + action_scale * action",
+            "control_dt": self.cfg.env.control_dt,
+            "iteration": int(self._state.iteration),
+            "scan_fill_value": self.cfg.distill.scan_fill_value,
+            "scan_points": observations.SCAN_POINTS.tolist(),
+        }
+        checkpoint.export_policy(params, path, meta)
+
+    @property
+    def state(self):
+        return self._state
