@@ -51,6 +51,7 @@ pub fn run(args: InfoArgs) -> anyhow::Result<ExitCode> {
         "eval": eval_summary.is_file(),
         "api_version": manifest.api_version,
         "git_revision": manifest.git_revision,
+        "teacher": manifest.teacher,
         "config": {
             "num_envs": cfg.env.num_envs,
             "terrain": format!("{} levels x {} types", cfg.env.terrain.num_levels, cfg.env.terrain.num_types),
@@ -70,6 +71,16 @@ pub fn run(args: InfoArgs) -> anyhow::Result<ExitCode> {
     if manifest.model {
         println!(
             "kind         shipped model (`psc model`): parameters only; `psc eval … --out DIR`, not resumable"
+        );
+    }
+    if let Some(t) = &manifest.teacher {
+        println!(
+            "kind         student (`psc distill`) of a {} teacher (seed {}): {} {}",
+            t.method, t.seed, t.run_dir, t.checkpoint
+        );
+        println!(
+            "teacher      config sha256 {}  checkpoint sha256 {}  copy RUN_DIR/teacher/params.msgpack sha256 {}",
+            t.config_sha256, t.checkpoint_sha256, t.params_sha256
         );
     }
     println!(
@@ -117,6 +128,7 @@ pub fn run(args: InfoArgs) -> anyhow::Result<ExitCode> {
 
 /// Metrics `psc info` shows from the last line of metrics.jsonl (those present).
 const SHOWN_METRICS: &[&str] = &[
+    "distill/action_mse",
     "episode/return",
     "episode/terrain_level",
     "episode/safety_return",

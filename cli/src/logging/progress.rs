@@ -16,6 +16,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 /// Which metrics the progress display shows, found by name in the backend's metric list.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct KeyMetrics {
+    /// A student's action error (`psc distill`).
+    pub action_mse: Option<usize>,
     pub ret: Option<usize>,
     pub level: Option<usize>,
     pub safety_loss: Option<usize>,
@@ -31,6 +33,7 @@ impl KeyMetrics {
                 .or_else(|| names.iter().position(|n| contains(n)))
         };
         KeyMetrics {
+            action_mse: names.iter().position(|n| n == "distill/action_mse"),
             ret: by(&["episode/return", "train/return", "return", "mean_return"], &|n| {
                 n.contains("return") && !n.contains("safety")
             }),
@@ -59,6 +62,7 @@ impl KeyMetrics {
                 parts.push(format!("{label} {v:.3}"));
             }
         };
+        add("action mse", self.action_mse);
         add("return", self.ret);
         add("level", self.level);
         add("safety loss", self.safety_loss);
@@ -222,7 +226,10 @@ mod tests {
         .map(String::from)
         .to_vec();
         let k = KeyMetrics::find(&names);
-        assert_eq!(k, KeyMetrics { ret: Some(3), level: Some(4), safety_loss: Some(1) });
+        assert_eq!(
+            k,
+            KeyMetrics { action_mse: None, ret: Some(3), level: Some(4), safety_loss: Some(1) }
+        );
         assert_eq!(
             k.describe(&[0.0, 0.25, 9.0, 3.5, 1.0]),
             "return 3.500  level 1.000  safety loss 0.250"
@@ -230,7 +237,10 @@ mod tests {
         let other: Vec<String> =
             ["mean_task_return", "safety_critic_loss"].map(String::from).to_vec();
         let k = KeyMetrics::find(&other);
-        assert_eq!(k, KeyMetrics { ret: Some(0), level: None, safety_loss: Some(1) });
+        assert_eq!(
+            k,
+            KeyMetrics { action_mse: None, ret: Some(0), level: None, safety_loss: Some(1) }
+        );
     }
 
     #[test]

@@ -1,0 +1,117 @@
+"""`psc distill` through the real binary on CPU JAX: a student of the shipped teacher
+(models/psc_anymal_d_seed13_it2158) on the CPU-sized configs/distill_quickstart.toml.
+
+distill 5 iterations straight; distill again, SIGKILL after iteration 2 is logged, resume → the
+same metrics, episodes and allocation bitwise; the manifest names the teacher; `psc info` and
+`psc eval` read the student; bad teachers and configs exit 2 and write nothing. JAX's persistent
+cache (JAX_COMPILATION_CACHE_DIR) makes the processes after the first cheap.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+from conftest import read_jsonl, run_psc, without_timing
+
+VENV = ["--venv", sys.prefix]
+TEACHER = "models/psc_anymal_d_seed13_it2158"
+SHORT = ["--set", "run.iterations=5", "--set", "run.checkpoint_every=2", "--set", "env.num_envs=16"]
+
+
+def distill_args(repo, out, *extra):
+    return ["distill", "--teacher", str(repo / TEACHER), "--config",
+            str(repo / "configs/distill_quickstart.toml"), "--out", str(out), *VENV, *SHORT, *extra]
+
+
+def comparable(lines):
+    return [{k: v for k, v in line.items() if not k.startswith("time/")} for line in without_timing(lines)]
+
+
+def test_distill_checkpoint_kill_resume_eval(psc, repo, tmp_path):
+    straight = tmp_path / "straight"
+    run_psc(psc, *distill_args(repo, straight))
+    manifest = json.loads((straight / "manifest.json").read_text())
+    teacher_manifest = json.loads((repo / TEACHER / "manifest.json").read_text())
+    t = manifest["teacher"]
+    assert manifest["finished"] and manifest["iteration"] == 5
+    assert t["config_sha256"] == teacher_manifest["config_sha256"]
+    assert t["checkpoint_sha256"] == teacher_manifest["last_checkpoint_sha256"]
+    assert (t["method"], t["iteration"]) == ("psc", 2158)
+    lines = read_jsonl(straight / "metrics.jsonl")
+    assert [line["iteration"] for line in lines] == [0, 1, 2, 3, 4]
+    assert all(k in lines[0] for k in ("distill/action_mse", "distill/beta", "loss/safety"))
+
+    run = tmp_path / "killed"
+    proc = subprocess.Popen([str(psc), *distill_args(repo, run)], env=dict(os.environ, PSC_PROGRESS="plain"),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 600
+
+    def logged():
+        path = run / "metrics.jsonl"
+        return len(path.read_text().splitlines()) if path.exists() else 0
+
+    while logged() < 3:
+        assert proc.poll() is None, "psc finished before it could be killed"
+        assert time.time() < deadline
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert json.loads((run / "manifest.json").read_text())["iteration"] == 2
+    run_psc(psc, "resume", str(run), *VENV)
+    assert comparable(read_jsonl(run / "metrics.jsonl")) == comparable(lines)
+    assert (run / "episodes.jsonl").read_text() == (straight / "episodes.jsonl").read_text()
+    assert (run / "allocation.jsonl").read_text() == (straight / "allocation.jsonl").read_text()
+
+    info = json.loads(run_psc(psc, "info", str(run), "--json").stdout)
+    assert info["teacher"]["params_sha256"] == t["params_sha256"] and info["finished"]
+    assert "student" in run_psc(psc, "info", str(run)).stdout
+
+    out = run_psc(psc, "eval", str(run), *VENV, "--set", "eval.num_envs=12", "--set", "eval.steps=40",
+                  "--set", "eval.horizon=10").stdout
+    assert "clean_v1" in out
+    summary = json.loads((run / "eval" / "summary.json").read_text())
+    assert summary["checkpoint_id"] == "iter_000005" and len(summary["conditions"]) == 6
+
+
+def test_distill_bad_input_exits_2_and_writes_nothing(psc, repo, tmp_path):
+    out = tmp_path / "student"
+    no_distill = tmp_path / "plain.toml"
+    no_distill.write_text("[run]\niterations = 2\n")
+    student = tmp_path / "fake_student"
+    student.mkdir()
+    (student / "config.resolved.toml").write_text((repo / TEACHER / "config.resolved.toml").read_text())
+    m = json.loads((repo / TEACHER / "manifest.json").read_text())
+    m["teacher"] = {"run_dir": "x", "checkpoint": "checkpoints/iter_000001", "iteration": 1,
+                    "config_sha256": "0", "checkpoint_sha256": "0", "method": "psc", "seed": 1,
+                    "params_sha256": "0"}
+    (student / "manifest.json").write_text(json.dumps(m))
+    unfinished = tmp_path / "unfinished"
+    unfinished.mkdir()
+    (unfinished / "config.resolved.toml").write_text((repo / TEACHER / "config.resolved.toml").read_text())
+    m = json.loads((repo / TEACHER / "manifest.json").read_text())
+    m["model"] = False
+    (unfinished / "manifest.json").write_text(json.dumps(m))
+    cfg = str(repo / "configs/distill_quickstart.toml")
+    bad = [
+        (["--teacher", str(repo / TEACHER), "--config", str(no_distill)], "no [distill] section"),
+        (["--teacher", str(student), "--config", cfg], "itself a student"),
+        (["--teacher", str(unfinished), "--config", cfg], "not a finished run"),
+        (["--teacher", str(tmp_path), "--config", cfg], "not a PSC run directory"),
+        (["--teacher", str(repo / TEACHER), "--config", cfg, "--set", "distill.gru_sise=3"],
+         "distill.gru_size"),
+        (["--teacher", str(repo / TEACHER), "--config", cfg, "--set", "safety_critic.hidden=[64, 64]"],
+         "the teacher's safety critic has hidden"),
+    ]
+    for args, needle in bad:
+        proc = run_psc(psc, "distill", *args, "--out", str(out), *VENV, check_code=2)
+        assert needle in proc.stderr, (args, proc.stderr)
+        assert not out.exists()
+        assert not [p for p in tmp_path.iterdir() if p.name.startswith(".tmp-")]
+    # A training config that is a distillation config is refused by `psc train`.
+    proc = run_psc(psc, "train", "--config", cfg, "--out", str(out), *VENV, check_code=2)
+    assert "psc distill" in proc.stderr and not out.exists()
