@@ -36,7 +36,7 @@ build: venv
 	cargo build --release --locked
 
 # The shipped model on a CPU-sized grid (≈ 6 min on 2 cores), next to the quickstart cohort.
-MODEL := models/psc_anymal_d_seed13_it2158
+MODEL := models/psc_anymal_d_seed13_it3000
 demo: build
 	$(PSC) sweep sweeps/quickstart.toml --out runs
 	$(PSC) eval $(MODEL) --out runs/model_eval --set runtime.platform=cpu \

@@ -1,5 +1,5 @@
 """`psc distill` through the real binary on CPU JAX: a student of the shipped teacher
-(models/psc_anymal_d_seed13_it2158) on the CPU-sized configs/distill_quickstart.toml.
+(models/psc_anymal_d_seed13_it3000) on the CPU-sized configs/distill_quickstart.toml.
 
 distill 5 iterations straight; distill again, SIGKILL after iteration 2 is logged, resume → the
 same metrics, episodes and allocation bitwise; the manifest names the teacher; `psc info` and
@@ -19,7 +19,7 @@ import time
 from conftest import read_jsonl, run_psc, without_timing
 
 VENV = ["--venv", sys.prefix]
-TEACHER = "models/psc_anymal_d_seed13_it2158"
+TEACHER = "models/psc_anymal_d_seed13_it3000"
 SHORT = ["--set", "run.iterations=5", "--set", "run.checkpoint_every=2", "--set", "env.num_envs=16"]
 
 
@@ -41,7 +41,7 @@ def test_distill_checkpoint_kill_resume_eval(psc, repo, tmp_path):
     assert manifest["finished"] and manifest["iteration"] == 5
     assert t["config_sha256"] == teacher_manifest["config_sha256"]
     assert t["checkpoint_sha256"] == teacher_manifest["last_checkpoint_sha256"]
-    assert (t["method"], t["iteration"]) == ("psc", 2158)
+    assert (t["method"], t["iteration"]) == ("psc", 3000)
     lines = read_jsonl(straight / "metrics.jsonl")
     assert [line["iteration"] for line in lines] == [0, 1, 2, 3, 4]
     assert all(k in lines[0] for k in ("distill/action_mse", "distill/beta", "loss/safety"))

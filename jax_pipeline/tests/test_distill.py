@@ -1,7 +1,7 @@
 """Distillation: the perception-noise model's statistics, the student's hidden state across resets,
 its observation holding nothing privileged, the DAgger loss and its masking, that the student can
 fit a teacher, and that a few DAgger iterations on the real env reduce the student-teacher action
-error (the shipped teacher, models/psc_anymal_d_seed13_it2158, on the quickstart's small terrain)."""
+error (the shipped teacher, models/psc_anymal_d_seed13_it3000, on the quickstart's small terrain)."""
 
 import json
 from pathlib import Path
@@ -20,7 +20,7 @@ from jax_pipeline.distill import teacher as teacher_lib
 from jax_pipeline.env import observations
 
 ROOT = Path(__file__).resolve().parents[2]
-TEACHER = ROOT / "models" / "psc_anymal_d_seed13_it2158"
+TEACHER = ROOT / "models" / "psc_anymal_d_seed13_it3000"
 D = config_lib.DistillConfig()
 
 
@@ -198,13 +198,13 @@ def teacher_dir(tmp_path_factory):
     tcfg = config_lib.from_toml(TEACHER / "config.resolved.toml")
     out = tmp_path_factory.mktemp("teacher")
     teacher_lib.extract(json.dumps(config_lib.to_dict(tcfg)),
-                        TEACHER / "checkpoints" / "iter_002158" / "python", out)
+                        TEACHER / "checkpoints" / "iter_003000" / "python", out)
     return out, tcfg
 
 
 def test_teacher_extraction_refuses_a_student_and_a_mismatched_layout(teacher_dir, tmp_path):
     _, tcfg = teacher_dir
-    state = TEACHER / "checkpoints" / "iter_002158" / "python"
+    state = TEACHER / "checkpoints" / "iter_003000" / "python"
     student_cfg = config_lib.from_dict({**config_lib.to_dict(tcfg), "distill": {}})
     with pytest.raises(config_lib.ConfigError, match="itself a student"):
         teacher_lib.extract(json.dumps(config_lib.to_dict(student_cfg)), state, tmp_path)
