@@ -20,7 +20,7 @@ PSC := $(CARGO_TARGET_DIR)/release/psc
 export PYO3_PYTHON := $(VENV_PY)
 export JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.cache/jax
 
-.PHONY: venv build render-deps demo test test-rust test-python test-integration test-slurm \
+.PHONY: venv build lint render-deps demo test test-rust test-python test-integration test-slurm \
 	slurm-packages clean gpu-bundle
 
 venv: $(VENV)/.installed
@@ -44,7 +44,13 @@ demo: build
 	@$(VENV_PY) scripts/demo_summary.py runs runs/model_eval
 	@echo "report: runs/quickstart/report/report.md"
 
-test: build render-deps test-rust test-python test-integration test-slurm
+test: build lint render-deps test-rust test-python test-integration test-slurm
+
+# Format, Rust lints as errors, Python bug-level lints (ruff.toml, rustfmt.toml).
+lint: venv
+	cargo fmt --check
+	cargo clippy --release --locked --all-features --all-targets -- -D warnings
+	$(VENV)/bin/ruff check jax_pipeline scripts tests
 
 # OSMesa, MuJoCo's software GL backend, for the render tests (`psc play --video` on a CPU machine):
 # installed from Debian packages when the library is missing (needs root or sudo), else nothing.

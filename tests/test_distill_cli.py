@@ -77,6 +77,13 @@ def test_distill_checkpoint_kill_resume_eval(psc, repo, tmp_path):
     summary = json.loads((run / "eval" / "summary.json").read_text())
     assert summary["checkpoint_id"] == "iter_000005" and len(summary["conditions"]) == 6
 
+    # A student's recurrent policy is not exportable yet: one clear refusal, nothing written.
+    for cmd, extra in (("export", ["--out", str(tmp_path / "export")]),
+                       ("play", ["--trajectory", str(tmp_path / "play.npz")])):
+        proc = run_psc(psc, cmd, str(run), *VENV, *extra, check_code=2)
+        assert "distilled student" in proc.stderr and "not implemented" in proc.stderr, proc.stderr
+    assert not (tmp_path / "export").exists() and not (tmp_path / "play.npz").exists()
+
 
 def test_distill_bad_input_exits_2_and_writes_nothing(psc, repo, tmp_path):
     out = tmp_path / "student"

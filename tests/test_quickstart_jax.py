@@ -14,21 +14,11 @@ import subprocess
 import sys
 import time
 
-import pytest
+# The real pipeline must import: a broken import fails this module rather than skipping it.
+from jax_pipeline import api  # noqa: F401
+from jax_pipeline.env import RoughTerrainEnv  # noqa: F401
 
 from conftest import read_jsonl, run_psc, without_timing
-
-
-def _pipeline_ready() -> str | None:
-    try:
-        from jax_pipeline import api  # noqa: F401
-        from jax_pipeline.env import RoughTerrainEnv  # noqa: F401
-    except ImportError as e:  # the env/learner branches are not merged yet
-        return f"jax_pipeline is incomplete ({e})"
-    return None
-
-
-pytestmark = pytest.mark.skipif(_pipeline_ready() is not None, reason=str(_pipeline_ready()))
 
 VENV = ["--venv", sys.prefix]
 SHORT = ["--set", "run.iterations=3", "--set", "run.checkpoint_every=2"]

@@ -351,9 +351,6 @@ mod tests {
             fn restore(&mut self, _: &Path) -> anyhow::Result<()> {
                 Ok(())
             }
-            fn export_policy(&mut self, _: &Path) -> anyhow::Result<()> {
-                Ok(())
-            }
         }
         let (_tmp, run, mut fb) = setup();
         let m1 = CheckpointMeta { iteration: 1, env_steps: 1, git_revision: None };

@@ -1,7 +1,7 @@
 //! Command-line definitions (clap derive) — what the user typed, nothing resolved yet.
 //!
 //! Each subcommand's argument struct lives next to its behaviour in `commands/<name>.rs`; this
-//! file only lists them. The command surface is DESIGN.md §2: extend, don't rename.
+//! file only lists them. The command surface is the README's "Usage": extend, don't rename.
 
 use clap::{Parser, Subcommand};
 

@@ -1,5 +1,5 @@
 //! The typed run config: load a TOML file, apply `--set key=value` overrides, validate, and hand
-//! the resolved config on (DESIGN.md §3 rule 4: one config, parsed twice).
+//! the resolved config on (docs/architecture.md "Boundary rules" 4: one config, parsed twice).
 //!
 //! Loading happens in three passes over a `toml::Value`, so that every error names the full dotted
 //! key the user wrote:
@@ -25,7 +25,7 @@ use crate::error::bad_input;
 use crate::types::{Dims, EventSpec};
 
 /// Payload length of each replayable event type (the random draws that fully determine a
-/// realization, DESIGN.md §4): friction coefficient; added base mass; CoM offset (x, y, z); push
+/// realization, docs/environment.md): friction coefficient; added base mass; CoM offset (x, y, z); push
 /// schedule and vectors (the env's encoding of up to three pushes per episode: time, Δv_x, Δv_y).
 pub const EVENT_PAYLOAD_SIZES: [(&str, usize); 4] =
     [("friction", 1), ("base_mass", 1), ("base_com", 3), ("push", 9)];
@@ -127,7 +127,7 @@ pub struct RuntimeConfig {
     pub mem_fraction: f64,
     /// Use JAX's persistent compilation cache.
     pub compilation_cache: bool,
-    /// Its directory; "" = `~/.cache/psc/jax` (or `$PSC_JAX_CACHE_DIR` when set).
+    /// Its directory; "" = `$JAX_COMPILATION_CACHE_DIR` when set, else `~/.cache/psc/jax`.
     pub cache_dir: String,
     /// Extra `XLA_FLAGS`.
     pub xla_flags: String,
@@ -146,7 +146,7 @@ impl Default for RuntimeConfig {
     }
 }
 
-/// `[env]`: the MJX rough-terrain environment (DESIGN.md §4).
+/// `[env]`: the MJX rough-terrain environment (docs/environment.md).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct EnvConfig {
@@ -373,7 +373,7 @@ pub enum LrSchedule {
     Fixed,
 }
 
-/// `[ppo]`: RSL-RL's ANYmal-D rough settings (DESIGN.md §5).
+/// `[ppo]`: RSL-RL's ANYmal-D rough settings (docs/learner.md).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PpoConfig {
@@ -453,7 +453,7 @@ impl Default for SafetyCriticConfig {
     }
 }
 
-/// `[eval]`: the evaluation protocol (DESIGN.md §7).
+/// `[eval]`: the evaluation protocol (docs/evaluation.md).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct EvalConfig {

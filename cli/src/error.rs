@@ -1,4 +1,4 @@
-//! Exit codes and the two error kinds the CLI distinguishes (DESIGN.md §2).
+//! Exit codes and the two error kinds the CLI distinguishes (README.md "Usage").
 //!
 //! Any `anyhow::Error` reaching `main` maps to an exit code: a [`BadInput`] anywhere in its chain →
 //! 2, an [`Interrupted`] → 130, anything else (a run failure such as NaN, a Python exception) → 1.

@@ -1,4 +1,4 @@
-//! The run directory: where each file of a run lives (DESIGN.md §8, docs/runs.md), how a run dir
+//! The run directory: where each file of a run lives (docs/runs.md), how a run dir
 //! is created or reopened, the run manifest, and atomic file writes.
 //!
 //! ```text

@@ -1,4 +1,4 @@
-//! The iteration loop: plan → step → check → observe → log → checkpoint (DESIGN.md §3, §8).
+//! The iteration loop: plan → step → check → observe → log → checkpoint (docs/architecture.md, docs/runs.md).
 //!
 //! [`Trainer`] owns one run: the backend (the jitted JAX pipeline behind an opaque handle), the
 //! curriculum, the run directory and the counters. [`Trainer::run`] is the loop; it reads like

@@ -1,4 +1,4 @@
-//! The data that crosses the Rust/Python boundary once per PPO iteration (DESIGN.md §3).
+//! The data that crosses the Rust/Python boundary once per PPO iteration (docs/architecture.md).
 //!
 //! These types are the contract between the run loop, the curriculum bookkeeping and the backends
 //! (the embedded JAX pipeline, or the fake backend used in tests). Nothing here knows about pyo3.
@@ -64,7 +64,7 @@ pub struct Spec {
     pub device: String,
 }
 
-/// Rust → Python: the sampling tables for the next iteration (DESIGN §3 "plan").
+/// Rust → Python: the sampling tables for the next iteration (docs/architecture.md "Python API").
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Plan {
     /// `[T, L, B]` p_j^ctx(ℓ, b | τ): each `[L, B]` slice sums to 1 over the admissible support and

@@ -1,4 +1,4 @@
-"""The module the Rust CLI imports (docs/architecture.md, "Python API"; DESIGN.md §3).
+"""The module the Rust CLI imports (docs/architecture.md, "Python API"; docs/architecture.md).
 
 `Session` owns one run's device-resident TrainingState behind an opaque handle: Rust calls
 `step(plan)` once per PPO iteration with the curriculum's sampling tables as numpy arrays and gets
@@ -240,26 +240,6 @@ class Session:
             restored = restored.replace(env_state=self._program.rebuild(restored.env_state))
         self._state = restored
 
-    def export_policy(self, path: str) -> None:
-        """policy.msgpack + policy.json into directory `path` (see learner.checkpoint)."""
-        params = self._state.params["policy"]
-        log_std = np.asarray(params["params"]["log_std"])
-        meta = {
-            "obs_size": int(self.env.obs_size),
-            "action_size": int(self.env.action_size),
-            "hidden": list(self.cfg.ppo.hidden),
-            "activation": "elu",
-            "output": "Gaussian mean; deterministic action = mean, std = exp(log_std)",
-            "log_std": log_std.tolist(),
-            "action_scale": self.cfg.env.action_scale,
-            "joint_targets": "default_joint_pos + action_scale * action",
-            "control_dt": self.cfg.env.control_dt,
-            "observation_normalization": None,
-            "iteration": int(self._state.iteration),
-            **_env_export_meta(self.env),
-        }
-        checkpoint.export_policy(params, path, meta)
-
     # --- helpers -------------------------------------------------------------------------------
 
     @property
@@ -301,16 +281,6 @@ class Session:
         if arrays["evt_replay_prob"] > 1.0:
             raise ValueError(f"plan['evt_replay_prob'] = {float(arrays['evt_replay_prob'])} exceeds 1")
         return PlanArrays(**jax.device_put(arrays))
-
-
-def _env_export_meta(env: Any) -> dict:
-    """What the env knows about the policy's interface (default pose, joint order, obs layout)."""
-    meta = {}
-    for name in ("default_joint_pos", "joint_names", "obs_layout"):
-        if hasattr(env, name):
-            value = getattr(env, name)
-            meta[name] = np.asarray(value).tolist() if isinstance(value, (np.ndarray, jax.Array)) else value
-    return meta
 
 
 # ---------------------------------------------------------------------------------------------

@@ -1,4 +1,4 @@
-"""Throughput benchmarks (DESIGN.md §4 collision-cost table, §10 GPU work).
+"""Throughput benchmarks (docs/environment.md, docs/benchmarks.md).
 
 Responsible for the physics-only benchmark: random actions, ``env.step`` (the full environment step:
 physics substeps, rewards, cost, resets, observations) inside one jitted ``lax.scan`` of ``steps``

@@ -1,4 +1,4 @@
-"""The run config, as frozen dataclasses (DESIGN.md §3 rule 4: one config, parsed twice).
+"""The run config, as frozen dataclasses (docs/architecture.md "Boundary rules" 4: one config, parsed twice).
 
 Rust parses the TOML (unknown keys are errors there), writes ``config.resolved.toml`` and hands the
 complete resolved config to Python as JSON; :func:`from_json` parses it here. Defaults equal those of

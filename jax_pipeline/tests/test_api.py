@@ -15,7 +15,7 @@ import pytest
 
 from jax_pipeline import api
 from jax_pipeline import config as config_lib
-from jax_pipeline.learner import checkpoint, networks
+from jax_pipeline.learner import checkpoint
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -128,20 +128,6 @@ def test_restore_continues_bitwise(config_json, run):
     np.testing.assert_array_equal(_device_metrics(restored, res), _device_metrics(session, run["results"][1]))
     for a, b in zip(jax.tree.leaves(restored.state), jax.tree.leaves(session.state)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-
-
-def test_export_policy_round_trip(run, tmp_path):
-    session = run["session"]
-    session.export_policy(str(tmp_path / "policy"))
-    params, meta = checkpoint.load_policy(tmp_path / "policy")
-    assert meta["obs_size"] == session.env.obs_size and meta["action_size"] == 12
-    assert meta["action_scale"] == session.cfg.env.action_scale
-    assert len(meta["default_joint_pos"]) == 12 and len(meta["joint_names"]) == 12
-    assert sum(size for _, size in meta["obs_layout"]) == session.env.obs_size
-    obs = session.state.env_state.obs
-    exported = networks.policy_apply(params, obs, deterministic=True)
-    mean, _ = session.networks.policy.apply(session.state.params["policy"], obs)
-    np.testing.assert_array_equal(np.asarray(exported), np.asarray(mean))
 
 
 def test_plan_shape_errors_name_the_dims(run):

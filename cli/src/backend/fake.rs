@@ -346,12 +346,6 @@ impl Backend for FakeBackend {
         self.state = state;
         Ok(())
     }
-
-    fn export_policy(&mut self, dir: &Path) -> anyhow::Result<()> {
-        let path = dir.join("policy.json");
-        let text = serde_json::json!({"fake": true, "iteration": self.state.iteration}).to_string();
-        std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))
-    }
 }
 
 #[cfg(test)]

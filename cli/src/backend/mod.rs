@@ -27,8 +27,6 @@ pub trait Backend {
     fn save(&mut self, dir: &Path) -> anyhow::Result<()>;
     /// Restore the state written by [`Backend::save`].
     fn restore(&mut self, dir: &Path) -> anyhow::Result<()>;
-    /// Write the policy alone (weights + normalizer + metadata) into `dir`.
-    fn export_policy(&mut self, dir: &Path) -> anyhow::Result<()>;
 }
 
 /// Environment variable selecting the backend: `fake` (tests) or `python` (the default).

@@ -886,13 +886,10 @@ impl Backend for PythonSession {
     fn restore(&mut self, dir: &Path) -> anyhow::Result<()> {
         self.call_path("restore", dir)
     }
-
-    fn export_policy(&mut self, dir: &Path) -> anyhow::Result<()> {
-        self.call_path("export_policy", dir)
-    }
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

@@ -1,7 +1,7 @@
 //! `psc curriculum replay RECORDS.jsonl [--method NAME] [--config FILE [--set k=v]…]
 //! [--format json|table] [--top K]`:
 //! recompute the curriculum tables offline from logged episode records, to see why the
-//! curriculum chose what it chose (DESIGN.md §6).
+//! curriculum chose what it chose (docs/curriculum.md).
 //!
 //! The records (RUN_DIR/episodes.jsonl, one `EpisodeRecord` per line, in iteration order) go
 //! through the same [`Curriculum::observe`] the run loop uses, one update per `iteration` value.

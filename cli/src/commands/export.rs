@@ -84,6 +84,14 @@ pub fn prepare(args: &ExportArgs) -> anyhow::Result<ExportJob> {
     let run = RunDir::open(&args.run_dir)?;
     check_runtime_overrides("export", &args.set)?;
     let manifest = run.read_manifest()?;
+    if let Some(teacher) = &manifest.teacher {
+        return Err(bad_input(format!(
+            "{} is a distilled student; `psc export` of a student (recurrent policy) is not \
+             implemented yet — `psc export` its teacher {} instead",
+            args.run_dir.display(),
+            teacher.run_dir
+        )));
+    }
     if args.out.exists() {
         return Err(bad_input(format!(
             "--out {} already exists; choose a new directory",

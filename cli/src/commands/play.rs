@@ -153,6 +153,14 @@ pub fn prepare(args: &PlayArgs) -> anyhow::Result<PlayJob> {
     let run = RunDir::open(&args.run_dir)?;
     check_runtime_overrides("play", &args.set)?;
     let manifest = run.read_manifest()?;
+    if let Some(teacher) = &manifest.teacher {
+        return Err(bad_input(format!(
+            "{} is a distilled student; `psc play` of a student (recurrent policy) is not \
+             implemented yet — `psc play` its teacher {} instead",
+            args.run_dir.display(),
+            teacher.run_dir
+        )));
+    }
     let cfg = Config::load(&run.config_resolved(), &args.set)?;
     let command = parse_command(&args.command)?;
     if !(args.seconds.is_finite() && args.seconds > 0.0 && args.seconds <= MAX_SECONDS) {

@@ -1,6 +1,6 @@
 //! The `[curriculum]` section of the run config and the six curriculum methods.
 //!
-//! Defaults are the paper's (configs/anymal_d_rough.toml, DESIGN.md §6). A method is fully
+//! Defaults are the paper's (configs/anymal_d_rough.toml, docs/curriculum.md). A method is fully
 //! described by two things (see [`Method::episode_score`] and `super::priority::Transform`):
 //! which per-episode signal it buffers per context, and how the context priorities become the
 //! table p_j^ctx(ℓ, b | τ). Everything else (support, staleness, coverage, event replay) is

@@ -1,5 +1,5 @@
 //! Curriculum bookkeeping: everything that decides *what the policy trains on next* (paper
-//! Sec. 2.3–2.5, DESIGN.md §6). No pyo3 here; the run loop calls [`Curriculum::plan`] before and
+//! Sec. 2.3–2.5, docs/curriculum.md). No pyo3 here; the run loop calls [`Curriculum::plan`] before and
 //! [`Curriculum::observe`] after every PPO iteration, and checkpoints store the serde state.
 //!
 //! The training distribution factorizes as d_j(z, ξ) = p(τ)·p_j^ctx(ℓ, b | τ)·p_j^evt(ξ | z)

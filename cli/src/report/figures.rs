@@ -92,7 +92,7 @@ fn flatten_numbers(prefix: &str, v: &serde_json::Value, out: &mut BTreeMap<Strin
 }
 
 /// Late-training allocation A[ℓ][t] from `allocation.jsonl` lines `{"iteration": j,
-/// "occupancy": [T][L][B]}` (env steps per context in iteration j, DESIGN.md §3 `occupancy`).
+/// "occupancy": [T][L][B]}` (env steps per context in iteration j, docs/architecture.md, `occupancy`).
 pub fn read_allocation(path: &Path) -> Result<Vec<Vec<f64>>, String> {
     let f = std::fs::File::open(path).map_err(|_| "no allocation.jsonl".to_string())?;
     let mut lines: Vec<(u64, Vec<Vec<f64>>)> = Vec::new();

@@ -17,7 +17,7 @@ use serde::Serialize;
 pub const CONDITIONS: [&str; 6] =
     ["clean_v1", "clean_v2", "clean_v3", "noise_v1", "noise_v2", "noise_v3"];
 
-/// The clean conditions, over which the critic diagnostics are computed (DESIGN.md §7).
+/// The clean conditions, over which the critic diagnostics are computed (docs/evaluation.md).
 pub const CLEAN_CONDITIONS: [&str; 3] = ["clean_v1", "clean_v2", "clean_v3"];
 
 /// Critic diagnostics: key in the summary, label in the tables, decimals shown.

@@ -2,7 +2,7 @@
 //!
 //! With GPUs (from `--gpus 0,1,…`, else `CUDA_VISIBLE_DEVICES`, else `nvidia-smi -L`) there is
 //! one slot per GPU and each child sees only its own (`CUDA_VISIBLE_DEVICES=<id>`): one process
-//! trains one run on one GPU (DESIGN.md §9), and no two runs ever share an id. Without GPUs,
+//! trains one run on one GPU (docs/sweeps.md), and no two runs ever share an id. Without GPUs,
 //! `--jobs K` slots share the CPU; each gets a disjoint set of the cores this process may use
 //! (CPU affinity) and matching `OMP/MKL/OPENBLAS_NUM_THREADS`, because XLA's CPU backend sizes
 //! its thread pool by the visible cores and ignores those variables (jax-ml/jax#743, #1539).

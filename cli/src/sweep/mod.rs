@@ -1,5 +1,5 @@
 //! `psc sweep`: a cohort of runs from one spec — expansion, skip-done/resume, local scheduling on
-//! GPUs or CPU cores, Slurm scripts, and the report at the end (DESIGN.md §1, §8, §9).
+//! GPUs or CPU cores, Slurm scripts, and the report at the end (docs/architecture.md, docs/runs.md, docs/sweeps.md).
 //!
 //! - [`spec`]: the sweep spec TOML (methods, axes, seeds, overrides).
 //! - [`plan`]: expansion into runs `<out>/<name>/<label>/seed_<s>/` with their overrides.

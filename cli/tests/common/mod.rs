@@ -97,8 +97,6 @@ class Session:
         self.iteration = state["iteration"]
         self.rng.bit_generator.state = state["rng"]
 
-    def export_policy(self, path):
-        open(os.path.join(path, "policy.json"), "w").write("{}")
 
 def runtime_info():
     return {"backend": "cpu", "devices": ["cpu:0 stand-in"], "jax_version": "stand-in", "gpu_error": ""}

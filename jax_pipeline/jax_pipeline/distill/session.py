@@ -1,7 +1,7 @@
 """`DistillSession`: one student run on the device, with the interface of `api.Session`.
 
-Rust drives it exactly like a training session (spec / step(plan) / save / restore /
-export_policy): one jitted DAgger iteration per `psc` iteration, the same plan tables, episode
+Rust drives it exactly like a training session (spec / step(plan) / save /
+restore): one jitted DAgger iteration per `psc` iteration, the same plan tables, episode
 records, occupancy and resets, so the curriculum bookkeeping, logs, checkpoints and resume are the
 training ones. The teacher's parameters are read from the student run dir's ``teacher/`` directory
 at construction and are not part of the checkpointed state (they never change).
@@ -21,7 +21,6 @@ from jax_pipeline import config as config_lib
 from jax_pipeline.distill import iteration as iteration_lib
 from jax_pipeline.distill import student as student_lib
 from jax_pipeline.distill import teacher as teacher_lib
-from jax_pipeline.env import observations
 from jax_pipeline.learner import checkpoint
 from jax_pipeline.learner import episodes as episodes_lib
 from jax_pipeline.learner import networks as nets
@@ -171,27 +170,6 @@ class DistillSession:
         if checkpoint.is_compact(path):
             restored = restored.replace(env_state=self._program.rebuild(restored.env_state))
         self._state = restored
-
-    def export_policy(self, path: str) -> None:
-        """student.msgpack-style export: policy.msgpack (the student's variables) + policy.json."""
-        params = self._state.params["student"]
-        meta = {
-            "kind": "student",
-            "obs_size": student_lib.STUDENT_OBS_SIZE,
-            "obs_layout": [list(t) for t in student_lib.STUDENT_OBS_LAYOUT],
-            "action_size": int(self.env.action_size),
-            "hidden_size": int(self.cfg.distill.gru_size),
-            "interface": "apply(params, obs, hidden) -> (action, hidden); hidden = zeros at episode start",
-            "recurrent": "flax.linen.GRUCell (gates r, z, n), then ELU MLP head on [obs, hidden]",
-            "head_hidden": list(self.cfg.distill.head_hidden),
-            "action_scale": self.cfg.env.action_scale,
-            "joint_targets": "default_joint_pos + action_scale * action",
-            "control_dt": self.cfg.env.control_dt,
-            "iteration": int(self._state.iteration),
-            "scan_fill_value": self.cfg.distill.scan_fill_value,
-            "scan_points": observations.SCAN_POINTS.tolist(),
-        }
-        checkpoint.export_policy(params, path, meta)
 
     @property
     def state(self):

@@ -1,4 +1,4 @@
-"""MJX rough-terrain quadruped environment (DESIGN.md §4; docs/architecture.md "Environment ↔ learner").
+"""MJX rough-terrain quadruped environment (docs/environment.md; docs/architecture.md "Environment ↔ learner").
 
 ``RoughTerrainEnv(cfg)`` is the batched, jit-compatible environment; the pytrees it exchanges with the
 learner are in ``types``; ``render_terrain`` draws the generated terrain.

@@ -1,4 +1,4 @@
-"""Velocity commands with command buckets (DESIGN.md §4 "Commands"; the b of z = (τ, ℓ, b)).
+"""Velocity commands with command buckets (docs/environment.md "Commands"; the b of z = (τ, ℓ, b)).
 
 Responsible for drawing (vx, vy) inside a command bucket, Isaac Lab's heading control for ω_z, and the
 bucket of a given command (evaluation). Bucket b ∈ [0, B) holds commands whose planar speed lies in

@@ -1,4 +1,4 @@
-"""Curriculum contexts z = (τ, ℓ, b) at episode resets (paper Sec. 2.1, Eq. 1; DESIGN.md §6).
+"""Curriculum contexts z = (τ, ℓ, b) at episode resets (paper Sec. 2.1, Eq. 1; docs/curriculum.md).
 
 Responsible for the flat context index, the capability curriculum (Isaac Lab's terrain-progression
 rule, run in JAX at reset because it needs the episode's final distance), graduation, and drawing the

@@ -1,4 +1,4 @@
-"""Replayable randomized events ξ (paper Sec. 2.5 "event replay"; DESIGN.md §4).
+"""Replayable randomized events ξ (paper Sec. 2.5 "event replay"; docs/environment.md).
 
 Responsible for each event's payload (the random draws that fully determine a realization), drawing
 payloads fresh, choosing between fresh draws and buffered realizations from the plan

@@ -1,6 +1,6 @@
 """Policy and critic observations, the height scan, and the small rotation helpers they need.
 
-Responsible for the observation layout (DESIGN.md §4 "Observations"): the policy's 235 terms with
+Responsible for the observation layout (docs/environment.md "Observations"): the policy's 235 terms with
 Isaac Lab's uniform noise, the critic's uncorrupted terms plus privileged extras, and the height scan
 read by bilinear lookup in the terrain height array (MJX rays do not hit heightfields).
 

@@ -1,4 +1,4 @@
-"""Task reward terms (Isaac Lab's rough-terrain velocity tracking; DESIGN.md §4 "Rewards").
+"""Task reward terms (Isaac Lab's rough-terrain velocity tracking; docs/environment.md "Rewards").
 
 Responsible for the named reward terms, each already multiplied by weight × control dt (Isaac Lab's
 reward manager computes func · weight · dt). The safety cost is elsewhere (safety.py) and never enters

@@ -1,4 +1,4 @@
-"""The ANYmal-D-like quadruped, written here as MJCF (DESIGN.md §4 "Robot"; no downloaded assets).
+"""The ANYmal-D-like quadruped, written here as MJCF (docs/environment.md "Robot"; no downloaded assets).
 
 Responsible for the robot's geometry, masses, actuators and the collision layout, plus the constants
 the rest of the environment needs to read the model (joint order, default pose, body groups, base
@@ -13,7 +13,7 @@ HFE ±0.4, KFE ∓0.8, front/hind) the feet are under the hips and the base orig
 Sign convention: a positive HFE rotation (right-hand rule about +y) swings the knee backwards, so the
 front legs' +0.4 and the hind legs' −0.4 both point the knees inwards ("X" stance, as ANYmal).
 
-Collision geometry (the DESIGN §4 measurements): only spheres collide, and only with the terrain
+Collision geometry (docs/environment.md "Collision geometry"): only spheres collide, and only with the terrain
 (robot geoms have contype 0 / conaffinity 1, the terrain contype 1 / conaffinity 0, so there is no
 self-collision). Per leg: a mid-thigh sphere and a knee sphere (THIGH body), a mid-shank sphere (SHANK)
 and the foot (FOOT): 16 spheres. The base box does not collide; base contact is detected geometrically
@@ -48,7 +48,7 @@ FOOT_RADIUS = 0.03
 # (body, position along the link, radius) of the leg spheres, positions in the link frame before
 # mirroring: thigh spheres lie on the HFE→KFE segment, the shank sphere on the KFE→foot segment.
 # All leg spheres ≤ 0.05 m: against a 0.1 m heightfield they share one collision sub-grid size
-# (2 × 2 cells), hence one MJX collision function (compile time, DESIGN §4 table).
+# (2 × 2 cells), hence one MJX collision function (compile time, docs/environment.md).
 THIGH_SPHERE_RADIUS = 0.05
 KNEE_SPHERE_RADIUS = 0.05
 SHANK_SPHERE_RADIUS = 0.04

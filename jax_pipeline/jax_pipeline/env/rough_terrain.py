@@ -1,4 +1,4 @@
-"""RoughTerrainEnv: the MJX rough-terrain quadruped (DESIGN.md §4; docs/architecture.md "Environment ↔ learner").
+"""RoughTerrainEnv: the MJX rough-terrain quadruped (docs/environment.md; docs/architecture.md "Environment ↔ learner").
 
 Responsible for putting the pieces together into one batched, jit-compatible ``init``/``step``:
 MJX physics (``decimation`` substeps in a ``lax.scan``, per-env physical parameters as batched

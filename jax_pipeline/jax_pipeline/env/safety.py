@@ -1,4 +1,4 @@
-"""The auxiliary safety cost c_t = c_ori + c_dist + c_und (paper Sec. 3, Eq. 2; DESIGN.md §4).
+"""The auxiliary safety cost c_t = c_ori + c_dist + c_und (paper Sec. 3, Eq. 2; docs/environment.md).
 
 Responsible for the three terms, each switchable (``env.safety.orientation/distance/contact``):
   c_ori  = [cos 60° + g_z^B]_+          g^B: unit gravity in the base frame (upright: g_z = −1 → 0)

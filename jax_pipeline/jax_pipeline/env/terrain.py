@@ -1,4 +1,4 @@
-"""Procedural rough terrain: one heightfield of num_levels × num_types tiles (DESIGN.md §4 "Terrain").
+"""Procedural rough terrain: one heightfield of num_levels × num_types tiles (docs/environment.md "Terrain").
 
 Responsible for generating the height array in numpy at construction (deterministic from
 ``env.terrain.seed``), for the per-tile metadata (type, difficulty, the difficulty-scaled parameter,

@@ -1,4 +1,4 @@
-"""The six-condition evaluation grid (paper Sec. 3 "Evaluation protocol"; DESIGN.md §7).
+"""The six-condition evaluation grid (paper Sec. 3 "Evaluation protocol"; docs/evaluation.md).
 
 A condition is (observation noise, terrain occupancy v). Noise: ``clean`` multiplies the nominal
 policy-observation noise ranges (``cfg.env.noise_scale``, 1.0 by default) by

@@ -1,6 +1,6 @@
 """The evaluation protocol of one checkpoint: six conditions → summary.json, conditions.csv, diagnostics.csv.
 
-Paper Sec. 3 "Evaluation protocol" / DESIGN.md §7: the final checkpoint's deterministic policy on
+Paper Sec. 3 "Evaluation protocol" / docs/evaluation.md: the final checkpoint's deterministic policy on
 the grid of :mod:`~jax_pipeline.evaluation.grid` (clean/noise × v), success over completed episodes,
 and the safety-critic diagnostics of Sec. 3.2 over the clean conditions — per clean condition and
 pooled over all of them (``diagnostics.clean_pooled``: one number per seed for the paper's Table 3).

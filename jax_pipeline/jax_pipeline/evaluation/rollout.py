@@ -1,4 +1,4 @@
-"""Evaluation rollouts of one checkpoint (paper Sec. 3 "Evaluation protocol"; DESIGN.md §7).
+"""Evaluation rollouts of one checkpoint (paper Sec. 3 "Evaluation protocol"; docs/evaluation.md).
 
 For one condition of the grid: the MJX env rebuilt at evaluation size (``cfg.eval.num_envs`` envs,
 episode timeout ``cfg.eval.timeout_s``, policy-observation noise scale of the condition), every env

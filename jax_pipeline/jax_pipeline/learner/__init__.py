@@ -1,5 +1,5 @@
 """PSC's learner: PPO (RSL-RL's ANYmal-D settings) plus the quantile safety critic, as one jitted
-iteration over a TrainingState pytree (DESIGN.md §5; docs/learner.md).
+iteration over a TrainingState pytree (docs/learner.md; docs/learner.md).
 
 Files, bottom-up: networks (flax modules, Gaussian), gae, safety_critic (quantile math, readouts),
 ppo (loss, adaptive KL), update (optimizer, minibatch step, epochs), rollout, episodes (per-episode

@@ -35,7 +35,6 @@ import numpy as np
 from flax import serialization
 
 STATE_FORMAT = "psc-training-state-v1"
-POLICY_FORMAT = "psc-policy-v1"
 
 
 class CheckpointError(ValueError):
@@ -175,21 +174,3 @@ def is_compact(path: str | Path) -> bool:
         return bool(json.loads((Path(path) / "state.json").read_text()).get("compact", False))
     except (OSError, json.JSONDecodeError):
         return False
-
-
-def export_policy(policy_params: dict, path: str | Path, meta: dict) -> None:
-    """Write policy.msgpack + policy.json into directory `path` (created if missing)."""
-    path = Path(path)
-    path.mkdir(parents=True, exist_ok=True)
-    host = jax.device_get(policy_params)
-    (path / "policy.msgpack").write_bytes(serialization.to_bytes(host))
-    (path / "policy.json").write_text(json.dumps({"format": POLICY_FORMAT, **meta}, indent=1) + "\n")
-
-
-def load_policy(path: str | Path) -> tuple[dict, dict]:
-    """(policy variables, metadata) from an exported policy directory; apply them with
-    `learner.policy_apply(params, obs, deterministic=True)`."""
-    path = Path(path)
-    meta = json.loads((path / "policy.json").read_text())
-    params = serialization.msgpack_restore((path / "policy.msgpack").read_bytes())
-    return jax.tree.map(jnp.asarray, params), meta

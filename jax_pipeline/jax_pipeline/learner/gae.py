@@ -1,4 +1,4 @@
-"""Generalized advantage estimation with RSL-RL's timeout bootstrap (DESIGN.md §5).
+"""Generalized advantage estimation with RSL-RL's timeout bootstrap (docs/learner.md).
 
 Conventions (shapes [T, N]: T rollout steps, N envs; step t is the transition x_t → x_{t+1}):
 - a *truncated* step (timeout) is bootstrapped by folding γ·V(x_{t+1}^final) into its reward, where

@@ -1,4 +1,4 @@
-"""One PPO iteration as one jittable function (DESIGN.md §3 "per-iteration contract", §5).
+"""One PPO iteration as one jittable function (docs/architecture.md; docs/learner.md).
 
     rollout (scan T steps)  →  timeout bootstrap + GAE (reverse scan)
       →  episode scan (readout / |GAE| accumulators, one record per done step)

@@ -1,4 +1,4 @@
-"""The per-iteration metrics vector (DESIGN.md §3 rule 3): fixed names, fixed order.
+"""The per-iteration metrics vector (docs/architecture.md "Boundary rules" 3): fixed names, fixed order.
 
 `metric_names(reward_names, cost_names)` is announced once by Session.spec(); the jitted iteration
 fills the device part in exactly that order (`device_metric_names`), and Session.step appends the

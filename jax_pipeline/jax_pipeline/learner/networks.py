@@ -1,4 +1,4 @@
-"""Networks of the learner: Gaussian policy, value critic, quantile safety critic (DESIGN.md §5).
+"""Networks of the learner: Gaussian policy, value critic, quantile safety critic (docs/learner.md).
 
 All three are independent ELU MLPs (flax linen), as RSL-RL's ANYmal-D rough actor-critic:
 - the policy maps the (noisy) policy observation f32[..., 235] to the mean of a Gaussian over the
@@ -204,7 +204,7 @@ def policy_apply(
     """Actions f32[..., A] for policy observations f32[..., obs_size].
 
     `params` is the policy's variables dict (TrainingState.params["policy"]). Deterministic: the
-    Gaussian's mean (evaluation protocol, DESIGN.md §7); otherwise a sample, which needs `rng`.
+    Gaussian's mean (evaluation protocol, docs/evaluation.md); otherwise a sample, which needs `rng`.
     """
     mean, log_std = policy_from_params(params).apply(params, obs)
     if deterministic:

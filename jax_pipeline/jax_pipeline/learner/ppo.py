@@ -1,4 +1,4 @@
-"""PPO's loss and RSL-RL's adaptive-KL learning-rate rule (DESIGN.md §5).
+"""PPO's loss and RSL-RL's adaptive-KL learning-rate rule (docs/learner.md).
 
 Per minibatch (shapes [B, ...], B = N·T / minibatches), exactly as RSL-RL's `PPO.update`:
 

@@ -6,7 +6,7 @@ Paper Sec. 2.2–2.3 (equation labels of psc.tex):
   1 otherwise (truncations bootstrap from the pre-reset state StepOutput.final_critic_obs).
 - Eq. quantile-loss: the quantile-Huber loss ρ^κ_{u_i}(y_k − q_i) = |u_i − 1{y_k − q_i < 0}|·L_κ,
   L_κ(δ) = ½δ² for |δ| ≤ κ, κ(|δ| − ½κ) otherwise (QR-DQN; no 1/κ, identical at κ = 1).
-  Reduction: SUM over predictions i, MEAN over targets k, mean over samples (DESIGN.md §5, the
+  Reduction: SUM over predictions i, MEAN over targets k, mean over samples (docs/learner.md, the
   QR-DQN/dopamine convention). The paper writes 1/K² Σ_i Σ_k, i.e. ours divided by K: a constant
   factor that Adam's scale invariance absorbs up to the gradient-norm clip and ε.
 - Eq. risk-readouts: sort the quantiles; CVaR readout = mean of the top k_α = ⌈αK⌉, mean readout =

@@ -1,6 +1,6 @@
 """TrainingState: everything one run carries from iteration to iteration, as one pytree.
 
-It stays on the device between calls (DESIGN.md §3 rule 1) and is what a checkpoint serializes:
+It stays on the device between calls (docs/architecture.md "Boundary rules" 1) and is what a checkpoint serializes:
 params (policy, value, safety, safety_target), both Adam states, the adaptive learning rate, the
 env state (physics, per-env events, curriculum levels, env RNG), the per-env episode accumulators
 of the learner, the iteration counter and the learner's RNG key. Every leaf is a strongly typed

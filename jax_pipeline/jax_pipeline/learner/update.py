@@ -1,5 +1,5 @@
 """The learning step of one iteration: epochs × minibatches of PPO, with the safety critic updated
-once per minibatch (DESIGN.md §5; paper Sec. 3 "optimized jointly with the policy").
+once per minibatch (docs/learner.md; paper Sec. 3 "optimized jointly with the policy").
 
 Layers (Brax habit, each scanning the one below): `sgd` scans epochs, each epoch scans the
 minibatches with `minibatch_step`, which does one PPO update and one safety-critic update.

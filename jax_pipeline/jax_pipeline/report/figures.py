@@ -1,6 +1,6 @@
 """Paper-style figures for `psc report`: training curves and the PSC − LP allocation difference.
 
-Input is the JSON that the Rust report command assembles from the run directories (DESIGN.md §7):
+Input is the JSON that the Rust report command assembles from the run directories (docs/evaluation.md):
 
     {"curves":     {method: {seed: {"iteration": [...], metric: [...], ...}}},
      "allocation": {method: {seed: [[A_{ℓ,τ} for τ in types] for ℓ in levels]}},
