@@ -286,6 +286,9 @@ impl Trainer {
         let mut excluded = std::time::Duration::ZERO;
         while self.iteration < total {
             if stop.load(Ordering::SeqCst) {
+                if let Err(e) = logs.sync() {
+                    return Err(e.context("interrupted, and syncing the logs failed"));
+                }
                 return Err(self.interrupt(progress));
             }
             let it = self.iteration;
@@ -340,6 +343,7 @@ impl Trainer {
 
             if self.iteration % self.cfg.run.checkpoint_every == 0 || self.iteration == total {
                 let started_checkpoint = Instant::now();
+                logs.sync()?;
                 self.checkpoint()?;
                 excluded += started_checkpoint.elapsed();
             }

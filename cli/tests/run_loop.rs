@@ -430,3 +430,63 @@ fn a_live_run_dir_has_one_writer() {
     let o = sb.cmd(&["resume", "run"]).output().expect("resume");
     assert_eq!(code(&o), 0, "{}", stderr(&o));
 }
+
+/// Resume keeps iterations 0..checkpoint of every log or refuses: a corrupt line in the middle of
+/// metrics.jsonl used to cut the log there and go on with exit 0.
+#[test]
+fn resume_refuses_a_log_that_does_not_cover_the_checkpoint() {
+    let sb = Sandbox::new();
+    let o = sb.train("run", &["--set", "run.iterations=6"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let run = sb.path("run");
+    // Make it resumable from iteration 3 again (the manifest points at the middle checkpoint).
+    let o = sb
+        .cmd(&["resume", "run", "--checkpoint", "3"])
+        .env("PSC_FAKE_NAN_AT", "4")
+        .output()
+        .expect("resume");
+    assert_eq!(code(&o), 1, "{}", stderr(&o));
+    let metrics = run.join("metrics.jsonl");
+    let text = std::fs::read_to_string(&metrics).expect("m");
+    let mut lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines.len(), 4, "{text}");
+    lines[1] = "{\"iteration\": 1, \"trunc";
+    let damaged = lines.join("\n") + "\n";
+    std::fs::write(&metrics, &damaged).expect("damage");
+    let o = sb.cmd(&["resume", "run"]).output().expect("resume");
+    assert_eq!(code(&o), 2, "{}", stderr(&o));
+    assert!(stderr(&o).contains("metrics.jsonl line 2: not JSON"), "{}", stderr(&o));
+    assert_eq!(std::fs::read_to_string(&metrics).expect("m"), damaged, "the log is left as it was");
+}
+
+/// `psc resume --checkpoint N` falls back to an earlier checkpoint: the later ones and the logs as
+/// they were are kept under superseded/, and the continued run equals an uninterrupted one.
+#[test]
+fn resume_from_an_earlier_checkpoint_matches_an_uninterrupted_run() {
+    let sb = Sandbox::new();
+    assert_eq!(code(&sb.train("straight", &[])), 0);
+    assert_eq!(code(&sb.train("run", &[])), 0);
+    let run = sb.path("run");
+    assert_eq!(checkpoint_iters(&run), vec![3, 6, 9, 10]);
+    let o = sb.cmd(&["resume", "run", "--checkpoint", "11"]).output().expect("resume");
+    assert_eq!(code(&o), 2, "{}", stderr(&o));
+    assert!(stderr(&o).contains("newer than the run's last checkpoint"), "{}", stderr(&o));
+    let o = sb.cmd(&["resume", "run", "--checkpoint", "4"]).output().expect("resume");
+    assert_eq!(code(&o), 2, "{}", stderr(&o));
+    assert!(stderr(&o).contains("no complete checkpoint iter_000004"), "{}", stderr(&o));
+    let before = std::fs::read_to_string(run.join("metrics.jsonl")).expect("m");
+
+    let o = sb.cmd(&["resume", "run", "--checkpoint", "3"]).output().expect("resume");
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert!(stderr(&o).contains("falling back to checkpoint iter_000003"), "{}", stderr(&o));
+    assert_eq!(metrics_without_timing(&run), metrics_without_timing(&sb.path("straight")));
+    assert_eq!(manifest(&run)["finished"], true);
+    let aside: Vec<PathBuf> = std::fs::read_dir(run.join("superseded"))
+        .expect("superseded")
+        .map(|e| e.expect("entry").path())
+        .collect();
+    assert_eq!(aside.len(), 1);
+    assert_eq!(std::fs::read_to_string(aside[0].join("metrics.jsonl")).expect("m"), before);
+    assert_eq!(checkpoint_iters(&aside[0]), vec![6, 9, 10]);
+    assert_eq!(checkpoint_iters(&run), vec![3, 6, 9, 10]);
+}

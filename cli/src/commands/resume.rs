@@ -1,4 +1,5 @@
-//! `psc resume RUN_DIR [--venv DIR]`: continue exactly where the last complete checkpoint left off.
+//! `psc resume RUN_DIR [--checkpoint ITER] [--venv DIR]`: continue exactly where the last complete
+//! checkpoint (or an earlier one) left off.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -13,6 +14,11 @@ pub struct ResumeArgs {
     /// The run directory (as given to `psc train --out`).
     #[arg(value_name = "RUN_DIR")]
     pub run_dir: PathBuf,
+    /// Fall back to this earlier complete checkpoint (e.g. when the last one diverged). Later
+    /// checkpoints and the logs as they were move to RUN_DIR/superseded/<unix time>/; nothing is
+    /// deleted.
+    #[arg(long, value_name = "ITER")]
+    pub checkpoint: Option<u64>,
     /// Python virtualenv holding jax_pipeline (default: $VIRTUAL_ENV, else ./.venv).
     #[arg(long, value_name = "DIR")]
     pub venv: Option<PathBuf>,
@@ -31,7 +37,10 @@ pub fn run(args: ResumeArgs) -> anyhow::Result<ExitCode> {
             run.root().display()
         )));
     }
-    let at = ResumePoint::load(&run)?;
+    let at = match args.checkpoint {
+        None => ResumePoint::load(&run)?,
+        Some(iteration) => fall_back(&run, iteration)?,
+    };
     let cfg = Config::load(&run.config_resolved(), &[])?;
     if at.iteration() >= cfg.run.iterations {
         #[allow(clippy::print_stderr)]
@@ -63,4 +72,70 @@ pub fn run(args: ResumeArgs) -> anyhow::Result<ExitCode> {
     let mut trainer = Trainer::resume(run, cfg, backend, at)?;
     trainer.run(&stop)?;
     Ok(ExitCode::SUCCESS)
+}
+
+/// Point the run at its earlier checkpoint `iteration`: verify it, move every later checkpoint and
+/// a copy of the JSONL logs as they are into `RUN_DIR/superseded/<unix time>/`, and rewrite the run
+/// manifest to name it (so a kill before the next checkpoint resumes from it again). The logs
+/// themselves are cut back to it when the trainer opens them.
+fn fall_back(run: &RunDir, iteration: u64) -> anyhow::Result<ResumePoint> {
+    use crate::checkpoint;
+    use crate::error::bad_input;
+    let current = ResumePoint::load(run)?; // checks the config has not been edited
+    let last = current.iteration();
+    let dir = run.checkpoints_dir().join(crate::run_dir::checkpoint_name(iteration));
+    if iteration > last {
+        return Err(bad_input(format!(
+            "--checkpoint {iteration}: newer than the run's last checkpoint ({last}); `psc resume` \
+             without --checkpoint continues from the last one"
+        )));
+    }
+    crate::commands::eval::select_checkpoint(run, None, Some(iteration))?;
+    let m = checkpoint::verify(&dir)?;
+    let digest = checkpoint::sha256_file(&dir.join(checkpoint::MANIFEST_FILE))?;
+    // Every later checkpoint dir, complete or not: a later run would replace it when it gets there.
+    let later: Vec<PathBuf> = std::fs::read_dir(run.checkpoints_dir())
+        .map_err(|e| bad_input(format!("cannot list {}: {e}", run.checkpoints_dir().display())))?
+        .flatten()
+        .filter(|e| {
+            let name = e.file_name().to_string_lossy().into_owned();
+            name.strip_prefix("iter_")
+                .and_then(|n| n.parse::<u64>().ok())
+                .is_some_and(|i| i > iteration)
+        })
+        .map(|e| e.path())
+        .collect();
+    let aside =
+        run.root().join("superseded").join(format!("{}", crate::run_dir::unix_now() as u64));
+    std::fs::create_dir_all(aside.join("checkpoints"))
+        .map_err(|e| bad_input(format!("cannot create {}: {e}", aside.display())))?;
+    for log in [run.metrics(), run.episodes(), run.allocation()] {
+        if let Some(name) = log.file_name().filter(|_| log.is_file()) {
+            std::fs::copy(&log, aside.join(name))
+                .map_err(|e| bad_input(format!("cannot copy {}: {e}", log.display())))?;
+        }
+    }
+    for ckpt in &later {
+        if let Some(name) = ckpt.file_name() {
+            std::fs::rename(ckpt, aside.join("checkpoints").join(name))
+                .map_err(|e| bad_input(format!("cannot move {}: {e}", ckpt.display())))?;
+        }
+    }
+    let mut manifest = current.manifest;
+    manifest.iteration = m.iteration;
+    manifest.env_steps = m.env_steps;
+    manifest.last_checkpoint =
+        Some(format!("checkpoints/{}", crate::run_dir::checkpoint_name(iteration)));
+    manifest.last_checkpoint_sha256 = Some(digest);
+    manifest.finished = m.iteration >= manifest.iterations_total;
+    run.write_manifest(&manifest)?;
+    crate::logging::stderr_line(&format!(
+        "falling back to checkpoint {} of {}; {} later checkpoint(s) and the logs as they were \
+         are in {}",
+        crate::run_dir::checkpoint_name(iteration),
+        run.root().display(),
+        later.len(),
+        aside.display()
+    ));
+    Ok(ResumePoint { manifest, checkpoint: Some((dir, m)) })
 }

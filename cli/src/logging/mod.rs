@@ -7,7 +7,7 @@
 //! back to a checkpoint on resume.
 
 use std::fs::{File, OpenOptions};
-use std::io::{BufRead as _, BufReader, BufWriter, Write as _};
+use std::io::{BufWriter, Write as _};
 use std::path::{Path, PathBuf};
 
 use anyhow::Context as _;
@@ -57,26 +57,113 @@ impl JsonlWriter {
         self.out.write_all(b"\n").with_context(|| format!("writing {}", self.path.display()))?;
         self.out.flush().with_context(|| format!("writing {}", self.path.display()))
     }
+
+    /// Make what was written durable (before a checkpoint points past it).
+    pub fn sync(&mut self) -> anyhow::Result<()> {
+        self.out.flush().with_context(|| format!("writing {}", self.path.display()))?;
+        self.out.get_ref().sync_data().with_context(|| format!("syncing {}", self.path.display()))
+    }
 }
 
-/// Keep only the whole lines of a JSONL log whose `iteration` is < `next_iteration` (a partial
-/// or unparsable line ends the kept part). Rewrites atomically; returns the number of lines kept.
-/// A missing file is fine (0).
-pub fn truncate_jsonl(path: &Path, next_iteration: u64) -> anyhow::Result<usize> {
-    let Ok(file) = File::open(path) else { return Ok(0) };
+/// How a JSONL log's `iteration` fields must cover the iterations before a resume point.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Coverage {
+    /// One line per iteration, 0, 1, 2, … (`metrics.jsonl`, `allocation.jsonl`).
+    EveryIteration,
+    /// Any number of lines per iteration, in non-decreasing order (`episodes.jsonl`).
+    Ordered,
+}
+
+/// Cut a JSONL log back to the lines whose `iteration` is < `next_iteration`, after checking that
+/// what it keeps is exactly what the run wrote before its checkpoint. Only a partial last line
+/// (no newline: the write a kill interrupted) may be dropped; an unparsable or blank line anywhere
+/// else, a line without `iteration`, iterations out of order, or (for
+/// [`Coverage::EveryIteration`]) a gap or a missing file is refused as bad input naming the file
+/// and line, and the file is left as it is. Rewrites atomically; returns the number of lines kept.
+/// A missing file is fine when nothing is to be kept (`next_iteration == 0`) or `missing_ok`
+/// (`episodes.jsonl` of a run that logs none; `allocation.jsonl`, which a run dir moved between
+/// machines may leave behind: docs/benchmarks.md "Long runs").
+pub fn truncate_jsonl(
+    path: &Path,
+    next_iteration: u64,
+    coverage: Coverage,
+    missing_ok: bool,
+) -> anyhow::Result<usize> {
+    let text = match std::fs::read(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            if next_iteration > 0 && !missing_ok {
+                return Err(crate::error::bad_input(format!(
+                    "{} is missing, but the checkpoint is at iteration {next_iteration}: the run's \
+                     log does not cover it (restore the file, or start the run again)",
+                    path.display()
+                )));
+            }
+            return Ok(0);
+        }
+        Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+    };
+    let refuse = |line_no: usize, what: &str| {
+        crate::error::bad_input(format!(
+            "{} line {line_no}: {what}; resume keeps iterations 0..{next_iteration} of this log \
+             and will not cut it silently (repair or remove the line, or resume from an earlier \
+             checkpoint with --checkpoint)",
+            path.display()
+        ))
+    };
+    let complete = text.ends_with(b"\n");
+    let segments: Vec<&[u8]> = text.split(|b| *b == b'\n').collect();
+    // `split` yields one empty segment after a final newline: not a line.
+    let n = if complete { segments.len() - 1 } else { segments.len() };
     let mut kept = String::new();
     let mut count = 0;
-    for line in BufReader::new(file).split(b'\n') {
-        let line = line.with_context(|| format!("reading {}", path.display()))?;
-        let Ok(value) = serde_json::from_slice::<serde_json::Value>(&line) else { break };
-        let Some(it) = value.get("iteration").and_then(|v| v.as_u64()) else { break };
+    let mut last: Option<u64> = None;
+    for (i, line) in segments[..n].iter().enumerate() {
+        let line_no = i + 1;
+        let partial_last = !complete && i + 1 == n;
+        let parsed = serde_json::from_slice::<serde_json::Value>(line).ok();
+        let Some(value) = parsed else {
+            if partial_last {
+                break;
+            }
+            return Err(refuse(line_no, if line.is_empty() { "blank line" } else { "not JSON" }));
+        };
+        let Some(it) = value.get("iteration").and_then(serde_json::Value::as_u64) else {
+            return Err(refuse(line_no, "no `iteration` field"));
+        };
+        let in_order = match (coverage, last) {
+            (Coverage::EveryIteration, None) => it == 0,
+            (Coverage::EveryIteration, Some(prev)) => it == prev + 1,
+            (Coverage::Ordered, None) => true,
+            (Coverage::Ordered, Some(prev)) => it >= prev,
+        };
+        if !in_order && it < next_iteration {
+            let expected = last.map_or(0, |p| p + 1);
+            return Err(refuse(
+                line_no,
+                &format!("iteration {it} where {expected} was expected (a gap or a repeat)"),
+            ));
+        }
         if it >= next_iteration {
             // Lines are in iteration order; everything after belongs to undone iterations too.
             break;
         }
-        kept.push_str(std::str::from_utf8(&line).context("utf-8")?);
+        kept.push_str(std::str::from_utf8(line).map_err(|_| refuse(line_no, "not UTF-8"))?);
         kept.push('\n');
         count += 1;
+        last = Some(it);
+    }
+    if coverage == Coverage::EveryIteration
+        && next_iteration > 0
+        && last != Some(next_iteration - 1)
+    {
+        return Err(crate::error::bad_input(format!(
+            "{} ends at iteration {}, but the checkpoint is at iteration {next_iteration}: the log \
+             does not cover the checkpointed iterations (resume from an earlier checkpoint with \
+             --checkpoint, or start the run again)",
+            path.display(),
+            last.map_or_else(|| "(none)".to_string(), |l| l.to_string())
+        )));
     }
     crate::run_dir::write_atomic(path, kept.as_bytes())?;
     Ok(count)
@@ -180,16 +267,70 @@ mod tests {
     #[test]
     fn truncate_keeps_done_iterations_and_drops_partial_line() {
         let tmp = tempfile::tempdir().expect("tmp");
-        let p = tmp.path().join("m.jsonl");
+        let p = tmp.path().join("e.jsonl");
         std::fs::write(&p, "{\"iteration\":0}\n{\"iteration\":1,\"x\":1}\n{\"iteration\":1,\"x\":2}\n{\"iteration\":2}\n{\"iter").expect("w");
-        assert_eq!(truncate_jsonl(&p, 2).expect("t"), 3);
+        assert_eq!(truncate_jsonl(&p, 2, Coverage::Ordered, true).expect("t"), 3);
         assert_eq!(
             std::fs::read_to_string(&p).expect("r"),
             "{\"iteration\":0}\n{\"iteration\":1,\"x\":1}\n{\"iteration\":1,\"x\":2}\n"
         );
-        assert_eq!(truncate_jsonl(&p, 0).expect("t"), 0);
+        assert_eq!(truncate_jsonl(&p, 0, Coverage::Ordered, true).expect("t"), 0);
         assert_eq!(std::fs::read_to_string(&p).expect("r"), "");
-        assert_eq!(truncate_jsonl(&tmp.path().join("missing"), 5).expect("t"), 0);
+        let missing = tmp.path().join("missing");
+        assert_eq!(truncate_jsonl(&missing, 5, Coverage::Ordered, true).expect("t"), 0);
+        let m = tmp.path().join("m.jsonl");
+        std::fs::write(&m, "{\"iteration\":0}\n{\"iteration\":1}\n{\"iteration\":2}\n{\"itera")
+            .expect("w");
+        assert_eq!(truncate_jsonl(&m, 2, Coverage::EveryIteration, false).expect("t"), 2);
+    }
+
+    /// Resume never cuts a log silently: every damaged case is refused (bad input, exit 2) with
+    /// the file and line named, and the file stays as it was.
+    #[test]
+    fn truncate_refuses_logs_that_do_not_cover_the_checkpoint() {
+        let tmp = tempfile::tempdir().expect("tmp");
+        let m = tmp.path().join("metrics.jsonl");
+        let cases: [(&str, Coverage, &str); 6] = [
+            // a corrupt line 3 used to leave iterations [0, 1] + whatever followed
+            (
+                "{\"iteration\":0}\n{\"iteration\":1}\nxx\n{\"iteration\":3}\n",
+                Coverage::EveryIteration,
+                "line 3: not JSON",
+            ),
+            ("{\"iteration\":0}\n\n{\"iteration\":1}\n", Coverage::Ordered, "line 2: blank line"),
+            (
+                "{\"iteration\":0}\n{\"iteration\":2}\n{\"iteration\":3}\n",
+                Coverage::EveryIteration,
+                "iteration 2 where 1",
+            ),
+            (
+                "{\"iteration\":0}\n{\"iteration\":0}\n{\"iteration\":1}\n",
+                Coverage::EveryIteration,
+                "iteration 0 where 1",
+            ),
+            ("{\"iteration\":1}\n{\"iteration\":0}\n", Coverage::Ordered, "iteration 0 where 2"),
+            (
+                "{\"iteration\":0}\n{\"iteration\":1}\n",
+                Coverage::EveryIteration,
+                "ends at iteration 1",
+            ),
+        ];
+        for (text, coverage, needle) in cases {
+            std::fs::write(&m, text).expect("w");
+            let err = truncate_jsonl(&m, 3, coverage, false).expect_err(text);
+            assert_eq!(crate::error::exit_code_for(&err), crate::error::EXIT_BAD_INPUT, "{err}");
+            assert!(format!("{err}").contains(needle), "{text:?}: {err}");
+            assert!(format!("{err}").contains("metrics.jsonl"), "{err}");
+            assert_eq!(std::fs::read_to_string(&m).expect("r"), text, "left as it was");
+        }
+        let err =
+            truncate_jsonl(&tmp.path().join("gone.jsonl"), 3, Coverage::EveryIteration, false)
+                .expect_err("missing");
+        assert!(format!("{err}").contains("is missing"), "{err}");
+        // not a NotFound: an unreadable path (a directory) is an error, never "missing"
+        let dir = tmp.path().join("dir.jsonl");
+        std::fs::create_dir(&dir).expect("mkdir");
+        assert!(truncate_jsonl(&dir, 3, Coverage::Ordered, true).is_err());
     }
 
     #[test]
@@ -235,9 +376,9 @@ impl RunLogs {
         resume_at: Option<u64>,
     ) -> anyhow::Result<RunLogs> {
         if let Some(next) = resume_at {
-            for path in [run.metrics(), run.episodes(), run.allocation()] {
-                truncate_jsonl(&path, next)?;
-            }
+            truncate_jsonl(&run.metrics(), next, Coverage::EveryIteration, false)?;
+            truncate_jsonl(&run.allocation(), next, Coverage::EveryIteration, true)?;
+            truncate_jsonl(&run.episodes(), next, Coverage::Ordered, true)?;
         }
         let mut tb = tensorboard::EventWriter::create(&run.tb_dir())?;
         if let Some(next) = resume_at {
@@ -250,6 +391,17 @@ impl RunLogs {
             allocation: JsonlWriter::append(&run.allocation())?,
             tb,
         })
+    }
+
+    /// fsync the JSONL logs: called before a checkpoint is published, so that a checkpoint never
+    /// points past logs a crash could lose.
+    pub fn sync(&mut self) -> anyhow::Result<()> {
+        self.metrics.sync()?;
+        if let Some(w) = &mut self.episodes {
+            w.sync()?;
+        }
+        self.allocation.sync()?;
+        self.tb.flush()
     }
 
     /// Write one iteration to every log.

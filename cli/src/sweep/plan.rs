@@ -28,6 +28,9 @@ pub struct PlannedRun {
     pub iterations: u64,
     /// `curriculum.method` of the resolved config.
     pub curriculum: String,
+    /// The run's whole resolved config (`config.resolved.toml` as `psc train` would write it):
+    /// a run dir holding another one belongs to another experiment.
+    pub resolved_config: String,
 }
 
 impl PlannedRun {
@@ -76,6 +79,9 @@ pub fn expand(
         let cfg = Config::load(&spec.base, &args)
             .with_context(|| format!("run {:?} of sweep {:?}", cond.label, spec.name))?;
         for &seed in &spec.seeds {
+            let mut seeded = cfg.clone();
+            seeded.seed = seed;
+            let resolved_config = seeded.to_toml_string()?;
             runs.push(PlannedRun {
                 index: runs.len(),
                 label: cond.label.clone(),
@@ -85,6 +91,7 @@ pub fn expand(
                 overrides: overrides.clone(),
                 iterations: cfg.run.iterations,
                 curriculum: cfg.curriculum.method.name().to_string(),
+                resolved_config,
             });
         }
     }

@@ -350,9 +350,7 @@ fn finish_step(
     }
     match step {
         Step::Train | Step::Resume => {
-            let reached = status::manifest_iteration(&run.run_dir)
-                .unwrap_or(0)
-                .max(status::latest_checkpoint(&run.run_dir).unwrap_or(0));
+            let reached = status::manifest_iteration(&run.run_dir).unwrap_or(0);
             if reached < run.iterations {
                 return fail(
                     records,

@@ -87,7 +87,10 @@ pub fn inspect(run: &PlannedRun, eval: bool) -> RunStatus {
     if let Some(reason) = config_conflict(run) {
         return RunStatus::Conflict { reason };
     }
-    let trained_to = manifest_iteration(dir).unwrap_or(0).max(latest_checkpoint(dir).unwrap_or(0));
+    // Only the run manifest says how far a run got: it is written after its checkpoint is
+    // published, so a kill between the two leaves a newer checkpoint dir than the manifest names,
+    // and `psc eval`/`psc resume` follow the manifest (resume redoes those iterations).
+    let trained_to = manifest_iteration(dir).unwrap_or(0);
     if trained_to >= run.iterations {
         return if eval && !is_evaluated(dir) {
             RunStatus::Trained { iteration: trained_to }
@@ -95,7 +98,7 @@ pub fn inspect(run: &PlannedRun, eval: bool) -> RunStatus {
             RunStatus::Done { iteration: trained_to }
         };
     }
-    match latest_checkpoint(dir) {
+    match manifest_iteration(dir).filter(|&i| i > 0).or_else(|| latest_checkpoint(dir)) {
         Some(checkpoint) => RunStatus::Resumable { checkpoint },
         None => RunStatus::Restart { reason: "no complete checkpoint".into() },
     }
@@ -140,6 +143,47 @@ fn config_conflict(run: &PlannedRun) -> Option<String> {
             None => return Some(format!("its config has no key {}", o.key)),
         }
     }
+    // Everything else: the base config (or a default) changed between two invocations.
+    let Ok(wanted) = run.resolved_config.parse::<toml::Table>() else {
+        return Some("the sweep's own resolved config does not parse".into());
+    };
+    first_difference(&resolved, &wanted, "").map(|(key, have, want)| {
+        format!(
+            "its config has {key} = {have}, the sweep's base config now gives {want} (was the base \
+             config edited? a cohort must not mix two experiments)"
+        )
+    })
+}
+
+/// The first dotted key at which two TOML tables differ, with both values (`(absent)` for none).
+fn first_difference(
+    have: &toml::Table,
+    want: &toml::Table,
+    prefix: &str,
+) -> Option<(String, String, String)> {
+    let show = |v: Option<&toml::Value>| {
+        v.map_or_else(|| "(absent)".to_string(), crate::sweep::spec::toml_inline)
+    };
+    let keys: std::collections::BTreeSet<&String> = have.keys().chain(want.keys()).collect();
+    for key in keys {
+        let path = if prefix.is_empty() { key.clone() } else { format!("{prefix}.{key}") };
+        match (have.get(key), want.get(key)) {
+            (Some(toml::Value::Table(a)), Some(toml::Value::Table(b))) => {
+                if let Some(d) = first_difference(a, b, &path) {
+                    return Some(d);
+                }
+            }
+            // A whole section on one side only: name its first key.
+            (Some(toml::Value::Table(a)), None) => {
+                return first_difference(a, &toml::Table::new(), &path);
+            }
+            (None, Some(toml::Value::Table(b))) => {
+                return first_difference(&toml::Table::new(), b, &path);
+            }
+            (Some(a), Some(b)) if same_value(a, b) => {}
+            (a, b) => return Some((path, show(a), show(b))),
+        }
+    }
     None
 }
 
@@ -159,6 +203,7 @@ mod tests {
             overrides: vec![Override::parse_cli("curriculum.method=psc").unwrap()],
             iterations: 8,
             curriculum: "psc".into(),
+            resolved_config: "seed = 13\n[curriculum]\nmethod = \"psc\"\n".into(),
         }
     }
 
@@ -182,6 +227,11 @@ mod tests {
         // A checkpoint being written (no manifest yet) does not count.
         std::fs::create_dir_all(r.run_dir.join("checkpoints/iter_000006")).unwrap();
         write(&r.run_dir.join("checkpoints/iter_000004/manifest.json"), "{}");
+        write(&r.run_dir.join("manifest.json"), r#"{"iteration": 4}"#);
+        assert_eq!(inspect(&r, true), RunStatus::Resumable { checkpoint: 4 });
+        // Killed between publishing the final checkpoint and updating the manifest: not trained
+        // (the manifest still names iter_000004), so it is resumed, not evaluated at iteration 4.
+        write(&r.run_dir.join("checkpoints/iter_000008/manifest.json"), "{}");
         assert_eq!(inspect(&r, true), RunStatus::Resumable { checkpoint: 4 });
         write(&r.run_dir.join("manifest.json"), r#"{"iteration": 8}"#);
         assert_eq!(inspect(&r, true), RunStatus::Trained { iteration: 8 });
@@ -217,6 +267,17 @@ mod tests {
         let s = inspect(&r, true);
         assert!(
             matches!(&s, RunStatus::Conflict { reason } if reason.contains("trains 4 iterations")),
+            "{s:?}"
+        );
+        // A key no override names: the base config was edited between two invocations.
+        write(
+            &r.run_dir.join("config.resolved.toml"),
+            "seed = 13\n[curriculum]\nmethod = \"psc\"\n[env]\nnum_envs = 64\n",
+        );
+        let s = inspect(&r, true);
+        assert!(
+            matches!(&s, RunStatus::Conflict { reason }
+                if reason.contains("env.num_envs = 64") && reason.contains("(absent)")),
             "{s:?}"
         );
     }
