@@ -81,6 +81,9 @@ pub struct RunConfig {
     /// Checkpoints leave out what the env recomputes (MJX derived fields, observations, per-env
     /// model fields): ~17 MB instead of ~225 MB at 8192 envs; resume redraws one observation noise.
     pub compact_checkpoints: bool,
+    /// Keep only the newest this many checkpoints (older ones are deleted once a newer one is
+    /// published and named by the manifest); 0 keeps every one.
+    pub keep_checkpoints: u64,
 }
 
 impl Default for RunConfig {
@@ -90,6 +93,7 @@ impl Default for RunConfig {
             checkpoint_every: 100,
             episode_log: true,
             compact_checkpoints: false,
+            keep_checkpoints: 0,
         }
     }
 }

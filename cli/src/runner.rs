@@ -431,7 +431,27 @@ impl Trainer {
             format!("writing checkpoint {}", crate::run_dir::checkpoint_name(self.iteration))
         })?;
         self.last_checkpoint = Some(self.iteration);
-        self.write_run_manifest(Some(digest))
+        self.write_run_manifest(Some(digest))?;
+        self.prune_checkpoints()
+    }
+
+    /// `run.keep_checkpoints = K > 0`: delete all but the newest K complete checkpoints, once the
+    /// manifest names the newest (so a kill at any point leaves the manifest's checkpoint intact).
+    fn prune_checkpoints(&self) -> anyhow::Result<()> {
+        let keep = self.cfg.run.keep_checkpoints as usize;
+        if keep == 0 {
+            return Ok(());
+        }
+        let all = checkpoint::list(&self.run);
+        let old = all.len().saturating_sub(keep);
+        for (iteration, dir) in &all[..old] {
+            if Some(*iteration) == self.last_checkpoint {
+                continue;
+            }
+            std::fs::remove_dir_all(dir)
+                .with_context(|| format!("removing the old checkpoint {}", dir.display()))?;
+        }
+        Ok(())
     }
 
     fn write_run_manifest(&self, checkpoint_sha256: Option<String>) -> anyhow::Result<()> {

@@ -490,3 +490,28 @@ fn resume_from_an_earlier_checkpoint_matches_an_uninterrupted_run() {
     assert_eq!(checkpoint_iters(&aside[0]), vec![6, 9, 10]);
     assert_eq!(checkpoint_iters(&run), vec![3, 6, 9, 10]);
 }
+
+/// `run.keep_checkpoints = 2` keeps the newest two checkpoints, and the run still resumes exactly.
+#[test]
+fn keep_checkpoints_retains_the_newest_and_resume_still_matches() {
+    let sb = Sandbox::new();
+    assert_eq!(code(&sb.train("straight", &[])), 0);
+    let o = sb.train("run", &["--set", "run.keep_checkpoints=2", "--set", "run.iterations=8"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let run = sb.path("run");
+    assert_eq!(checkpoint_iters(&run), vec![6, 8]);
+    // Continue the same run to 10 iterations as if it had been configured so from the start.
+    let cfg = run.join("config.resolved.toml");
+    let text =
+        std::fs::read_to_string(&cfg).expect("cfg").replace("iterations = 8", "iterations = 10");
+    std::fs::write(&cfg, &text).expect("cfg");
+    let mut m = manifest(&run);
+    m["config_sha256"] = serde_json::json!(psc::checkpoint::sha256_bytes(text.as_bytes()));
+    m["iterations_total"] = serde_json::json!(10);
+    m["finished"] = serde_json::json!(false);
+    std::fs::write(run.join("manifest.json"), m.to_string()).expect("manifest");
+    let o = sb.cmd(&["resume", "run"]).output().expect("resume");
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert_eq!(checkpoint_iters(&run), vec![9, 10]);
+    assert_eq!(metrics_without_timing(&run), metrics_without_timing(&sb.path("straight")));
+}

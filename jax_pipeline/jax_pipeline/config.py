@@ -24,6 +24,7 @@ class RunConfig:
     checkpoint_every: int = 100
     episode_log: bool = True
     compact_checkpoints: bool = False
+    keep_checkpoints: int = 0
 
 
 @dataclass(frozen=True)
