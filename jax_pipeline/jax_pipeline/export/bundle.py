@@ -27,10 +27,12 @@ def _sha256(path: Path) -> str:
 
 
 def write_export(out_dir: str | Path, policy: ExportablePolicy, obs: np.ndarray, meta: dict[str, Any],
-                 tolerance: float | None = None) -> dict[str, Any]:
-    """Verify ``policy``'s ONNX graph on ``obs`` f32[T, N, O], then write the three files into the
-    existing, empty directory ``out_dir``. ``meta`` (observation/action interface, provenance) is
-    merged into policy.json. Returns policy.json's content."""
+                 tolerance: float | None = None, episode_starts: np.ndarray | None = None
+                 ) -> dict[str, Any]:
+    """Verify ``policy``'s ONNX graph on ``obs`` f32[T, N, O] (a recurrent state reset where
+    ``episode_starts`` bool[T, N]), then write the three files into the existing, empty directory
+    ``out_dir``. ``meta`` (observation/action interface, provenance) is merged into policy.json.
+    Returns policy.json's content."""
     from safetensors.numpy import load_file, save_file
 
     out = Path(out_dir)
@@ -38,7 +40,7 @@ def write_export(out_dir: str | Path, policy: ExportablePolicy, obs: np.ndarray,
         raise ValueError(f"write_export: {out} must be an existing, empty directory")
     model = policy.onnx_model()
     kwargs = {} if tolerance is None else {"tolerance": tolerance}
-    report = verify(model, policy, obs, **kwargs)
+    report = verify(model, policy, obs, episode_starts=episode_starts, **kwargs)
 
     (out / "policy.onnx").write_bytes(model.SerializeToString())
     tensors = {k: np.ascontiguousarray(v, np.float32) for k, v in policy.tensors().items()}
@@ -61,7 +63,8 @@ def write_export(out_dir: str | Path, policy: ExportablePolicy, obs: np.ndarray,
             + [{"name": n, "shape": ["batch", w], "dtype": "float32"} for n, w in policy.state_inputs],
             "outputs": [{"name": n, "shape": ["batch", policy.action_size], "dtype": "float32"}
                         for n in policy.output_names]
-            + [{"name": f"{n}_out", "shape": ["batch", w], "dtype": "float32"} for n, w in policy.state_inputs],
+            + [{"name": o, "shape": ["batch", w], "dtype": "float32"}
+               for o, (_, w) in zip(policy.state_outputs, policy.state_inputs)],
         },
         "weights": {"file": "policy.safetensors",
                     "tensors": {k: list(v.shape) for k, v in tensors.items()}},

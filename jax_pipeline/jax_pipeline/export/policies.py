@@ -6,14 +6,15 @@ An :class:`ExportablePolicy` gives the exporter everything it needs and nothing 
   ``outputs`` maps each ONNX output name (``actions``, ``joint_pos_targets``) to f32[N, A];
   ``state`` is a dict of the recurrent state (empty for a feed-forward policy);
 - ``onnx_model()``: the graph; its inputs are ``obs`` plus one input per ``state_inputs`` entry,
-  its outputs the ``outputs`` names plus, for each state input ``x``, the next state ``x_out``;
+  its outputs the ``outputs`` names plus, for each state input, the next state
+  (:func:`state_output_name`: ``x_in`` → ``x_out``, any other ``x`` → ``x_out``);
 - ``initial_state(batch)``: the recurrent state at an episode start (zeros);
 - ``tensors()``: the raw weights by name (written as safetensors);
 - ``describe()``: the architecture for ``policy.json``.
 
-:class:`TeacherMLP` is the PPO teacher. A recurrent (e.g. distilled student) policy implements the
-same interface with a non-empty ``state_inputs`` (hidden state f32[N, H] in and out), and
-``export.verify`` / ``export.write_export`` handle it unchanged.
+:class:`TeacherMLP` is the PPO teacher; :class:`GRUStudent` the distilled student (``psc
+distill``), whose ``state_inputs`` is its GRU hidden state (``hidden_in`` f32[N, H] in,
+``hidden_out`` out). ``export.verify`` / ``export.write_export`` handle both the same way.
 """
 
 from __future__ import annotations
@@ -28,6 +29,11 @@ import onnx
 
 from jax_pipeline.export import graph
 from jax_pipeline.learner import networks as nets
+
+
+def state_output_name(name: str) -> str:
+    """The ONNX output carrying the next value of the state input ``name``."""
+    return (name[:-3] if name.endswith("_in") else name) + "_out"
 
 
 class ExportablePolicy(abc.ABC):
@@ -58,6 +64,10 @@ class ExportablePolicy(abc.ABC):
 
     def initial_state(self, batch: int) -> dict[str, np.ndarray]:
         return {name: np.zeros((batch, width), np.float32) for name, width in self.state_inputs}
+
+    @property
+    def state_outputs(self) -> tuple[str, ...]:
+        return tuple(state_output_name(name) for name, _ in self.state_inputs)
 
 
 class TeacherMLP(ExportablePolicy):
@@ -115,4 +125,81 @@ class TeacherMLP(ExportablePolicy):
             "layer_rule": "y = x @ kernel + bias, elu after every layer but the last",
             "output": "deterministic action = the Gaussian's mean; std = exp(log_std) (training only)",
             "log_std": self.params["params"]["log_std"].tolist(),
+        }
+
+
+class GRUStudent(ExportablePolicy):
+    """The distilled student (``distill.student.StudentPolicy``): a ``flax.linen.GRUCell`` hidden
+    state updated from the student observation, then an ELU MLP head on ``[obs, h']``.
+
+    ``params`` is the student's variables dict (``{"params": {"gru": {ir, iz, in, hr, hz, hn},
+    "head": {"hidden_i", "output"}}}``); the reference step is the deployment boundary
+    ``distill.student.student_apply``. The state is ``hidden_in`` f32[N, H], zeros at an episode
+    start; the graph returns ``hidden_out`` for the next step.
+    """
+
+    kind = "gru_student"
+
+    def __init__(self, params: dict, action_scale: float, default_joint_pos: np.ndarray):
+        from jax_pipeline.distill import student as student_lib
+
+        self.params = jax.tree.map(lambda x: np.asarray(x, np.float32), jax.device_get(params))
+        self.module = student_lib.student_from_params(self.params)
+        p = self.params["params"]
+        self.gru_size = int(self.module.gru_size)
+        self.head_hidden = list(self.module.head_hidden)
+        self.head_names = [f"hidden_{i}" for i in range(len(self.head_hidden))] + ["output"]
+        self.obs_size = int(p["gru"]["ir"]["kernel"].shape[0])
+        self.action_size = int(self.module.action_size)
+        self.state_inputs = (("hidden_in", self.gru_size),)
+        self.action_scale = float(action_scale)
+        self.default_joint_pos = np.asarray(default_joint_pos, np.float32).reshape(self.action_size)
+
+    def head_layers(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        head = self.params["params"]["head"]
+        return [(head[n]["kernel"], head[n]["bias"]) for n in self.head_names]
+
+    def jax_step(self, obs, state):
+        from jax_pipeline.distill import student as student_lib
+
+        action, hidden = student_lib.student_apply(self.params, jnp.asarray(obs, jnp.float32),
+                                                   jnp.asarray(state["hidden_in"], jnp.float32))
+        targets = jnp.asarray(self.default_joint_pos) + self.action_scale * action
+        return {"actions": action, "joint_pos_targets": targets}, {"hidden_in": hidden}
+
+    def onnx_model(self) -> onnx.ModelProto:
+        return graph.gru_policy_model(
+            self.params["params"]["gru"], self.head_layers(), self.action_scale, self.default_joint_pos,
+            doc="PSC distilled student: GRU belief state + MLP head on the student observation; "
+                "feed hidden_out back as hidden_in, zeros at an episode start",
+        )
+
+    def tensors(self) -> dict[str, np.ndarray]:
+        gru = self.params["params"]["gru"]
+        out = {}
+        for gate in graph.GRU_GATES:
+            for leaf in ("kernel", "bias"):
+                if leaf in gru[gate]:
+                    out[f"gru.{gate}.{leaf}"] = gru[gate][leaf]
+        for name, (kernel, bias) in zip(self.head_names, self.head_layers()):
+            out[f"head.{name}.kernel"] = kernel
+            out[f"head.{name}.bias"] = bias
+        return out
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "kind": self.kind,
+            "recurrent": True,
+            "state_inputs": [[name, width] for name, width in self.state_inputs],
+            "state_outputs": list(self.state_outputs),
+            "gru_size": self.gru_size,
+            "gru": "flax.linen.GRUCell: r = σ(x·W_ir + b_ir + h·W_hr), z = σ(x·W_iz + b_iz + h·W_hz), "
+                   "n = tanh(x·W_in + b_in + r ⊙ (h·W_hn + b_hn)), h' = (1 − z) ⊙ n + z ⊙ h",
+            "head_hidden": self.head_hidden,
+            "head_input": "[obs, h'] (the observation, then the updated hidden state)",
+            "activation": "elu",
+            "layers": [f"gru.{g}" for g in graph.GRU_GATES] + [f"head.{n}" for n in self.head_names],
+            "layer_rule": "y = x @ kernel + bias (gru.hr and gru.hz have no bias); elu after every "
+                          "head layer but the last",
+            "output": "deterministic action (the head's output)",
         }

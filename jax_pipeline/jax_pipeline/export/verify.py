@@ -5,8 +5,10 @@ Two checks, both required before anything is written (``bundle.write_export``):
 1. ``onnx.checker.check_model(full_check=True)``: the graph is well-formed and its shapes infer;
 2. onnxruntime (CPU) against ``policy.jax_step`` on recorded observations ``obs f32[T, N, O]``
    (T steps of N envs): the time axis is walked in order and a recurrent policy's state is fed
-   back on both sides, so the same function verifies feed-forward and recurrent policies. Every
-   output (and every next state) must agree within ``tolerance`` in max absolute difference.
+   back on both sides (each side its own: ONNX's ``*_out`` into ONNX, JAX's into JAX), reset to
+   the initial state where an episode starts (``episode_starts``), so the same function verifies
+   feed-forward and recurrent policies. Every output (and every next state) must agree within
+   ``tolerance`` in max absolute difference.
 """
 
 from __future__ import annotations
@@ -41,9 +43,12 @@ def verify(
     obs: np.ndarray,
     tolerance: float = DEFAULT_TOLERANCE,
     min_observations: int = MIN_OBSERVATIONS,
+    episode_starts: np.ndarray | None = None,
 ) -> dict[str, Any]:
     """Check ``model`` against ``policy`` on ``obs`` f32[T, N, O]; returns the report (for
-    policy.json) or raises :class:`ExportVerificationError` with the numbers."""
+    policy.json) or raises :class:`ExportVerificationError` with the numbers. ``episode_starts``
+    bool[T, N]: observation t of env n opens an episode, its state is reset before it (a
+    recurrent policy's deployment rule; None: only at t = 0)."""
     import onnxruntime as ort
 
     obs = np.asarray(obs, np.float32)
@@ -51,6 +56,10 @@ def verify(
         raise ValueError(f"verification observations must be [T, N, {policy.obs_size}], got {obs.shape}")
     steps, batch = obs.shape[:2]
     count = steps * batch
+    if episode_starts is not None:
+        episode_starts = np.asarray(episode_starts, bool)
+        if episode_starts.shape != (steps, batch):
+            raise ValueError(f"episode_starts must be [{steps}, {batch}], got {episode_starts.shape}")
     if count < min_observations:
         raise ExportVerificationError(
             f"only {count} observations to verify the export on; at least {min_observations} are needed")
@@ -68,7 +77,8 @@ def verify(
 
     state_names = [name for name, _ in policy.state_inputs]
     want_inputs = ["obs", *state_names]
-    want_outputs = [*policy.output_names, *(f"{n}_out" for n in state_names)]
+    state_outputs = list(policy.state_outputs)
+    want_outputs = [*policy.output_names, *state_outputs]
     got_inputs = [i.name for i in sess.get_inputs()]
     got_outputs = [o.name for o in sess.get_outputs()]
     if got_inputs != want_inputs or got_outputs != want_outputs:
@@ -77,18 +87,24 @@ def verify(
             f"and {want_outputs}")
 
     step_fn = jax.jit(policy.jax_step)
-    jax_state = {k: np.asarray(v) for k, v in policy.initial_state(batch).items()}
-    ort_state = dict(jax_state)
+    initial = {k: np.asarray(v) for k, v in policy.initial_state(batch).items()}
+    jax_state, ort_state = dict(initial), dict(initial)
     worst = {name: 0.0 for name in want_outputs}
     nonfinite = 0
+    resets = 0
     for t in range(steps):
+        if episode_starts is not None and t > 0 and state_names and episode_starts[t].any():
+            start = episode_starts[t][:, None]
+            resets += int(episode_starts[t].sum())
+            jax_state = {n: np.where(start, initial[n], jax_state[n]) for n in state_names}
+            ort_state = {n: np.where(start, initial[n], ort_state[n]) for n in state_names}
         ref, jax_state = step_fn(obs[t], jax_state)
         ref = {k: np.asarray(v) for k, v in ref.items()}
         jax_state = {k: np.asarray(v) for k, v in jax_state.items()}
         got = sess.run(want_outputs, {"obs": obs[t], **ort_state})
         got = dict(zip(want_outputs, got))
-        ort_state = {n: got[f"{n}_out"] for n in state_names}
-        expected = {**ref, **{f"{n}_out": jax_state[n] for n in state_names}}
+        ort_state = {n: got[o] for n, o in zip(state_names, state_outputs)}
+        expected = {**ref, **{o: jax_state[n] for n, o in zip(state_names, state_outputs)}}
         for name in want_outputs:
             if got[name].shape != expected[name].shape:
                 raise ExportVerificationError(
@@ -101,6 +117,7 @@ def verify(
         "steps": int(steps),
         "batch": int(batch),
         "tolerance": float(tolerance),
+        **({"state_resets": resets} if state_names else {}),
         "max_abs_diff": worst,
         "onnx_checker": "passed",
         "onnxruntime": ort.__version__,
