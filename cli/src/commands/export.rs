@@ -2,8 +2,10 @@
 //! a checkpoint's policy as files a robot runs (docs/export.md).
 //!
 //! `DIR` gets `policy.onnx` (the teacher MLP: raw observations in, actions and joint position
-//! targets out), `policy.safetensors` (the raw weights) and `policy.json` (observation layout,
-//! action scale and offsets, joint order, control dt, provenance, the verification's numbers).
+//! targets out; for a distilled student the GRU student, with its hidden state as the extra input
+//! `hidden_in` and output `hidden_out`), `policy.safetensors` (the raw weights) and `policy.json`
+//! (observation layout, recurrent state and its reset rule, action scale and offsets, joint order,
+//! control dt, provenance, the verification's numbers).
 //! Rust checks everything it can first — the run, the checkpoint and its checksums, that an
 //! unfinished training run names its checkpoint, that `--out` is new and its parent writable —
 //! then `jax_pipeline.api.export_onnx` writes into `.tmp-NAME-PID` beside `--out`, verifying the
@@ -84,14 +86,6 @@ pub fn prepare(args: &ExportArgs) -> anyhow::Result<ExportJob> {
     let run = RunDir::open(&args.run_dir)?;
     check_runtime_overrides("export", &args.set)?;
     let manifest = run.read_manifest()?;
-    if let Some(teacher) = &manifest.teacher {
-        return Err(bad_input(format!(
-            "{} is a distilled student; `psc export` of a student (recurrent policy) is not \
-             implemented yet — `psc export` its teacher {} instead",
-            args.run_dir.display(),
-            teacher.run_dir
-        )));
-    }
     if args.out.exists() {
         return Err(bad_input(format!(
             "--out {} already exists; choose a new directory",
@@ -170,6 +164,7 @@ fn provenance(job: &ExportJob) -> Value {
         "trained_on": m.device,
         "psc_version": env!("CARGO_PKG_VERSION"),
         "api_version": crate::API_VERSION,
+        "teacher": m.teacher,
     })
 }
 

@@ -2,7 +2,8 @@
 //! [--seconds S] [--envs K] [--video FILE.mp4] [--trajectory FILE.npz] [--overwrite]`:
 //! watch a policy walk (docs/export.md).
 //!
-//! Rolls the checkpoint's deterministic policy out for `S` seconds with `K` envs pinned to one
+//! Rolls the checkpoint's deterministic policy (a distilled student's run: the student, its hidden
+//! state carried and zeroed at episode starts) out for `S` seconds with `K` envs pinned to one
 //! terrain cell and one command (a robot that falls respawns in the cell) and writes the
 //! trajectory (`.npz`: qpos, qvel, actions, contacts, safety cost per step) and, with `--video`, an
 //! MP4 of env 0 rendered by MuJoCo (tracking camera, text overlay). The trajectory goes to
@@ -153,14 +154,6 @@ pub fn prepare(args: &PlayArgs) -> anyhow::Result<PlayJob> {
     let run = RunDir::open(&args.run_dir)?;
     check_runtime_overrides("play", &args.set)?;
     let manifest = run.read_manifest()?;
-    if let Some(teacher) = &manifest.teacher {
-        return Err(bad_input(format!(
-            "{} is a distilled student; `psc play` of a student (recurrent policy) is not \
-             implemented yet — `psc play` its teacher {} instead",
-            args.run_dir.display(),
-            teacher.run_dir
-        )));
-    }
     let cfg = Config::load(&run.config_resolved(), &args.set)?;
     let command = parse_command(&args.command)?;
     if !(args.seconds.is_finite() && args.seconds > 0.0 && args.seconds <= MAX_SECONDS) {
@@ -277,13 +270,14 @@ fn play_python(_: &PlayJob, _: &PlayArgs) -> anyhow::Result<Value> {
 pub fn format_summary(job: &PlayJob, s: &Value) -> String {
     let f = |k: &str| s[k].as_f64().unwrap_or(f64::NAN);
     let mut out = format!(
-        "played {} {} (iteration {}): {} env(s) × {} control steps ({:.2} s) on {} (type {}) level \
+        "played {} {} (iteration {}, {}): {} env(s) × {} control steps ({:.2} s) on {} (type {}) level \
          {}, command ({:.2}, {:.2}, {:.2})\n\
          mean planar speed {:.2} m/s, falls {}, mean safety cost {:.3}\n\
          wrote trajectory {}",
         job.run.root().display(),
         checkpoint_name(job.iteration),
         job.iteration,
+        s["policy"].as_str().unwrap_or("teacher"),
         s["envs"],
         s["steps"],
         f("seconds"),

@@ -1,5 +1,9 @@
 """``psc play``: roll a checkpoint's policy out deterministically, write the trajectory, render a video.
 
+The policy is the teacher's (Gaussian mean) or, for a distilled student's run, the student acting
+as on the robot (its own observation, GRU hidden state carried and zeroed at episode starts;
+:mod:`.rollout`).
+
 :func:`play` pins K envs to one terrain cell and one command, rolls ``seconds`` of control steps
 out (:mod:`.rollout`) and writes a trajectory ``.npz`` (format below) and, when asked, an MP4 of
 env 0 (:mod:`.render`). Both files are written under temporary names beside their targets and
@@ -34,13 +38,18 @@ MAX_ENVS = 4096
 
 def load_policy_params(cfg: config_lib.Config, checkpoint_dir: str | Path) -> tuple[Path, dict]:
     """(state dir, the policy's variables) of a checkpoint (``RUN_DIR/checkpoints/iter_NNNNNN``,
-    full or parameters-only), checked against the structure ``cfg`` builds."""
+    full or parameters-only), checked against the structure ``cfg`` builds: the teacher's policy,
+    or for a distilled student (``cfg.distill``) the student's variables."""
     from jax_pipeline.evaluation import protocol
     from jax_pipeline.evaluation import rollout as eval_rollout
     from jax_pipeline.learner import networks as nets
 
     state_dir, _ = protocol.resolve_checkpoint(checkpoint_dir)
     env = eval_rollout.training_env(cfg)
+    if cfg.distill is not None:
+        from jax_pipeline.distill import evaluation as student_eval
+
+        return state_dir, student_eval.load_student_params(cfg, env, state_dir)["student"]
     networks = nets.make_networks(cfg, env.obs_size, env.critic_obs_size, env.action_size)
     params = eval_rollout.load_params(cfg, env, networks, state_dir)
     return state_dir, params["policy"]
@@ -111,11 +120,13 @@ def play(cfg: config_lib.Config, checkpoint_dir: str | Path, options: dict[str, 
     traj["joint_pos_targets"] = (robot.DEFAULT_JOINT_POS
                                  + cfg.env.action_scale * traj["actions"]).astype(np.float32)
     cell = render.terrain_cell_info(terrain, tau, level)
-    info = {**cell, "command": command, "seconds": steps * dt, "steps": steps, "envs": envs,
+    info = {**cell, "policy": "student" if cfg.distill is not None else "teacher",
+            "command": command, "seconds": steps * dt, "steps": steps, "envs": envs,
             "control_dt": dt, "seed": seed, "label": str(options.get("label", "")),
             "noise_scale": float(prog.env.cfg.env.noise_scale)}
-    obs = traj.pop("obs")
-    del obs  # observations are in the export's verification, not in the trajectory file
+    # Observations are in the export's verification, not in the trajectory file.
+    traj.pop("obs")
+    traj.pop("first")
     arrays = {**traj, "joint_names": np.asarray(robot.JOINT_NAMES),
               "contact_names": np.asarray(rollout.CONTACT_NAMES), "meta": np.asarray(json.dumps(info))}
 

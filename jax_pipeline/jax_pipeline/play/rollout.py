@@ -9,8 +9,15 @@ timeout far beyond any rollout (:data:`EPISODE_S`) and the clean-condition obser
 the same program, so in one process, or with the persistent compilation cache, the second one
 compiles nothing.
 
+A distilled student (a config with ``[distill]``) gets its own program: it acts as it would on the
+robot and as in its evaluation (``distill.evaluation``) — ``student_apply`` on the student
+observation (the env's proprioception without the base linear velocity, the height scan through
+the perception-noise model at the rollout env's noise scale: the exact scan in the clean
+conditions), its GRU hidden state carried from step to step and zeroed where an episode starts.
+
 Per step t (0-based) the recording holds the observation the action was computed from, the action,
-and the state the step reached (after an auto-reset where the robot fell: ``terminated[t]``).
+whether that observation opened an episode (``first``), and the state the step reached (after an
+auto-reset where the robot fell: ``terminated[t]``).
 """
 
 from __future__ import annotations
@@ -47,9 +54,30 @@ def play_env_config(cfg: config_lib.Config, num_envs: int) -> config_lib.Config:
 
 class Program(NamedTuple):
     env: Any
-    init: Callable
-    chunk: Callable
+    init: Callable  # (key, plan, assignment) -> carry
+    chunk: Callable  # (policy_params, carry, plan) -> (carry, records)
     plan: PlanArrays
+    student: bool = False  # the carry is (env_state, hidden, perception, key), else the env state
+
+    def env_state(self, carry):
+        return carry[0] if self.student else carry
+
+
+def _record(state, out, obs, action, command, first):
+    return {
+        "obs": obs,
+        "first": first,
+        "actions": action,
+        "command": command,
+        "qpos": state.data.qpos,
+        "qvel": state.data.qvel,
+        "contacts": state.contact_flags > 0.5,
+        "safety_cost": out.cost.astype(jnp.float32),
+        **{f"cost_{k}": v.astype(jnp.float32) for k, v in out.cost_terms.items()},
+        "terminated": out.terminated,
+        "collision": out.collision,
+        "contact": out.contact,
+    }
 
 
 def _plan(dims) -> PlanArrays:
@@ -68,27 +96,46 @@ def make_chunk(env: Any, num_steps: int) -> Callable:
     def chunk(policy_params, env_state, plan):
         def body(state, _):
             obs = state.obs
+            first = state.episode.length == 0
             action = nets.policy_apply(policy_params, obs, deterministic=True)
             command = state.command.command
             state, out = env.step(state, action, plan)
-            record = {
-                "obs": obs,
-                "actions": action,
-                "command": command,
-                "qpos": state.data.qpos,
-                "qvel": state.data.qvel,
-                "contacts": state.contact_flags > 0.5,
-                "safety_cost": out.cost.astype(jnp.float32),
-                **{f"cost_{k}": v.astype(jnp.float32) for k, v in out.cost_terms.items()},
-                "terminated": out.terminated,
-                "collision": out.collision,
-                "contact": out.contact,
-            }
-            return state, record
+            return state, _record(state, out, obs, action, command, first)
 
         return jax.lax.scan(body, env_state, None, length=num_steps)
 
     return jax.jit(chunk)
+
+
+def make_student_program(env: Any, distill: config_lib.DistillConfig, num_steps: int
+                         ) -> tuple[Callable, Callable]:
+    """Jitted ``init(key, plan, assignment) -> carry`` and ``chunk(student_params, carry, plan) ->
+    (carry, records)`` of a distilled student; ``obs`` in the records is the student observation."""
+    from jax_pipeline.distill import perception as perception_lib
+    from jax_pipeline.distill import student as student_lib
+
+    scale, dt, n = float(env.cfg.env.noise_scale), float(env.control_dt), int(env.num_envs)
+
+    def init(key, plan, assignment):
+        return (env.init(key, plan, assignment), student_lib.initial_hidden(n, distill.gru_size),
+                perception_lib.init_perception(n), jax.random.fold_in(key, 7))
+
+    def chunk(params, carry, plan):
+        def body(c, _):
+            state, hidden, percept, key = c
+            key, k_scan = jax.random.split(key)
+            first = state.episode.length == 0
+            scan, percept = perception_lib.observe_scan(k_scan, env, state.data.qpos, percept, first,
+                                                        distill, scale, dt)
+            obs = student_lib.student_observation(state.obs, scan)
+            action, hidden = student_lib.student_apply(params, obs, student_lib.reset_hidden(hidden, first))
+            command = state.command.command
+            state, out = env.step(state, action, plan)
+            return (state, hidden, percept, key), _record(state, out, obs, action, command, first)
+
+        return jax.lax.scan(body, carry, None, length=num_steps)
+
+    return jax.jit(init), jax.jit(chunk)
 
 
 @functools.lru_cache(maxsize=4)
@@ -97,6 +144,9 @@ def _program(canonical_config_json: str) -> Program:
 
     cfg = config_lib.from_json(canonical_config_json)
     env = RoughTerrainEnv(cfg)
+    if cfg.distill is not None:
+        init, chunk = make_student_program(env, cfg.distill, CHUNK_STEPS)
+        return Program(env, init, chunk, _plan(env.dims), student=True)
     return Program(env, jax.jit(env.init), make_chunk(env, CHUNK_STEPS), _plan(env.dims))
 
 
@@ -109,11 +159,13 @@ def program(cfg: config_lib.Config, num_envs: int) -> Program:
 def rollout(prog: Program, policy_params: dict, assignment: EvalAssignment, steps: int,
             seed: int) -> dict[str, np.ndarray]:
     """Roll ``steps`` control steps out; returns host arrays [steps, N, ...] plus ``qpos0``/``qvel0``
-    f32[N, ·] (the initial state). Chunks past ``steps`` are simulated and dropped."""
+    f32[N, ·] (the initial state). Chunks past ``steps`` are simulated and dropped.
+    ``policy_params``: the teacher's policy variables, or a student program's student variables."""
     if steps < 1:
         raise ValueError(f"a rollout needs at least one step, got {steps}")
     state = prog.init(jax.random.PRNGKey(seed), prog.plan, assignment)
-    first = {"qpos0": np.asarray(state.data.qpos), "qvel0": np.asarray(state.data.qvel)}
+    env_state = prog.env_state(state)
+    first = {"qpos0": np.asarray(env_state.data.qpos), "qvel0": np.asarray(env_state.data.qvel)}
     pieces: dict[str, list[np.ndarray]] = {}
     for _ in range(math.ceil(steps / CHUNK_STEPS)):
         state, rec = prog.chunk(policy_params, state, prog.plan)
