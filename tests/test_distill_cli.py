@@ -2,8 +2,8 @@
 (models/psc_anymal_d_seed13_it3000) on the CPU-sized configs/distill_quickstart.toml.
 
 distill 5 iterations straight; distill again, SIGKILL after iteration 2 is logged, resume → the
-same metrics, episodes and allocation bitwise; the manifest names the teacher; `psc info` and
-`psc eval` read the student; bad teachers and configs exit 2 and write nothing. JAX's persistent
+same metrics, episodes and allocation bitwise; the manifest names the teacher; `psc info`, `psc eval`,
+`psc export` and `psc play` read the student; bad teachers and configs exit 2 and write nothing. JAX's persistent
 cache (JAX_COMPILATION_CACHE_DIR) makes the processes after the first cheap.
 """
 
@@ -16,6 +16,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 from conftest import read_jsonl, run_psc, without_timing
 
 VENV = ["--venv", sys.prefix]
@@ -77,12 +78,24 @@ def test_distill_checkpoint_kill_resume_eval(psc, repo, tmp_path):
     summary = json.loads((run / "eval" / "summary.json").read_text())
     assert summary["checkpoint_id"] == "iter_000005" and len(summary["conditions"]) == 6
 
-    # A student's recurrent policy is not exportable yet: one clear refusal, nothing written.
-    for cmd, extra in (("export", ["--out", str(tmp_path / "export")]),
-                       ("play", ["--trajectory", str(tmp_path / "play.npz")])):
-        proc = run_psc(psc, cmd, str(run), *VENV, *extra, check_code=2)
-        assert "distilled student" in proc.stderr and "not implemented" in proc.stderr, proc.stderr
-    assert not (tmp_path / "export").exists() and not (tmp_path / "play.npz").exists()
+    # The student exports (GRU with its hidden state as input/output, verified against JAX along its
+    # own rollout) and plays (16 envs: the export's rollout program, from the compilation cache).
+    export = tmp_path / "export"
+    out = run_psc(psc, "export", str(run), "--out", str(export), *VENV).stdout
+    assert "hidden_in f32[batch, 64]" in out and "hidden_out f32[batch, 64]" in out, out
+    doc = json.loads((export / "policy.json").read_text())
+    assert doc["kind"] == "student" and doc["policy"]["kind"] == "gru_student"
+    assert doc["observation"]["size"] == 232 and doc["recurrent_state"]["size"] == 64
+    assert doc["provenance"]["teacher"]["params_sha256"] == t["params_sha256"]
+    v = doc["verification"]
+    assert v["observations"] >= 1000 and all(d <= 1e-5 for d in v["max_abs_diff"].values()), v
+    traj = tmp_path / "play.npz"
+    out = run_psc(psc, "play", str(run), *VENV, "--envs", "16", "--seconds", "1", "--trajectory", str(traj)).stdout
+    assert "student" in out, out
+    with np.load(traj) as z:
+        assert z["actions"].shape == (50, 16, 12) and np.isfinite(z["qpos"]).all()
+        assert json.loads(str(z["meta"]))["policy"] == "student"
+        assert np.std(z["actions"]) > 0
 
 
 def test_distill_bad_input_exits_2_and_writes_nothing(psc, repo, tmp_path):
@@ -101,7 +114,7 @@ def test_distill_bad_input_exits_2_and_writes_nothing(psc, repo, tmp_path):
     unfinished.mkdir()
     (unfinished / "config.resolved.toml").write_text((repo / TEACHER / "config.resolved.toml").read_text())
     m = json.loads((repo / TEACHER / "manifest.json").read_text())
-    m["model"] = False
+    m["model"], m["finished"] = False, False
     (unfinished / "manifest.json").write_text(json.dumps(m))
     cfg = str(repo / "configs/distill_quickstart.toml")
     bad = [

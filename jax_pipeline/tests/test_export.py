@@ -3,11 +3,15 @@
 One freshly initialized quickstart checkpoint; its verification observations come from the real MJX
 env (the rollout program `psc play` shares, 16 envs). A corrupted graph — one weight off by 1e-3, a
 graph the checker rejects, a recurrent graph that drops its state — must be refused with the
-numbers, and nothing written.
+numbers, and nothing written. A GRU student (``GRUStudent``) is verified on the student observations
+of the same env states (the clean policy terms without the base linear velocity: what the student's
+observation is in the clean conditions), its hidden state threaded and zeroed at the rollout's real
+episode starts; corrupting its recurrence must be refused.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 
@@ -22,8 +26,10 @@ from safetensors.numpy import load_file
 
 from jax_pipeline import api, config
 from jax_pipeline.env import observations, robot
-from jax_pipeline.export import ExportablePolicy, ExportVerificationError, TeacherMLP, verify, write_export
-from jax_pipeline.export.checkpoint_export import export_checkpoint, verification_observations
+from jax_pipeline.distill import student as student_lib
+from jax_pipeline.export import (ExportablePolicy, ExportVerificationError, GRUStudent, TeacherMLP, verify,
+                                 write_export)
+from jax_pipeline.export.checkpoint_export import export_checkpoint, student_interface_meta, verification_rollout
 from jax_pipeline.play import load_policy_params
 
 from test_eval_protocol import QUICKSTART
@@ -41,11 +47,18 @@ def checkpoint(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def observations_and_policy(checkpoint):
+def teacher_rollout(checkpoint):
+    """(observations f32[100, 16, 235], episode starts bool[100, 16], the teacher policy)."""
     cfg, ckpt, _ = checkpoint
     _, params = load_policy_params(cfg, ckpt)
-    return verification_observations(cfg, params), TeacherMLP(params, cfg.env.action_scale,
-                                                              robot.DEFAULT_JOINT_POS)
+    obs, first = verification_rollout(cfg, params)
+    return obs, first, TeacherMLP(params, cfg.env.action_scale, robot.DEFAULT_JOINT_POS)
+
+
+@pytest.fixture(scope="module")
+def observations_and_policy(teacher_rollout):
+    obs, _, policy = teacher_rollout
+    return obs, policy
 
 
 def test_export_of_a_checkpoint(checkpoint, tmp_path):
@@ -209,3 +222,97 @@ def test_recurrent_policies_verify_with_their_state_threaded(observations_and_po
     with pytest.raises(ExportVerificationError, match="does not reproduce"):
         verify(forgetful.onnx_model(), forgetful, obs)
     onnx.checker.check_model(onnx.load(str(out / "policy.onnx")))
+
+
+@pytest.fixture(scope="module")
+def student(checkpoint, teacher_rollout):
+    """A small GRU student (fresh weights), its config and student observations of real env states."""
+    cfg, _, _ = checkpoint
+    cfg = dataclasses.replace(cfg, distill=config.DistillConfig(gru_size=16, head_hidden=(32,)))
+    module = student_lib.make_student(16, (32,), 12)
+    params = student_lib.init_student(module, jax.random.PRNGKey(3))
+    obs, first, _ = teacher_rollout
+    student_obs = np.ascontiguousarray(obs[..., student_lib.PROPRIO.start:])
+    assert student_obs.shape == (100, 16, student_lib.STUDENT_OBS_SIZE)
+    return cfg, module, params, student_obs, first
+
+
+def test_student_export_threads_and_resets_the_hidden_state(student, tmp_path):
+    cfg, module, params, obs, first = student
+    assert first[1:].any(), "the rollout has episode starts after t = 0 (falls of the untrained teacher)"
+    policy = GRUStudent(params, cfg.env.action_scale, robot.DEFAULT_JOINT_POS)
+    out = tmp_path / "student"
+    out.mkdir()
+    doc = write_export(out, policy, obs, {"kind": "student", **student_interface_meta(cfg)}, episode_starts=first)
+    assert [i["name"] for i in doc["onnx"]["inputs"]] == ["obs", "hidden_in"]
+    assert [o["name"] for o in doc["onnx"]["outputs"]] == ["actions", "joint_pos_targets", "hidden_out"]
+    assert doc["onnx"]["inputs"][1]["shape"] == ["batch", 16]
+    v = doc["verification"]
+    assert v["observations"] == 1600 and v["state_resets"] == int(first[1:].sum())
+    assert set(v["max_abs_diff"]) == {"actions", "joint_pos_targets", "hidden_out"}
+    assert all(0.0 <= d <= 1e-5 for d in v["max_abs_diff"].values()), v
+    assert doc["policy"]["kind"] == "gru_student" and doc["policy"]["gru_size"] == 16
+    assert doc["recurrent_state"]["size"] == 16 and "zeros" in doc["recurrent_state"]["reset"]
+    terms = doc["observation"]["terms"]
+    assert [(t["name"], t["size"]) for t in terms] == list(student_lib.STUDENT_OBS_LAYOUT)
+    assert terms[0]["slice"][0] == 0 and terms[-1]["slice"][1] == doc["observation"]["size"] == 232
+    assert all(a["slice"][1] == b["slice"][0] for a, b in zip(terms, terms[1:]))
+    assert doc["observation"]["perception_noise"]["missing_point_prob"] == cfg.distill.scan_missing_prob
+
+    # The file on disk, run like a robot would (hidden fed back, zeroed at episode starts),
+    # reproduces training's own unroll of the student over the same sequence.
+    sess = ort.InferenceSession(str(out / "policy.onnx"), providers=["CPUExecutionProvider"])
+    h = np.zeros((16, 16), np.float32)
+    got = []
+    for t in range(obs.shape[0]):
+        h = np.where(first[t][:, None], 0.0, h).astype(np.float32)
+        a, _, h = sess.run(["actions", "joint_pos_targets", "hidden_out"], {"obs": obs[t], "hidden_in": h})
+        got.append(a)
+    want, _ = student_lib.unroll(module, params, jnp.asarray(obs), jnp.asarray(first), jnp.zeros((16, 16)))
+    assert np.max(np.abs(np.stack(got) - np.asarray(want))) <= 1e-5
+    weights = load_file(str(out / "policy.safetensors"))
+    assert np.array_equal(weights["gru.hn.kernel"], np.asarray(params["params"]["gru"]["hn"]["kernel"]))
+    assert "gru.hr.bias" not in weights and "head.output.bias" in weights
+
+
+class _RecurrentWeightOff(GRUStudent):
+    """The student whose graph has one recurrent (h → z) weight off by 1e-2: identical at t = 0,
+    where the hidden state is zero, and wrong once the state is fed back."""
+
+    def onnx_model(self):
+        model = super().onnx_model()
+        for init in model.graph.initializer:
+            if init.name == "gru.hz.kernel":
+                w = numpy_helper.to_array(init).copy()
+                w[:, 0] += 1e-2
+                init.CopyFrom(numpy_helper.from_array(w, init.name))
+        return model
+
+
+class _IgnoresHidden(GRUStudent):
+    """A graph that reads zeros instead of hidden_in (a student exported without its memory)."""
+
+    def onnx_model(self):
+        model = super().onnx_model()
+        model.graph.initializer.append(numpy_helper.from_array(np.zeros(1, np.float32), "zero"))
+        for node in model.graph.node:
+            node.input[:] = ["hidden_zeroed" if i == "hidden_in" else i for i in node.input]
+        model.graph.node.insert(0, helper.make_node("Mul", ["hidden_in", "zero"], ["hidden_zeroed"]))
+        return model
+
+
+def test_a_corrupted_student_export_is_refused(student, tmp_path):
+    cfg, _, params, obs, first = student
+    out = tmp_path / "student"
+    out.mkdir()
+    for kind in (_RecurrentWeightOff, _IgnoresHidden):
+        bad = kind(params, cfg.env.action_scale, robot.DEFAULT_JOINT_POS)
+        # One step from the zero state cannot tell the corruption apart ...
+        verify(bad.onnx_model(), bad, obs[:1], min_observations=1)
+        # ... the sequence through real observations does.
+        with pytest.raises(ExportVerificationError) as err:
+            write_export(out, bad, obs, {}, episode_starts=first)
+        msg = str(err.value)
+        assert "does not reproduce" in msg and "hidden_out" in msg and "nothing was written" in msg, msg
+        assert float(msg.split("hidden_out ")[1].split(" ")[0].rstrip(",;")) > 1e-5, msg
+    assert list(out.iterdir()) == []
