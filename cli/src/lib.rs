@@ -11,6 +11,7 @@ pub mod commands;
 pub mod config;
 pub mod curriculum;
 pub mod error;
+pub mod eval_summary;
 pub mod logging;
 pub mod report;
 pub mod run_dir;

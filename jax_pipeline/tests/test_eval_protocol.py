@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import csv
 import json
+import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +13,11 @@ import numpy as np
 from jax_pipeline import config
 from jax_pipeline.evaluation import grid, protocol
 
-QUICKSTART = Path(__file__).resolve().parents[2] / "configs" / "quickstart.toml"
+REPO = Path(__file__).resolve().parents[2]
+QUICKSTART = REPO / "configs" / "quickstart.toml"
+# The summary schema's golden example (docs/evaluation.md §5), also read by the Rust schema test
+# (cli/src/eval_summary.rs). Regenerate with PSC_UPDATE_GOLDEN=1 after a deliberate schema change.
+GOLDEN = REPO / "docs" / "data" / "eval_example"
 
 
 def scripted(cond: grid.Condition, steps: int, seed: int) -> dict:
@@ -96,3 +102,60 @@ def test_without_safety_critic_diagnostics_say_why(tmp_path):
     reason = summary["diagnostics"]["clean_pooled"]["spearman"]["reason"]
     assert "no safety critic" in reason
     assert "no safety critic" in (tmp_path / "diagnostics.csv").read_text()
+
+
+def golden_outputs(out_dir: Path) -> dict:
+    """The writer's outputs for scripted streams on the quickstart grid with v ∈ {1, 3}; clean_v3
+    sees no collision, so its collision metrics are undefined (with their reason)."""
+    cfg = config.from_toml(QUICKSTART, {"eval.occupancy": [1, 3]})
+    records, tables, seconds = {}, [], {"load": 0.0}
+    for i, cond in enumerate(grid.conditions(cfg)):
+        streams = scripted(cond, 30, i)
+        if cond.name == "clean_v3":
+            streams["collision"][:] = False
+        records[cond.name], table = protocol.condition_result(cfg, cond, streams)
+        seconds[cond.name] = records[cond.name]["seconds"] = 0.0
+        if table is not None:
+            tables.append(table)
+    ckpt = {"id": "iter_000012", "dir": "/runs/psc/seed_13/checkpoints/iter_000012",
+            "manifest_sha256": "0" * 64, "iteration": 12, "env_steps": 9216}
+    summary = protocol.summarize(cfg, ckpt, records, tables, seconds)
+    protocol.write_outputs(summary, out_dir)
+    return summary
+
+
+def assert_same(got, want, path="summary"):
+    """Equal JSON values; floats to 1e-12 relative (the metrics come from scipy / sklearn)."""
+    if isinstance(want, dict):
+        assert isinstance(got, dict) and list(got) == list(want), f"{path}: keys {list(got)} != {list(want)}"
+        for k in want:
+            assert_same(got[k], want[k], f"{path}.{k}")
+    elif isinstance(want, list):
+        assert isinstance(got, list) and len(got) == len(want), f"{path}: {got} != {want}"
+        for i, (g, w) in enumerate(zip(got, want)):
+            assert_same(g, w, f"{path}[{i}]")
+    elif isinstance(want, float) and not isinstance(got, bool) and isinstance(got, (int, float)):
+        assert math.isclose(got, want, rel_tol=1e-12, abs_tol=1e-15), f"{path}: {got} != {want}"
+    else:
+        assert type(got) is type(want) and got == want, f"{path}: {got!r} != {want!r}"
+
+
+def test_writer_output_is_the_golden_example(tmp_path):
+    summary = golden_outputs(tmp_path)
+    if os.environ.get("PSC_UPDATE_GOLDEN") == "1":
+        GOLDEN.mkdir(parents=True, exist_ok=True)
+        for name in ("summary.json", "conditions.csv", "diagnostics.csv"):
+            (GOLDEN / name).write_text((tmp_path / name).read_text())
+    assert_same(json.loads((tmp_path / "summary.json").read_text()),
+                json.loads((GOLDEN / "summary.json").read_text()))
+    assert summary["conditions"]["clean_v3"]["diagnostics"]["collision_auprc_gain"]["value"] is None
+    for name in ("conditions.csv", "diagnostics.csv"):
+        got = list(csv.reader((tmp_path / name).read_text().splitlines()))
+        want = list(csv.reader((GOLDEN / name).read_text().splitlines()))
+        assert got[0] == want[0] and len(got) == len(want), name
+        for g, w in zip(got[1:], want[1:]):
+            for a, b in zip(g, w, strict=True):
+                try:
+                    assert math.isclose(float(a), float(b), rel_tol=1e-12), f"{name}: {g} != {w}"
+                except ValueError:
+                    assert a == b, f"{name}: {g} != {w}"

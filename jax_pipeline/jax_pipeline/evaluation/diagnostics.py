@@ -63,7 +63,8 @@ def _ranking_inputs(score: np.ndarray, label: np.ndarray) -> tuple[np.ndarray, n
         raise ValueError(f"score has {score.size} entries, label has {label.size}")
     n = int(score.size)
     pos = int(label.sum())
-    info = {"n": n, "positives": pos, "prevalence": (pos / n) if n else None}
+    # No prevalence without states: the key is absent rather than null (one schema, docs/evaluation.md §5).
+    info = {"n": n, "positives": pos, **({"prevalence": pos / n} if n else {})}
     if n == 0:
         return score, label, _undefined("no valid states", **info)
     if pos == 0:

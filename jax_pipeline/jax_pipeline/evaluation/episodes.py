@@ -153,8 +153,8 @@ def outcome_statistics(
         else None,
         "mean_episode_steps": float(ep_lengths.mean()) if episodes else None,
     }
-    if control_dt is not None and episodes:
-        out["mean_episode_s"] = float(ep_lengths.mean()) * control_dt
+    if control_dt is not None:
+        out["mean_episode_s"] = float(ep_lengths.mean()) * control_dt if episodes else None
     if level is not None:
         level = np.asarray(level)
         nl = int(num_levels if num_levels is not None else level.max() + 1)

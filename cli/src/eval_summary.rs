@@ -1,0 +1,424 @@
+//! `eval/summary.json`, the evaluation summary (docs/evaluation.md §5), as one typed schema.
+//!
+//! The Python evaluator (`jax_pipeline/evaluation/protocol.py`) writes it, the fake backend
+//! (`backend::fake_eval`) writes it, `psc eval` prints it and `psc report` reads it — all through
+//! these structs. Unknown keys are errors, so a writer that adds, renames or nests a key is caught:
+//! `docs/data/eval_example/summary.json` is the Python writer's output for scripted streams, and a
+//! Rust test (here) and a pytest (`tests/test_eval_protocol.py`) both check against it.
+//!
+//! The conditions are data: their names, noise flags and occupancies come from the summary, in
+//! the order the evaluator wrote them (clean before noise, `eval.occupancy` order).
+
+use std::collections::BTreeMap;
+use std::fmt;
+
+use serde::de::{MapAccess, Visitor};
+use serde::ser::SerializeMap;
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+/// `summary_version` of the schema these structs describe.
+pub const SUMMARY_VERSION: u32 = 1;
+
+/// The five critic diagnostics, in report order (the keys of [`Diagnostics`]).
+pub const METRICS: [&str; 5] = [
+    "spearman",
+    "collision_auprc_gain",
+    "collision_top_decile_lift",
+    "contact_auprc_gain",
+    "contact_top_decile_lift",
+];
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvalSummary {
+    pub summary_version: u32,
+    /// `"fake"` for the test stand-in's summaries; absent for real evaluations.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub backend: Option<String>,
+    /// `iter_NNNNNN`: what `psc report` keys on.
+    pub checkpoint_id: String,
+    pub checkpoint_manifest_sha256: Option<String>,
+    pub checkpoint: CheckpointRef,
+    pub config: ProtocolConfig,
+    /// Condition name → result, in the evaluator's order.
+    #[serde(with = "ordered")]
+    pub conditions: Vec<(String, ConditionResult)>,
+    /// Mean of `success_pct` over the conditions that have one.
+    pub mean_success_pct: Option<f64>,
+    /// Present when some condition is clean.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub diagnostics: Option<PooledDiagnostics>,
+    /// Wall time: `load` and one entry per condition.
+    pub seconds: BTreeMap<String, f64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CheckpointRef {
+    pub id: String,
+    pub dir: String,
+    pub manifest_sha256: Option<String>,
+    /// From the checkpoint's manifest, when it has them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub iteration: Option<u64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub env_steps: Option<u64>,
+}
+
+/// What a reader needs to know the evaluation was the same across runs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProtocolConfig {
+    pub seed: u64,
+    pub method: String,
+    pub eval: ProtocolEval,
+    pub terrain: ProtocolTerrain,
+    pub control_dt: f64,
+    pub safety_discount: f64,
+    pub safety_critic: ProtocolCritic,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProtocolEval {
+    pub num_envs: u64,
+    pub steps: u64,
+    pub timeout_s: f64,
+    pub seed: u64,
+    pub noise_multiplier: f64,
+    pub clean_noise_scale: f64,
+    pub nominal_noise_scale: f64,
+    pub occupancy: Vec<u32>,
+    pub horizon: u64,
+    pub commands: Vec<[f64; 3]>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProtocolTerrain {
+    pub num_levels: u64,
+    pub num_types: u64,
+    pub seed: u64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProtocolCritic {
+    pub num_quantiles: u64,
+    pub alpha: f64,
+}
+
+/// One evaluation condition (docs/evaluation.md §3).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ConditionResult {
+    /// Observation noise doubled (a noise condition) or not (a clean one).
+    pub noisy: bool,
+    /// The occupancy exponent v.
+    pub occupancy: u32,
+    /// The `env.noise_scale` the policy observations were corrupted with.
+    pub noise_scale: f64,
+    pub num_envs: u64,
+    pub steps: u64,
+    pub level_counts: Vec<u64>,
+    pub assignment_sha256: String,
+    pub episodes: u64,
+    pub successes: u64,
+    pub failures: u64,
+    /// `None` when no episode completed.
+    pub success_pct: Option<f64>,
+    pub failure_causes: BTreeMap<String, u64>,
+    pub incomplete_at_cutoff: u64,
+    pub mean_collisions: Option<f64>,
+    pub mean_contacts: Option<f64>,
+    pub mean_episode_steps: Option<f64>,
+    pub mean_episode_s: Option<f64>,
+    pub episodes_by_level: Vec<u64>,
+    pub success_pct_by_level: Vec<Option<f64>>,
+    /// The critic diagnostics of a clean condition; absent for noise conditions.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub diagnostics: Option<Diagnostics>,
+    pub seconds: f64,
+}
+
+impl ConditionResult {
+    /// Clean = the critic diagnostics are computed over it: the policy saw no doubled noise.
+    pub fn is_clean(&self) -> bool {
+        !self.noisy
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PooledDiagnostics {
+    /// The diagnostics over all clean conditions' states together (one value per seed).
+    pub clean_pooled: Diagnostics,
+    pub pooled_conditions: Vec<String>,
+}
+
+/// The critic diagnostics of one state table (docs/evaluation.md §4).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Diagnostics {
+    pub spearman: Metric,
+    pub collision_auprc_gain: Metric,
+    pub collision_top_decile_lift: Metric,
+    pub contact_auprc_gain: Metric,
+    pub contact_top_decile_lift: Metric,
+    /// State counts; absent when the run has no safety critic.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub states: Option<u64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub valid_window_states: Option<u64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub complete_episode_states: Option<u64>,
+}
+
+impl Diagnostics {
+    /// The metric named `key` (one of [`METRICS`]).
+    pub fn metric(&self, key: &str) -> Option<&Metric> {
+        match key {
+            "spearman" => Some(&self.spearman),
+            "collision_auprc_gain" => Some(&self.collision_auprc_gain),
+            "collision_top_decile_lift" => Some(&self.collision_top_decile_lift),
+            "contact_auprc_gain" => Some(&self.contact_auprc_gain),
+            "contact_top_decile_lift" => Some(&self.contact_top_decile_lift),
+            _ => None,
+        }
+    }
+
+    /// Every metric undefined for the same reason.
+    pub fn undefined(reason: &str) -> Diagnostics {
+        let m = Metric { reason: Some(reason.to_string()), ..Metric::default() };
+        Diagnostics {
+            spearman: m.clone(),
+            collision_auprc_gain: m.clone(),
+            collision_top_decile_lift: m.clone(),
+            contact_auprc_gain: m.clone(),
+            contact_top_decile_lift: m,
+            states: None,
+            valid_window_states: None,
+            complete_episode_states: None,
+        }
+    }
+}
+
+/// One diagnostic: `value` is `null` when undefined, and then `reason` says why.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Metric {
+    pub value: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reason: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub auprc: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub top_k: Option<u64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub top_positives: Option<u64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub n: Option<u64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub positives: Option<u64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub prevalence: Option<f64>,
+}
+
+impl Metric {
+    pub fn value(x: f64) -> Metric {
+        Metric { value: Some(x), ..Metric::default() }
+    }
+}
+
+impl EvalSummary {
+    /// Parse and check a summary: the schema, its version, and that the pooled conditions are
+    /// conditions of the summary.
+    pub fn from_json_str(text: &str) -> anyhow::Result<EvalSummary> {
+        let de = &mut serde_json::Deserializer::from_str(text);
+        let s: EvalSummary = serde_path_to_error::deserialize(de)
+            .map_err(|e| anyhow::anyhow!("not the summary schema (docs/evaluation.md §5): {e}"))?;
+        if s.summary_version != SUMMARY_VERSION {
+            anyhow::bail!(
+                "summary_version {} (this psc reads version {SUMMARY_VERSION})",
+                s.summary_version
+            );
+        }
+        if let Some(d) = &s.diagnostics
+            && let Some(bad) = d.pooled_conditions.iter().find(|c| s.condition(c).is_none())
+        {
+            anyhow::bail!("diagnostics.pooled_conditions names `{bad}`, which is not a condition");
+        }
+        Ok(s)
+    }
+
+    pub fn condition(&self, name: &str) -> Option<&ConditionResult> {
+        self.conditions.iter().find(|(n, _)| n == name).map(|(_, c)| c)
+    }
+
+    /// The condition names, in the evaluator's order.
+    pub fn condition_names(&self) -> Vec<&str> {
+        self.conditions.iter().map(|(n, _)| n.as_str()).collect()
+    }
+
+    /// The PPO iteration of the evaluated checkpoint: the manifest's, else parsed from
+    /// `checkpoint_id` (`iter_003000`, `…/iter_003000@…`, or a bare number).
+    pub fn checkpoint_iteration(&self) -> Option<u64> {
+        if let Some(it) = self.checkpoint.iteration {
+            return Some(it);
+        }
+        let id = self.checkpoint_id.as_str();
+        if let Ok(n) = id.parse() {
+            return Some(n);
+        }
+        let rest = &id[id.find("iter_")? + 5..];
+        let digits: String = rest.chars().take_while(char::is_ascii_digit).collect();
+        digits.parse().ok()
+    }
+}
+
+/// A JSON object whose key order is kept (a `Vec` of entries); a repeated key is an error.
+mod ordered {
+    use super::*;
+
+    pub fn serialize<S: Serializer, V: Serialize>(
+        entries: &[(String, V)],
+        s: S,
+    ) -> Result<S::Ok, S::Error> {
+        let mut map = s.serialize_map(Some(entries.len()))?;
+        for (k, v) in entries {
+            map.serialize_entry(k, v)?;
+        }
+        map.end()
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>, V: Deserialize<'de>>(
+        d: D,
+    ) -> Result<Vec<(String, V)>, D::Error> {
+        struct Entries<V>(std::marker::PhantomData<V>);
+        impl<'de, V: Deserialize<'de>> Visitor<'de> for Entries<V> {
+            type Value = Vec<(String, V)>;
+            fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+                f.write_str("an object of conditions")
+            }
+            fn visit_map<A: MapAccess<'de>>(self, mut m: A) -> Result<Self::Value, A::Error> {
+                let mut out: Vec<(String, V)> = Vec::new();
+                while let Some((k, v)) = m.next_entry::<String, V>()? {
+                    if out.iter().any(|(seen, _)| *seen == k) {
+                        return Err(serde::de::Error::custom(format!("`{k}` appears twice")));
+                    }
+                    out.push((k, v));
+                }
+                Ok(out)
+            }
+        }
+        d.deserialize_map(Entries(std::marker::PhantomData))
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use std::path::{Path, PathBuf};
+
+    fn repo(rel: &str) -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel)
+    }
+
+    /// Numbers as f64 (a JSON number is a number: `1` and `1.0` are the same value).
+    fn normalized(v: serde_json::Value) -> serde_json::Value {
+        use serde_json::Value;
+        match v {
+            Value::Number(n) => serde_json::json!(n.as_f64().unwrap()),
+            Value::Array(a) => Value::Array(a.into_iter().map(normalized).collect()),
+            Value::Object(o) => {
+                Value::Object(o.into_iter().map(|(k, v)| (k, normalized(v))).collect())
+            }
+            other => other,
+        }
+    }
+
+    /// Every key of the file is a field of the structs and every field is written back: the
+    /// structs are the schema, exactly.
+    fn round_trips(path: &Path) -> EvalSummary {
+        let text = std::fs::read_to_string(path).unwrap();
+        let s =
+            EvalSummary::from_json_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        let back = serde_json::to_value(&s).unwrap();
+        let original: serde_json::Value = serde_json::from_str(&text).unwrap();
+        assert_eq!(normalized(back), normalized(original), "{}", path.display());
+        s
+    }
+
+    #[test]
+    fn the_golden_example_is_exactly_the_schema() {
+        let s = round_trips(&repo("docs/data/eval_example/summary.json"));
+        // The example covers what the structs must express: clean and noise conditions, defined
+        // metrics with their counts, undefined ones with a reason, pooled diagnostics.
+        assert!(s.conditions.iter().any(|(_, c)| c.noisy && c.diagnostics.is_none()));
+        let pooled = &s.diagnostics.as_ref().unwrap().clean_pooled;
+        assert!(pooled.collision_top_decile_lift.top_k.is_some());
+        let undefined = s.conditions.iter().filter_map(|(_, c)| c.diagnostics.as_ref()).any(|d| {
+            d.collision_auprc_gain.value.is_none() && d.collision_auprc_gain.reason.is_some()
+        });
+        assert!(undefined, "the example has an undefined metric");
+    }
+
+    #[test]
+    fn shipped_evaluations_parse() {
+        for rel in [
+            "models/psc_anymal_d_seed13_it3000/eval/summary.json",
+            "docs/data/gpu_long_psc_seed13_eval/summary.json",
+            "docs/data/gpu_long_psc_seed13_eval_it2158/summary.json",
+        ] {
+            let s = round_trips(&repo(rel));
+            assert_eq!(s.condition_names().len(), 6, "{rel}");
+        }
+    }
+
+    #[test]
+    fn other_schemas_are_rejected_with_the_path() {
+        let text = std::fs::read_to_string(repo("docs/data/eval_example/summary.json")).unwrap();
+        let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        let clean = v["diagnostics"]["pooled_conditions"][0].as_str().unwrap().to_string();
+        // The nested form (`spearman_mean_return`) is not the schema.
+        let d = &mut v["conditions"][&clean]["diagnostics"];
+        d["spearman_mean_return"] = d["spearman"].take();
+        d.as_object_mut().unwrap().remove("spearman");
+        let e = EvalSummary::from_json_str(&v.to_string()).unwrap_err().to_string();
+        assert!(e.contains("spearman_mean_return") && e.contains(&clean), "{e}");
+        let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        v["summary_version"] = serde_json::json!(2);
+        let e = EvalSummary::from_json_str(&v.to_string()).unwrap_err().to_string();
+        assert!(e.contains("summary_version 2"), "{e}");
+    }
+
+    #[test]
+    fn condition_order_is_the_files() {
+        let text = std::fs::read_to_string(repo("docs/data/eval_example/summary.json")).unwrap();
+        let s = EvalSummary::from_json_str(&text).unwrap();
+        let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        let names = s.condition_names();
+        // serde_json's map sorts keys; the file's order is clean first, then noise.
+        let first_noise = names.iter().position(|n| s.condition(n).unwrap().noisy).unwrap();
+        assert!(names[..first_noise].iter().all(|n| !s.condition(n).unwrap().noisy));
+        assert!(names[first_noise..].iter().all(|n| s.condition(n).unwrap().noisy));
+        assert_eq!(names.len(), v["conditions"].as_object().unwrap().len());
+        let de = &mut serde_json::Deserializer::from_str(r#"{"b": 1, "a": 2}"#);
+        assert_eq!(ordered::deserialize::<_, u32>(de).unwrap(), [("b".into(), 1), ("a".into(), 2)]);
+        let de = &mut serde_json::Deserializer::from_str(r#"{"a": 1, "a": 2}"#);
+        let e = ordered::deserialize::<_, u32>(de).unwrap_err().to_string();
+        assert!(e.contains("`a` appears twice"), "{e}");
+    }
+
+    #[test]
+    fn checkpoint_iteration_from_the_id() {
+        let text = std::fs::read_to_string(repo("docs/data/eval_example/summary.json")).unwrap();
+        let mut s = EvalSummary::from_json_str(&text).unwrap();
+        s.checkpoint.iteration = None;
+        s.checkpoint_id = "run-x/iter_000012@sha".into();
+        assert_eq!(s.checkpoint_iteration(), Some(12));
+        s.checkpoint_id = "40".into();
+        assert_eq!(s.checkpoint_iteration(), Some(40));
+    }
+}
