@@ -73,14 +73,44 @@ fn evaluates_last_checkpoint_into_eval_dir() {
 }
 
 #[test]
-fn named_checkpoint_is_evaluated() {
-    // (Where an earlier checkpoint's evaluation goes is tested on `prepare` in eval.rs: the fake
-    // evaluation always writes RUN_DIR/eval/.)
+fn named_checkpoint_is_evaluated_next_to_the_final_evaluation() {
     let (tmp, run) = trained();
     let o = psc(tmp.path(), &["eval", "run", "--checkpoint", "3"]);
     assert_eq!(code(&o), 0, "{}", text(&o));
-    assert_eq!(summary(&run.join("eval/summary.json"))["checkpoint"]["id"], "iter_000003");
+    assert!(!run.join("eval/summary.json").exists(), "the final evaluation's place is kept");
+    let dir = run.join("eval/iter_000003");
+    assert_eq!(summary(&dir.join("summary.json"))["checkpoint"]["id"], "iter_000003");
+    assert!(dir.join("conditions.csv").is_file() && dir.join("diagnostics.csv").is_file());
     assert!(String::from_utf8_lossy(&o.stdout).contains("iter_000003 (iteration 3)"));
+}
+
+#[test]
+fn runtime_overrides_are_accepted_as_for_the_real_evaluation() {
+    let (tmp, run) = trained();
+    let o = psc(tmp.path(), &["eval", "run", "--set", "runtime.platform=cpu"]);
+    assert_eq!(code(&o), 0, "{}", text(&o));
+    assert!(run.join("eval/summary.json").is_file());
+}
+
+#[test]
+fn every_condition_of_the_occupancy_list_is_evaluated_and_reported() {
+    let (tmp, run) = trained();
+    let o = psc(tmp.path(), &["eval", "run", "--set", "eval.occupancy=[1, 2, 3, 4]"]);
+    assert_eq!(code(&o), 0, "{}", text(&o));
+    let out = String::from_utf8_lossy(&o.stdout).into_owned();
+    let rows: Vec<&str> =
+        out.lines().filter(|l| l.starts_with("clean_v") || l.starts_with("noise_v")).collect();
+    assert_eq!(rows.len(), 8, "{out}");
+    let s = summary(&run.join("eval/summary.json"));
+    let mean = s["mean_success_pct"].as_f64().expect("mean");
+    let o = psc(tmp.path(), &["report", "run", "--out", "rep"]);
+    assert_eq!(code(&o), 0, "{}", text(&o));
+    let md = std::fs::read_to_string(tmp.path().join("rep/report.md")).expect("report.md");
+    assert_eq!(md.matches("| v4 |").count(), 2, "clean_v4 and noise_v4:\n{md}");
+    // Table 2's per-seed mean is the mean over all eight conditions, as psc eval's.
+    assert!(md.contains(&format!("**{mean:.2}**")), "mean {mean:.2}:\n{md}");
+    let csv = std::fs::read_to_string(tmp.path().join("rep/runs.csv")).expect("runs.csv");
+    assert_eq!(csv.lines().count(), 1 + 8, "{csv}");
 }
 
 #[test]

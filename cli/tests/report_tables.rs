@@ -32,27 +32,37 @@ fn make_run(
     )
     .expect("manifest");
     let Some(success) = success else { return };
-    let mut conditions = serde_json::Map::new();
-    for (c, s) in CONDS.iter().zip(success) {
-        let mut v = serde_json::json!({"success_pct": s, "episodes": 200, "assignment_sha256": format!("hash-{}", &c[6..])});
-        if c.starts_with("clean") {
-            v["diagnostics"] = serde_json::json!({"spearman_mean_return": {"value": 0.0}});
-        }
-        conditions.insert(c.to_string(), v);
+    // The schema's example, on the six default conditions.
+    let mut summary = psc::eval_summary::EvalSummary::from_json_str(include_str!(
+        "../../docs/data/eval_example/summary.json"
+    ))
+    .expect("example");
+    let template = summary.conditions[0].1.clone();
+    let undefined = psc::eval_summary::Diagnostics::undefined("no positive state");
+    summary.conditions = CONDS
+        .iter()
+        .zip(success)
+        .map(|(c, s)| {
+            let mut r = template.clone();
+            r.noisy = c.starts_with("noise");
+            r.occupancy = c[7..].parse().expect("v");
+            r.success_pct = Some(s);
+            r.assignment_sha256 = format!("hash-{}", &c[6..]);
+            r.diagnostics = (!r.noisy).then(|| undefined.clone());
+            (c.to_string(), r)
+        })
+        .collect();
+    summary.checkpoint_id = format!("iter_{ckpt:06}");
+    summary.checkpoint.iteration = Some(ckpt);
+    let pooled = summary.diagnostics.as_mut().expect("pooled");
+    pooled.pooled_conditions = vec!["clean_v1".into(), "clean_v2".into(), "clean_v3".into()];
+    pooled.clean_pooled = undefined;
+    if let Some(x) = spearman {
+        pooled.clean_pooled.spearman = psc::eval_summary::Metric::value(x);
     }
-    let pooled = match spearman {
-        Some(x) => serde_json::json!({"spearman_mean_return": {"value": x},
-                                      "collision": {"auprc_gain": {"value": null, "reason": "no positive state"}}}),
-        None => serde_json::json!({}),
-    };
-    let summary = serde_json::json!({
-        "summary_version": 1,
-        "checkpoint": {"id": format!("iter_{ckpt:06}"), "iteration": ckpt},
-        "conditions": conditions,
-        "diagnostics": {"clean_pooled": pooled},
-    });
+    let summary = serde_json::to_string(&summary).expect("json");
     std::fs::create_dir_all(dir.join("eval")).expect("eval");
-    std::fs::write(dir.join("eval/summary.json"), summary.to_string()).expect("summary");
+    std::fs::write(dir.join("eval/summary.json"), summary).expect("summary");
 }
 
 fn report(dirs: &[&Path], out: &Path) -> (i32, String, String) {

@@ -1,71 +1,28 @@
 //! `psc eval` under `PSC_BACKEND=fake`: a deterministic stand-in for the Python evaluation, so
-//! that sweeps and reports can be tested end to end without Python.
+//! that the loop, sweeps and reports can be tested end to end without Python.
 //!
-//! It writes `RUN_DIR/eval/summary.json` in the schema of docs/evaluation.md §5 (plus
-//! `"backend": "fake"`, which `psc report` flags). What is real: the checkpoint it "evaluates" is
-//! located and verified like the real one (last complete checkpoint, or `--checkpoint ITER`), and
-//! each condition's `assignment_sha256` is computed from the documented grid (largest-remainder
-//! level counts, τ_i = i mod T, commands shifted once per lcm(T, C) envs) — so it equals the
-//! Python evaluator's. The success rates and diagnostics are pseudo-random numbers derived from
-//! (seed, method, condition, checkpoint iteration): deterministic, and not results of anything.
+//! `psc eval` checks the input exactly as for the real evaluation (`commands::eval::prepare`) and
+//! hands the verified job here. This writes `summary.json`, `conditions.csv` and `diagnostics.csv`
+//! into the job's output directory in the one summary schema ([`crate::eval_summary`]), marked
+//! `"backend": "fake"` (which `psc report` flags). The conditions follow `eval.occupancy` as the
+//! real grid does. The numbers are pseudo-random, derived from (seed, method, condition,
+//! checkpoint iteration): deterministic, and not results of anything. The grid itself is not laid
+//! out: `level_counts` and the per-level breakdowns are empty, per-episode means are null, and
+//! `assignment_sha256` is a digest of the eval grid's settings (equal for equal settings, never
+//! equal to a real evaluation's).
 
-use std::path::Path;
+use std::collections::BTreeMap;
 
 use anyhow::Context as _;
 use sha2::{Digest, Sha256};
 
-use crate::checkpoint;
+use crate::commands::eval::EvalJob;
 use crate::config::Config;
-use crate::error::bad_input;
-use crate::run_dir::{RunDir, checkpoint_name, write_atomic};
-
-/// Per-level env counts for occupancy exponent `v`: quotas N·(ℓ+1)^(v−1)/Σ (paper's ℓ = 1 … L) rounded by largest
-/// remainder, ties to the lower level (docs/evaluation.md §1), in exact integer arithmetic.
-pub fn level_counts(v: u32, num_levels: usize, num_envs: usize) -> Vec<usize> {
-    // the paper's 1-based levels: index l gets (l + 2)^(v − 1), as evaluation/grid.py
-    let w: Vec<u128> = (0..num_levels).map(|l| (l as u128 + 2).pow(v.saturating_sub(1))).collect();
-    let total: u128 = w.iter().sum();
-    let n = num_envs as u128;
-    let mut counts: Vec<usize> = w.iter().map(|wl| (n * wl / total) as usize).collect();
-    let left = num_envs - counts.iter().sum::<usize>();
-    let mut order: Vec<usize> = (0..num_levels).collect();
-    order.sort_by(|&a, &b| (n * w[b] % total).cmp(&(n * w[a] % total)).then(a.cmp(&b)));
-    for &l in order.iter().take(left) {
-        counts[l] += 1;
-    }
-    counts
-}
-
-fn gcd(a: usize, b: usize) -> usize {
-    if b == 0 { a } else { gcd(b, a % b) }
-}
-
-/// sha256 of the canonical assignment bytes of one occupancy condition.
-pub fn assignment_sha256(cfg: &Config, v: u32) -> String {
-    let n = cfg.eval.num_envs;
-    let t = cfg.env.terrain.num_types;
-    let c = cfg.eval.commands.len().max(1);
-    let counts = level_counts(v, cfg.env.terrain.num_levels, n);
-    let level: Vec<i32> =
-        counts.iter().enumerate().flat_map(|(l, &k)| std::iter::repeat_n(l as i32, k)).collect();
-    let lcm = t / gcd(t, c) * c;
-    let mut h = Sha256::new();
-    h.update(format!("psc-eval-assignment-v1 n={n}\n").as_bytes());
-    for l in &level {
-        h.update(l.to_le_bytes());
-    }
-    for i in 0..n {
-        h.update(((i % t) as i32).to_le_bytes());
-    }
-    for i in 0..n {
-        let k = i % (t * c);
-        let cmd = cfg.eval.commands.get((k + k / lcm) % c).copied().unwrap_or([0.0; 3]);
-        for x in cmd {
-            h.update((x as f32).to_le_bytes());
-        }
-    }
-    h.finalize().iter().map(|b| format!("{b:02x}")).collect()
-}
+use crate::eval_summary::{
+    CheckpointRef, ConditionResult, Diagnostics, EvalSummary, METRICS, Metric, PooledDiagnostics,
+    ProtocolConfig, ProtocolCritic, ProtocolEval, ProtocolTerrain, SUMMARY_VERSION,
+};
+use crate::run_dir::write_atomic;
 
 /// A number in [0, 1) from a label (the fake's only source of variation).
 fn unit(parts: &str) -> f64 {
@@ -74,154 +31,243 @@ fn unit(parts: &str) -> f64 {
     (x >> 11) as f64 / (1u64 << 53) as f64
 }
 
-/// Evaluate `run_dir` (fake): write `eval/summary.json` and `eval/conditions.csv`.
-pub fn evaluate(
-    run_dir: &Path,
-    checkpoint_iter: Option<u64>,
-    overrides: &[String],
-) -> anyhow::Result<()> {
-    let run = RunDir::open(run_dir)?;
-    for o in overrides {
-        if !o.trim_start().starts_with("eval.") {
-            return Err(bad_input(format!(
-                "--set {o}: only eval.* keys may be overridden at evaluation"
-            )));
-        }
-    }
-    let cfg = Config::load(&run.config_resolved(), overrides)?;
-    let manifest = run.read_manifest()?;
-    let ck_dir = match checkpoint_iter {
-        Some(it) => run.checkpoint(it),
-        None => {
-            let rel = manifest.last_checkpoint.clone().ok_or_else(|| {
-                bad_input(format!(
-                    "{} has no complete checkpoint yet: train it first",
-                    run_dir.display()
-                ))
-            })?;
-            run.root().join(rel)
-        }
-    };
-    if !ck_dir.join(checkpoint::MANIFEST_FILE).is_file() {
-        return Err(bad_input(format!("no complete checkpoint at {}", ck_dir.display())));
-    }
-    let ck = checkpoint::verify(&ck_dir)?;
-    let manifest_sha256 = checkpoint::sha256_file(&ck_dir.join(checkpoint::MANIFEST_FILE))?;
-    let method = cfg.curriculum.method.name();
-    let id = checkpoint_name(ck.iteration);
-    let key =
-        |cond: &str, what: &str| format!("{}|{method}|{cond}|{}|{what}", cfg.seed, ck.iteration);
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
 
-    let mut conditions = serde_json::Map::new();
-    let mut csv = String::from(
-        "condition,noisy,occupancy,episodes,successes,failures,success_pct,assignment_sha256\n",
-    );
-    let mut pcts = Vec::new();
+/// Evaluate the job (fake): write the three files into `job.out_dir`, return the summary.
+pub fn evaluate(job: &EvalJob) -> anyhow::Result<EvalSummary> {
+    let summary = fake_summary(job)?;
+    let out = &job.out_dir;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    write_atomic(&out.join("conditions.csv"), conditions_csv(&summary).as_bytes())?;
+    write_atomic(&out.join("diagnostics.csv"), diagnostics_csv(&summary).as_bytes())?;
+    write_atomic(&out.join("summary.json"), serde_json::to_string_pretty(&summary)?.as_bytes())?;
+    Ok(summary)
+}
+
+fn fake_summary(job: &EvalJob) -> anyhow::Result<EvalSummary> {
+    let cfg = &job.cfg;
+    let method = cfg.curriculum.method.name();
+    let key =
+        |cond: &str, what: &str| format!("{}|{method}|{cond}|{}|{what}", cfg.seed, job.iteration);
+    let grid = serde_json::to_string(&(&cfg.eval, &cfg.env.terrain, cfg.env.noise_scale))?;
+    let mut conditions = Vec::new();
+    let mut seconds = BTreeMap::from([("load".to_string(), 0.0)]);
     for noisy in [false, true] {
         for &v in &cfg.eval.occupancy {
             let name = format!("{}_v{v}", if noisy { "noise" } else { "clean" });
-            let u = unit(&key(&name, "success"));
-            let target = 80.0 + 15.0 * u
+            let target = 80.0 + 15.0 * unit(&key(&name, "success"))
                 - 1.5 * f64::from(v.saturating_sub(1))
                 - if noisy { 2.0 } else { 0.0 };
             let episodes = (cfg.eval.num_envs as u64).max(1) * 2;
             let successes = ((episodes as f64) * target / 100.0).round() as u64;
-            let pct = 100.0 * successes as f64 / episodes as f64;
-            pcts.push(pct);
-            let hash = assignment_sha256(&cfg, v);
-            let mut c = serde_json::json!({
-                "noisy": noisy, "occupancy": v,
-                "noise_scale": cfg.env.noise_scale
-                    * if noisy { cfg.eval.noise_multiplier } else { cfg.eval.clean_noise_scale },
-                "num_envs": cfg.eval.num_envs, "steps": cfg.eval.steps,
-                "level_counts": level_counts(v, cfg.env.terrain.num_levels, cfg.eval.num_envs),
-                "assignment_sha256": hash,
-                "episodes": episodes, "successes": successes, "failures": episodes - successes,
-                "success_pct": pct, "failure_causes": {"base_contact": episodes - successes},
-                "incomplete_at_cutoff": cfg.eval.num_envs,
-            });
-            if !noisy {
-                c["diagnostics"] = fake_diagnostics(&|what: &str| unit(&key(&name, what)));
-            }
-            csv.push_str(&format!(
-                "{name},{noisy},{v},{episodes},{successes},{},{pct},{hash}\n",
-                episodes - successes
-            ));
-            conditions.insert(name, c);
+            let failures = episodes - successes;
+            let scale = if noisy { cfg.eval.noise_multiplier } else { cfg.eval.clean_noise_scale };
+            let c = ConditionResult {
+                noisy,
+                occupancy: v,
+                noise_scale: cfg.env.noise_scale * scale,
+                num_envs: cfg.eval.num_envs as u64,
+                steps: cfg.eval.steps,
+                level_counts: Vec::new(),
+                assignment_sha256: hex(&Sha256::digest(format!("fake|{grid}|v={v}"))),
+                episodes,
+                successes,
+                failures,
+                success_pct: Some(100.0 * successes as f64 / episodes as f64),
+                failure_causes: BTreeMap::from([
+                    ("base_contact".to_string(), failures),
+                    ("physics_failure".to_string(), 0),
+                ]),
+                incomplete_at_cutoff: cfg.eval.num_envs as u64,
+                mean_collisions: None,
+                mean_contacts: None,
+                mean_episode_steps: None,
+                mean_episode_s: None,
+                episodes_by_level: Vec::new(),
+                success_pct_by_level: Vec::new(),
+                diagnostics: (!noisy).then(|| fake_diagnostics(&|what| unit(&key(&name, what)))),
+                seconds: 0.0,
+            };
+            seconds.insert(name.clone(), 0.0);
+            conditions.push((name, c));
         }
     }
-    let summary = serde_json::json!({
-        "summary_version": 1,
-        "backend": "fake",
-        "checkpoint": {"id": id, "dir": ck_dir, "manifest_sha256": manifest_sha256,
-                       "iteration": ck.iteration, "env_steps": ck.env_steps},
-        "config": {"seed": cfg.seed, "method": method, "eval": cfg.eval},
-        "conditions": conditions,
-        "mean_success_pct": pcts.iter().sum::<f64>() / pcts.len().max(1) as f64,
-        "diagnostics": {"clean_pooled": fake_diagnostics(&|what: &str| unit(&key("clean_pooled", what))),
-                        "pooled_conditions": ["clean_v1", "clean_v2", "clean_v3"]},
-    });
-    let eval_dir = run.eval_dir();
-    std::fs::create_dir_all(&eval_dir)
-        .with_context(|| format!("creating {}", eval_dir.display()))?;
-    write_atomic(&eval_dir.join("conditions.csv"), csv.as_bytes())?;
-    write_atomic(
-        &eval_dir.join("summary.json"),
-        serde_json::to_string_pretty(&summary)?.as_bytes(),
-    )?;
-    #[allow(clippy::print_stderr)]
-    {
-        eprintln!(
-            "fake evaluation of {} at {id} → {}",
-            run_dir.display(),
-            eval_dir.join("summary.json").display()
-        );
-    }
-    Ok(())
+    let pcts: Vec<f64> = conditions.iter().filter_map(|(_, c)| c.success_pct).collect();
+    let clean: Vec<String> =
+        conditions.iter().filter(|(_, c)| c.is_clean()).map(|(n, _)| n.clone()).collect();
+    let manifest_sha256 =
+        crate::checkpoint::sha256_file(&job.checkpoint_dir.join(crate::checkpoint::MANIFEST_FILE))?;
+    Ok(EvalSummary {
+        summary_version: SUMMARY_VERSION,
+        backend: Some("fake".into()),
+        checkpoint_id: job.checkpoint_id.clone(),
+        checkpoint_manifest_sha256: Some(manifest_sha256.clone()),
+        checkpoint: CheckpointRef {
+            id: job.checkpoint_id.clone(),
+            dir: job.checkpoint_dir.display().to_string(),
+            manifest_sha256: Some(manifest_sha256),
+            iteration: Some(job.manifest.iteration),
+            env_steps: Some(job.manifest.env_steps),
+        },
+        config: protocol_config(cfg),
+        mean_success_pct: (!pcts.is_empty()).then(|| pcts.iter().sum::<f64>() / pcts.len() as f64),
+        diagnostics: (!clean.is_empty()).then(|| PooledDiagnostics {
+            clean_pooled: fake_diagnostics(&|what| unit(&key("clean_pooled", what))),
+            pooled_conditions: clean,
+        }),
+        conditions,
+        seconds,
+    })
 }
 
-fn fake_diagnostics(u: &dyn Fn(&str) -> f64) -> serde_json::Value {
-    let m = |x: f64| serde_json::json!({"value": x});
-    serde_json::json!({
-        "spearman_mean_return": m(0.6 + 0.3 * u("spearman")),
-        "collision": {"auprc_gain": m(0.05 + 0.05 * u("col_auprc")), "top_decile_lift": m(5.0 + 2.0 * u("col_lift"))},
-        "contact": {"auprc_gain": m(0.4 + 0.1 * u("con_auprc")), "top_decile_lift": m(2.5 + 0.5 * u("con_lift"))},
-    })
+fn protocol_config(cfg: &Config) -> ProtocolConfig {
+    let ev = &cfg.eval;
+    ProtocolConfig {
+        seed: cfg.seed,
+        method: cfg.curriculum.method.name().to_string(),
+        eval: ProtocolEval {
+            num_envs: ev.num_envs as u64,
+            steps: ev.steps,
+            timeout_s: ev.timeout_s,
+            seed: ev.seed,
+            noise_multiplier: ev.noise_multiplier,
+            clean_noise_scale: ev.clean_noise_scale,
+            nominal_noise_scale: cfg.env.noise_scale,
+            occupancy: ev.occupancy.clone(),
+            horizon: ev.horizon,
+            commands: ev.commands.clone(),
+        },
+        terrain: ProtocolTerrain {
+            num_levels: cfg.env.terrain.num_levels as u64,
+            num_types: cfg.env.terrain.num_types as u64,
+            seed: cfg.env.terrain.seed,
+        },
+        control_dt: cfg.env.sim_dt * f64::from(cfg.env.decimation),
+        safety_discount: cfg.env.safety.discount,
+        safety_critic: ProtocolCritic {
+            num_quantiles: u64::from(cfg.safety_critic.num_quantiles),
+            alpha: cfg.safety_critic.alpha,
+        },
+    }
+}
+
+fn fake_diagnostics(u: &dyn Fn(&str) -> f64) -> Diagnostics {
+    let mut d = Diagnostics::undefined("");
+    d.spearman = Metric::value(0.6 + 0.3 * u("spearman"));
+    d.collision_auprc_gain = Metric::value(0.05 + 0.05 * u("col_auprc"));
+    d.collision_top_decile_lift = Metric::value(5.0 + 2.0 * u("col_lift"));
+    d.contact_auprc_gain = Metric::value(0.4 + 0.1 * u("con_auprc"));
+    d.contact_top_decile_lift = Metric::value(2.5 + 0.5 * u("con_lift"));
+    d
+}
+
+/// A CSV cell as the Python writer formats it: empty for null, shortest round-trip numbers.
+fn cell<T: serde::Serialize>(x: Option<T>) -> String {
+    match x.map(|x| serde_json::to_value(x)) {
+        Some(Ok(serde_json::Value::String(s))) => s,
+        Some(Ok(serde_json::Value::Null)) | None | Some(Err(_)) => String::new(),
+        Some(Ok(v)) => v.to_string(),
+    }
+}
+
+/// `conditions.csv` (docs/evaluation.md §5), the columns of `protocol.CONDITION_COLUMNS`.
+pub fn conditions_csv(s: &EvalSummary) -> String {
+    let mut out = String::from(
+        "condition,noisy,occupancy,noise_scale,num_envs,steps,episodes,successes,failures,\
+         success_pct,base_contact_failures,physics_failures,incomplete_at_cutoff,mean_collisions,\
+         mean_contacts,mean_episode_s,assignment_sha256\n",
+    );
+    for (name, c) in &s.conditions {
+        let row = [
+            name.clone(),
+            cell(Some(c.noisy)),
+            cell(Some(c.occupancy)),
+            cell(Some(c.noise_scale)),
+            cell(Some(c.num_envs)),
+            cell(Some(c.steps)),
+            cell(Some(c.episodes)),
+            cell(Some(c.successes)),
+            cell(Some(c.failures)),
+            cell(c.success_pct),
+            cell(c.failure_causes.get("base_contact")),
+            cell(c.failure_causes.get("physics_failure")),
+            cell(Some(c.incomplete_at_cutoff)),
+            cell(c.mean_collisions),
+            cell(c.mean_contacts),
+            cell(c.mean_episode_s),
+            c.assignment_sha256.clone(),
+        ];
+        out.push_str(&row.join(","));
+        out.push('\n');
+    }
+    out
+}
+
+/// `diagnostics.csv`: one row per (clean condition or `clean_pooled`, metric).
+pub fn diagnostics_csv(s: &EvalSummary) -> String {
+    let mut out = String::from("condition,metric,value,n,positives,prevalence,reason\n");
+    let per_condition = s
+        .conditions
+        .iter()
+        .filter_map(|(name, c)| Some((name.as_str(), c.diagnostics.as_ref()?)))
+        .chain(s.diagnostics.as_ref().map(|d| ("clean_pooled", &d.clean_pooled)));
+    for (name, d) in per_condition {
+        for key in METRICS {
+            let Some(m) = d.metric(key) else { continue };
+            let reason = m.reason.as_deref().unwrap_or("");
+            let reason = if reason.contains([',', '"', '\n']) {
+                format!("\"{}\"", reason.replace('"', "\"\""))
+            } else {
+                reason.to_string()
+            };
+            let row = [
+                name.to_string(),
+                key.to_string(),
+                cell(m.value),
+                cell(m.n),
+                cell(m.positives),
+                cell(m.prevalence),
+                reason,
+            ];
+            out.push_str(&row.join(","));
+            out.push('\n');
+        }
+    }
+    out
 }
 
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+    use std::path::Path;
 
-    #[test]
-    fn level_counts_match_the_documented_table() {
-        assert_eq!(level_counts(1, 10, 1000), vec![100; 10]);
-        assert_eq!(level_counts(2, 10, 1000), vec![31, 46, 62, 77, 92, 108, 123, 138, 154, 169]);
-        assert_eq!(level_counts(3, 10, 1000), vec![8, 18, 32, 49, 71, 97, 127, 160, 198, 240]);
-        assert_eq!(level_counts(2, 3, 36), vec![8, 12, 16]);
-        assert_eq!(level_counts(3, 3, 36), vec![5, 11, 20]);
+    /// The cells of a CSV (no quoted commas in these files but the reasons, which have none).
+    fn cells(text: &str) -> Vec<Vec<String>> {
+        text.lines().map(|l| l.split(',').map(str::to_string).collect()).collect()
     }
 
     #[test]
-    fn assignment_hashes_equal_the_python_evaluators() {
-        // From jax_pipeline/evaluation/grid.py (assign + assignment_sha256, 1-based occupancy levels), computed
-        // for these configs: the fake evaluation must name the same assignment as the real one.
-        let paper = Config::from_toml_str("").unwrap();
-        let quick = Config::load(
-            &Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/quickstart.toml"),
-            &[],
-        )
-        .unwrap();
-        let cases = [
-            (&quick, 1, "9c33bc8c17bdf47320ab22945d12dd657eb409250894ec5fbfbfde427ba272df"),
-            (&quick, 3, "a4a93ee6a0c87ac705b7cd59b28fa490965c69d11361af2420d6ce6cc4e859bf"),
-            (&paper, 1, "1d1c4c693835681f72e6828b89fcf2d3114f90bd93dcc7b9fc5544e14c62f832"),
-            (&paper, 2, "ab4239d777bb60048846b32338a7cc4cff4243fc252c75d1834c8ee6373676e1"),
-            (&paper, 3, "1b28a7238efe0bffe82c2050075ce6bc97a7919b039b3ade6553ce5617f2fff3"),
-        ];
-        for (cfg, v, want) in cases {
-            assert_eq!(assignment_sha256(cfg, v), want, "v={v}");
+    fn csvs_equal_the_python_writers() {
+        // The same summary through the Rust writer and through the Python one (the golden files):
+        // same columns, same rows, same values (numbers compared as numbers).
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/data/eval_example");
+        let read = |name: &str| std::fs::read_to_string(dir.join(name)).unwrap();
+        let s = EvalSummary::from_json_str(&read("summary.json")).unwrap();
+        for (name, ours) in
+            [("conditions.csv", conditions_csv(&s)), ("diagnostics.csv", diagnostics_csv(&s))]
+        {
+            let (ours, theirs) = (cells(&ours), cells(&read(name)));
+            assert_eq!(ours.len(), theirs.len(), "{name}");
+            assert_eq!(ours[0], theirs[0], "{name}: header");
+            for (a, b) in ours.iter().flatten().zip(theirs.iter().flatten()) {
+                match (a.parse::<f64>(), b.parse::<f64>()) {
+                    (Ok(x), Ok(y)) => assert_eq!(x, y, "{name}: {a} vs {b}"),
+                    _ => assert_eq!(a, b, "{name}"),
+                }
+            }
         }
     }
 }

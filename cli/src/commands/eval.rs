@@ -5,27 +5,28 @@
 //! (only `eval.*` and `runtime.*`: the policy was trained with everything else), the checkpoint
 //! and every checksum in its manifest — then hands the resolved config and the checkpoint to
 //! `jax_pipeline.api.evaluate`, which rolls out the conditions and writes `summary.json`,
-//! `conditions.csv` and `diagnostics.csv`. The summary comes back as JSON and is printed as a
-//! compact table. Bad input exits with 2 and writes nothing.
+//! `conditions.csv` and `diagnostics.csv`. The summary comes back as JSON, is read as the one
+//! summary schema ([`crate::eval_summary`]) and printed as a compact table, one row per condition
+//! of the summary. Bad input exits with 2 and writes nothing.
 //!
 //! Output goes to `RUN_DIR/eval/` when the run's last complete checkpoint is evaluated (what
 //! `psc report` and `psc sweep` read), and to `RUN_DIR/eval/iter_NNNNNN/` for an earlier one,
 //! so evaluating an intermediate checkpoint never replaces the final evaluation.
 //!
 //! Under `PSC_BACKEND=fake` (tests of the Rust side, no Python), after the same checks,
-//! `backend::fake_eval` writes a deterministic stand-in summary with the same schema, marked
-//! `"backend": "fake"`, into `RUN_DIR/eval/` (whatever the checkpoint).
+//! `backend::fake_eval` writes the same three files, in the same schema and place, with
+//! deterministic stand-in numbers, marked `"backend": "fake"`.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::Context as _;
-use serde_json::Value;
 
 use crate::backend::BackendKind;
 use crate::checkpoint::{self, CheckpointManifest};
 use crate::config::Config;
 use crate::error::bad_input;
+use crate::eval_summary::EvalSummary;
 use crate::run_dir::{RunDir, checkpoint_name};
 
 #[derive(Debug, clap::Args)]
@@ -68,22 +69,17 @@ pub fn run(args: EvalArgs) -> anyhow::Result<ExitCode> {
     let kind = BackendKind::from_env()?;
     let job = prepare(&args)?;
     let _lock = crate::run_dir::lock(job.run.root(), "eval")?;
-    let (summary, out_dir) = match kind {
-        BackendKind::Python => (evaluate_python(&job, args.venv.as_deref())?, job.out_dir.clone()),
-        BackendKind::Fake => {
-            crate::backend::fake_eval::evaluate(&args.run_dir, args.checkpoint, &args.set)?;
-            let path = job.run.eval_dir().join("summary.json");
-            let text = std::fs::read_to_string(&path)
-                .with_context(|| format!("reading {}", path.display()))?;
-            let summary = serde_json::from_str(&text)
-                .with_context(|| format!("parsing {}", path.display()))?;
-            (summary, job.run.eval_dir())
-        }
+    let summary = match kind {
+        BackendKind::Python => evaluate_python(&job, args.venv.as_deref())?,
+        BackendKind::Fake => crate::backend::fake_eval::evaluate(&job)?,
     };
     println!("{}", format_table(&job, &summary));
     #[allow(clippy::print_stderr)]
     {
-        eprintln!("wrote {}/{{summary.json, conditions.csv, diagnostics.csv}}", out_dir.display());
+        eprintln!(
+            "wrote {}/{{summary.json, conditions.csv, diagnostics.csv}}",
+            job.out_dir.display()
+        );
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -270,32 +266,22 @@ pub fn select_checkpoint(
 }
 
 #[cfg(feature = "python")]
-fn evaluate_python(job: &EvalJob, venv: Option<&Path>) -> anyhow::Result<Value> {
+fn evaluate_python(job: &EvalJob, venv: Option<&Path>) -> anyhow::Result<EvalSummary> {
     use crate::backend::python::{PythonRuntime, RuntimeSettings};
     let rt = PythonRuntime::start(&RuntimeSettings::new(&job.cfg, venv)?)?;
     let ckpt = job.checkpoint_dir.to_string_lossy().into_owned();
     let out = job.out_dir.to_string_lossy().into_owned();
     let text = rt.call_api("evaluate", &[&job.cfg.to_json()?, &ckpt, &out, &job.checkpoint_id])?;
-    serde_json::from_str(&text).context("jax_pipeline.api.evaluate returned invalid JSON")
+    EvalSummary::from_json_str(&text)
+        .context("jax_pipeline.api.evaluate returned a summary psc cannot read")
 }
 
 #[cfg(not(feature = "python"))]
-fn evaluate_python(_job: &EvalJob, _venv: Option<&Path>) -> anyhow::Result<Value> {
+fn evaluate_python(_job: &EvalJob, _venv: Option<&Path>) -> anyhow::Result<EvalSummary> {
     Err(bad_input(
         "this psc was built without the `python` feature; rebuild with `make build` \
          (or set PSC_BACKEND=fake for the test backend)",
     ))
-}
-
-/// The six condition names in report order (docs/evaluation.md).
-pub fn condition_names(cfg: &Config) -> Vec<String> {
-    let mut out = Vec::new();
-    for noise in ["clean", "noise"] {
-        for v in &cfg.eval.occupancy {
-            out.push(format!("{noise}_v{v}"));
-        }
-    }
-    out
 }
 
 /// Diagnostic keys of a clean condition, with the table's column heads.
@@ -307,8 +293,8 @@ const DIAGNOSTIC_COLUMNS: [(&str, &str); 5] = [
     ("contact_top_decile_lift", "cont lift"),
 ];
 
-/// The compact table of the six conditions printed by `psc eval`.
-pub fn format_table(job: &EvalJob, summary: &Value) -> String {
+/// The compact table printed by `psc eval`: one row per condition of the summary.
+pub fn format_table(job: &EvalJob, summary: &EvalSummary) -> String {
     let ev = &job.cfg.eval;
     let mut out = format!(
         "{} {} (iteration {}) — {} envs × {} control steps per condition{}\n",
@@ -317,11 +303,7 @@ pub fn format_table(job: &EvalJob, summary: &Value) -> String {
         job.iteration,
         ev.num_envs,
         ev.steps,
-        if summary.get("backend").and_then(Value::as_str) == Some("fake") {
-            " [FAKE BACKEND]"
-        } else {
-            ""
-        }
+        if summary.backend.as_deref() == Some("fake") { " [FAKE BACKEND]" } else { "" }
     );
     let mut head = format!(
         "{:<10} {:>9} {:>8} {:>8} {:>8} {:>8}",
@@ -332,37 +314,30 @@ pub fn format_table(job: &EvalJob, summary: &Value) -> String {
     }
     out.push_str(&head);
     out.push('\n');
-    let conditions = summary.get("conditions");
-    for name in condition_names(&job.cfg) {
-        let c = conditions.and_then(|c| c.get(&name));
-        let num = |key: &str, decimals: usize| -> String {
-            match c.and_then(|c| c.get(key)).and_then(Value::as_f64) {
-                Some(x) => format!("{x:.decimals$}"),
-                None => "—".to_string(),
-            }
-        };
+    let num = |x: Option<f64>, decimals: usize| -> String {
+        x.map_or_else(|| "—".to_string(), |x| format!("{x:.decimals$}"))
+    };
+    for (name, c) in &summary.conditions {
         let mut line = format!(
             "{:<10} {:>9} {:>8} {:>8} {:>8} {:>8}",
             name,
-            num("success_pct", 2),
-            num("episodes", 0),
-            num("failures", 0),
-            num("mean_collisions", 3),
-            num("mean_contacts", 3)
+            num(c.success_pct, 2),
+            c.episodes,
+            c.failures,
+            num(c.mean_collisions, 3),
+            num(c.mean_contacts, 3)
         );
-        let diag = c.and_then(|c| c.get("diagnostics"));
         for (key, _) in DIAGNOSTIC_COLUMNS {
-            let cell = match diag.map(|d| d.get(key).and_then(|m| m.get("value"))) {
+            let cell = match c.diagnostics.as_ref().and_then(|d| d.metric(key)) {
                 None => String::new(),
-                Some(Some(v)) if v.is_number() => format!("{:.3}", v.as_f64().unwrap_or(f64::NAN)),
-                Some(_) => "undef".to_string(),
+                Some(m) => m.value.map_or_else(|| "undef".to_string(), |v| format!("{v:.3}")),
             };
             line.push_str(&format!(" {cell:>11}"));
         }
         out.push_str(line.trim_end());
         out.push('\n');
     }
-    if let Some(m) = summary.get("mean_success_pct").and_then(Value::as_f64) {
+    if let Some(m) = summary.mean_success_pct {
         out.push_str(&format!("{:<10} {:>9.2}\n", "mean", m));
     }
     out.push_str(
@@ -377,7 +352,6 @@ mod tests {
     use crate::backend::fake::{FakeBackend, FakeOptions};
     use crate::checkpoint::CheckpointMeta;
     use crate::error::{EXIT_BAD_INPUT, exit_code_for};
-    use serde_json::json;
 
     #[test]
     fn overrides_limited_to_eval_and_runtime() {
@@ -484,28 +458,31 @@ mod tests {
             manifest,
             out_dir: run.eval_dir(),
         };
-        let summary = json!({
-            "conditions": {
-                "clean_v1": {"success_pct": 94.5, "episodes": 120, "failures": 7,
-                             "mean_collisions": 0.058, "mean_contacts": 1.25,
-                             "diagnostics": {"spearman": {"value": 0.773},
-                                             "collision_auprc_gain": {"value": null, "reason": "no positive states"}}},
-                "noise_v3": {"success_pct": 80.0, "episodes": 10, "failures": 2}
-            },
-            "mean_success_pct": 87.25
-        });
+        // The schema's example: clean_v1, clean_v3, noise_v1, noise_v3 (eval.occupancy = [1, 3]).
+        let mut summary = EvalSummary::from_json_str(include_str!(
+            "../../../docs/data/eval_example/summary.json"
+        ))
+        .expect("example");
+        summary.conditions[0].1.success_pct = Some(94.5);
+        summary.conditions[3].1.success_pct = None;
+        summary.mean_success_pct = Some(87.25);
         let t = format_table(&job, &summary);
         let lines: Vec<&str> = t.lines().collect();
         assert!(lines[0].contains("iter_000002 (iteration 2)"), "{t}");
-        assert_eq!(lines.len(), 1 + 1 + 6 + 1 + 1, "{t}");
+        assert_eq!(lines.len(), 1 + 1 + 4 + 1 + 1, "{t}");
+        let names: Vec<&str> =
+            lines[2..6].iter().map(|l| l.split(' ').next().unwrap_or("")).collect();
+        assert_eq!(names, ["clean_v1", "clean_v3", "noise_v1", "noise_v3"], "{t}");
+        let spearman = summary.conditions[0].1.diagnostics.as_ref().expect("clean").spearman.value;
         let clean = lines[2];
         assert!(
-            clean.starts_with("clean_v1") && clean.contains("94.50") && clean.contains("0.773"),
+            clean.contains("94.50") && clean.contains(&format!("{:.3}", spearman.expect("value"))),
             "{t}"
         );
-        assert!(clean.contains("undef"), "{t}");
-        assert!(lines[3].starts_with("clean_v2") && lines[3].contains("—"), "{t}");
-        assert!(lines[7].starts_with("noise_v3") && lines[7].contains("80.00"), "{t}");
-        assert!(lines[8].starts_with("mean") && lines[8].contains("87.25"), "{t}");
+        // clean_v3 saw no collision: its collision metrics are undefined.
+        assert!(lines[3].contains("undef"), "{t}");
+        assert!(lines[5].starts_with("noise_v3") && lines[5].contains("—"), "{t}");
+        assert!(!lines[5].contains("undef"), "noise conditions have no diagnostics: {t}");
+        assert!(lines[6].starts_with("mean") && lines[6].contains("87.25"), "{t}");
     }
 }

@@ -1,16 +1,21 @@
 //! The paper-style tables from a cohort of evaluated runs (paper Sec. 3, Tables 1–3):
 //! 1. success (%) per evaluation condition × method, mean ± s.d. over seeds, bold best mean;
-//! 2. safety-priority ablation: success averaged over the six conditions within each seed,
+//! 2. safety-priority ablation: success averaged over the evaluated conditions within each seed,
 //!    mean ± s.d., and the paired difference against PSC over shared seeds;
 //! 3. critic diagnostics: mean ± s.d. and 95 % t-interval over seeds.
 //!
 //! Nothing is dropped silently: a run without an evaluation (or a seed with no run) is listed as
 //! MISSING under every table, cells computed from fewer seeds than the cohort has show their `n`,
-//! and conditions evaluated on different assignments are flagged.
+//! conditions evaluated on different assignments are flagged, and runs evaluated on different
+//! condition sets are named.
+//!
+//! The conditions are the summaries' (`eval.occupancy` decides them): every condition any run has,
+//! clean before noise, in the evaluator's order.
 
 use std::collections::{BTreeMap, BTreeSet};
 
-use crate::report::runs::{CLEAN_CONDITIONS, CONDITIONS, DIAGNOSTICS, Diagnostic, RunInfo};
+use crate::eval_summary::Metric;
+use crate::report::runs::{DIAGNOSTICS, RunInfo};
 use crate::report::stats::{self, mean_sd};
 use crate::report::table::{Cell, Row, Table};
 
@@ -23,7 +28,52 @@ pub struct Cohort {
     pub labels: Vec<String>,
     pub seeds: Vec<u64>,
     pub runs: BTreeMap<(String, u64), RunInfo>,
+    /// Every condition of the runs' summaries, clean before noise, in the evaluators' order.
+    pub conditions: Vec<ConditionKey>,
     pub warnings: Vec<String>,
+}
+
+/// An evaluation condition as the summaries name and describe it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConditionKey {
+    pub name: String,
+    pub noisy: bool,
+    pub occupancy: u32,
+}
+
+/// The conditions of all `runs` (first seen first, then clean before noise), and a warning
+/// naming who was evaluated on which condition set when the sets differ.
+fn cohort_conditions(
+    runs: &BTreeMap<(String, u64), RunInfo>,
+) -> (Vec<ConditionKey>, Option<String>) {
+    let mut keys: Vec<ConditionKey> = Vec::new();
+    let mut sets: BTreeMap<Vec<String>, Vec<String>> = BTreeMap::new();
+    for ((label, seed), run) in runs {
+        let Some(eval) = &run.eval else { continue };
+        for (name, c) in &eval.conditions {
+            if !keys.iter().any(|k| k.name == *name) {
+                keys.push(ConditionKey {
+                    name: name.clone(),
+                    noisy: c.noisy,
+                    occupancy: c.occupancy,
+                });
+            }
+        }
+        let mut set: Vec<String> = eval.condition_names().into_iter().map(str::to_string).collect();
+        set.sort();
+        sets.entry(set).or_default().push(format!("{} seed {seed}", display_name(label)));
+    }
+    keys.sort_by_key(|k| k.noisy);
+    let warning = (sets.len() > 1).then(|| {
+        let parts: Vec<String> =
+            sets.iter().map(|(set, who)| format!("{} ({})", set.join(", "), who.join(", "))).collect();
+        format!(
+            "CONDITION SETS DIFFER: runs were evaluated on different conditions (eval.occupancy): {}; \
+             a run lacking a condition is MISSING there and left out of the per-seed means",
+            parts.join("; ")
+        )
+    });
+    (keys, warning)
 }
 
 /// Table order: the paper's methods first, then the ablations, then anything else by name.
@@ -109,13 +159,15 @@ impl Cohort {
                 fake.join(", ")
             ));
         }
-        let mut c = Cohort { labels, seeds, runs: map, warnings };
+        let (conditions, differ) = cohort_conditions(&map);
+        warnings.extend(differ);
+        let mut c = Cohort { labels, seeds, runs: map, conditions, warnings };
         c.check_checkpoints();
         c
     }
 
     /// Why (label, seed) has no value for `what`, or `None` when it has one.
-    fn missing_reason(&self, label: &str, seed: u64, conditions: &[&str]) -> Option<String> {
+    fn missing_reason(&self, label: &str, seed: u64, conditions: &[String]) -> Option<String> {
         let Some(run) = self.runs.get(&(label.to_string(), seed)) else {
             return Some("no run directory".into());
         };
@@ -128,8 +180,8 @@ impl Cohort {
         };
         let absent: Vec<&str> = conditions
             .iter()
-            .copied()
-            .filter(|c| eval.conditions.get(*c).and_then(|r| r.success_pct).is_none())
+            .map(String::as_str)
+            .filter(|c| eval.condition(c).and_then(|r| r.success_pct).is_none())
             .collect();
         (!absent.is_empty()).then(|| {
             format!(
@@ -141,7 +193,7 @@ impl Cohort {
     }
 
     /// `MISSING: …` lines for `labels` × every cohort seed.
-    fn missing_notes(&self, labels: &[String], conditions: &[&str]) -> Vec<String> {
+    fn missing_notes(&self, labels: &[String], conditions: &[String]) -> Vec<String> {
         let mut notes = Vec::new();
         for l in labels {
             for &s in &self.seeds {
@@ -154,13 +206,11 @@ impl Cohort {
     }
 
     fn success(&self, label: &str, seed: u64, condition: &str) -> Option<f64> {
-        self.runs
-            .get(&(label.to_string(), seed))?
-            .eval
-            .as_ref()?
-            .conditions
-            .get(condition)?
-            .success_pct
+        self.runs.get(&(label.to_string(), seed))?.eval.as_ref()?.condition(condition)?.success_pct
+    }
+
+    fn condition_names(&self) -> Vec<String> {
+        self.conditions.iter().map(|k| k.name.clone()).collect()
     }
 
     /// Warn when runs of one label (or the labels among themselves) were evaluated at different
@@ -169,16 +219,9 @@ impl Cohort {
         let mut per_label: BTreeMap<&str, BTreeMap<String, Vec<u64>>> = BTreeMap::new();
         for ((label, seed), run) in &self.runs {
             let Some(eval) = &run.eval else { continue };
-            let key = match (eval.checkpoint_iteration(), &eval.checkpoint_id) {
-                (Some(it), _) => format!("iteration {it}"),
-                (None, Some(id)) => format!("checkpoint {id:?}"),
-                (None, None) => {
-                    self.warnings.push(format!(
-                        "{} seed {seed}: eval/summary.json has no checkpoint_id; cannot verify which checkpoint was evaluated",
-                        display_name(label)
-                    ));
-                    continue;
-                }
+            let key = match eval.checkpoint_iteration() {
+                Some(it) => format!("iteration {it}"),
+                None => format!("checkpoint {:?}", eval.checkpoint_id),
             };
             per_label.entry(label).or_default().entry(key).or_default().push(*seed);
             if let (Some(it), Some(cfg)) = (eval.checkpoint_iteration(), run.configured_iterations)
@@ -219,39 +262,28 @@ impl Cohort {
     }
 
     /// Conditions whose runs do not share one `assignment_sha256` (→ flagged in Table 1).
-    pub fn assignment_flags(&self) -> BTreeMap<&'static str, String> {
+    pub fn assignment_flags(&self) -> BTreeMap<String, String> {
         let mut flags = BTreeMap::new();
-        for cond in CONDITIONS {
+        for cond in self.condition_names() {
             let mut hashes: BTreeMap<String, Vec<String>> = BTreeMap::new();
-            let mut without = Vec::new();
             for ((label, seed), run) in &self.runs {
-                let Some(c) = run.eval.as_ref().and_then(|e| e.conditions.get(cond)) else {
+                let Some(c) = run.eval.as_ref().and_then(|e| e.condition(&cond)) else {
                     continue;
                 };
                 let who = format!("{} seed {seed}", display_name(label));
-                match &c.assignment_sha256 {
-                    Some(h) => hashes.entry(h.clone()).or_default().push(who),
-                    None => without.push(who),
-                }
+                hashes.entry(c.assignment_sha256.clone()).or_default().push(who);
             }
             if hashes.len() > 1 {
                 let parts: Vec<String> = hashes
                     .iter()
                     .map(|(h, who)| format!("{}… ({})", &h[..h.len().min(12)], who.join(", ")))
                     .collect();
-                flags.insert(
-                    cond,
-                    format!(
-                        "{cond}: runs were evaluated on {} different assignments: {}",
-                        hashes.len(),
-                        parts.join("; ")
-                    ),
+                let flag = format!(
+                    "{cond}: runs were evaluated on {} different assignments: {}",
+                    hashes.len(),
+                    parts.join("; ")
                 );
-            } else if !without.is_empty() {
-                flags.insert(
-                    cond,
-                    format!("{cond}: no assignment_sha256 for {}", without.join(", ")),
-                );
+                flags.insert(cond, flag);
             }
         }
         flags
@@ -262,11 +294,10 @@ impl Cohort {
         let n = self.seeds.len();
         let flags = self.assignment_flags();
         let mut rows = Vec::new();
-        for cond in CONDITIONS {
-            let (group, v) = cond.split_once('_').unwrap_or((cond, ""));
-            let group = if group == "clean" { "Clean" } else { "Noise" };
-            let mut label = v.to_string();
-            if flags.contains_key(cond) {
+        for key in &self.conditions {
+            let group = if key.noisy { "Noise" } else { "Clean" };
+            let mut label = format!("v{}", key.occupancy);
+            if flags.contains_key(&key.name) {
                 label.push_str(" †");
             }
             let cells = self
@@ -274,14 +305,14 @@ impl Cohort {
                 .iter()
                 .map(|l| {
                     let xs: Vec<f64> =
-                        self.seeds.iter().filter_map(|&s| self.success(l, s, cond)).collect();
+                        self.seeds.iter().filter_map(|&s| self.success(l, s, &key.name)).collect();
                     mean_sd(&xs).map(|m| Cell::stat(m, n, 2)).unwrap_or(Cell::Missing)
                 })
                 .collect();
             rows.push(Row { group: Some(group.into()), label, cells });
         }
         let mut notes: Vec<String> = flags.values().map(|f| format!("† {f}")).collect();
-        notes.extend(self.missing_notes(&self.labels, &CONDITIONS));
+        notes.extend(self.missing_notes(&self.labels, &self.condition_names()));
         let mut t = Table {
             id: "success".into(),
             title: "Success per evaluation condition".into(),
@@ -298,14 +329,18 @@ impl Cohort {
         t
     }
 
-    /// Per-seed success averaged over the six conditions (seeds missing a condition are absent).
+    /// Per-seed success averaged over the cohort's conditions (seeds missing a condition are
+    /// absent, and named by the MISSING notes).
     pub fn seed_means(&self, label: &str) -> BTreeMap<u64, f64> {
         self.seeds
             .iter()
             .filter_map(|&s| {
-                let xs: Vec<f64> =
-                    CONDITIONS.iter().filter_map(|c| self.success(label, s, c)).collect();
-                (xs.len() == CONDITIONS.len())
+                let xs: Vec<f64> = self
+                    .conditions
+                    .iter()
+                    .filter_map(|c| self.success(label, s, &c.name))
+                    .collect();
+                (!xs.is_empty() && xs.len() == self.conditions.len())
                     .then(|| (s, xs.iter().sum::<f64>() / xs.len() as f64))
             })
             .collect()
@@ -341,12 +376,13 @@ impl Cohort {
         if !has_ref {
             notes.push("No PSC runs in this report: run `psc report` over the PSC cohort too (e.g. the sweep's `report_with`).".into());
         }
-        notes.extend(self.missing_notes(&self.labels, &CONDITIONS));
+        notes.extend(self.missing_notes(&self.labels, &self.condition_names()));
         let mut t = Table {
             id: "safety_ablation".into(),
             title: "Safety-priority ablation".into(),
             caption: format!(
-                "Success is averaged over the six evaluation conditions within each seed and reported as mean ± sample standard deviation over {n} training seeds. Δ denotes the paired difference relative to PSC (QC-CVaR)."
+                "Success is averaged over the {} evaluation conditions within each seed and reported as mean ± sample standard deviation over {n} training seeds. Δ denotes the paired difference relative to PSC (QC-CVaR).",
+                self.conditions.len()
             ),
             corner: "Priority".into(),
             columns: vec!["Success (%) ↑".into(), "Δ (pp)".into()],
@@ -359,22 +395,20 @@ impl Cohort {
 
     /// One seed's value of a diagnostic: the evaluator's value pooled over the clean conditions
     /// (`diagnostics.clean_pooled`) when the summary has it, else the mean over the clean
-    /// conditions where it is defined. `Err(reason)` when undefined; `None` when absent.
+    /// conditions (those without doubled noise, by the summary's `noisy`) where it is defined.
+    /// `Err(reason)` when undefined; `None` when absent.
     fn seed_diagnostic(&self, label: &str, seed: u64, key: &str) -> Option<Result<f64, String>> {
         let eval = self.runs.get(&(label.to_string(), seed))?.eval.as_ref()?;
-        match eval.pooled.get(key) {
-            Some(Diagnostic::Value(v)) => return Some(Ok(*v)),
-            Some(Diagnostic::Undefined { reason }) => {
-                return Some(Err(format!("clean_pooled: {reason}")));
-            }
-            None => {}
+        let undefined = |m: &Metric| m.reason.clone().unwrap_or_else(|| "no value".into());
+        if let Some(m) = eval.diagnostics.as_ref().and_then(|d| d.clean_pooled.metric(key)) {
+            return Some(m.value.ok_or_else(|| format!("clean_pooled: {}", undefined(m))));
         }
         let mut values = Vec::new();
         let mut reason = None;
-        for c in CLEAN_CONDITIONS {
-            match eval.conditions.get(c).and_then(|r| r.diagnostics.get(key)) {
-                Some(Diagnostic::Value(v)) => values.push(*v),
-                Some(Diagnostic::Undefined { reason: r }) => reason = Some(format!("{c}: {r}")),
+        for (c, r) in eval.conditions.iter().filter(|(_, r)| r.is_clean()) {
+            match r.diagnostics.as_ref().and_then(|d| d.metric(key)) {
+                Some(Metric { value: Some(v), .. }) => values.push(*v),
+                Some(m) => reason = Some(format!("{c}: {}", undefined(m))),
                 None => {}
             }
         }
@@ -390,7 +424,7 @@ impl Cohort {
         let n = self.seeds.len();
         let mut rows = Vec::new();
         let mut notes = vec![
-            "Each seed's value is the diagnostic pooled over the three clean conditions (the evaluator's `clean_pooled`; where a summary lacks it, the mean over the clean conditions where it is defined); the 95 % interval is mean ± t_{0.975, n−1}·s/√n.".to_string(),
+            "Each seed's value is the diagnostic pooled over the clean conditions (the evaluator's `clean_pooled`; where a summary lacks it, the mean over the clean conditions where it is defined); the 95 % interval is mean ± t_{0.975, n−1}·s/√n.".to_string(),
         ];
         let mut with_diag = Vec::new();
         for l in &self.labels {
@@ -470,23 +504,39 @@ impl Cohort {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
-    use crate::report::runs::{ConditionResult, EvalSummary};
+    use crate::eval_summary::{Diagnostics, EvalSummary};
     use std::path::PathBuf;
 
-    /// A run whose six conditions all have success `base + offset(condition)`.
-    fn run(label: &str, seed: u64, success: [f64; 6], ckpt: &str, hash: &str) -> RunInfo {
-        let mut conditions = BTreeMap::new();
-        for (c, s) in CONDITIONS.iter().zip(success) {
-            conditions.insert(
-                c.to_string(),
-                ConditionResult {
-                    success_pct: Some(s),
-                    episodes: Some(100),
-                    assignment_sha256: Some(hash.into()),
-                    diagnostics: BTreeMap::new(),
-                },
-            );
-        }
+    const SIX: [&str; 6] = ["clean_v1", "clean_v2", "clean_v3", "noise_v1", "noise_v2", "noise_v3"];
+
+    /// A summary of the schema's example with the conditions `names` (`clean_v<v>` /
+    /// `noise_v<v>`) at the given success, one assignment hash, no critic diagnostics.
+    pub(crate) fn summary(names: &[&str], success: &[f64], ckpt: &str, hash: &str) -> EvalSummary {
+        let mut s = EvalSummary::from_json_str(include_str!(
+            "../../../docs/data/eval_example/summary.json"
+        ))
+        .unwrap();
+        let template = s.conditions[0].1.clone();
+        s.conditions = names
+            .iter()
+            .zip(success)
+            .map(|(name, &pct)| {
+                let mut c = template.clone();
+                c.noisy = name.starts_with("noise");
+                c.occupancy = name[7..].parse().unwrap();
+                c.success_pct = Some(pct);
+                c.assignment_sha256 = hash.into();
+                c.diagnostics = None;
+                (name.to_string(), c)
+            })
+            .collect();
+        s.diagnostics = None;
+        s.checkpoint_id = ckpt.into();
+        s.checkpoint.iteration = None;
+        s
+    }
+
+    fn run_with(label: &str, seed: u64, eval: EvalSummary) -> RunInfo {
         RunInfo {
             dir: PathBuf::from(format!("/runs/{label}/seed_{seed}")),
             label: label.into(),
@@ -494,17 +544,75 @@ mod tests {
             seed,
             iteration: Some(10),
             configured_iterations: Some(10),
-            eval: Some(EvalSummary {
-                checkpoint_id: Some(ckpt.into()),
-                conditions,
-                ..Default::default()
-            }),
+            eval: Some(eval),
             eval_problem: None,
         }
     }
 
+    /// A run evaluated on the six default conditions at the given success.
+    fn run(label: &str, seed: u64, success: [f64; 6], ckpt: &str, hash: &str) -> RunInfo {
+        run_with(label, seed, summary(&SIX, &success, ckpt, hash))
+    }
+
     fn flat(x: f64) -> [f64; 6] {
         [x; 6]
+    }
+
+    #[test]
+    fn conditions_come_from_the_summaries() {
+        // eval.occupancy = [1, 2, 3, 4]: eight conditions, all reported, the mean over all eight.
+        let eight = [
+            "clean_v1", "clean_v2", "clean_v3", "clean_v4", "noise_v1", "noise_v2", "noise_v3",
+            "noise_v4",
+        ];
+        let pct = [90.0, 90.0, 90.0, 82.0, 90.0, 90.0, 90.0, 82.0];
+        let c = Cohort::new(vec![run_with("psc", 13, summary(&eight, &pct, "iter_000010", "h"))]);
+        let names: Vec<&str> = c.conditions.iter().map(|k| k.name.as_str()).collect();
+        assert_eq!(names, eight);
+        let md = c.success_table().markdown();
+        assert_eq!(md.matches("| v4 | **82.00** |").count(), 2, "{md}");
+        assert!(md.contains("| Noise | v1 | **90.00** |"), "{md}");
+        assert_eq!(c.seed_means("psc")[&13], 88.0);
+        let md = c.ablation_table().markdown();
+        assert!(md.contains("| PSC | **88.00** | — |"), "{md}");
+        assert!(md.contains("averaged over the 8 evaluation conditions"), "{md}");
+        assert!(c.warnings.iter().all(|w| !w.contains("CONDITION SETS")), "{:?}", c.warnings);
+
+        // A run on the six default conditions next to it: named, and MISSING where it lacks one.
+        let c = Cohort::new(vec![
+            run_with("psc", 13, summary(&eight, &pct, "iter_000010", "h")),
+            run("psc", 19, flat(94.0), "iter_000010", "h"),
+        ]);
+        let w = c.warnings.join("\n");
+        assert!(w.contains("CONDITION SETS DIFFER"), "{w}");
+        assert!(
+            w.contains("clean_v4, noise_v1, noise_v2, noise_v3, noise_v4 (PSC seed 13)"),
+            "{w}"
+        );
+        assert!(w.contains("noise_v3 (PSC seed 19)"), "{w}");
+        let md = c.success_table().markdown();
+        assert!(md.contains("| Clean | v1 | **92.00 ± 2.83** |"), "{md}");
+        assert!(md.contains("| v4 | **82.00** (n=1) |"), "{md}");
+        assert!(
+            md.contains("MISSING: PSC seed 19 — no success_pct for clean_v4, noise_v4"),
+            "{md}"
+        );
+        assert_eq!(c.seed_means("psc").keys().copied().collect::<Vec<_>>(), [13]);
+    }
+
+    #[test]
+    fn clean_means_not_noisy_whatever_the_name() {
+        // The critic diagnostics' fallback pools the conditions the summary calls clean.
+        // A noisy condition named like a clean one does not count as clean.
+        let mut e = summary(&["clean_v1", "noise_v1"], &[90.0, 90.0], "iter_000010", "h");
+        e.conditions[1].0 = "clean_v2".into();
+        let mut d = Diagnostics::undefined("none");
+        d.spearman = Metric::value(0.5);
+        e.conditions[0].1.diagnostics = Some(d.clone());
+        d.spearman = Metric::value(-0.5);
+        e.conditions[1].1.diagnostics = Some(d);
+        let c = Cohort::new(vec![run_with("psc", 13, e)]);
+        assert_eq!(c.seed_diagnostic("psc", 13, "spearman"), Some(Ok(0.5)));
     }
 
     #[test]
@@ -580,14 +688,12 @@ mod tests {
         for (seed, sp) in [(13, 0.7), (19, 0.8), (23, 0.9)] {
             let mut r = run("psc", seed, flat(93.0), "iter_000010", "h");
             let e = r.eval.as_mut().unwrap();
-            for (i, c) in CLEAN_CONDITIONS.iter().enumerate() {
-                let d = &mut e.conditions.get_mut(*c).unwrap().diagnostics;
+            for (i, (_, c)) in e.conditions.iter_mut().filter(|(_, c)| !c.noisy).enumerate() {
                 // Clean conditions differ by ±0.05 around the seed value: the mean is the seed value.
-                d.insert("spearman".into(), Diagnostic::Value(sp + 0.05 * (i as f64 - 1.0)));
-                d.insert(
-                    "collision_auprc_gain".into(),
-                    Diagnostic::Undefined { reason: "no collisions".into() },
-                );
+                let mut d = Diagnostics::undefined("no collisions");
+                d.spearman = Metric::value(sp + 0.05 * (i as f64 - 1.0));
+                d.contact_auprc_gain = Metric::value(0.25);
+                c.diagnostics = Some(d);
             }
             runs.push(r);
         }
@@ -602,7 +708,7 @@ mod tests {
                 || md.contains("|  | Collision AUPRC gain | undefined | undefined |"),
             "{md}"
         );
-        assert!(md.contains("Contact top-decile lift | MISSING | MISSING |"), "{md}");
+        assert!(md.contains("Contact AUPRC gain | 0.250 ± 0.000 |"), "{md}");
         assert!(
             md.contains("PSC Collision AUPRC gain undefined for seed 13 (clean_v3: no collisions)"),
             "{md}"
@@ -611,16 +717,22 @@ mod tests {
 
     #[test]
     fn pooled_diagnostics_take_precedence() {
+        let pooled = |sp: f64| {
+            let mut d = Diagnostics::undefined("x");
+            d.spearman = Metric::value(sp);
+            Some(crate::eval_summary::PooledDiagnostics {
+                clean_pooled: d,
+                pooled_conditions: vec!["clean_v1".into()],
+            })
+        };
         let mut r = run("psc", 13, flat(93.0), "iter_000010", "h");
         let e = r.eval.as_mut().unwrap();
-        e.conditions
-            .get_mut("clean_v1")
-            .unwrap()
-            .diagnostics
-            .insert("spearman".into(), Diagnostic::Value(0.1));
-        e.pooled.insert("spearman".into(), Diagnostic::Value(0.6));
+        let mut d = Diagnostics::undefined("x");
+        d.spearman = Metric::value(0.1);
+        e.conditions[0].1.diagnostics = Some(d);
+        e.diagnostics = pooled(0.6);
         let mut r2 = run("psc", 19, flat(93.0), "iter_000010", "h");
-        r2.eval.as_mut().unwrap().pooled.insert("spearman".into(), Diagnostic::Value(0.8));
+        r2.eval.as_mut().unwrap().diagnostics = pooled(0.8);
         let md = Cohort::new(vec![r, r2]).diagnostics_table().markdown();
         // mean 0.7, s = √0.02 = 0.141; 12.7062·0.141421/√2 = 1.27062 → [−0.571, 1.971].
         assert!(

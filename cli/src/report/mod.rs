@@ -25,7 +25,7 @@ use anyhow::Context;
 
 use crate::error::bad_input;
 use build::{Cohort, display_name};
-use runs::{CONDITIONS, DIAGNOSTICS, Diagnostic};
+use runs::DIAGNOSTICS;
 use table::Table;
 
 /// What `psc report` reads and where it writes.
@@ -220,8 +220,7 @@ fn markdown(
             (Some(i), None) => i.to_string(),
             _ => "?".into(),
         };
-        let ck =
-            r.eval.as_ref().and_then(|e| e.checkpoint_id.clone()).unwrap_or_else(|| "—".into());
+        let ck = r.eval.as_ref().map_or_else(|| "—".into(), |e| e.checkpoint_id.clone());
         let ev = match (&r.eval, &r.eval_problem) {
             (Some(_), _) => "ok".to_string(),
             (None, Some(p)) => format!("MISSING: {p}"),
@@ -254,9 +253,10 @@ fn runs_csv(cohort: &Cohort) -> String {
         }
     };
     for ((label, seed), r) in &cohort.runs {
-        let ck = r.eval.as_ref().and_then(|e| e.checkpoint_id.clone()).unwrap_or_default();
-        for cond in CONDITIONS {
-            let c = r.eval.as_ref().and_then(|e| e.conditions.get(cond));
+        let ck = r.eval.as_ref().map(|e| e.checkpoint_id.clone()).unwrap_or_default();
+        for key in &cohort.conditions {
+            let cond = key.name.as_str();
+            let c = r.eval.as_ref().and_then(|e| e.condition(cond));
             let mut row = vec![
                 q(label),
                 q(&r.method),
@@ -265,14 +265,12 @@ fn runs_csv(cohort: &Cohort) -> String {
                 q(&ck),
                 cond.to_string(),
                 c.and_then(|c| c.success_pct).map(|x| x.to_string()).unwrap_or_default(),
-                c.and_then(|c| c.episodes).map(|x| x.to_string()).unwrap_or_default(),
-                c.and_then(|c| c.assignment_sha256.clone()).unwrap_or_default(),
+                c.map(|c| c.episodes.to_string()).unwrap_or_default(),
+                c.map(|c| c.assignment_sha256.clone()).unwrap_or_default(),
             ];
             for (k, _, _) in DIAGNOSTICS {
-                row.push(match c.and_then(|c| c.diagnostics.get(k)) {
-                    Some(Diagnostic::Value(v)) => v.to_string(),
-                    _ => String::new(),
-                });
+                let m = c.and_then(|c| c.diagnostics.as_ref()).and_then(|d| d.metric(k));
+                row.push(m.and_then(|m| m.value).map(|v| v.to_string()).unwrap_or_default());
             }
             s.push_str(&row.join(","));
             s.push('\n');
