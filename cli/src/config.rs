@@ -30,10 +30,6 @@ use crate::types::{Dims, EventSpec};
 pub const EVENT_PAYLOAD_SIZES: [(&str, usize); 4] =
     [("friction", 1), ("base_mass", 1), ("base_com", 3), ("push", 9)];
 
-/// Payload length `P` of the plan tables: the longest payload of any known event type, so the
-/// shape does not depend on which events a config makes replayable.
-pub const MAX_PAYLOAD: usize = 9;
-
 /// The whole run config. Sections mirror the TOML tables.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -699,8 +695,14 @@ impl Config {
             b: self.env.commands.num_buckets,
             e: self.env.events.replayable.len(),
             r: self.curriculum.event_buffer_size,
-            p: MAX_PAYLOAD,
+            p: self.payload_len(),
         }
+    }
+
+    /// Payload length `P` of the event tables: the longest payload among the replayable events
+    /// (1 when none is replayable), the same rule the env applies to the shapes it builds.
+    pub fn payload_len(&self) -> usize {
+        self.event_specs().iter().map(|e| e.payload_size).max().unwrap_or(1)
     }
 
     /// The replayable events in the order of the E axis, with their payload sizes.
@@ -1212,7 +1214,23 @@ mod tests {
         assert_eq!((specs[0].name.as_str(), specs[0].payload_size), ("push", 9));
         assert_eq!((specs[1].name.as_str(), specs[1].payload_size), ("friction", 1));
         assert_eq!(cfg.dims().e, 2);
-        assert_eq!(cfg.dims().p, MAX_PAYLOAD);
+        assert_eq!(cfg.dims().p, 9);
+    }
+
+    #[test]
+    fn payload_length_follows_the_replayable_events() {
+        // Without `push` the longest payload is base_com's 3: the env builds its tables with P = 3,
+        // and a config that said 9 would be refused at start-up ("table sizes differ").
+        let p = |events: &str| {
+            Config::from_toml_str(&format!("[env.events]\nreplayable = {events}\n"))
+                .expect("cfg")
+                .dims()
+                .p
+        };
+        assert_eq!(p(r#"["friction", "base_mass", "base_com"]"#), 3);
+        assert_eq!(p(r#"["friction"]"#), 1);
+        assert_eq!(p("[]"), 1);
+        assert_eq!(p(r#"["push", "friction"]"#), 9);
     }
 
     #[test]
