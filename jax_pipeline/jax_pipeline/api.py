@@ -14,11 +14,10 @@ import time
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from jax_pipeline import config as config_lib
-from jax_pipeline.env.types import PlanArrays
+from jax_pipeline.env.types import PlanArrays, uniform_plan  # noqa: F401 (uniform_plan: part of the API)
 from jax_pipeline.learner import checkpoint
 from jax_pipeline.learner import episodes as episodes_lib
 from jax_pipeline.learner import metrics as metrics_lib
@@ -95,18 +94,6 @@ def validate_config(cfg: config_lib.Config) -> None:
         raise config_lib.ConfigError(f"safety_critic.alpha must lie in (0, 1], got {cfg.safety_critic.alpha}")
     if cfg.safety_critic.kappa <= 0.0:
         raise config_lib.ConfigError(f"safety_critic.kappa must be positive, got {cfg.safety_critic.kappa}")
-
-
-def uniform_plan(dims) -> PlanArrays:
-    """The plan of a run that has seen nothing: uniform contexts, empty event buffers, no replay
-    (Rust's `Plan::uniform`). Used by env.init at construction, before Rust sent any plan."""
-    t, l, b, e, r, p = dims
-    return PlanArrays(
-        ctx_probs=jnp.full((t, l, b), 1.0 / (l * b), jnp.float32),
-        evt_payload=jnp.zeros((t, l, b, e, r, p), jnp.float32),
-        evt_probs=jnp.zeros((t, l, b, e, r), jnp.float32),
-        evt_replay_prob=jnp.zeros((), jnp.float32),
-    )
 
 
 def _make_env(cfg: config_lib.Config):

@@ -21,6 +21,7 @@ import jax.numpy as jnp
 from jax_pipeline import config as config_mod
 from jax_pipeline.config import Config
 from jax_pipeline.env import RoughTerrainEnv
+from jax_pipeline.env.types import uniform_plan
 
 
 def physics_throughput(cfg: Config, num_envs: int, steps: int = 24, repeats: int = 2, seed: int = 0) -> dict:
@@ -31,7 +32,7 @@ def physics_throughput(cfg: Config, num_envs: int, steps: int = 24, repeats: int
     platform and device.
     """
     env = RoughTerrainEnv(cfg, num_envs=num_envs)
-    plan = env.empty_plan()
+    plan = uniform_plan(env.dims)
     key = jax.random.PRNGKey(seed)
     state = jax.jit(env.init)(key, plan)
 

@@ -22,23 +22,14 @@ import jax
 import numpy as np
 
 from jax_pipeline import config as config_lib
-
-
-def _uniform_numpy_plan(dims) -> dict:
-    t, l, b, e, r, p = dims
-    return {
-        "ctx_probs": np.full((t, l, b), 1.0 / (l * b), np.float32),
-        "evt_payload": np.zeros((t, l, b, e, r, p), np.float32),
-        "evt_probs": np.zeros((t, l, b, e, r), np.float32),
-        "evt_replay_prob": np.float32(0.0),
-    }
+from jax_pipeline.env.types import uniform_plan_host
 
 
 def _time_iterations(cfg: config_lib.Config, iterations: int) -> dict:
     from jax_pipeline.api import Session
 
     session = Session(json.dumps(config_lib.to_dict(cfg)))
-    plan = session.plan_arrays(_uniform_numpy_plan(session.dims))
+    plan = session.plan_arrays(uniform_plan_host(session.dims))
     iteration = session._program.iteration
     state = session.state
     start = time.perf_counter()

@@ -44,16 +44,11 @@ def make_brax_env(cfg: config_lib.Config):
     from brax.envs import base as brax_base
 
     from jax_pipeline.env import RoughTerrainEnv
-    from jax_pipeline.env.types import PlanArrays
+    from jax_pipeline.env.types import uniform_plan
 
     env = RoughTerrainEnv(cfg)
     d = env.dims
-    plan = PlanArrays(
-        ctx_probs=jnp.full((d.t, d.l, d.b), 1.0 / (d.l * d.b), jnp.float32),
-        evt_payload=jnp.zeros((d.t, d.l, d.b, d.e, d.r, d.p), jnp.float32),
-        evt_probs=jnp.zeros((d.t, d.l, d.b, d.e, d.r), jnp.float32),
-        evt_replay_prob=jnp.zeros((), jnp.float32),
-    )
+    plan = uniform_plan(d)
 
     class BatchedRoughTerrain(brax_base.Env):
         """All N envs in one Brax ``State``; ``done`` marks envs our env just auto-reset."""

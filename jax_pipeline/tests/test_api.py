@@ -15,19 +15,14 @@ import pytest
 
 from jax_pipeline import api
 from jax_pipeline import config as config_lib
+from jax_pipeline.env.types import uniform_plan_host
 from jax_pipeline.learner import checkpoint
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
 def _plan(session):
-    t, l, b, e, r, p = session.dims
-    return {
-        "ctx_probs": np.full((t, l, b), 1.0 / (l * b), np.float32),
-        "evt_payload": np.zeros((t, l, b, e, r, p), np.float32),
-        "evt_probs": np.zeros((t, l, b, e, r), np.float32),
-        "evt_replay_prob": np.float32(0.0),
-    }
+    return uniform_plan_host(session.dims)
 
 
 def _leaves(session):

@@ -18,6 +18,7 @@ from jax_pipeline import config
 from jax_pipeline.env import EvalAssignment, PlanArrays, RoughTerrainEnv, generate_terrain
 from jax_pipeline.env import observations, robot
 from jax_pipeline.env.terrain import TERRAIN_TYPES
+from jax_pipeline.env.types import uniform_plan
 
 ROOT = Path(__file__).resolve().parents[2]
 N = 4
@@ -56,7 +57,7 @@ def step(env):
 
 @pytest.fixture(scope="module")
 def plan(env):
-    return env.empty_plan()
+    return uniform_plan(env.dims)
 
 
 def place(state, xy, z, quat=(1.0, 0.0, 0.0, 0.0), joints=None):
@@ -306,7 +307,7 @@ def test_progression_and_graduation_at_reset(env, init, step):
     d = env.dims
     ctx_probs = np.zeros((d.t, d.l, d.b), np.float32)
     ctx_probs[:, 0, 2] = 1.0  # graduated envs always draw (ℓ = 0, b = 2)
-    plan = env.empty_plan().replace(ctx_probs=jnp.asarray(ctx_probs))
+    plan = uniform_plan(env.dims).replace(ctx_probs=jnp.asarray(ctx_probs))
     s = init(jax.random.PRNGKey(15), plan)
     # Base below the ground: every env terminates in its first step.
     s = place(s, FLAT_XY, 0.05)
@@ -339,7 +340,7 @@ def test_pushes_follow_the_replayed_schedule(env, init, step):
     still = [0.1, 0.0, 0.0, 0.2, 0.0, 0.0, 0.1, 0.0, 0.0]
     pushed = init(jax.random.PRNGKey(16), _replay_plan(env, 0, {**base, "push": push}))
     quiet = init(jax.random.PRNGKey(16), _replay_plan(env, 0, {**base, "push": still}))
-    plan = env.empty_plan()
+    plan = uniform_plan(env.dims)
     pushed = place(pushed, FLAT_XY, robot.DEFAULT_BASE_HEIGHT + 0.002)
     quiet = place(quiet, FLAT_XY, robot.DEFAULT_BASE_HEIGHT + 0.002)
     for t in range(1, 6):

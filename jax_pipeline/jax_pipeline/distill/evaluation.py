@@ -36,9 +36,9 @@ def state_template(cfg: config_lib.Config, env: Any) -> Any:
         if safety is not None:
             p = safety.init(key, jnp.zeros((1, env.critic_obs_size), jnp.float32))
             teacher = {"safety": p, "safety_target": p}
-        from jax_pipeline.evaluation.rollout import empty_plan
+        from jax_pipeline.env.types import uniform_plan
 
-        return iteration_lib.init_distill_state(cfg, env, student, teacher, empty_plan(env.dims), key)
+        return iteration_lib.init_distill_state(cfg, env, student, teacher, uniform_plan(env.dims), key)
 
     return jax.eval_shape(build)
 

@@ -227,16 +227,6 @@ class RoughTerrainEnv:
     # ----------------------------------------------------------------------------------------------
     # Public helpers
 
-    def empty_plan(self) -> PlanArrays:
-        """A plan with uniform ctx_probs and empty event buffers (benchmarks, tests, Baseline start)."""
-        d = self.dims
-        return PlanArrays(
-            ctx_probs=jnp.full((d.t, d.l, d.b), 1.0 / (d.l * d.b), jnp.float32),
-            evt_payload=jnp.zeros((d.t, d.l, d.b, d.e, d.r, d.p), jnp.float32),
-            evt_probs=jnp.zeros((d.t, d.l, d.b, d.e, d.r), jnp.float32),
-            evt_replay_prob=jnp.zeros((), jnp.float32),
-        )
-
     def height_scan_shifted(self, qpos: jax.Array, offset: jax.Array) -> jax.Array:
         """The policy's height scan f32[N, 187] read as if the base stood at its position plus
         ``offset`` f32[N, 3] (x, y, z in the world frame): the scan of a map that is misregistered by

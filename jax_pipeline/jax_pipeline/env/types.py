@@ -9,6 +9,8 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 
@@ -29,6 +31,24 @@ class PlanArrays:
     evt_payload: jax.Array  # f32[T, L, B, E, R, P]
     evt_probs: jax.Array  # f32[T, L, B, E, R]
     evt_replay_prob: jax.Array  # f32[]
+
+
+def uniform_plan(dims) -> PlanArrays:
+    """The plan of a run that has seen nothing (Rust's `Plan::uniform`): uniform contexts, empty
+    event buffers, no replay. Also the plan of evaluation and play, where contexts come from the
+    assignment and events are always fresh. ``dims`` = (T, L, B, E, R, P)."""
+    t, l, b, e, r, p = (int(d) for d in dims)
+    return PlanArrays(
+        ctx_probs=jnp.full((t, l, b), 1.0 / (l * b), jnp.float32),
+        evt_payload=jnp.zeros((t, l, b, e, r, p), jnp.float32),
+        evt_probs=jnp.zeros((t, l, b, e, r), jnp.float32),
+        evt_replay_prob=jnp.zeros((), jnp.float32),
+    )
+
+
+def uniform_plan_host(dims) -> dict:
+    """`uniform_plan` as the host arrays Rust sends (the argument of `Session.step`)."""
+    return {k: np.asarray(v) for k, v in vars(uniform_plan(dims)).items()}
 
 
 @struct.dataclass

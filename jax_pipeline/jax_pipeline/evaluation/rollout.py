@@ -31,7 +31,7 @@ import numpy as np
 from flax import serialization
 
 from jax_pipeline import config as config_lib
-from jax_pipeline.env.types import PlanArrays
+from jax_pipeline.env.types import PlanArrays, uniform_plan
 from jax_pipeline.evaluation.grid import Condition
 from jax_pipeline.learner import checkpoint as ckpt_lib
 from jax_pipeline.learner import networks as nets
@@ -56,22 +56,11 @@ def eval_env_config(cfg: config_lib.Config, noise_scale: float) -> config_lib.Co
     return dataclasses.replace(cfg, env=env)
 
 
-def empty_plan(dims) -> PlanArrays:
-    """Sampling tables for evaluation: contexts come from the assignment, events are always fresh."""
-    t, l, b, e, r, p = (int(d) for d in dims)
-    return PlanArrays(
-        ctx_probs=jnp.full((t, l, b), 1.0 / (l * b), jnp.float32),
-        evt_payload=jnp.zeros((t, l, b, e, r, p), jnp.float32),
-        evt_probs=jnp.zeros((t, l, b, e, r), jnp.float32),
-        evt_replay_prob=jnp.zeros((), jnp.float32),
-    )
-
-
 def state_template(cfg: config_lib.Config, env: Any, networks: nets.Networks) -> Any:
     """The TrainingState's structure, shapes and dtypes for `cfg` (jax.eval_shape: no compile, no
     device memory) — what a saved checkpoint is checked against."""
     return jax.eval_shape(
-        lambda: init_training_state(cfg, env, networks, empty_plan(env.dims), jax.random.PRNGKey(cfg.seed))
+        lambda: init_training_state(cfg, env, networks, uniform_plan(env.dims), jax.random.PRNGKey(cfg.seed))
     )
 
 
@@ -202,8 +191,8 @@ def _build_program(env: Any, tail_count: int, chunk_steps: int) -> _Program:
         from jax_pipeline.distill import evaluation as student_eval
 
         init, chunk = student_eval.make_program(env, cfg, tail_count, chunk_steps)
-        return _Program(env, init, chunk, empty_plan(env.dims))
-    return _Program(env, jax.jit(env.init), make_chunk(env, tail_count, chunk_steps), empty_plan(env.dims))
+        return _Program(env, init, chunk, uniform_plan(env.dims))
+    return _Program(env, jax.jit(env.init), make_chunk(env, tail_count, chunk_steps), uniform_plan(env.dims))
 
 
 @functools.lru_cache(maxsize=8)

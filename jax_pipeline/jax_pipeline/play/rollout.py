@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jax_pipeline import config as config_lib
-from jax_pipeline.env.types import EvalAssignment, PlanArrays
+from jax_pipeline.env.types import EvalAssignment, PlanArrays, uniform_plan
 from jax_pipeline.learner import networks as nets
 
 CHUNK_STEPS = 50
@@ -78,16 +78,6 @@ def _record(state, out, obs, action, command, first):
         "collision": out.collision,
         "contact": out.contact,
     }
-
-
-def _plan(dims) -> PlanArrays:
-    t, l, b, e, r, p = (int(d) for d in dims)
-    return PlanArrays(
-        ctx_probs=jnp.full((t, l, b), 1.0 / (l * b), jnp.float32),
-        evt_payload=jnp.zeros((t, l, b, e, r, p), jnp.float32),
-        evt_probs=jnp.zeros((t, l, b, e, r), jnp.float32),
-        evt_replay_prob=jnp.zeros((), jnp.float32),
-    )
 
 
 def make_chunk(env: Any, num_steps: int) -> Callable:
@@ -146,8 +136,8 @@ def _program(canonical_config_json: str) -> Program:
     env = RoughTerrainEnv(cfg)
     if cfg.distill is not None:
         init, chunk = make_student_program(env, cfg.distill, CHUNK_STEPS)
-        return Program(env, init, chunk, _plan(env.dims), student=True)
-    return Program(env, jax.jit(env.init), make_chunk(env, CHUNK_STEPS), _plan(env.dims))
+        return Program(env, init, chunk, uniform_plan(env.dims), student=True)
+    return Program(env, jax.jit(env.init), make_chunk(env, CHUNK_STEPS), uniform_plan(env.dims))
 
 
 def program(cfg: config_lib.Config, num_envs: int) -> Program:
