@@ -729,6 +729,38 @@ impl Config {
         self.env.num_envs as u64 * steps
     }
 
+    /// `[eval]`'s ranges: checked with the rest, so that `psc train` refuses a run whose final
+    /// evaluation could not run, and `psc eval --set eval.*` is checked the same way.
+    fn eval_problems(&self) -> Vec<String> {
+        let ev = &self.eval;
+        let control_dt = self.env.sim_dt * self.env.decimation as f64;
+        let mut problems = Vec::new();
+        let mut need = |ok: bool, msg: String| {
+            if !ok {
+                problems.push(msg);
+            }
+        };
+        need(ev.num_envs >= 1, "eval.num_envs must be ≥ 1".into());
+        need(ev.steps >= 1, "eval.steps must be ≥ 1".into());
+        need(ev.horizon >= 1, "eval.horizon must be ≥ 1".into());
+        need(
+            ev.timeout_s >= control_dt,
+            format!("eval.timeout_s must be at least one control step ({control_dt} s)"),
+        );
+        need(ev.noise_multiplier >= 0.0, "eval.noise_multiplier must be ≥ 0".into());
+        need(ev.clean_noise_scale >= 0.0, "eval.clean_noise_scale must be ≥ 0".into());
+        need(
+            !ev.commands.is_empty(),
+            "eval.commands must list at least one (vx, vy, ωz) command".into(),
+        );
+        let mut seen = std::collections::BTreeSet::new();
+        need(
+            !ev.occupancy.is_empty() && ev.occupancy.iter().all(|v| seen.insert(*v)),
+            "eval.occupancy must list distinct exponents v (e.g. [1, 2, 3])".into(),
+        );
+        problems
+    }
+
     /// Range checks that serde types cannot express. Errors are [`crate::error::BadInput`].
     pub fn validate(&self) -> anyhow::Result<()> {
         let mut problems: Vec<String> = Vec::new();
@@ -858,6 +890,7 @@ impl Config {
         if let Some(d) = &self.distill {
             problems.extend(d.problems(self.env.num_envs));
         }
+        problems.extend(self.eval_problems());
         if problems.is_empty() {
             Ok(())
         } else {

@@ -97,7 +97,6 @@ pub fn prepare(args: &EvalArgs) -> anyhow::Result<EvalJob> {
         )));
     }
     let cfg = Config::load(&run.config_resolved(), &args.set)?;
-    check_eval_config(&cfg)?;
     let (iteration, dir, manifest, is_last) =
         resolve_checkpoint(&run, &run_manifest, args.checkpoint)?;
     check_checkpoint(&dir, iteration, &manifest)?;
@@ -162,44 +161,6 @@ pub fn check_overrides(set: &[String]) -> anyhow::Result<()> {
         }
     }
     Ok(())
-}
-
-/// Range checks of `[eval]` (the general config validation does not cover them), so that a bad
-/// `--set eval.…` is bad input before Python starts.
-pub fn check_eval_config(cfg: &Config) -> anyhow::Result<()> {
-    let ev = &cfg.eval;
-    let control_dt = cfg.env.sim_dt * cfg.env.decimation as f64;
-    let mut problems = Vec::new();
-    if ev.num_envs < 1 {
-        problems.push("eval.num_envs must be ≥ 1".to_string());
-    }
-    if ev.steps < 1 {
-        problems.push("eval.steps must be ≥ 1".to_string());
-    }
-    if ev.horizon < 1 {
-        problems.push("eval.horizon must be ≥ 1".to_string());
-    }
-    if ev.timeout_s.is_nan() || ev.timeout_s < control_dt {
-        problems.push(format!("eval.timeout_s must be at least one control step ({control_dt} s)"));
-    }
-    if ev.noise_multiplier.is_nan() || ev.noise_multiplier < 0.0 {
-        problems.push("eval.noise_multiplier must be ≥ 0".to_string());
-    }
-    if ev.clean_noise_scale.is_nan() || ev.clean_noise_scale < 0.0 {
-        problems.push("eval.clean_noise_scale must be ≥ 0".to_string());
-    }
-    if ev.commands.is_empty() {
-        problems.push("eval.commands must list at least one (vx, vy, ωz) command".to_string());
-    }
-    let mut seen = std::collections::BTreeSet::new();
-    if ev.occupancy.is_empty() || !ev.occupancy.iter().all(|v| seen.insert(*v)) {
-        problems.push("eval.occupancy must list distinct exponents v (e.g. [1, 2, 3])".to_string());
-    }
-    if problems.is_empty() {
-        Ok(())
-    } else {
-        Err(bad_input(format!("invalid evaluation config: {}", problems.join("; "))))
-    }
 }
 
 /// The checkpoint to evaluate: `iter_<ITER>` if asked, else the run manifest's last one.
@@ -366,12 +327,12 @@ mod tests {
     #[test]
     fn eval_config_ranges() {
         let ok = Config::default();
-        check_eval_config(&ok).expect("paper defaults");
+        ok.validate().expect("paper defaults");
         let mut bad = Config::default();
         bad.eval.horizon = 0;
         bad.eval.occupancy = vec![1, 1];
         bad.eval.timeout_s = 0.001;
-        let e = check_eval_config(&bad).expect_err("bad");
+        let e = bad.validate().expect_err("bad");
         assert_eq!(exit_code_for(&e), EXIT_BAD_INPUT);
         let msg = format!("{e}");
         for want in ["eval.horizon", "eval.occupancy", "eval.timeout_s"] {
