@@ -2,49 +2,20 @@
 //! choice, output location, and every bad-input path (exit 2, nothing written). The real JAX
 //! evaluation is exercised by tests/test_eval_cli.py.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
-const CONFIG: &str = r#"
-seed = 7
-[run]
-iterations = 6
-checkpoint_every = 3
-[runtime]
-platform = "cpu"
-[env]
-num_envs = 8
-[env.terrain]
-num_levels = 3
-num_types = 2
-max_init_level = 1
-[curriculum]
-event_buffer_size = 4
-"#;
+use std::path::{Path, PathBuf};
+use std::process::Output;
+
+use common::{code, fake_config, fake_psc, output_text as text};
 
 fn psc(dir: &Path, args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_psc"))
-        .args(args)
-        .current_dir(dir)
-        .env("PSC_BACKEND", "fake")
-        .env("PSC_PROGRESS", "plain")
-        .env_remove("PSC_FAKE_NAN_AT")
-        .env_remove("PSC_FAKE_SLEEP_MS")
-        .output()
-        .expect("run psc")
-}
-
-fn code(o: &Output) -> i32 {
-    o.status.code().unwrap_or(-1)
-}
-
-fn text(o: &Output) -> String {
-    format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+    fake_psc(dir, args).output().expect("run psc")
 }
 
 fn trained() -> (tempfile::TempDir, PathBuf) {
     let tmp = tempfile::tempdir().expect("tmp");
-    std::fs::write(tmp.path().join("cfg.toml"), CONFIG).expect("cfg");
+    std::fs::write(tmp.path().join("cfg.toml"), fake_config(6, 3)).expect("cfg");
     let o = psc(tmp.path(), &["train", "--config", "cfg.toml", "--out", "run"]);
     assert_eq!(code(&o), 0, "{}", text(&o));
     let run = tmp.path().join("run");
@@ -52,7 +23,7 @@ fn trained() -> (tempfile::TempDir, PathBuf) {
 }
 
 fn summary(path: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(path).expect("summary")).expect("json")
+    common::read_json(path)
 }
 
 #[test]

@@ -10,10 +10,10 @@
 
 mod common;
 
-use common::test_venv;
+use common::{code, stderr, test_venv};
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Command;
 
 const CONFIG: &str = r#"
 seed = 3
@@ -65,29 +65,12 @@ impl Sandbox {
     }
 }
 
-fn code(o: &Output) -> i32 {
-    o.status.code().unwrap_or(-1)
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
 fn lines(path: &Path) -> Vec<serde_json::Value> {
-    std::fs::read_to_string(path)
-        .expect("read")
-        .lines()
-        .map(|l| serde_json::from_str(l).expect("json"))
-        .collect()
+    common::jsonl(path)
 }
 
-fn strip_timing(mut v: Vec<serde_json::Value>) -> Vec<serde_json::Value> {
-    for line in &mut v {
-        for k in psc::logging::TIMING_FIELDS {
-            line.as_object_mut().expect("obj").remove(k);
-        }
-    }
-    v
+fn strip_timing(v: Vec<serde_json::Value>) -> Vec<serde_json::Value> {
+    common::without_timing(v)
 }
 
 #[test]

@@ -1,26 +1,13 @@
 //! The run loop end to end through the real `psc` binary with the fake backend
 //! (`PSC_BACKEND=fake`): checkpoint cadence, NaN stop, SIGTERM, kill + resume, bad input.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-const CONFIG: &str = r#"
-seed = 7
-[run]
-iterations = 10
-checkpoint_every = 3
-[runtime]
-platform = "cpu"
-[env]
-num_envs = 8
-[env.terrain]
-num_levels = 3
-num_types = 2
-max_init_level = 1
-[curriculum]
-event_buffer_size = 4
-"#;
+use common::{code, fake_config, fake_psc, stderr};
 
 struct Sandbox {
     dir: tempfile::TempDir,
@@ -29,21 +16,14 @@ struct Sandbox {
 impl Sandbox {
     fn new() -> Sandbox {
         let dir = tempfile::tempdir().expect("tmp");
-        std::fs::write(dir.path().join("cfg.toml"), CONFIG).expect("write cfg");
+        std::fs::write(dir.path().join("cfg.toml"), fake_config(10, 3)).expect("write cfg");
         Sandbox { dir }
     }
     fn path(&self, rel: &str) -> PathBuf {
         self.dir.path().join(rel)
     }
     fn cmd(&self, args: &[&str]) -> Command {
-        let mut c = Command::new(env!("CARGO_BIN_EXE_psc"));
-        c.args(args)
-            .current_dir(self.dir.path())
-            .env("PSC_BACKEND", "fake")
-            .env("PSC_PROGRESS", "plain")
-            .env_remove("PSC_FAKE_NAN_AT")
-            .env_remove("PSC_FAKE_SLEEP_MS");
-        c
+        fake_psc(self.dir.path(), args)
     }
     fn train(&self, out: &str, extra: &[&str]) -> Output {
         let mut args = vec!["train", "--config", "cfg.toml", "--out", out];
@@ -52,32 +32,13 @@ impl Sandbox {
     }
 }
 
-fn code(o: &Output) -> i32 {
-    o.status.code().unwrap_or(-1)
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
 /// metrics.jsonl without the fields that measure time.
 fn metrics_without_timing(run: &Path) -> Vec<serde_json::Value> {
-    let text = std::fs::read_to_string(run.join("metrics.jsonl")).expect("metrics");
-    text.lines()
-        .map(|l| {
-            let mut v: serde_json::Value = serde_json::from_str(l).expect("json line");
-            let obj = v.as_object_mut().expect("object");
-            for k in psc::logging::TIMING_FIELDS {
-                assert!(obj.remove(k).is_some(), "metrics line lacks {k}");
-            }
-            v
-        })
-        .collect()
+    common::without_timing(common::jsonl(&run.join("metrics.jsonl")))
 }
 
 fn manifest(run: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(run.join("manifest.json")).expect("manifest"))
-        .expect("json")
+    common::read_json(&run.join("manifest.json"))
 }
 
 fn checkpoint_iters(run: &Path) -> Vec<u64> {

@@ -3,29 +3,14 @@
 //! SIGINT forwarding, one run per GPU id, a failing run among good ones, `--dry-run`, and the
 //! Slurm scripts (text, submission through a stand-in `sbatch`, and the task body run for real).
 
+mod common;
+
 use std::os::unix::process::CommandExt as _;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant, SystemTime};
 
-const CONFIG: &str = r#"
-seed = 7
-[run]
-iterations = 6
-checkpoint_every = 2
-[runtime]
-platform = "cpu"
-[env]
-num_envs = 8
-[env.terrain]
-num_levels = 3
-num_types = 2
-max_init_level = 1
-[curriculum]
-event_buffer_size = 4
-[eval]
-num_envs = 12
-"#;
+use common::{code, fake_config, fake_psc};
 
 struct Sandbox {
     dir: tempfile::TempDir,
@@ -35,7 +20,8 @@ impl Sandbox {
     /// A temp dir with `cfg.toml` and `spec.toml` (methods `a`, `b` × seeds 13, 19 unless given).
     fn new(spec_body: &str) -> Sandbox {
         let dir = tempfile::tempdir().expect("tmp");
-        std::fs::write(dir.path().join("cfg.toml"), CONFIG).expect("cfg");
+        let config = fake_config(6, 2) + "[eval]\nnum_envs = 12\n";
+        std::fs::write(dir.path().join("cfg.toml"), config).expect("cfg");
         std::fs::write(dir.path().join("spec.toml"), spec_body).expect("spec");
         Sandbox { dir }
     }
@@ -45,13 +31,8 @@ impl Sandbox {
     }
 
     fn cmd(&self, args: &[&str]) -> Command {
-        let mut c = Command::new(env!("CARGO_BIN_EXE_psc"));
-        c.args(args)
-            .current_dir(self.dir.path())
-            .env("PSC_BACKEND", "fake")
-            .env_remove("PSC_FAKE_NAN_AT")
-            .env_remove("PSC_FAKE_SLEEP_MS")
-            .env_remove("CUDA_VISIBLE_DEVICES");
+        let mut c = fake_psc(self.dir.path(), args);
+        c.env_remove("PSC_PROGRESS");
         c
     }
 
@@ -76,10 +57,6 @@ seeds = [13, 19]
 "curriculum.method" = "psc"
 "#;
 
-fn code(o: &Output) -> i32 {
-    o.status.code().unwrap_or(-1)
-}
-
 fn text(b: &[u8]) -> String {
     String::from_utf8_lossy(b).into_owned()
 }
@@ -93,7 +70,7 @@ fn read(p: &Path) -> String {
 }
 
 fn json(p: &Path) -> serde_json::Value {
-    serde_json::from_str(&read(p)).expect("json")
+    common::read_json(p)
 }
 
 fn manifest_iteration(run: &Path) -> u64 {

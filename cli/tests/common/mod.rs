@@ -1,8 +1,73 @@
-//! Shared by the python-backend tests: a throwaway `jax_pipeline.api` (numpy only) that honours
-//! the contract, and where to find a venv.
+//! Shared by the integration tests: the small config the fake-backend tests train, `psc` with the
+//! fake backend, reading outputs and logs; for the python-backend tests a throwaway
+//! `jax_pipeline.api` (numpy only) that honours the contract, and where to find a venv.
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// The fake-backend tests' config: 8 envs on a 2 × 3 terrain, `iterations` iterations with a
+/// checkpoint every `checkpoint_every`.
+pub fn fake_config(iterations: u64, checkpoint_every: u64) -> String {
+    format!(
+        "seed = 7\n[run]\niterations = {iterations}\ncheckpoint_every = {checkpoint_every}\n\
+         [runtime]\nplatform = \"cpu\"\n[env]\nnum_envs = 8\n[env.terrain]\nnum_levels = 3\n\
+         num_types = 2\nmax_init_level = 1\n[curriculum]\nevent_buffer_size = 4\n"
+    )
+}
+
+/// `psc ARGS` in `dir` with the fake backend, plain progress lines and none of the fake's
+/// failure switches inherited from the caller's environment.
+pub fn fake_psc(dir: &Path, args: &[&str]) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_psc"));
+    c.args(args)
+        .current_dir(dir)
+        .env("PSC_BACKEND", "fake")
+        .env("PSC_PROGRESS", "plain")
+        .env_remove("PSC_FAKE_NAN_AT")
+        .env_remove("PSC_FAKE_SLEEP_MS")
+        .env_remove("CUDA_VISIBLE_DEVICES");
+    c
+}
+
+/// The exit code (-1 when killed by a signal).
+pub fn code(o: &Output) -> i32 {
+    o.status.code().unwrap_or(-1)
+}
+
+pub fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// stdout followed by stderr.
+pub fn output_text(o: &Output) -> String {
+    format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+}
+
+pub fn read_json(path: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// Every line of a JSONL file.
+pub fn jsonl(path: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(path)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("json line"))
+        .collect()
+}
+
+/// `metrics.jsonl` lines without the fields that measure time (each must be there).
+pub fn without_timing(mut lines: Vec<serde_json::Value>) -> Vec<serde_json::Value> {
+    for line in &mut lines {
+        let obj = line.as_object_mut().expect("object");
+        for k in psc::logging::TIMING_FIELDS {
+            assert!(obj.remove(k).is_some(), "metrics line lacks {k}");
+        }
+    }
+    lines
+}
 
 pub const API: &str = r#"
 """Throwaway jax_pipeline.api for psc's Rust tests: honours the contract with numpy only."""
