@@ -253,8 +253,6 @@ def make_distill_iteration(cfg: config_lib.Config, env: Any, student: student_li
         records, count = episodes_lib.compact_records(done, fields, capacity)
         occupancy, resets = episodes_lib.context_counts(step.context, step.reset_context, num_contexts)
 
-        zero = jnp.zeros((), jnp.float32)
-        mm = metrics_lib.masked_mean
         values = {
             "distill/action_mse": mse,
             "distill/action_mse_max_dim": jnp.max(per_dim),
@@ -264,33 +262,9 @@ def make_distill_iteration(cfg: config_lib.Config, env: Any, student: student_li
             "distill/teacher_action_fraction": jnp.mean(traj.used_teacher.astype(jnp.float32)),
             "distill/grad_norm": learn["grad_norm"],
             "distill/scan_missing_fraction": jnp.mean(traj.missing),
-            "loss/safety": learn.get("safety_loss", zero),
-            "reward/total": jnp.mean(step.reward),
-            "cost/total": jnp.mean(step.cost),
-            "episode/count": count,
-            "episode/overflow": jnp.maximum(count - capacity, 0),
-            "episode/return": mm(info.ret, done),
-            "episode/length": mm(info.length.astype(jnp.float32), done),
-            "episode/terminated": mm(step.terminated.astype(jnp.float32), done),
-            "episode/distance": mm(info.distance, done),
-            "episode/safety_return": mm(info.safety_return, done),
-            "episode/tracking": mm(episode_means["tracking"] / dt, done),
-            "episode/score_cvar": mm(episode_means["cvar"], done),
-            "episode/score_mean": mm(episode_means["mean"], done),
-            "episode/abs_gae": mm(episode_means["abs_gae"], done),
-            "episode/terrain_level": jnp.mean(step.level),
-            "safety/cvar_mean": jnp.mean(traj.cvar),
-            "safety/mean_readout": jnp.mean(traj.mean_readout),
-            "safety/target_mean": learn.get("safety_target_mean", zero),
-            "safety/grad_norm": learn.get("safety_grad_norm", zero),
-            "safety/collision_rate": jnp.mean(step.collision.astype(jnp.float32)),
-            "safety/contact_rate": jnp.mean(step.contact.astype(jnp.float32)),
-            "env/physics_failures": jnp.sum(step.physics_failure.astype(jnp.float32)),
+            **metrics_lib.rollout_metrics(step, traj, info, done, episode_means, learn, count, capacity,
+                                          dt, reward_names, cost_names),
         }
-        for n in reward_names:
-            values[f"reward/{n}"] = jnp.mean(step.reward_terms[n])
-        for n in cost_names:
-            values[f"cost/{n}"] = jnp.mean(step.cost_terms[n])
 
         new_state = DistillState(params=params, opt_state=opt_state, safety_opt_state=safety_opt,
                                  env_state=env_state, hidden=hidden, perception=percept,

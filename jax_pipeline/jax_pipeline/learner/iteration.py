@@ -151,12 +151,10 @@ def make_iteration(
         )
 
         # --- metrics ---------------------------------------------------------------------------
-        zero = jnp.zeros((), jnp.float32)
         values = {
             "loss/policy": learn["policy_loss"],
             "loss/value": learn["value_loss"],
             "loss/entropy": learn["entropy"],
-            "loss/safety": learn.get("safety_loss", zero),
             "ppo/kl": learn["kl"],
             "ppo/lr": carry.learning_rate,
             "ppo/entropy": learn["entropy"],
@@ -166,34 +164,9 @@ def make_iteration(
             "ppo/value_mean": jnp.mean(traj.value),
             "ppo/return_mean": jnp.mean(returns),
             "ppo/advantage_abs": jnp.mean(jnp.abs(advantages)),
-            "reward/total": jnp.mean(step.reward),
-            "cost/total": jnp.mean(step.cost),
-            "episode/count": count,
-            "episode/overflow": jnp.maximum(count - capacity, 0),
-            "episode/return": metrics_lib.masked_mean(info.ret, done),
-            "episode/length": metrics_lib.masked_mean(info.length.astype(jnp.float32), done),
-            "episode/terminated": metrics_lib.masked_mean(step.terminated.astype(jnp.float32), done),
-            "episode/distance": metrics_lib.masked_mean(info.distance, done),
-            "episode/safety_return": metrics_lib.masked_mean(info.safety_return, done),
-            # Σ_t term / (T_e·dt) = (episode-mean term) / dt
-            "episode/tracking": metrics_lib.masked_mean(episode_means["tracking"] / control_dt, done),
-            "episode/score_cvar": metrics_lib.masked_mean(episode_means["cvar"], done),
-            "episode/score_mean": metrics_lib.masked_mean(episode_means["mean"], done),
-            "episode/abs_gae": metrics_lib.masked_mean(episode_means["abs_gae"], done),
-            "episode/terrain_level": jnp.mean(step.level),
-            "safety/cvar_mean": jnp.mean(traj.cvar),
-            "safety/mean_readout": jnp.mean(traj.mean_readout),
-            "safety/target_mean": learn.get("safety_target_mean", zero),
-            "safety/grad_norm": learn.get("safety_grad_norm", zero),
-            "safety/collision_rate": jnp.mean(step.collision.astype(jnp.float32)),
-            "safety/contact_rate": jnp.mean(step.contact.astype(jnp.float32)),
-            # Env steps whose physics blew up and were reset by the env's guard (should stay 0).
-            "env/physics_failures": jnp.sum(step.physics_failure.astype(jnp.float32)),
+            **metrics_lib.rollout_metrics(step, traj, info, done, episode_means, learn, count, capacity,
+                                          control_dt, reward_names, cost_names),
         }
-        for n in reward_names:
-            values[f"reward/{n}"] = jnp.mean(step.reward_terms[n])
-        for n in cost_names:
-            values[f"cost/{n}"] = jnp.mean(step.cost_terms[n])
 
         new_state = TrainingState(
             params=carry.params,

@@ -108,6 +108,45 @@ def masked_mean(x: jax.Array, mask: jax.Array) -> jax.Array:
     return jnp.sum(x * mask) / jnp.maximum(jnp.sum(mask), 1.0)
 
 
+def rollout_metrics(step, traj, info, done, episode_means: dict, learn: dict, count, capacity: int,
+                    control_dt: float, reward_names: Sequence[str], cost_names: Sequence[str]) -> dict:
+    """The metrics of one iteration's rollout, shared by PPO and distillation iterations: step
+    rewards and costs, the episodes that ended (``done``, their ``info``), the safety critic's
+    readouts along the trajectory and its update (``learn``'s ``safety_*``; zero when absent)."""
+    zero = jnp.zeros((), jnp.float32)
+    values = {
+        "loss/safety": learn.get("safety_loss", zero),
+        "reward/total": jnp.mean(step.reward),
+        "cost/total": jnp.mean(step.cost),
+        "episode/count": count,
+        "episode/overflow": jnp.maximum(count - capacity, 0),
+        "episode/return": masked_mean(info.ret, done),
+        "episode/length": masked_mean(info.length.astype(jnp.float32), done),
+        "episode/terminated": masked_mean(step.terminated.astype(jnp.float32), done),
+        "episode/distance": masked_mean(info.distance, done),
+        "episode/safety_return": masked_mean(info.safety_return, done),
+        # Σ_t term / (T_e·dt) = (episode-mean term) / dt
+        "episode/tracking": masked_mean(episode_means["tracking"] / control_dt, done),
+        "episode/score_cvar": masked_mean(episode_means["cvar"], done),
+        "episode/score_mean": masked_mean(episode_means["mean"], done),
+        "episode/abs_gae": masked_mean(episode_means["abs_gae"], done),
+        "episode/terrain_level": jnp.mean(step.level),
+        "safety/cvar_mean": jnp.mean(traj.cvar),
+        "safety/mean_readout": jnp.mean(traj.mean_readout),
+        "safety/target_mean": learn.get("safety_target_mean", zero),
+        "safety/grad_norm": learn.get("safety_grad_norm", zero),
+        "safety/collision_rate": jnp.mean(step.collision.astype(jnp.float32)),
+        "safety/contact_rate": jnp.mean(step.contact.astype(jnp.float32)),
+        # Env steps whose physics blew up and were reset by the env's guard (should stay 0).
+        "env/physics_failures": jnp.sum(step.physics_failure.astype(jnp.float32)),
+    }
+    for n in reward_names:
+        values[f"reward/{n}"] = jnp.mean(step.reward_terms[n])
+    for n in cost_names:
+        values[f"cost/{n}"] = jnp.mean(step.cost_terms[n])
+    return values
+
+
 def assemble(values: dict, names: Sequence[str]) -> jax.Array:
     """The metrics vector f32[M] in `names` order; every name must have a value."""
     missing = [n for n in names if n not in values]
