@@ -444,11 +444,43 @@ class RoughTerrainEnv:
                         events=new.events, episode=new.episode, last_action=zeros_a,
                         air_time=jnp.zeros((n, 4)), contact_flags=flags, pin=pin)
 
+    def _advance_commands(self, key: jax.Array, command: Command, bucket: jax.Array, done: jax.Array,
+                          pin: Pin, qpos: jax.Array) -> Command:
+        """One control step of the commands: resampling inside the bucket when the timer runs out
+        (not for envs that just reset, nor pinned ones), then heading control for ω_z."""
+        ec, dt = self.cfg.env, self.control_dt
+        timer = jnp.where(done, command.timer, command.timer - dt)
+        resample = (timer <= 0.0) & ~done & ~pin.active
+        draw = cmds.sample_commands(key, bucket, ec.commands)
+        command = command.replace(
+            command=command.command.at[:, :2].set(jnp.where(resample[:, None], draw.lin_vel, command.command[:, :2])),
+            heading=jnp.where(resample, draw.heading, command.heading),
+            standing=jnp.where(resample, draw.standing, command.standing),
+            timer=jnp.where(resample, ec.commands.resample_s, timer))
+        yaw = observations.yaw_of(observations.quat_to_mat(qpos[:, 3:7]))
+        return self._angular_command(command, pin, yaw)
+
+    def _advance_pushes(self, ev: Events, qvel: jax.Array, done: jax.Array) -> tuple[Events, jax.Array]:
+        """Interval pushes: where an env's push timer runs out, its scheduled Δv_xy is added to the
+        base velocity (Isaac Lab's push_by_setting_velocity) and the next push is armed."""
+        n, dt = self.num_envs, self.control_dt
+        push_timer = jnp.where(done, ev.push_timer, ev.push_timer - dt)
+        fire = (push_timer <= 1e-6) & ~done
+        row = ev.push_schedule[jnp.arange(n), ev.push_index]  # (interval, dvx, dvy)
+        qvel = qvel.at[:, :2].add(jnp.where(fire[:, None], row[:, 1:3], 0.0))
+        next_index = jnp.where(fire, (ev.push_index + 1) % events.PUSHES_PER_PAYLOAD, ev.push_index)
+        ev = ev.replace(
+            push_index=next_index,
+            push_timer=jnp.where(fire, ev.push_schedule[jnp.arange(n), next_index, 0], push_timer),
+            last_push=jnp.where(fire[:, None], row[:, 1:3], ev.last_push),
+            since_push=jnp.where(fire, 0.0, jnp.where(done, ev.since_push, ev.since_push + dt)))
+        return ev, qvel
+
     def step(self, state: EnvState, action: jax.Array, plan: PlanArrays) -> tuple[EnvState, StepOutput]:
         """One control step for all envs (action f32[N, 12]); done envs are reset inside (auto-reset)."""
         self._check_plan(plan)
         ec = self.cfg.env
-        n, dt, thr = self.num_envs, self.control_dt, ec.safety.contact_threshold
+        dt, thr = self.control_dt, ec.safety.contact_threshold
         k_reset, k_cmd, k_noise, k_next = jax.random.split(state.rng, 4)
         action = jnp.asarray(action, jnp.float32)
 
@@ -516,29 +548,8 @@ class RoughTerrainEnv:
         reset_context = jnp.where(
             done, contexts.flat_context(context.terrain_type, context.level, context.bucket, d.l, d.b), -1)
 
-        # --- commands: resampling inside the bucket, heading control ----------------------------------
-        timer = jnp.where(done, command.timer, command.timer - dt)
-        resample = (timer <= 0.0) & ~done & ~state.pin.active
-        draw = cmds.sample_commands(k_cmd, context.bucket, ec.commands)
-        command = command.replace(
-            command=command.command.at[:, :2].set(jnp.where(resample[:, None], draw.lin_vel, command.command[:, :2])),
-            heading=jnp.where(resample, draw.heading, command.heading),
-            standing=jnp.where(resample, draw.standing, command.standing),
-            timer=jnp.where(resample, ec.commands.resample_s, timer))
-        yaw = observations.yaw_of(observations.quat_to_mat(qpos[:, 3:7]))
-        command = self._angular_command(command, state.pin, yaw)
-
-        # --- interval pushes: Δv_xy added to the base velocity (Isaac Lab's push_by_setting_velocity) --
-        push_timer = jnp.where(done, ev.push_timer, ev.push_timer - dt)
-        fire = (push_timer <= 1e-6) & ~done
-        row = ev.push_schedule[jnp.arange(n), ev.push_index]  # (interval, dvx, dvy)
-        qvel = qvel.at[:, :2].add(jnp.where(fire[:, None], row[:, 1:3], 0.0))
-        next_index = jnp.where(fire, (ev.push_index + 1) % events.PUSHES_PER_PAYLOAD, ev.push_index)
-        ev = ev.replace(
-            push_index=next_index,
-            push_timer=jnp.where(fire, ev.push_schedule[jnp.arange(n), next_index, 0], push_timer),
-            last_push=jnp.where(fire[:, None], row[:, 1:3], ev.last_push),
-            since_push=jnp.where(fire, 0.0, jnp.where(done, ev.since_push, ev.since_push + dt)))
+        command = self._advance_commands(k_cmd, command, context.bucket, done, state.pin, qpos)
+        ev, qvel = self._advance_pushes(ev, qvel, done)
 
         # --- next observation ---------------------------------------------------------------------------
         last_action = jnp.where(done[:, None], 0.0, action)
