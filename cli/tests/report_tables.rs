@@ -174,3 +174,31 @@ fn different_assignments_are_flagged_and_no_runs_is_bad_input() {
     assert_eq!(code, 2, "{stderr}");
     assert!(stderr.contains("no runs under"), "{stderr}");
 }
+
+/// A method whose run has a `psc play` clip under `RUN_DIR/play/` gets it copied into the report
+/// and linked; a method without one is not listed.
+#[test]
+fn a_play_clip_of_a_run_is_copied_into_the_report_and_linked() {
+    let d = tempfile::tempdir().expect("tmp");
+    let runs = d.path().join("runs");
+    make_run(&runs, "psc", "psc", 13, 10, cn(92.0, 94.0), None);
+    make_run(&runs, "psc", "psc", 19, 10, cn(91.0, 93.0), None);
+    make_run(&runs, "lp", "lp", 13, 10, cn(90.0, 90.0), None);
+    let play = runs.join("psc/seed_19/play");
+    std::fs::create_dir_all(&play).expect("mkdir");
+    std::fs::write(play.join("stairs.mp4"), b"not really an mp4").expect("clip");
+    let out = d.path().join("rep");
+    let (code, _, stderr) = report(&[&runs], &out);
+    assert_eq!(code, 0, "{stderr}");
+    let md = std::fs::read_to_string(out.join("report.md")).expect("md");
+    let videos = &md[md.find("## Videos").expect("a videos section")..];
+    assert!(
+        videos.contains("(seed 19): [videos/psc_seed19.mp4](videos/psc_seed19.mp4)"),
+        "{videos}"
+    );
+    assert!(!videos.contains("lp_seed"), "{videos}");
+    assert_eq!(
+        std::fs::read(out.join("videos/psc_seed19.mp4")).expect("copied"),
+        b"not really an mp4"
+    );
+}

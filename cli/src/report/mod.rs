@@ -108,7 +108,10 @@ pub fn generate(
     }
     let tv = figures::allocation_tv(&fig_data, "psc", "lp");
 
-    let md = markdown(opts, &cohort, &tables, &warnings, &figs, &fig_notes, tv.as_ref());
+    let clips = copy_clips(&cohort, &opts.out)?;
+    files.extend(clips.iter().map(|(_, _, p)| opts.out.join(p)));
+    let mut md = markdown(opts, &cohort, &tables, &warnings, &figs, &fig_notes, tv.as_ref());
+    md.push_str(&videos_markdown(&clips));
     let report_md = opts.out.join("report.md");
     write(&report_md, &md)?;
     files.push(report_md.clone());
@@ -147,6 +150,52 @@ pub fn generate(
         files.extend(p.iter().cloned());
     }
     Ok(ReportOutput { report_md, files, warnings, figures: figs })
+}
+
+/// Per method, the clip of its first run (lowest seed) that has one: the newest `RUN_DIR/play/*.mp4`
+/// (`psc play RUN_DIR --video RUN_DIR/play/NAME.mp4`), copied to `<out>/videos/<label>_seed<S>.mp4`
+/// so the report stays readable when moved. Returns (label, seed, path relative to `out`).
+fn copy_clips(cohort: &Cohort, out: &Path) -> anyhow::Result<Vec<(String, u64, PathBuf)>> {
+    let mut clips = Vec::new();
+    for label in &cohort.labels {
+        let found =
+            cohort.runs.iter().filter(|((l, _), _)| l == label).find_map(|((_, seed), r)| {
+                let newest = std::fs::read_dir(r.dir.join("play"))
+                    .ok()?
+                    .flatten()
+                    .filter(|e| e.path().extension().is_some_and(|x| x == "mp4"))
+                    .max_by_key(|e| e.metadata().and_then(|m| m.modified()).ok())?;
+                Some((*seed, newest.path()))
+            });
+        if let Some((seed, src)) = found {
+            let rel = PathBuf::from("videos").join(format!("{label}_seed{seed}.mp4"));
+            std::fs::create_dir_all(out.join("videos"))
+                .with_context(|| format!("cannot create {}", out.join("videos").display()))?;
+            std::fs::copy(&src, out.join(&rel))
+                .with_context(|| format!("cannot copy {}", src.display()))?;
+            clips.push((label.clone(), seed, rel));
+        }
+    }
+    Ok(clips)
+}
+
+fn videos_markdown(clips: &[(String, u64, PathBuf)]) -> String {
+    let mut s = String::from("\n## Videos\n\n");
+    if clips.is_empty() {
+        s.push_str(
+            "No run has a clip. `psc play RUN_DIR --video RUN_DIR/play/NAME.mp4` records one; the \
+             report links the newest clip of each method's first run.\n",
+        );
+    }
+    for (label, seed, rel) in clips {
+        s.push_str(&format!(
+            "- {} (seed {seed}): [{}]({})\n",
+            display_name(label),
+            rel.display(),
+            rel.display()
+        ));
+    }
+    s
 }
 
 fn write(path: &Path, text: &str) -> anyhow::Result<()> {
