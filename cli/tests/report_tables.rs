@@ -202,3 +202,25 @@ fn a_play_clip_of_a_run_is_copied_into_the_report_and_linked() {
         b"not really an mp4"
     );
 }
+
+/// `--out RUN/eval` (or a run dir) would replace an evaluation: refused, nothing touched; writing a
+/// report over an earlier report is fine.
+#[test]
+fn a_report_never_overwrites_an_evaluation_or_a_run_dir() {
+    let d = tempfile::tempdir().expect("tmp");
+    let runs = d.path().join("runs");
+    make_run(&runs, "psc", "psc", 13, 10, cn(92.0, 94.0), None);
+    let run = runs.join("psc/seed_13");
+    let eval = run.join("eval/summary.json");
+    let before = std::fs::read(&eval).expect("summary");
+    for out in [run.join("eval"), run.clone()] {
+        let (code, _, stderr) = report(&[&runs], &out);
+        assert_eq!(code, 2, "{stderr}");
+        assert!(stderr.contains("--out"), "{stderr}");
+    }
+    assert_eq!(std::fs::read(&eval).expect("summary"), before);
+    assert!(!run.join("eval/report.md").exists() && !run.join("report.md").exists());
+    let out = d.path().join("rep");
+    assert_eq!(report(&[&runs], &out).0, 0);
+    assert_eq!(report(&[&runs], &out).0, 0, "a report replaces an earlier report");
+}
