@@ -691,6 +691,30 @@ impl Config {
         serde_json::to_string(self).context("serializing the config to JSON")
     }
 
+    /// A rough upper estimate of the memory a run of this config takes, in bytes: (host, device).
+    /// Host: the terrain heightfield (generated in float64, kept as float32 in the model and the
+    /// height-scan table) and the plan's tables (Rust's copy, the serialized copy, Python's).
+    /// Device: the env state (≈ 28 KB an env at the paper's dims: 225 MB for 8192 envs) and the
+    /// rollout buffers (≈ 7.2 KB per env step: observations, critic observations, actions and
+    /// per-step outputs), doubled for XLA's temporaries (3.4 GB measured at 8192 envs × 24 steps
+    /// on an H200, docs/benchmarks.md). Used to refuse a run that cannot fit before anything is
+    /// allocated.
+    pub fn memory_estimate(&self) -> (f64, f64) {
+        let tr = &self.env.terrain;
+        let n = (tr.tile_size / tr.horizontal_scale).round().max(1.0);
+        let border = 2.0 * (tr.border_width / tr.horizontal_scale).round().max(0.0);
+        let cells = (tr.num_levels as f64 * n + border) * (tr.num_types as f64 * n + border);
+        let d = self.dims();
+        let contexts = (d.t * d.l * d.b) as f64;
+        let plan = contexts * (d.e * d.r) as f64 * (d.p as f64 + 1.0) * 4.0;
+        let host = cells * 16.0 + 3.0 * plan;
+        let envs = self.env.num_envs as f64;
+        let steps =
+            self.distill.as_ref().map_or(self.ppo.steps_per_env, |d| d.steps_per_env) as f64;
+        let device = 2.0 * (envs * 28e3 + envs * steps * 7.2e3) + plan;
+        (host, device)
+    }
+
     /// Sizes of the context space and of the event-replay tables.
     pub fn dims(&self) -> Dims {
         Dims {
@@ -1276,4 +1300,41 @@ mod tests {
         assert_eq!(edit_distance("num_levels", "num_levelz"), 1);
         assert_eq!(edit_distance("", "abc"), 3);
     }
+}
+
+/// Refuse (bad input) a run whose [`Config::memory_estimate`] exceeds this machine's available
+/// memory (`MemAvailable` in /proc/meminfo): the host part always, the device part too when the
+/// run will be on the CPU (`runtime.platform = "cpu"`, or `auto` with no NVIDIA device node).
+/// Nothing is checked where /proc/meminfo cannot be read; GPU memory is not known here.
+pub fn check_memory(cfg: &Config) -> anyhow::Result<()> {
+    let Some(available) = std::fs::read_to_string("/proc/meminfo").ok().and_then(|t| {
+        t.lines()
+            .find_map(|l| l.strip_prefix("MemAvailable:"))
+            .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
+            .map(|kb| kb * 1024.0)
+    }) else {
+        return Ok(());
+    };
+    let (host, device) = cfg.memory_estimate();
+    let on_cpu = match cfg.runtime.platform {
+        Platform::Cpu => true,
+        Platform::Gpu => false,
+        Platform::Auto => !std::path::Path::new("/dev/nvidiactl").exists(),
+    };
+    let need = if on_cpu { host + device } else { host };
+    if need > available {
+        let gib = |b: f64| b / (1u64 << 30) as f64;
+        return Err(bad_input(format!(
+            "this run needs about {:.1} GiB of {} memory (terrain and curriculum tables {:.1} GiB, \
+             env state and rollout {:.1} GiB{}), this machine has {:.1} GiB available: lower \
+             env.num_envs, env.terrain.num_levels/num_types or curriculum.event_buffer_size",
+            gib(need),
+            if on_cpu { "host" } else { "host (CPU)" },
+            gib(host),
+            gib(device),
+            if on_cpu { "" } else { ", on the GPU: not checked" },
+            gib(available)
+        )));
+    }
+    Ok(())
 }

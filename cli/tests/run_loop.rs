@@ -476,3 +476,16 @@ fn keep_checkpoints_retains_the_newest_and_resume_still_matches() {
     assert_eq!(checkpoint_iters(&run), vec![9, 10]);
     assert_eq!(metrics_without_timing(&run), metrics_without_timing(&sb.path("straight")));
 }
+
+/// A run that cannot fit this machine's memory is refused before anything is allocated or
+/// written (it used to be OOM-killed, or abort with 134 in the terrain generator).
+#[test]
+fn a_run_too_large_for_memory_is_refused_before_it_starts() {
+    let sb = Sandbox::new();
+    for set in ["env.num_envs=100000000", "env.terrain.num_levels=1000000"] {
+        let o = sb.train("run", &["--set", set, "--set", "runtime.platform=cpu"]);
+        assert_eq!(code(&o), 2, "{set}: {}", stderr(&o));
+        assert!(stderr(&o).contains("GiB available"), "{set}: {}", stderr(&o));
+        assert!(!sb.path("run").exists(), "{set}: nothing is written");
+    }
+}

@@ -135,6 +135,7 @@ pub fn run(args: DistillArgs) -> anyhow::Result<ExitCode> {
     let teacher = check_teacher(&args.teacher, args.checkpoint)?;
     let cfg = Config::load_over(&teacher.config_text, &args.config, &args.set)?;
     RunDir::check_new(&args.out, args.overwrite)?;
+    crate::config::check_memory(&cfg)?;
     if same_dir(&args.out, teacher.run.root()) {
         return Err(bad_input("--out names the teacher's own run directory"));
     }

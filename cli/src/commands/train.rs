@@ -40,6 +40,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<ExitCode> {
         )));
     }
     RunDir::check_new(&args.out, args.overwrite)?;
+    crate::config::check_memory(&cfg)?;
     let backend = backend::create(&cfg, &PythonChoice { venv: args.venv.clone() })?;
     let stop = runner::install_stop_flag()?;
     let run = RunDir::create(&args.out, args.overwrite)?;
