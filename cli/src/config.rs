@@ -1067,6 +1067,43 @@ fn apply_override(value: &mut toml::Value, schema: &toml::Value, ov: &str) -> an
     Ok(())
 }
 
+/// Refuse (bad input) a run whose [`Config::memory_estimate`] exceeds this machine's available
+/// memory (`MemAvailable` in /proc/meminfo): the host part always, the device part too when the
+/// run will be on the CPU (`runtime.platform = "cpu"`, or `auto` with no NVIDIA device node).
+/// Nothing is checked where /proc/meminfo cannot be read; GPU memory is not known here.
+pub fn check_memory(cfg: &Config) -> anyhow::Result<()> {
+    let Some(available) = std::fs::read_to_string("/proc/meminfo").ok().and_then(|t| {
+        t.lines()
+            .find_map(|l| l.strip_prefix("MemAvailable:"))
+            .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
+            .map(|kb| kb * 1024.0)
+    }) else {
+        return Ok(());
+    };
+    let (host, device) = cfg.memory_estimate();
+    let on_cpu = match cfg.runtime.platform {
+        Platform::Cpu => true,
+        Platform::Gpu => false,
+        Platform::Auto => !std::path::Path::new("/dev/nvidiactl").exists(),
+    };
+    let need = if on_cpu { host + device } else { host };
+    if need > available {
+        let gib = |b: f64| b / (1u64 << 30) as f64;
+        return Err(bad_input(format!(
+            "this run needs about {:.1} GiB of {} memory (terrain and curriculum tables {:.1} GiB, \
+             env state and rollout {:.1} GiB{}), this machine has {:.1} GiB available: lower \
+             env.num_envs, env.terrain.num_levels/num_types or curriculum.event_buffer_size",
+            gib(need),
+            if on_cpu { "host" } else { "host (CPU)" },
+            gib(host),
+            gib(device),
+            if on_cpu { "" } else { ", on the GPU: not checked" },
+            gib(available)
+        )));
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1300,41 +1337,4 @@ mod tests {
         assert_eq!(edit_distance("num_levels", "num_levelz"), 1);
         assert_eq!(edit_distance("", "abc"), 3);
     }
-}
-
-/// Refuse (bad input) a run whose [`Config::memory_estimate`] exceeds this machine's available
-/// memory (`MemAvailable` in /proc/meminfo): the host part always, the device part too when the
-/// run will be on the CPU (`runtime.platform = "cpu"`, or `auto` with no NVIDIA device node).
-/// Nothing is checked where /proc/meminfo cannot be read; GPU memory is not known here.
-pub fn check_memory(cfg: &Config) -> anyhow::Result<()> {
-    let Some(available) = std::fs::read_to_string("/proc/meminfo").ok().and_then(|t| {
-        t.lines()
-            .find_map(|l| l.strip_prefix("MemAvailable:"))
-            .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
-            .map(|kb| kb * 1024.0)
-    }) else {
-        return Ok(());
-    };
-    let (host, device) = cfg.memory_estimate();
-    let on_cpu = match cfg.runtime.platform {
-        Platform::Cpu => true,
-        Platform::Gpu => false,
-        Platform::Auto => !std::path::Path::new("/dev/nvidiactl").exists(),
-    };
-    let need = if on_cpu { host + device } else { host };
-    if need > available {
-        let gib = |b: f64| b / (1u64 << 30) as f64;
-        return Err(bad_input(format!(
-            "this run needs about {:.1} GiB of {} memory (terrain and curriculum tables {:.1} GiB, \
-             env state and rollout {:.1} GiB{}), this machine has {:.1} GiB available: lower \
-             env.num_envs, env.terrain.num_levels/num_types or curriculum.event_buffer_size",
-            gib(need),
-            if on_cpu { "host" } else { "host (CPU)" },
-            gib(host),
-            gib(device),
-            if on_cpu { "" } else { ", on the GPU: not checked" },
-            gib(available)
-        )));
-    }
-    Ok(())
 }
