@@ -13,6 +13,12 @@
 #
 #   METHOD=psc SEED=13 TRAIN_SECONDS=500 scripts/gpu_long_run.sh     carry: [".whl", ".gpu"]
 #
+# MODE=distill does the same for a student (`psc distill`, configs/distill.toml): TEACHER is a
+# teacher run dir or shipped model (default models/psc_anymal_d_seed13_it3000), METHOD the
+# curriculum during distillation; the run dir travels with its teacher/ parameters.
+#
+#   MODE=distill METHOD=psc SEED=13 TRAIN_SECONDS=500 scripts/gpu_long_run.sh
+#
 # Locally between calls (docs/benchmarks.md "Long runs"):
 #   mkdir -p .gpu/long && cat <files_at>/long_psc_seed13.tgz.part_* > .gpu/long/long_psc_seed13.tgz
 #   cat <files_at>/extras_*.tgz.part_* | tar xz -C SOMEWHERE   # logs, TensorBoard, eval
@@ -20,10 +26,15 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 METHOD="${METHOD:-psc}" SEED="${SEED:-13}"
 TRAIN_SECONDS="${TRAIN_SECONDS:-500}" EVAL="${EVAL:-0}" EVAL_SECONDS="${EVAL_SECONDS:-400}"
-CONFIG="${CONFIG:-configs/anymal_d_rough.toml}"  # LOCAL=1 CONFIG=configs/quickstart.toml: a CPU dry run
+MODE="${MODE:-train}" TEACHER="${TEACHER:-models/psc_anymal_d_seed13_it3000}"
+case "$MODE" in
+  train) default_config=configs/anymal_d_rough.toml name="long_${METHOD}_seed${SEED}" ;;
+  distill) default_config=configs/distill.toml name="student_${METHOD}_seed${SEED}" ;;
+  *) echo "MODE=$MODE: expected train or distill" >&2; exit 2 ;;
+esac
+CONFIG="${CONFIG:-$default_config}"  # LOCAL=1 CONFIG=configs/quickstart.toml: a CPU dry run
 extra=()  # SETS="k=v k=v": more overrides of a new run
 for kv in ${SETS:-}; do extra+=(--set "$kv"); done
-name="long_${METHOD}_seed${SEED}"
 source scripts/gpu_env.sh  # OUT, RUNS, PSC, prefix; installs the carried wheels
 exec > >(tee "$OUT/log_${name}.txt") 2>&1
 EXTRA="$RUNS/extras_$name"  # what comes back beside the run archive, packed once at the end
@@ -39,7 +50,9 @@ if [ -f "$carried" ]; then
   timeout --signal=TERM "$TRAIN_SECONDS" "$PSC" resume "$RUN" --venv "$prefix" > "$RUNS/$name.log" 2>&1 || rc=$?
 else
   echo "=== starting $name"
-  timeout --signal=TERM "$TRAIN_SECONDS" "$PSC" train --config "$CONFIG" --venv "$prefix" \
+  start=(train --config "$CONFIG")
+  [ "$MODE" = distill ] && start=(distill --teacher "$TEACHER" --config "$CONFIG")
+  timeout --signal=TERM "$TRAIN_SECONDS" "$PSC" "${start[@]}" --venv "$prefix" \
     --out "$RUN" --set seed="$SEED" --set curriculum.method="$METHOD" --set run.compact_checkpoints=true \
     --set run.checkpoint_every=100000 --set run.episode_log=false --set runtime.preallocate=false \
     --set runtime.cache_dir="$JAX_COMPILATION_CACHE_DIR" ${extra[@]+"${extra[@]}"} > "$RUNS/$name.log" 2>&1 || rc=$?
@@ -56,6 +69,7 @@ it=$(echo "$last" | tail -n 1 | cut -d' ' -f1)
 [ -f "$RUN/allocation.jsonl" ] && gzip -c "$RUN/allocation.jsonl" > "$EXTRA/allocation_upto_${it}.jsonl.gz"
 [ -d "$RUN/tb" ] && tar czf "$EXTRA/tb_upto_${it}.tgz" -C "$RUN" tb
 keep=(config.resolved.toml manifest.json metrics.jsonl log.txt)
+[ -d "$RUN/teacher" ] && keep+=(teacher)  # a student's copy of its teacher's parameters
 [ -n "$ckpt" ] && keep+=("$ckpt")
 # Files come back only up to a size limit: the archive travels in 4 MB parts (cat them together).
 tar czf "$RUNS/$name.tgz" -C "$RUN" "${keep[@]}"
@@ -74,7 +88,7 @@ fi
 python3 - "$RUN/metrics.jsonl" <<'PY'
 import json, sys
 rows = [json.loads(l) for l in open(sys.argv[1]) if l.strip()]
-keys = ["iteration", "steps_per_s", "episode/length", "episode/terrain_level", "episode/tracking", "cost/total", "ppo/lr"]
+keys = ["iteration", "steps_per_s", "episode/length", "episode/terrain_level", "episode/tracking", "cost/total", "ppo/lr", "distill/action_mse"]
 for r in rows[:: max(1, len(rows) // 12)] + rows[-1:]:
     print("  ".join(f"{k}={r.get(k, float('nan')):.4g}" if isinstance(r.get(k), float) else f"{k}={r.get(k)}" for k in keys))
 PY

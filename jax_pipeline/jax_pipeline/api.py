@@ -235,13 +235,25 @@ class Session:
         return self._state
 
     def plan_arrays(self, plan: dict[str, np.ndarray]) -> PlanArrays:
-        """Validate the plan's keys, shapes and values against the dims and move it to the device."""
+        """Validate the plan's keys, shapes and values against the dims and move it to the device.
+
+        The event tables come either whole (``evt_payload``, ``evt_probs``) or, after a first whole
+        plan, as ``evt_update`` = {"contexts": i32[n], "payload": f32[n, E, R, P], "probs":
+        f32[n, E, R]}: the rows of the n flat contexts (τ·L + ℓ)·B + b that changed since the last
+        plan, written into the tables already on the device (n = 0: unchanged). The Rust run loop
+        sends updates — the whole tables are 6 MB at paper dims (docs/architecture.md)."""
         if not isinstance(plan, dict):
             raise TypeError(f"plan must be a dict of numpy arrays, got {type(plan).__name__}")
-        missing = [k for k in PLAN_KEYS if k not in plan]
-        unknown = sorted(set(plan) - set(PLAN_KEYS))
+        update = plan.get("evt_update")
+        required = PLAN_KEYS if update is None else ("ctx_probs", "evt_replay_prob")
+        allowed = set(required) | ({"evt_update"} if update is not None else set())
+        missing = [k for k in required if k not in plan]
+        unknown = sorted(set(plan) - allowed)
         if missing or unknown:
-            raise ValueError(f"plan: missing keys {missing}, unknown keys {unknown}; expected {list(PLAN_KEYS)}")
+            raise ValueError(
+                f"plan: missing keys {missing}, unknown keys {unknown}; expected {list(PLAN_KEYS)} "
+                "(or ctx_probs, evt_replay_prob and evt_update)"
+            )
         t, l, b, e, r, p = self.dims
         shapes = {
             "ctx_probs": ((t, l, b), "[T, L, B]"),
@@ -249,25 +261,71 @@ class Session:
             "evt_probs": ((t, l, b, e, r), "[T, L, B, E, R]"),
             "evt_replay_prob": ((), "[] (a scalar)"),
         }
-        arrays = {}
-        for key, (shape, named) in shapes.items():
-            arr = np.asarray(plan[key])
-            if arr.dtype.kind not in "fiu":
-                raise ValueError(f"plan['{key}'] has dtype {arr.dtype}; expected float32")
-            if arr.shape != shape:
-                raise ValueError(
-                    f"plan['{key}'] has shape {arr.shape}; expected {named} = {shape} "
-                    f"(dims t={t} l={l} b={b} e={e} r={r} p={p} from spec())"
-                )
-            arr = arr.astype(np.float32, copy=False)
-            if not np.all(np.isfinite(arr)):
-                raise ValueError(f"plan['{key}'] contains NaN or Inf")
-            if key != "evt_payload" and np.any(arr < 0.0):
-                raise ValueError(f"plan['{key}'] contains negative probabilities")
-            arrays[key] = arr
+        arrays = {key: _checked_plan_array(key, plan[key], shape, named, self.dims)
+                  for key, (shape, named) in shapes.items() if key in plan}
         if arrays["evt_replay_prob"] > 1.0:
             raise ValueError(f"plan['evt_replay_prob'] = {float(arrays['evt_replay_prob'])} exceeds 1")
-        return PlanArrays(**jax.device_put(arrays))
+        moved = jax.device_put(arrays)
+        if update is not None:
+            last = getattr(self, "_last_plan", None)
+            if last is None:
+                raise ValueError("plan['evt_update'] needs an earlier plan with whole evt_payload/evt_probs")
+            moved["evt_payload"], moved["evt_probs"] = _apply_event_update(
+                last.evt_payload, last.evt_probs, update, self.dims)
+        self._last_plan = PlanArrays(**moved)
+        return self._last_plan
+
+
+def _checked_plan_array(key, value, shape, named, dims) -> np.ndarray:
+    """One plan array as float32 of `shape`, finite, non-negative unless it is a payload."""
+    arr = np.asarray(value)
+    if arr.dtype.kind not in "fiu":
+        raise ValueError(f"plan['{key}'] has dtype {arr.dtype}; expected float32")
+    if arr.shape != shape:
+        t, l, b, e, r, p = dims
+        raise ValueError(
+            f"plan['{key}'] has shape {arr.shape}; expected {named} = {shape} "
+            f"(dims t={t} l={l} b={b} e={e} r={r} p={p} from spec())"
+        )
+    arr = arr.astype(np.float32, copy=False)
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"plan['{key}'] contains NaN or Inf")
+    if "payload" not in key and np.any(arr < 0.0):
+        raise ValueError(f"plan['{key}'] contains negative probabilities")
+    return arr
+
+
+@jax.jit
+def _scatter_rows(payload, probs, contexts, payload_rows, probs_rows):
+    c = payload.shape[0] * payload.shape[1] * payload.shape[2]
+    flat_payload = payload.reshape((c,) + payload.shape[3:]).at[contexts].set(payload_rows)
+    flat_probs = probs.reshape((c,) + probs.shape[3:]).at[contexts].set(probs_rows)
+    return flat_payload.reshape(payload.shape), flat_probs.reshape(probs.shape)
+
+
+def _apply_event_update(payload, probs, update, dims):
+    """`plan['evt_update']` written into the device tables of the previous plan (see plan_arrays)."""
+    t, l, b, e, r, p = dims
+    if not isinstance(update, dict) or set(update) != {"contexts", "payload", "probs"}:
+        raise ValueError("plan['evt_update'] must be a dict with keys contexts, payload, probs")
+    contexts = np.asarray(update["contexts"])
+    n = contexts.shape[0] if contexts.ndim == 1 else -1
+    if contexts.dtype.kind not in "iu" or n < 0:
+        raise ValueError(f"plan['evt_update']['contexts'] must be a 1-D integer array, got {contexts.dtype}{list(contexts.shape)}")
+    if n and (contexts.min() < 0 or contexts.max() >= t * l * b or len(np.unique(contexts)) != n):
+        raise ValueError(f"plan['evt_update']['contexts'] must be distinct flat contexts in [0, {t * l * b})")
+    rows = _checked_plan_array("evt_update.payload", update["payload"], (n, e, r, p), "[n, E, R, P]", dims)
+    row_probs = _checked_plan_array("evt_update.probs", update["probs"], (n, e, r), "[n, E, R]", dims)
+    if n == 0:
+        return payload, probs
+    # Pad n to a power of two (at most log2(T·L·B) compiled shapes) by repeating the first row:
+    # the repeated index writes the same values, so the result does not depend on the padding.
+    pad = min(1 << (n - 1).bit_length(), t * l * b) - n
+    if pad:
+        contexts = np.concatenate([contexts, np.repeat(contexts[:1], pad)])
+        rows = np.concatenate([rows, np.repeat(rows[:1], pad, axis=0)])
+        row_probs = np.concatenate([row_probs, np.repeat(row_probs[:1], pad, axis=0)])
+    return _scatter_rows(payload, probs, jax.numpy.asarray(contexts, jax.numpy.int32), rows, row_probs)
 
 
 # ---------------------------------------------------------------------------------------------

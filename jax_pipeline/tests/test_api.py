@@ -133,6 +133,43 @@ def test_plan_shape_errors_name_the_dims(run):
         session.step(plan)
 
 
+def test_event_table_updates_equal_the_whole_tables(run):
+    """`evt_update` (the rows Rust sends once the session holds the tables) gives the device the
+    same tables as sending them whole; n = 0 keeps them; bad updates are refused by name."""
+    session = run["session"]
+    t, l, b, e, r, p = session.dims
+    rng = np.random.default_rng(3)
+    whole = _plan(session)
+    whole["evt_payload"] = rng.normal(size=whole["evt_payload"].shape).astype(np.float32)
+    whole["evt_probs"] = rng.uniform(size=whole["evt_probs"].shape).astype(np.float32)
+    session.plan_arrays(whole)
+    changed = np.array([1, t * l * b - 1, 4], np.int32)  # 3 rows: padded to 4 inside
+    new_payload = whole["evt_payload"].reshape(t * l * b, e, r, p).copy()
+    new_probs = whole["evt_probs"].reshape(t * l * b, e, r).copy()
+    new_payload[changed] = rng.normal(size=(3, e, r, p))
+    new_probs[changed] = rng.uniform(size=(3, e, r))
+    update = {"contexts": changed, "payload": new_payload[changed], "probs": new_probs[changed]}
+    partial = {"ctx_probs": whole["ctx_probs"], "evt_replay_prob": whole["evt_replay_prob"]}
+    got = session.plan_arrays({**partial, "evt_update": update})
+    np.testing.assert_array_equal(np.asarray(got.evt_payload), new_payload.reshape(whole["evt_payload"].shape))
+    np.testing.assert_array_equal(np.asarray(got.evt_probs), new_probs.reshape(whole["evt_probs"].shape))
+    empty = {"contexts": np.zeros(0, np.int32), "payload": np.zeros((0, e, r, p), np.float32),
+             "probs": np.zeros((0, e, r), np.float32)}
+    kept = session.plan_arrays({**partial, "evt_update": empty})
+    np.testing.assert_array_equal(np.asarray(kept.evt_probs), np.asarray(got.evt_probs))
+    with pytest.raises(ValueError, match="distinct flat contexts"):
+        session.plan_arrays({**partial, "evt_update": {**update, "contexts": np.array([1, 1, 4], np.int32)}})
+    with pytest.raises(ValueError, match=r"evt_update.payload.*\[n, E, R, P\]"):
+        session.plan_arrays({**partial, "evt_update": {**update, "payload": new_payload[:2]}})
+    with pytest.raises(ValueError, match="unknown keys"):
+        session.plan_arrays({**whole, "evt_update": update})
+    fresh = object.__new__(type(session))  # a session that has not seen a whole plan yet
+    fresh.dims = session.dims
+    with pytest.raises(ValueError, match="needs an earlier plan"):
+        api.Session.plan_arrays(fresh, {**partial, "evt_update": update})
+    session.plan_arrays(_plan(session))  # leave the module's session with its uniform tables
+
+
 def test_compact_checkpoint_is_small_and_continues_like_the_full_one(config_json, run, tmp_path):
     """A compact checkpoint (run.compact_checkpoints) leaves the recomputable env leaves out; what
     `rebuild` recomputes equals what was saved, and with the one redrawn observation noise put back,

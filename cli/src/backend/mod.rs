@@ -13,6 +13,7 @@ use crate::types::{Plan, Spec, StepResult};
 
 pub mod fake;
 pub mod fake_eval;
+pub mod plan_delta;
 #[cfg(feature = "python")]
 pub mod python;
 

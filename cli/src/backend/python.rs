@@ -34,6 +34,7 @@ use pyo3::types::{PyBytes, PyList, PyTuple};
 use serde::Deserialize;
 
 use crate::backend::Backend;
+use crate::backend::plan_delta::{EventTables, EventTablesSent};
 use crate::config::{Config, Platform};
 use crate::error::bad_input;
 use crate::types::{EpisodeRecord, EventRealization, Plan, Spec, StepResult};
@@ -244,14 +245,20 @@ def _arr(buf, dtype, shape):
     import numpy as np
     return np.frombuffer(buf, dtype=dtype).reshape(shape)
 
-def step(session, ctx, ctx_shape, payload, payload_shape, probs, probs_shape, replay_prob):
+def step(session, ctx, ctx_shape, evt, replay_prob):
+    # evt: ("whole", payload, payload_shape, probs, probs_shape) or, once the backend holds the
+    # tables, ("rows", contexts, payload_rows, payload_rows_shape, probs_rows, probs_rows_shape).
     import numpy as np
-    plan = {
-        "ctx_probs": _arr(ctx, "<f4", ctx_shape),
-        "evt_payload": _arr(payload, "<f4", payload_shape),
-        "evt_probs": _arr(probs, "<f4", probs_shape),
-        "evt_replay_prob": np.float32(replay_prob),
-    }
+    plan = {"ctx_probs": _arr(ctx, "<f4", ctx_shape), "evt_replay_prob": np.float32(replay_prob)}
+    if evt[0] == "whole":
+        plan["evt_payload"] = _arr(evt[1], "<f4", evt[2])
+        plan["evt_probs"] = _arr(evt[3], "<f4", evt[4])
+    else:
+        plan["evt_update"] = {
+            "contexts": np.frombuffer(evt[1], dtype="<i4"),
+            "payload": _arr(evt[2], "<f4", evt[3]),
+            "probs": _arr(evt[4], "<f4", evt[5]),
+        }
     out = session.step(plan)
     header = {"python_seconds": float(out["python_seconds"]), "arrays": []}
     blobs = []
@@ -646,6 +653,8 @@ pub struct PythonSession {
     session: Py<PyAny>,
     bridge: Py<PyModule>,
     spec: Spec,
+    /// The event tables the session holds: a step sends only the rows that changed.
+    sent: EventTablesSent,
 }
 
 impl std::fmt::Debug for PythonSession {
@@ -703,7 +712,12 @@ impl PythonSession {
         let mut spec: Spec = serde_json::from_str(&spec_json)
             .with_context(|| format!("Session.spec() returned {spec_json}"))?;
         spec.device = rt.device.describe();
-        Ok(PythonSession { session, bridge: rt.bridge.clone_ref_attached(), spec })
+        Ok(PythonSession {
+            session,
+            bridge: rt.bridge.clone_ref_attached(),
+            spec,
+            sent: EventTablesSent::default(),
+        })
     }
 
     fn call_path(&self, method: &str, dir: &Path) -> anyhow::Result<()> {
@@ -804,8 +818,13 @@ impl<T> CloneRefAttached for Py<T> {
     }
 }
 
-fn as_le_bytes(values: impl Iterator<Item = f32>) -> Vec<u8> {
-    values.flat_map(f32::to_le_bytes).collect()
+/// Little-endian bytes of `values` (what the bridge's `np.frombuffer(..., "<f4")` reads).
+fn le_bytes(values: &[f32]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(values.len() * 4);
+    for v in values {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+    out
 }
 
 impl Backend for PythonSession {
@@ -814,18 +833,40 @@ impl Backend for PythonSession {
     }
 
     fn step(&mut self, plan: &Plan) -> anyhow::Result<StepResult> {
-        let ctx = as_le_bytes(plan.ctx_probs.iter().copied());
-        let payload = as_le_bytes(plan.evt_payload.iter().copied());
-        let probs = as_le_bytes(plan.evt_probs.iter().copied());
-        let (header, blobs) = Python::attach(|py| -> PyResult<(String, Vec<Vec<u8>>)> {
+        let ctx = le_bytes(&plan.ctx_probs.iter().copied().collect::<Vec<f32>>());
+        let d = self.spec.dims;
+        let tables = self.sent.next(plan);
+        let called = Python::attach(|py| -> PyResult<(String, Vec<Vec<u8>>)> {
+            let evt = match &tables {
+                EventTables::Whole { payload, probs } => (
+                    "whole",
+                    PyBytes::new(py, &le_bytes(payload)),
+                    plan.evt_payload.shape().to_vec(),
+                    PyBytes::new(py, &le_bytes(probs)),
+                    plan.evt_probs.shape().to_vec(),
+                )
+                    .into_pyobject(py)?
+                    .into_any(),
+                EventTables::Rows { contexts, payload, probs } => {
+                    let idx: Vec<u8> = contexts.iter().flat_map(|c| c.to_le_bytes()).collect();
+                    let n = contexts.len();
+                    (
+                        "rows",
+                        PyBytes::new(py, &idx),
+                        PyBytes::new(py, &le_bytes(payload)),
+                        vec![n, d.e, d.r, d.p],
+                        PyBytes::new(py, &le_bytes(probs)),
+                        vec![n, d.e, d.r],
+                    )
+                        .into_pyobject(py)?
+                        .into_any()
+                }
+            };
             let args = (
                 self.session.bind(py),
                 PyBytes::new(py, &ctx),
                 plan.ctx_probs.shape().to_vec(),
-                PyBytes::new(py, &payload),
-                plan.evt_payload.shape().to_vec(),
-                PyBytes::new(py, &probs),
-                plan.evt_probs.shape().to_vec(),
+                evt,
                 plan.evt_replay_prob,
             );
             let out = self.bridge.bind(py).getattr("step")?.call1(args)?;
@@ -836,9 +877,12 @@ impl Backend for PythonSession {
                 blobs.push(item.cast::<PyBytes>()?.as_bytes().to_vec());
             }
             Ok((header, blobs))
-        })
-        .map_err(|e| Python::attach(|py| py_error(py, e)))
-        .context("Session.step")?;
+        });
+        if called.is_err() {
+            self.sent.forget(); // what the session holds is unknown now
+        }
+        let (header, blobs) =
+            called.map_err(|e| Python::attach(|py| py_error(py, e))).context("Session.step")?;
         let header: StepHeader =
             serde_json::from_str(&header).context("parsing the step header")?;
         anyhow::ensure!(
@@ -852,7 +896,6 @@ impl Backend for PythonSession {
             map.insert(h.name.clone(), decode(h, bytes)?);
         }
         let blobs = Blobs(map);
-        let d = self.spec.dims;
         let grid = |a: &ArrayD<f32>| -> anyhow::Result<Array3<f32>> {
             a.clone()
                 .into_dimensionality()

@@ -110,9 +110,16 @@ impl EventReplay {
                     continue;
                 }
                 let row = (ctx * e + event) * r;
-                let slot_probs = self.slot_probabilities(ctx, event);
-                for (slot, realization) in buffer.slots().iter().enumerate().take(r) {
-                    probs[row + slot] = slot_probs[slot] as f32;
+                // slot_probabilities without its allocation (this runs for every buffer, every iteration)
+                let slots = buffer.slots();
+                let weight = |s: &StoredRealization| s.score.map_or(0.0, |x| f64::from(x).max(0.0));
+                let total: f64 = slots.iter().map(weight).sum();
+                for (slot, realization) in slots.iter().enumerate().take(r) {
+                    probs[row + slot] = if total > 0.0 {
+                        (weight(realization) / total) as f32
+                    } else {
+                        (1.0 / slots.len() as f64) as f32
+                    };
                     let at = (row + slot) * p;
                     let n = realization.payload.len().min(p);
                     payload[at..at + n].copy_from_slice(&realization.payload[..n]);
@@ -222,5 +229,25 @@ mod tests {
         assert!(
             plan.evt_payload.slice(ndarray::s![0, 0, .., .., .., ..]).iter().all(|&x| x == 0.0)
         );
+    }
+
+    #[test]
+    fn plan_probabilities_are_slot_probabilities() {
+        let dims = Dims { t: 1, l: 3, b: 1, e: 2, r: 3, p: 1 };
+        let mut replay = EventReplay::new(3, 2, 3);
+        let scores = [Some(1.0), Some(3.0), Some(-2.0), Some(0.0), None, Some(0.25), Some(7.0)];
+        for (i, score) in scores.iter().enumerate() {
+            replay.push(i % 3, i % 2, realization(i as f32, *score));
+        }
+        let mut plan = Plan::uniform(&dims);
+        replay.fill_plan(&mut plan);
+        for ctx in 0..3 {
+            for event in 0..2 {
+                let want: Vec<f32> =
+                    replay.slot_probabilities(ctx, event).iter().map(|&p| p as f32).collect();
+                let got = plan.evt_probs.slice(ndarray::s![0, ctx, 0, event, ..]).to_vec();
+                assert_eq!(got, want, "context {ctx}, event {event}");
+            }
+        }
     }
 }
