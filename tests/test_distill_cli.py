@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -135,3 +136,36 @@ def test_distill_bad_input_exits_2_and_writes_nothing(psc, repo, tmp_path):
     # A training config that is a distillation config is refused by `psc train`.
     proc = run_psc(psc, "train", "--config", cfg, "--out", str(out), *VENV, check_code=2)
     assert "psc distill" in proc.stderr and not out.exists()
+
+
+def test_a_sweep_of_students_distills_evaluates_and_reports_the_drop(psc, repo, tmp_path):
+    """`psc sweep` with `teachers = …`: the student waits for an unfinished teacher, then runs
+    `psc distill` from the teacher's run dir and `psc eval`; `psc report` adds the student table."""
+    out = tmp_path / "out"
+    (tmp_path / "teach.toml").write_text(
+        f'name = "teach"\nbase = "{repo / "configs/anymal_d_rough.toml"}"\nseeds = [13]\n'
+        '[methods.psc]\n"curriculum.method" = "psc"\n')
+    (tmp_path / "stud.toml").write_text(
+        f'name = "stud"\nbase = "{repo / "configs/distill_quickstart.toml"}"\nteachers = "teach.toml"\n'
+        'seeds = [13]\n[overrides]\n"run.iterations" = 3\n"env.num_envs" = 16\n'
+        '[methods.student_psc]\nteacher = "psc"\n')
+    sweep = ["sweep", str(tmp_path / "stud.toml"), "--out", str(out), *VENV]
+    waiting = run_psc(psc, *sweep, check_code=None)
+    assert waiting.returncode != 0 and "waiting for its teacher" in waiting.stdout + waiting.stderr
+    assert not (out / "stud").exists() or not any((out / "stud").rglob("manifest.json"))
+    # The teacher: the shipped model, where the teachers' sweep would have put seed 13's PSC run.
+    shutil.copytree(repo / TEACHER, out / "teach" / "psc" / "seed_13")
+    run_psc(psc, *sweep)
+    student = out / "stud" / "student_psc" / "seed_13"
+    manifest = json.loads((student / "manifest.json").read_text())
+    assert manifest["finished"] and manifest["teacher"]["method"] == "psc"
+    assert manifest["teacher"]["run_dir"] == str(out / "teach" / "psc" / "seed_13")
+    assert (student / "eval" / "summary.json").is_file()
+    again = run_psc(psc, *sweep)  # done: nothing runs twice
+    assert "already done" in again.stdout + again.stderr
+    report = tmp_path / "report"
+    run_psc(psc, "report", str(out / "stud"), "--out", str(report), *VENV)
+    md = (report / "report.md").read_text()
+    assert "Distilled students" in md and "PSC (it. 3000)" in md, md
+    # The shipped teacher was evaluated on the paper grid, the student on the CPU-sized one: said.
+    assert "evaluated under another protocol" in md, md

@@ -393,6 +393,133 @@ impl Cohort {
         t
     }
 
+    /// The labels whose runs are students (`psc distill`: their manifests name a teacher).
+    pub fn student_labels(&self) -> Vec<String> {
+        self.labels
+            .iter()
+            .filter(|l| self.runs.iter().any(|((rl, _), r)| rl == *l && r.teacher.is_some()))
+            .cloned()
+            .collect()
+    }
+
+    /// A student's teacher's success averaged over the cohort's conditions (the student's), or
+    /// why there is none.
+    fn teacher_seed_mean(&self, label: &str, seed: u64) -> Option<Result<f64, String>> {
+        let teacher = self.runs.get(&(label.to_string(), seed))?.teacher.as_ref()?;
+        let Some(eval) = &teacher.eval else {
+            return Some(Err(teacher
+                .eval_problem
+                .clone()
+                .unwrap_or_else(|| "not evaluated".into())));
+        };
+        let xs: Vec<f64> = self
+            .conditions
+            .iter()
+            .filter_map(|c| eval.condition(&c.name).and_then(|r| r.success_pct))
+            .collect();
+        if xs.len() != self.conditions.len() || xs.is_empty() {
+            return Some(Err(format!(
+                "its evaluation ({}) lacks some of the students' conditions",
+                teacher.dir.display()
+            )));
+        }
+        Some(Ok(xs.iter().sum::<f64>() / xs.len() as f64))
+    }
+
+    /// How the teacher's evaluation protocol differs from its student's, if it does.
+    fn teacher_protocol_differs(&self, label: &str, seed: u64) -> Option<String> {
+        let run = self.runs.get(&(label.to_string(), seed))?;
+        let (s, t) =
+            (&run.eval.as_ref()?.config.eval, &run.teacher.as_ref()?.eval.as_ref()?.config.eval);
+        let mut diffs = Vec::new();
+        if (s.num_envs, s.steps) != (t.num_envs, t.steps) {
+            diffs.push(format!(
+                "{} envs × {} steps vs the student's {} × {}",
+                t.num_envs, t.steps, s.num_envs, s.steps
+            ));
+        }
+        if s.seed != t.seed || s.horizon != t.horizon || s.commands != t.commands {
+            diffs.push("evaluation seed, horizon or commands".into());
+        }
+        (!diffs.is_empty()).then(|| diffs.join("; "))
+    }
+
+    /// The paper's student table (Sec. 3.3): per student label, its teacher, the teacher's and the
+    /// student's success averaged over the conditions within each seed (mean ± s.d. over seeds),
+    /// and the teacher → student drop paired by seed. `None` when the cohort has no students.
+    pub fn student_table(&self) -> Option<Table> {
+        let students = self.student_labels();
+        if students.is_empty() {
+            return None;
+        }
+        let n = self.seeds.len();
+        let mut rows = Vec::new();
+        let mut notes = vec![
+            "Teacher: the run the student was distilled from (its manifest's `teacher`), evaluated on the same conditions. Drop: teacher − student, paired by seed (pp); lower is better.".to_string(),
+        ];
+        for l in &students {
+            let student = self.seed_means(l);
+            let mut teacher = BTreeMap::new();
+            let mut methods = BTreeSet::new();
+            for &seed in &self.seeds {
+                if let Some(t) = self.runs.get(&(l.clone(), seed)).and_then(|r| r.teacher.as_ref())
+                {
+                    methods.insert(format!("{} (it. {})", display_name(&t.method), t.iteration));
+                }
+                match self.teacher_seed_mean(l, seed) {
+                    Some(Ok(v)) => {
+                        teacher.insert(seed, v);
+                        if let Some(why) = self.teacher_protocol_differs(l, seed) {
+                            notes.push(format!(
+                                "† the teacher of {} seed {seed} was evaluated under another protocol ({why}): re-evaluate it with the student's [eval] settings for a like-for-like drop",
+                                display_name(l)
+                            ));
+                        }
+                    }
+                    Some(Err(why)) => notes.push(format!(
+                        "MISSING: teacher of {} seed {seed} — {why}",
+                        display_name(l)
+                    )),
+                    None => {}
+                }
+            }
+            let stat =
+                |xs: Vec<f64>| mean_sd(&xs).map(|m| Cell::stat(m, n, 2)).unwrap_or(Cell::Missing);
+            let drop: Vec<f64> =
+                stats::paired_differences(&teacher, &student).into_iter().map(|(_, d)| d).collect();
+            rows.push(Row {
+                group: None,
+                label: display_name(l),
+                cells: vec![
+                    Cell::text(methods.into_iter().collect::<Vec<_>>().join(", ")),
+                    stat(teacher.values().copied().collect()),
+                    stat(student.values().copied().collect()),
+                    stat(drop),
+                ],
+            });
+        }
+        notes.extend(self.missing_notes(&students, &self.condition_names()));
+        let mut t = Table {
+            id: "students".into(),
+            title: "Distilled students".into(),
+            caption: format!(
+                "Success (%) averaged over the {} evaluation conditions within each seed, mean ± sample standard deviation over {n} seeds, for each student and the teacher it was distilled from; drop = teacher − student (pp).",
+                self.conditions.len()
+            ),
+            corner: "Student".into(),
+            columns: vec![
+                "Teacher".into(),
+                "Teacher success (%)".into(),
+                "Student success (%) ↑".into(),
+                "Drop (pp) ↓".into(),
+            ],
+            rows,
+            notes,
+        };
+        t.bold_column_max(2);
+        Some(t)
+    }
+
     /// One seed's value of a diagnostic: the evaluator's value pooled over the clean conditions
     /// (`diagnostics.clean_pooled`) when the summary has it, else the mean over the clean
     /// conditions (those without doubled noise, by the summary's `noisy`) where it is defined.
@@ -546,6 +673,7 @@ mod tests {
             configured_iterations: Some(10),
             eval: Some(eval),
             eval_problem: None,
+            teacher: None,
         }
     }
 
@@ -556,6 +684,46 @@ mod tests {
 
     fn flat(x: f64) -> [f64; 6] {
         [x; 6]
+    }
+
+    fn student(label: &str, seed: u64, success: f64, teacher: Option<f64>) -> RunInfo {
+        let mut r = run(label, seed, flat(success), "iter_000010", "h");
+        r.teacher = Some(crate::report::runs::TeacherInfo {
+            dir: PathBuf::from(format!("/runs/teacher/seed_{seed}")),
+            method: "psc".into(),
+            seed,
+            iteration: 3000,
+            eval: teacher.map(|t| summary(&SIX, &flat(t), "iter_003000", "h")),
+            eval_problem: teacher.is_none().then(|| "no eval/summary.json".to_string()),
+        });
+        r
+    }
+
+    #[test]
+    fn student_table_teacher_student_and_paired_drop_by_hand() {
+        // Teachers 90, 94; students 85, 91 → teacher 92 ± 2.83, student 88 ± 4.24, drop 5, 3 → 4 ± 1.41.
+        let c = Cohort::new(vec![
+            student("student_psc", 13, 85.0, Some(90.0)),
+            student("student_psc", 19, 91.0, Some(94.0)),
+            run("psc", 13, flat(90.0), "iter_003000", "h"),
+        ]);
+        assert_eq!(c.student_labels(), ["student_psc"]);
+        let t = c.student_table().unwrap();
+        let md = t.markdown();
+        assert!(md.contains("PSC (it. 3000)"), "{md}");
+        assert!(md.contains("92.00 ± 2.83"), "{md}");
+        assert!(md.contains("88.00 ± 4.24"), "{md}");
+        assert!(md.contains("4.00 ± 1.41"), "{md}");
+        // A teacher without an evaluation is named, and its seed leaves the drop.
+        let c = Cohort::new(vec![
+            student("student_psc", 13, 85.0, Some(90.0)),
+            student("student_psc", 19, 91.0, None),
+        ]);
+        let md = c.student_table().unwrap().markdown();
+        assert!(md.contains("MISSING: teacher of student_psc seed 19"), "{md}");
+        assert!(md.contains("5.00 (n=1)") || md.contains("5.00"), "{md}");
+        // No students: no table.
+        assert!(Cohort::new(vec![run("psc", 13, flat(90.0), "i", "h")]).student_table().is_none());
     }
 
     #[test]

@@ -94,7 +94,9 @@ pub fn generate(
 
     std::fs::create_dir_all(&opts.out)
         .with_context(|| format!("cannot create {}", opts.out.display()))?;
-    let tables = vec![cohort.success_table(), cohort.ablation_table(), cohort.diagnostics_table()];
+    let mut tables =
+        vec![cohort.success_table(), cohort.ablation_table(), cohort.diagnostics_table()];
+    tables.extend(cohort.student_table());
 
     let (fig_data, fig_notes) = figures::figure_data(&cohort);
     let fig_json = serde_json::to_string(&fig_data)?;

@@ -38,6 +38,46 @@ pub struct RunInfo {
     pub eval: Option<EvalSummary>,
     /// Why `eval` is `None` (missing or unreadable summary).
     pub eval_problem: Option<String>,
+    /// A student's teacher (`psc distill`: the manifest's `teacher`), with the teacher's own
+    /// evaluation when its run dir still has one.
+    pub teacher: Option<TeacherInfo>,
+}
+
+/// The teacher of a student run, as its manifest records it.
+#[derive(Debug, Clone, Serialize)]
+pub struct TeacherInfo {
+    pub dir: PathBuf,
+    /// `curriculum.method` the teacher was trained with.
+    pub method: String,
+    pub seed: u64,
+    pub iteration: u64,
+    pub eval: Option<EvalSummary>,
+    /// Why `eval` is `None`.
+    pub eval_problem: Option<String>,
+}
+
+/// `manifest.json`'s `teacher` record of a student run (None for a teacher).
+fn read_teacher(dir: &Path) -> Option<TeacherInfo> {
+    let text = std::fs::read_to_string(dir.join("manifest.json")).ok()?;
+    let v: serde_json::Value = serde_json::from_str(&text).ok()?;
+    let t = v.get("teacher")?.as_object()?;
+    let teacher_dir = PathBuf::from(t.get("run_dir")?.as_str()?);
+    let summary_path = crate::sweep::status::eval_summary_path(&teacher_dir);
+    let (eval, eval_problem) = match std::fs::read_to_string(&summary_path) {
+        Err(_) => (None, Some(format!("no {}", summary_path.display()))),
+        Ok(text) => match EvalSummary::from_json_str(&text) {
+            Ok(s) => (Some(s), None),
+            Err(e) => (None, Some(format!("{} is unreadable: {e:#}", summary_path.display()))),
+        },
+    };
+    Some(TeacherInfo {
+        dir: teacher_dir,
+        method: t.get("method").and_then(serde_json::Value::as_str).unwrap_or("unknown").into(),
+        seed: t.get("seed").and_then(serde_json::Value::as_u64).unwrap_or(0),
+        iteration: t.get("iteration").and_then(serde_json::Value::as_u64).unwrap_or(0),
+        eval,
+        eval_problem,
+    })
 }
 
 /// Every run under `dirs` (recursively; a run's own subdirectories are not searched), sorted by
@@ -128,6 +168,7 @@ pub fn load_run(dir: &Path) -> anyhow::Result<RunInfo> {
         configured_iterations,
         eval,
         eval_problem,
+        teacher: read_teacher(dir),
     })
 }
 

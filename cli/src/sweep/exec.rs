@@ -48,8 +48,11 @@ pub fn step_args(plan: &SweepPlan, run: &PlannedRun, step: Step) -> Vec<String> 
     let dir = run.run_dir.display().to_string();
     match step {
         Step::Train => {
-            let mut a =
-                vec!["train".into(), "--config".into(), plan.spec.base.display().to_string()];
+            let mut a = match &run.teacher {
+                Some(t) => vec!["distill".into(), "--teacher".into(), t.display().to_string()],
+                None => vec!["train".into()],
+            };
+            a.extend(["--config".into(), plan.spec.base.display().to_string()]);
             for s in run.train_set_args() {
                 a.push("--set".into());
                 a.push(s);

@@ -211,6 +211,9 @@ pub fn plan_table(plan: &SweepPlan) -> String {
             r.iterations,
             r.train_set_args().join(" ")
         ));
+        if let Some(teacher) = &r.teacher {
+            t.push_str(&format!("       psc distill --teacher {}\n", teacher.display()));
+        }
     }
     let todo = plan.runs.iter().filter(|r| !status::inspect(r, plan.spec.eval).is_done()).count();
     t.push_str(&format!("{todo} of {} runs to do", plan.runs.len()));

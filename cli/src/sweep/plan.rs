@@ -31,6 +31,8 @@ pub struct PlannedRun {
     /// The run's whole resolved config (`config.resolved.toml` as `psc train` would write it):
     /// a run dir holding another one belongs to another experiment.
     pub resolved_config: String,
+    /// A student's teacher run dir (`psc distill --teacher`), in the `teachers` sweep.
+    pub teacher: Option<PathBuf>,
 }
 
 impl PlannedRun {
@@ -71,16 +73,48 @@ pub fn expand(
     let out = std::path::absolute(out).unwrap_or_else(|_| out.to_path_buf());
     let sweep_dir = out.join(&spec.name);
     let mut runs = Vec::new();
+    let teacher_plan = match &spec.teachers {
+        Some(t) => Some(expand(t, &out, &[])?),
+        None => None,
+    };
     for cond in &spec.conditions {
         let mut overrides = cond.overrides.clone();
         overrides.extend(cli_overrides.iter().cloned());
         let mut args: Vec<String> = overrides.iter().map(Override::to_set_arg).collect();
-        args.push(format!("seed={}", spec.seeds[0]));
-        let cfg = Config::load(&spec.base, &args)
-            .with_context(|| format!("run {:?} of sweep {:?}", cond.label, spec.name))?;
+        let context = || format!("run {:?} of sweep {:?}", cond.label, spec.name);
+        let cfg = match (&cond.teacher, &teacher_plan) {
+            (Some(_), Some(_)) => None,
+            _ => {
+                let mut a = args.clone();
+                a.push(format!("seed={}", spec.seeds[0]));
+                Some(Config::load(&spec.base, &a).with_context(context)?)
+            }
+        };
         for &seed in &spec.seeds {
-            let mut seeded = cfg.clone();
-            seeded.seed = seed;
+            let (seeded, teacher) = match (&cfg, &cond.teacher, &teacher_plan) {
+                (Some(cfg), _, _) => {
+                    let mut seeded = cfg.clone();
+                    seeded.seed = seed;
+                    (seeded, None)
+                }
+                (None, Some(label), Some(tp)) => {
+                    let t =
+                        tp.runs.iter().find(|r| &r.label == label && r.seed == seed).with_context(
+                            || format!("{}: no teacher run {label}/seed_{seed}", context()),
+                        )?;
+                    // The teacher's own config once it exists (what `psc distill` will read), else
+                    // the one its sweep will give it.
+                    let text = std::fs::read_to_string(t.run_dir.join("config.resolved.toml"))
+                        .unwrap_or_else(|_| t.resolved_config.clone());
+                    args.push(format!("seed={seed}"));
+                    let c = Config::load_over(&text, &spec.base, &args).with_context(context)?;
+                    args.pop();
+                    (c, Some(t.run_dir.clone()))
+                }
+                _ => {
+                    unreachable!("a condition with a teacher is in a sweep with teachers (spec.rs)")
+                }
+            };
             let resolved_config = seeded.to_toml_string()?;
             runs.push(PlannedRun {
                 index: runs.len(),
@@ -89,9 +123,10 @@ pub fn expand(
                 seed,
                 run_dir: sweep_dir.join(&cond.label).join(format!("seed_{seed}")),
                 overrides: overrides.clone(),
-                iterations: cfg.run.iterations,
-                curriculum: cfg.curriculum.method.name().to_string(),
+                iterations: seeded.run.iterations,
+                curriculum: seeded.curriculum.method.name().to_string(),
                 resolved_config,
+                teacher,
             });
         }
     }
@@ -183,5 +218,80 @@ mod tests {
         assert_eq!(lookup(&t, "b.c"), Some(&toml::Value::Integer(2)));
         assert!(same_value(&toml::Value::Integer(1), &toml::Value::Float(1.0)));
         assert!(!same_value(&toml::Value::Float(0.05), &toml::Value::Float(0.01)));
+    }
+
+    #[test]
+    fn a_student_sweep_distills_from_its_teachers_runs() {
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path();
+        std::fs::write(p.join("base.toml"), "seed = 1\n[run]\niterations = 10\n").unwrap();
+        std::fs::write(p.join("distill.toml"), "[run]\niterations = 4\n[distill]\nepochs = 3\n")
+            .unwrap();
+        std::fs::write(
+            p.join("teach.toml"),
+            "name = \"teach\"\nbase = \"base.toml\"\nseeds = [13, 19]\n\
+             [methods.psc]\n\"curriculum.method\" = \"psc\"\n\
+             [methods.baseline]\n\"curriculum.method\" = \"baseline\"\n",
+        )
+        .unwrap();
+        let student = "name = \"stud\"\nbase = \"distill.toml\"\nteachers = \"teach.toml\"\nseeds = [19]\n\
+                       [methods.student_psc]\nteacher = \"psc\"\n\
+                       [methods.student_psc_uniform]\nteacher = \"psc\"\n\"curriculum.method\" = \"baseline\"\n";
+        let spec = SweepSpec::parse(student, &p.join("stud.toml")).unwrap();
+        let plan = expand(&spec, &p.join("out"), &[]).unwrap();
+        let got: Vec<_> = plan
+            .runs
+            .iter()
+            .map(|r| (r.name(), r.curriculum.clone(), r.iterations, r.teacher.clone()))
+            .collect();
+        let teacher = Some(p.join("out/teach/psc/seed_19"));
+        assert_eq!(
+            got,
+            [
+                ("student_psc/seed_19".to_string(), "psc".to_string(), 4, teacher.clone()),
+                ("student_psc_uniform/seed_19".to_string(), "baseline".to_string(), 4, teacher)
+            ]
+        );
+        // The student's config is the teacher's with the distill file laid over it.
+        assert!(
+            plan.runs[0].resolved_config.contains("epochs = 3"),
+            "{}",
+            plan.runs[0].resolved_config
+        );
+        let args =
+            crate::sweep::exec::step_args(&plan, &plan.runs[1], crate::sweep::exec::Step::Train);
+        assert_eq!(
+            &args[..3],
+            ["distill", "--teacher", &p.join("out/teach/psc/seed_19").display().to_string()]
+        );
+        assert!(args.contains(&"curriculum.method=baseline".to_string()), "{args:?}");
+
+        // Refused up front, by name.
+        let bad = |text: &str| {
+            let e = SweepSpec::parse(text, &p.join("stud.toml")).unwrap_err();
+            assert_eq!(crate::error::exit_code_for(&e), crate::error::EXIT_BAD_INPUT);
+            format!("{e:#}")
+        };
+        let head = "name = \"stud\"\nbase = \"distill.toml\"\nteachers = \"teach.toml\"\n";
+        let e = bad(&format!("{head}seeds = [19]\n[methods.s]\nteacher = \"plr\"\n"));
+        assert!(e.contains("no such run label") && e.contains("baseline, psc"), "{e}");
+        let e = bad(&format!("{head}seeds = [19]\n[methods.s]\n\"curriculum.method\" = \"psc\"\n"));
+        assert!(e.contains("has no teacher"), "{e}");
+        let e = bad(&format!("{head}seeds = [23]\n[methods.s]\nteacher = \"psc\"\n"));
+        assert!(e.contains("seed 23 has no teacher"), "{e}");
+        let e = bad(
+            "name = \"s\"\nbase = \"distill.toml\"\nseeds = [19]\n[methods.s]\nteacher = \"psc\"\n",
+        );
+        assert!(e.contains("no `teachers"), "{e}");
+        std::fs::write(
+            p.join("loop.toml"),
+            format!("{head}seeds = [19]\n[methods.s]\nteacher = \"psc\"\n"),
+        )
+        .unwrap();
+        let e = bad(&format!(
+            "{}seeds = [19]\n[methods.s]\nteacher = \"psc\"\n",
+            head.replace("teach.toml", "loop.toml")
+        ));
+        assert!(e.contains("itself a sweep of students"), "{e}");
     }
 }

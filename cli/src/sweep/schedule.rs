@@ -141,6 +141,17 @@ pub fn execute(
         records[k].status_before = st.describe();
         match st {
             RunStatus::Done { .. } => records[k].outcome = Outcome::AlreadyDone,
+            RunStatus::WaitingForTeacher { reason } => {
+                printer
+                    .status(&format!("not started {}: its teacher {reason}", plan.runs[i].name()));
+                records[k].outcome = Outcome::Failed {
+                    step: None,
+                    exit_code: None,
+                    reason: format!(
+                        "waiting for its teacher ({reason}): finish the teachers' sweep first, then run this one again"
+                    ),
+                };
+            }
             RunStatus::Conflict { reason } => {
                 printer.status(&format!("refused {}: {reason}", plan.runs[i].name()));
                 records[k].outcome = Outcome::Failed {
@@ -223,7 +234,8 @@ pub fn execute(
                             records[k].outcome = Outcome::AlreadyDone;
                             continue;
                         }
-                        RunStatus::Conflict { reason } => {
+                        RunStatus::Conflict { reason }
+                        | RunStatus::WaitingForTeacher { reason } => {
                             records[k].outcome =
                                 Outcome::Failed { step: None, exit_code: None, reason };
                             continue;

@@ -161,6 +161,11 @@ struct RawSpec {
     slurm: SlurmSpec,
     #[serde(default)]
     description: Option<String>,
+    /// A sweep of students (`psc distill`): the spec of the sweep that trains their teachers
+    /// (relative to this file; its runs live under the same `--out`). Each method then names its
+    /// teacher's label there with `teacher = "LABEL"`.
+    #[serde(default)]
+    teachers: Option<PathBuf>,
 }
 
 fn default_true() -> bool {
@@ -248,6 +253,8 @@ pub struct Condition {
     pub method: String,
     /// Common, method and axis overrides in precedence order (later wins).
     pub overrides: Vec<Override>,
+    /// A student's teacher: the label of a condition of the `teachers` sweep (same seed).
+    pub teacher: Option<String>,
 }
 
 /// A validated sweep spec with paths resolved.
@@ -266,6 +273,8 @@ pub struct SweepSpec {
     pub eval_overrides: Vec<Override>,
     pub report_with: Vec<String>,
     pub slurm: SlurmSpec,
+    /// A student sweep's teacher sweep (`teachers = "…"`), loaded and validated.
+    pub teachers: Option<Box<SweepSpec>>,
 }
 
 impl SweepSpec {
@@ -329,10 +338,79 @@ impl SweepSpec {
             }
         }
 
+        let teachers = match &raw.teachers {
+            None => None,
+            Some(rel) => {
+                let shown = rel.display().to_string();
+                let teacher_path = std::path::absolute(spec_dir.join(rel))
+                    .map_err(|e| err(format!("teachers = {shown:?}: {e}")))?;
+                let text = std::fs::read_to_string(&teacher_path).map_err(|e| {
+                    err(format!(
+                        "teachers = {shown:?}: cannot read {}: {e}",
+                        teacher_path.display()
+                    ))
+                })?;
+                // Checked before parsing it whole, so that two specs naming each other stop here.
+                if toml::from_str::<toml::Table>(&text).is_ok_and(|t| t.contains_key("teachers")) {
+                    return Err(err(format!(
+                        "teachers = {shown:?} is itself a sweep of students; name the sweep that trains the teachers"
+                    )));
+                }
+                let t = SweepSpec::parse(&text, &teacher_path)
+                    .map_err(|e| err(format!("teachers = {shown:?}: {e:#}")))?;
+                if t.name == raw.name {
+                    return Err(err(
+                        "the teachers' sweep has this sweep's name; their run dirs would collide"
+                            .into(),
+                    ));
+                }
+                if let Some(s) = raw.seeds.iter().find(|s| !t.seeds.contains(s)) {
+                    return Err(err(format!(
+                        "seed {s} has no teacher: the teachers' sweep {:?} trains seeds {:?}",
+                        t.name, t.seeds
+                    )));
+                }
+                Some(Box::new(t))
+            }
+        };
+
         let mut conditions = Vec::new();
         for (method, table) in &raw.methods {
             validate_dir_name("method name", method).map_err(|e| err(e.to_string()))?;
-            let own = to_overrides(&format!("methods.{method}"), table).map_err(&err)?;
+            let mut table = table.clone();
+            let teacher = match (table.remove("teacher"), &teachers) {
+                (None, None) => None,
+                (Some(toml::Value::String(label)), Some(t)) => {
+                    if !t.conditions.iter().any(|c| c.label == label) {
+                        return Err(err(format!(
+                            "[methods.{method}] teacher = {label:?}: the teachers' sweep {:?} has no such run label (it has {})",
+                            t.name,
+                            t.conditions
+                                .iter()
+                                .map(|c| c.label.as_str())
+                                .collect::<Vec<_>>()
+                                .join(", ")
+                        )));
+                    }
+                    Some(label)
+                }
+                (Some(_), Some(_)) => {
+                    return Err(err(format!(
+                        "[methods.{method}] teacher must be a run label of the teachers' sweep (a string)"
+                    )));
+                }
+                (Some(_), None) => {
+                    return Err(err(format!(
+                        "[methods.{method}] names a teacher, but the spec has no `teachers = \"SPEC.toml\"` (the sweep that trains them)"
+                    )));
+                }
+                (None, Some(_)) => {
+                    return Err(err(format!(
+                        "[methods.{method}] has no teacher: in a sweep of students every method names one (teacher = \"LABEL\")"
+                    )));
+                }
+            };
+            let own = to_overrides(&format!("methods.{method}"), &table).map_err(&err)?;
             // Start from the method itself, then multiply by every axis that applies to it.
             let mut variants: Vec<(String, Vec<Override>)> = vec![(method.clone(), Vec::new())];
             for axis in &raw.axes {
@@ -359,7 +437,12 @@ impl SweepSpec {
                 let mut overrides = common.clone();
                 overrides.extend(own.iter().cloned());
                 overrides.extend(axis_ovs);
-                conditions.push(Condition { label, method: method.clone(), overrides });
+                conditions.push(Condition {
+                    label,
+                    method: method.clone(),
+                    overrides,
+                    teacher: teacher.clone(),
+                });
             }
         }
         let mut labels = std::collections::BTreeSet::new();
@@ -386,6 +469,7 @@ impl SweepSpec {
             eval_overrides,
             report_with: raw.report_with,
             slurm: raw.slurm,
+            teachers,
         })
     }
 }

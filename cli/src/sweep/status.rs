@@ -24,6 +24,8 @@ pub enum RunStatus {
     /// The run directory belongs to a different config than the spec asks for: refused, since
     /// resuming it would silently mix two experiments.
     Conflict { reason: String },
+    /// A student whose teacher has not finished training: not started.
+    WaitingForTeacher { reason: String },
 }
 
 impl RunStatus {
@@ -36,6 +38,9 @@ impl RunStatus {
             RunStatus::Trained { iteration } => format!("trained ({iteration} it.), needs eval"),
             RunStatus::Done { iteration } => format!("done ({iteration} it.)"),
             RunStatus::Conflict { reason } => format!("CONFLICT: {reason}"),
+            RunStatus::WaitingForTeacher { reason } => {
+                format!("waiting for its teacher ({reason})")
+            }
         }
     }
 
@@ -81,8 +86,12 @@ pub fn is_evaluated(run_dir: &Path) -> bool {
 /// Inspect a planned run's directory.
 pub fn inspect(run: &PlannedRun, eval: bool) -> RunStatus {
     let dir = &run.run_dir;
+    let waiting = || run.teacher.as_deref().and_then(teacher_unfinished);
     if !dir.exists() {
-        return RunStatus::New;
+        return match waiting() {
+            Some(reason) => RunStatus::WaitingForTeacher { reason },
+            None => RunStatus::New,
+        };
     }
     if let Some(reason) = config_conflict(run) {
         return RunStatus::Conflict { reason };
@@ -100,8 +109,31 @@ pub fn inspect(run: &PlannedRun, eval: bool) -> RunStatus {
     }
     match manifest_iteration(dir).filter(|&i| i > 0).or_else(|| latest_checkpoint(dir)) {
         Some(checkpoint) => RunStatus::Resumable { checkpoint },
-        None => RunStatus::Restart { reason: "no complete checkpoint".into() },
+        None => match waiting() {
+            Some(reason) => RunStatus::WaitingForTeacher { reason },
+            None => RunStatus::Restart { reason: "no complete checkpoint".into() },
+        },
     }
+}
+
+/// Why the teacher run at `dir` cannot be distilled from yet (`None`: it finished, or is a
+/// shipped model).
+fn teacher_unfinished(dir: &Path) -> Option<String> {
+    let text = match std::fs::read_to_string(dir.join("manifest.json")) {
+        Ok(t) => t,
+        Err(_) => return Some(format!("{} has not started", dir.display())),
+    };
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap_or_default();
+    let flag = |k: &str| v.get(k).and_then(serde_json::Value::as_bool).unwrap_or(false);
+    if flag("finished") || flag("model") {
+        return None;
+    }
+    Some(format!(
+        "{} is at iteration {} of {}",
+        dir.display(),
+        v.get("iteration").and_then(serde_json::Value::as_u64).unwrap_or(0),
+        v.get("iterations_total").map_or_else(|| "?".into(), ToString::to_string)
+    ))
 }
 
 /// If the run dir's `config.resolved.toml` disagrees with the spec on the seed or on any key the
@@ -204,7 +236,35 @@ mod tests {
             iterations: 8,
             curriculum: "psc".into(),
             resolved_config: "seed = 13\n[curriculum]\nmethod = \"psc\"\n".into(),
+            teacher: None,
         }
+    }
+
+    #[test]
+    fn a_student_waits_for_an_unfinished_teacher() {
+        let d = tempfile::tempdir().unwrap();
+        let mut r = run(d.path());
+        let teacher = d.path().join("teachers/psc/seed_13");
+        r.teacher = Some(teacher.clone());
+        let st = inspect(&r, true);
+        assert!(
+            matches!(&st, RunStatus::WaitingForTeacher { reason } if reason.contains("has not started")),
+            "{st:?}"
+        );
+        write(
+            &teacher.join("manifest.json"),
+            r#"{"iteration": 3, "iterations_total": 8, "finished": false}"#,
+        );
+        assert!(st.describe().starts_with("waiting for its teacher"));
+        let st = inspect(&r, true);
+        assert!(
+            matches!(&st, RunStatus::WaitingForTeacher { reason } if reason.contains("iteration 3 of 8")),
+            "{st:?}"
+        );
+        write(&teacher.join("manifest.json"), r#"{"iteration": 8, "finished": true}"#);
+        assert_eq!(inspect(&r, true), RunStatus::New);
+        write(&teacher.join("manifest.json"), r#"{"iteration": 8, "model": true}"#);
+        assert_eq!(inspect(&r, true), RunStatus::New);
     }
 
     fn write(p: &Path, text: &str) {
