@@ -74,6 +74,9 @@ pub struct RunConfig {
     pub checkpoint_every: u64,
     /// Keep every completed episode in `RUN_DIR/episodes.jsonl`.
     pub episode_log: bool,
+    /// `"jsonl"` (`episodes.jsonl`) or `"jsonl.zst"` (`episodes.jsonl.zst`: the same lines,
+    /// zstd-compressed, one frame per log sync). See [`EpisodeLogFormat`].
+    pub episode_log_format: String,
     /// Checkpoints leave out what the env recomputes (MJX derived fields, observations, per-env
     /// model fields): ~17 MB instead of ~225 MB at 8192 envs; resume redraws one observation noise.
     pub compact_checkpoints: bool,
@@ -88,9 +91,50 @@ impl Default for RunConfig {
             iterations: 3000,
             checkpoint_every: 100,
             episode_log: true,
+            episode_log_format: "jsonl".to_string(),
             compact_checkpoints: false,
             keep_checkpoints: 0,
         }
+    }
+}
+
+/// How `RUN_DIR/episodes.jsonl*` is written (`run.episode_log_format`); fixed for a run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EpisodeLogFormat {
+    /// `episodes.jsonl`: one JSON object per line, flushed per line.
+    Jsonl,
+    /// `episodes.jsonl.zst`: the same lines as a sequence of independent zstd frames, one finished
+    /// (and fsynced) at every log sync.
+    JsonlZst,
+}
+
+impl EpisodeLogFormat {
+    /// Every config spelling, in the order the error message lists them.
+    pub const NAMES: [&'static str; 2] = ["jsonl", "jsonl.zst"];
+
+    /// The format a config spelling names (None: not one of [`Self::NAMES`]).
+    pub fn parse(name: &str) -> Option<EpisodeLogFormat> {
+        match name {
+            "jsonl" => Some(EpisodeLogFormat::Jsonl),
+            "jsonl.zst" => Some(EpisodeLogFormat::JsonlZst),
+            _ => None,
+        }
+    }
+
+    /// The config spelling, which is also the log's file extension.
+    pub fn name(&self) -> &'static str {
+        match self {
+            EpisodeLogFormat::Jsonl => "jsonl",
+            EpisodeLogFormat::JsonlZst => "jsonl.zst",
+        }
+    }
+}
+
+impl RunConfig {
+    /// `episode_log_format` as a format; `Config::validate` has refused any other spelling, so an
+    /// unknown one (an unvalidated config) falls back to plain JSONL.
+    pub fn episode_format(&self) -> EpisodeLogFormat {
+        EpisodeLogFormat::parse(&self.episode_log_format).unwrap_or(EpisodeLogFormat::Jsonl)
     }
 }
 
@@ -795,6 +839,13 @@ impl Config {
         };
         need(self.run.iterations >= 1, "run.iterations must be ≥ 1");
         need(self.run.checkpoint_every >= 1, "run.checkpoint_every must be ≥ 1");
+        need(
+            EpisodeLogFormat::parse(&self.run.episode_log_format).is_some(),
+            &format!(
+                "run.episode_log_format must be \"jsonl\" or \"jsonl.zst\" (got {:?})",
+                self.run.episode_log_format
+            ),
+        );
         need(self.env.num_envs >= 1, "env.num_envs must be ≥ 1");
         need(self.env.sim_dt > 0.0, "env.sim_dt must be > 0");
         need(self.env.decimation >= 1, "env.decimation must be ≥ 1");
@@ -1213,6 +1264,24 @@ mod tests {
         assert!(msg.contains("env.commands.lin_vel_x"), "{msg}");
         let msg = err_text(Config::from_toml_str("env = 3\n"));
         assert!(msg.contains("`env`"), "{msg}");
+    }
+
+    #[test]
+    fn episode_log_format_is_validated() {
+        assert_eq!(Config::default().run.episode_format(), EpisodeLogFormat::Jsonl);
+        let ov = ["run.episode_log_format=jsonl.zst".to_string()];
+        let cfg = Config::from_toml_str_with_overrides("", &ov).expect("cfg");
+        assert_eq!(cfg.run.episode_format(), EpisodeLogFormat::JsonlZst);
+        assert_eq!(cfg.run.episode_format().name(), "jsonl.zst");
+        let msg = err_text(Config::from_toml_str("[run]\nepisode_log_format = \"jsonl.gz\"\n"));
+        assert!(
+            msg.contains("run.episode_log_format must be \"jsonl\" or \"jsonl.zst\"")
+                && msg.contains("\"jsonl.gz\""),
+            "{msg}"
+        );
+        for name in EpisodeLogFormat::NAMES {
+            assert_eq!(EpisodeLogFormat::parse(name).map(|f| f.name()), Some(name));
+        }
     }
 
     #[test]

@@ -6,6 +6,7 @@
 //! RUN_DIR/manifest.json          RunManifest: progress, last complete checkpoint, versions
 //! RUN_DIR/metrics.jsonl          one object per iteration
 //! RUN_DIR/episodes.jsonl         one object per completed episode (run.episode_log)
+//!        or episodes.jsonl.zst     the same lines zstd-compressed (run.episode_log_format)
 //! RUN_DIR/allocation.jsonl       per iteration: occupancy, resets, ctx_probs per context
 //! RUN_DIR/tb/events.out.tfevents.*
 //! RUN_DIR/log.txt                the plain progress lines and errors
@@ -193,8 +194,14 @@ impl RunDir {
     pub fn metrics(&self) -> PathBuf {
         self.root.join("metrics.jsonl")
     }
+    /// `episodes.jsonl`, the plain episode log (`run.episode_log_format = "jsonl"`).
     pub fn episodes(&self) -> PathBuf {
-        self.root.join("episodes.jsonl")
+        self.episodes_in(crate::config::EpisodeLogFormat::Jsonl)
+    }
+    /// The episode log a run with `run.episode_log_format = format` writes: `episodes.jsonl` or
+    /// `episodes.jsonl.zst`.
+    pub fn episodes_in(&self, format: crate::config::EpisodeLogFormat) -> PathBuf {
+        self.root.join(format!("episodes.{}", format.name()))
     }
     pub fn allocation(&self) -> PathBuf {
         self.root.join("allocation.jsonl")

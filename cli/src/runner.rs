@@ -256,7 +256,12 @@ impl Trainer {
         let first = self.iteration;
         let key = KeyMetrics::find(&self.spec.metric_names);
         let resume_at = self.resumed.then_some(self.iteration);
-        let mut logs = RunLogs::open(&self.run, self.cfg.run.episode_log, resume_at)?;
+        let mut logs = RunLogs::open(
+            &self.run,
+            self.cfg.run.episode_log,
+            self.cfg.run.episode_format(),
+            resume_at,
+        )?;
         if self.resumed {
             progress.println(&format!(
                 "resuming {} at iteration {}/{total}",

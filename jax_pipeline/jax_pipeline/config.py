@@ -23,6 +23,7 @@ class RunConfig:
     iterations: int = 3000
     checkpoint_every: int = 100
     episode_log: bool = True
+    episode_log_format: str = "jsonl"  # read by Rust only (the episode log is Rust's)
     compact_checkpoints: bool = False
     keep_checkpoints: int = 0
 

@@ -3,7 +3,8 @@
 //! recompute the curriculum tables offline from logged episode records, to see why the
 //! curriculum chose what it chose (docs/curriculum.md).
 //!
-//! The records (RUN_DIR/episodes.jsonl, one `EpisodeRecord` per line, in iteration order) go
+//! The records (RUN_DIR/episodes.jsonl, or the zstd-compressed episodes.jsonl.zst, one
+//! `EpisodeRecord` per line, in iteration order) go
 //! through the same [`Curriculum::observe`] the run loop uses, one update per `iteration` value.
 //! The per-iteration occupancy and resets are not logged per episode; they are reconstructed from
 //! the records ([`occupancy_from_episodes`]: steps and starts attributed to the iteration and
@@ -18,7 +19,7 @@
 //! steps per replayed iteration.
 
 use std::collections::BTreeMap;
-use std::io::{BufRead, BufReader, Write};
+use std::io::{BufRead, Write};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -42,7 +43,8 @@ pub enum CurriculumCommand {
 
 #[derive(Debug, clap::Args)]
 pub struct ReplayArgs {
-    /// Episode records, one JSON object per line (RUN_DIR/episodes.jsonl), in iteration order.
+    /// Episode records, one JSON object per line (RUN_DIR/episodes.jsonl), in iteration order;
+    /// a `.zst` file (RUN_DIR/episodes.jsonl.zst) is decompressed.
     pub records: PathBuf,
     /// Curriculum method to recompute the tables for (default with --config: its curriculum.method).
     #[arg(long, value_enum, required_unless_present = "config")]
@@ -134,14 +136,16 @@ fn replay(args: &ReplayArgs) -> anyhow::Result<ExitCode> {
     }
 }
 
-/// The records of `path` with their 1-based line numbers (blank lines skipped).
+/// The records of `path` (`.jsonl`, or `.jsonl.zst` decoded: [`crate::logging::read_jsonl_any`],
+/// which says a torn last frame on stderr when `note`) with their 1-based line numbers (blank
+/// lines skipped).
 fn read_records(
     path: &Path,
+    note: bool,
 ) -> anyhow::Result<impl Iterator<Item = anyhow::Result<(usize, EpisodeRecord)>>> {
     let shown = path.display().to_string();
-    let file =
-        std::fs::File::open(path).map_err(|e| bad_input(format!("cannot open {shown}: {e}")))?;
-    Ok(BufReader::new(file).lines().enumerate().filter_map(move |(i, line)| {
+    let reader = crate::logging::read_jsonl_any(path, note)?;
+    Ok(reader.lines().enumerate().filter_map(move |(i, line)| {
         let line_no = i + 1;
         match line {
             Err(e) => Some(Err(bad_input(format!("{shown} line {line_no}: cannot read: {e}")))),
@@ -182,7 +186,7 @@ fn infer_setup(path: &Path, method: Method) -> anyhow::Result<Setup> {
     let mut iterations = 0usize;
     let mut last_iteration = None;
     let mut steps = 0u64;
-    for item in read_records(path)? {
+    for item in read_records(path, false)? {
         let (_, r) = item?;
         t = t.max(r.terrain_type as usize + 1);
         l = l.max(r.level as usize + 1);
@@ -240,7 +244,7 @@ fn feed(curriculum: &mut Curriculum, path: &Path) -> anyhow::Result<(usize, usiz
             }
             Ok(())
         };
-    for item in read_records(path)? {
+    for item in read_records(path, true)? {
         let (line_no, record) = item?;
         curriculum
             .check_record(&record)

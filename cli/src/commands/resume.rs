@@ -109,7 +109,8 @@ fn fall_back(run: &RunDir, iteration: u64) -> anyhow::Result<ResumePoint> {
         run.root().join("superseded").join(format!("{}", crate::run_dir::unix_now() as u64));
     std::fs::create_dir_all(aside.join("checkpoints"))
         .map_err(|e| bad_input(format!("cannot create {}: {e}", aside.display())))?;
-    for log in [run.metrics(), run.episodes(), run.allocation()] {
+    let zst = run.episodes_in(crate::config::EpisodeLogFormat::JsonlZst);
+    for log in [run.metrics(), run.episodes(), zst, run.allocation()] {
         if let Some(name) = log.file_name().filter(|_| log.is_file()) {
             std::fs::copy(&log, aside.join(name))
                 .map_err(|e| bad_input(format!("cannot copy {}: {e}", log.display())))?;

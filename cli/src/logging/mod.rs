@@ -5,14 +5,21 @@
 //! Every JSONL line carries an `iteration` field and is flushed as it is written, so a killed run
 //! leaves whole lines (plus at most one partial last line), and [`truncate_jsonl`] can cut a log
 //! back to a checkpoint on resume.
+//!
+//! `episodes.jsonl.zst` (`run.episode_log_format = "jsonl.zst"`, [`ZstdJsonlWriter`]) holds the
+//! same lines as a sequence of independent zstd frames: one frame is finished and fsynced at every
+//! log sync (before every checkpoint), so a kill leaves whole frames plus at most one torn last
+//! frame, and [`truncate_jsonl_zst`] cuts it back like the plain log.
 
 use std::fs::{File, OpenOptions};
-use std::io::{BufWriter, Write as _};
+use std::io::{BufWriter, Read as _, Write as _};
 use std::path::{Path, PathBuf};
 
 use anyhow::Context as _;
 use serde::Serialize;
 use serde::ser::SerializeMap as _;
+
+use crate::config::EpisodeLogFormat;
 
 pub mod progress;
 pub mod tensorboard;
@@ -65,6 +72,154 @@ impl JsonlWriter {
     }
 }
 
+/// Appends JSON lines to `episodes.jsonl.zst` as a sequence of independent zstd frames: a frame
+/// is started at the first line after a sync and finished (then fsynced) by [`Self::sync`], so
+/// everything before a sync is in complete frames and a kill can tear only the frame after it.
+/// Lines are not flushed one by one (that would cost the compression): between syncs they reach
+/// the file a compressed block at a time. Dropping the writer finishes an open frame (best effort:
+/// a run that stops on an error keeps its last lines).
+pub struct ZstdJsonlWriter {
+    path: PathBuf,
+    /// The file between frames (None while a frame is open, or after a failed finish).
+    file: Option<File>,
+    /// The frame being written since the last sync.
+    frame: Option<zstd::stream::write::Encoder<'static, File>>,
+    line: Vec<u8>,
+}
+
+impl std::fmt::Debug for ZstdJsonlWriter {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ZstdJsonlWriter")
+            .field("path", &self.path)
+            .field("frame_open", &self.frame.is_some())
+            .finish()
+    }
+}
+
+impl ZstdJsonlWriter {
+    /// Open `path` for appending frames (created if missing).
+    pub fn append(path: &Path) -> anyhow::Result<ZstdJsonlWriter> {
+        let file = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)
+            .with_context(|| format!("opening {}", path.display()))?;
+        Ok(ZstdJsonlWriter {
+            path: path.to_path_buf(),
+            file: Some(file),
+            frame: None,
+            line: Vec::new(),
+        })
+    }
+
+    fn broken(&self) -> anyhow::Error {
+        anyhow::anyhow!("{}: not writable after an earlier error", self.path.display())
+    }
+
+    /// Write one line into the open frame (starting one if none is).
+    pub fn write<T: Serialize>(&mut self, value: &T) -> anyhow::Result<()> {
+        self.line.clear();
+        serde_json::to_writer(&mut self.line, value)
+            .with_context(|| format!("writing {}", self.path.display()))?;
+        self.line.push(b'\n');
+        if self.frame.is_none() {
+            let file = self.file.take().ok_or_else(|| self.broken())?;
+            let enc = frame_encoder(file)
+                .with_context(|| format!("starting a zstd frame in {}", self.path.display()))?;
+            self.frame = Some(enc);
+        }
+        let enc = self.frame.as_mut().ok_or_else(|| anyhow::anyhow!("no open frame"))?;
+        enc.write_all(&self.line).with_context(|| format!("writing {}", self.path.display()))
+    }
+
+    /// Finish the open frame (if any) and fsync: what was written is durable and decodes.
+    pub fn sync(&mut self) -> anyhow::Result<()> {
+        if let Some(enc) = self.frame.take() {
+            let file = enc
+                .finish()
+                .with_context(|| format!("finishing a zstd frame in {}", self.path.display()))?;
+            self.file = Some(file);
+        }
+        let file = self.file.as_ref().ok_or_else(|| self.broken())?;
+        file.sync_data().with_context(|| format!("syncing {}", self.path.display()))
+    }
+}
+
+impl Drop for ZstdJsonlWriter {
+    fn drop(&mut self) {
+        if let Some(enc) = self.frame.take() {
+            let _ = enc.finish();
+        }
+    }
+}
+
+/// The episode log in the run's format (`run.episode_log_format`).
+#[derive(Debug)]
+enum EpisodeWriter {
+    Plain(JsonlWriter),
+    Zstd(ZstdJsonlWriter),
+}
+
+impl EpisodeWriter {
+    fn append(path: &Path, format: EpisodeLogFormat) -> anyhow::Result<EpisodeWriter> {
+        Ok(match format {
+            EpisodeLogFormat::Jsonl => EpisodeWriter::Plain(JsonlWriter::append(path)?),
+            EpisodeLogFormat::JsonlZst => EpisodeWriter::Zstd(ZstdJsonlWriter::append(path)?),
+        })
+    }
+    fn write<T: Serialize>(&mut self, value: &T) -> anyhow::Result<()> {
+        match self {
+            EpisodeWriter::Plain(w) => w.write(value),
+            EpisodeWriter::Zstd(w) => w.write(value),
+        }
+    }
+    fn sync(&mut self) -> anyhow::Result<()> {
+        match self {
+            EpisodeWriter::Plain(w) => w.sync(),
+            EpisodeWriter::Zstd(w) => w.sync(),
+        }
+    }
+}
+
+/// Cut the episode log of format `format` at `path` back to the iterations before
+/// `next_iteration` ([`truncate_jsonl`] / [`truncate_jsonl_zst`]; a missing file is fine).
+pub fn truncate_episodes(
+    path: &Path,
+    format: EpisodeLogFormat,
+    next_iteration: u64,
+) -> anyhow::Result<usize> {
+    match format {
+        EpisodeLogFormat::Jsonl => truncate_jsonl(path, next_iteration, Coverage::Ordered, true),
+        EpisodeLogFormat::JsonlZst => {
+            truncate_jsonl_zst(path, next_iteration, Coverage::Ordered, true)
+        }
+    }
+}
+
+/// The lines of a JSONL log for reading: a `*.zst` file is decoded ([`decode_zst_frames`]: a torn
+/// last frame is left out and, when `note`, said on stderr), anything else is read as it is.
+/// A file that cannot be read, or a damaged frame, is bad input.
+pub fn read_jsonl_any(path: &Path, note: bool) -> anyhow::Result<Box<dyn std::io::BufRead>> {
+    let shown = path.display();
+    if path.extension().is_some_and(|e| e == "zst") {
+        let bytes = std::fs::read(path)
+            .map_err(|e| crate::error::bad_input(format!("cannot open {shown}: {e}")))?;
+        let log = decode_zst_frames(&bytes, path)?;
+        if let (Some(at), true) = (log.torn_at, note) {
+            stderr_line(&format!(
+                "note: {shown} ends in an incomplete zstd frame at byte {at} (a live or killed run: \
+                 lines after its last log sync); reading its {} complete frame(s)",
+                log.frames
+            ));
+        }
+        Ok(Box::new(std::io::Cursor::new(log.text)))
+    } else {
+        let file = File::open(path)
+            .map_err(|e| crate::error::bad_input(format!("cannot open {shown}: {e}")))?;
+        Ok(Box::new(std::io::BufReader::new(file)))
+    }
+}
+
 /// How a JSONL log's `iteration` fields must cover the iterations before a resume point.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Coverage {
@@ -89,8 +244,43 @@ pub fn truncate_jsonl(
     coverage: Coverage,
     missing_ok: bool,
 ) -> anyhow::Result<usize> {
-    let text = match std::fs::read(path) {
-        Ok(t) => t,
+    let Some(text) = read_log(path, next_iteration, missing_ok)? else {
+        return Ok(0);
+    };
+    let (kept, count) =
+        cut_lines(&text, &path.display().to_string(), next_iteration, coverage, true)?;
+    crate::run_dir::write_atomic(path, kept.as_bytes())?;
+    Ok(count)
+}
+
+/// [`truncate_jsonl`] for `episodes.jsonl.zst`: the complete frames are decoded (a torn last frame,
+/// which a kill after the last log sync leaves, is dropped; a frame that fails to decode before it
+/// is refused as bad input naming the file and byte offset), the decompressed lines are checked
+/// and cut exactly as the plain log's are (except that a partial last line is refused: frames
+/// hold whole lines), and the file is rewritten atomically as one frame holding the kept lines
+/// (empty when none are kept). Returns the number of lines kept.
+pub fn truncate_jsonl_zst(
+    path: &Path,
+    next_iteration: u64,
+    coverage: Coverage,
+    missing_ok: bool,
+) -> anyhow::Result<usize> {
+    let Some(bytes) = read_log(path, next_iteration, missing_ok)? else {
+        return Ok(0);
+    };
+    let log = decode_zst_frames(&bytes, path)?;
+    let shown = format!("{} (decompressed)", path.display());
+    let (kept, count) = cut_lines(&log.text, &shown, next_iteration, coverage, false)?;
+    let frame = if kept.is_empty() { Vec::new() } else { compress_frame(kept.as_bytes())? };
+    crate::run_dir::write_atomic(path, &frame)?;
+    Ok(count)
+}
+
+/// The bytes of a log to cut back; None when it is missing and that is fine (nothing to keep, or
+/// `missing_ok`).
+fn read_log(path: &Path, next_iteration: u64, missing_ok: bool) -> anyhow::Result<Option<Vec<u8>>> {
+    match std::fs::read(path) {
+        Ok(t) => Ok(Some(t)),
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
             if next_iteration > 0 && !missing_ok {
                 return Err(crate::error::bad_input(format!(
@@ -99,19 +289,30 @@ pub fn truncate_jsonl(
                     path.display()
                 )));
             }
-            return Ok(0);
+            Ok(None)
         }
-        Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
-    };
+        Err(e) => Err(e).with_context(|| format!("reading {}", path.display())),
+    }
+}
+
+/// The checks and cut of [`truncate_jsonl`] on a log's text (`shown` names it in errors); a
+/// partial last line is dropped only when `partial_last_ok`. Returns the kept lines and their
+/// number.
+fn cut_lines(
+    text: &[u8],
+    shown: &str,
+    next_iteration: u64,
+    coverage: Coverage,
+    partial_last_ok: bool,
+) -> anyhow::Result<(String, usize)> {
     let refuse = |line_no: usize, what: &str| {
         crate::error::bad_input(format!(
-            "{} line {line_no}: {what}; resume keeps iterations 0..{next_iteration} of this log \
+            "{shown} line {line_no}: {what}; resume keeps iterations 0..{next_iteration} of this log \
              and will not cut it silently (repair or remove the line, or resume from an earlier \
-             checkpoint with --checkpoint)",
-            path.display()
+             checkpoint with --checkpoint)"
         ))
     };
-    let complete = text.ends_with(b"\n");
+    let complete = text.is_empty() || text.ends_with(b"\n");
     let segments: Vec<&[u8]> = text.split(|b| *b == b'\n').collect();
     // `split` yields one empty segment after a final newline: not a line.
     let n = if complete { segments.len() - 1 } else { segments.len() };
@@ -123,10 +324,19 @@ pub fn truncate_jsonl(
         let partial_last = !complete && i + 1 == n;
         let parsed = serde_json::from_slice::<serde_json::Value>(line).ok();
         let Some(value) = parsed else {
-            if partial_last {
+            if partial_last && partial_last_ok {
                 break;
             }
-            return Err(refuse(line_no, if line.is_empty() { "blank line" } else { "not JSON" }));
+            return Err(refuse(
+                line_no,
+                if line.is_empty() {
+                    "blank line"
+                } else if partial_last {
+                    "not JSON (a partial last line, which a complete zstd frame never holds)"
+                } else {
+                    "not JSON"
+                },
+            ));
         };
         let Some(it) = value.get("iteration").and_then(serde_json::Value::as_u64) else {
             return Err(refuse(line_no, "no `iteration` field"));
@@ -158,15 +368,83 @@ pub fn truncate_jsonl(
         && last != Some(next_iteration - 1)
     {
         return Err(crate::error::bad_input(format!(
-            "{} ends at iteration {}, but the checkpoint is at iteration {next_iteration}: the log \
+            "{shown} ends at iteration {}, but the checkpoint is at iteration {next_iteration}: the log \
              does not cover the checkpointed iterations (resume from an earlier checkpoint with \
              --checkpoint, or start the run again)",
-            path.display(),
             last.map_or_else(|| "(none)".to_string(), |l| l.to_string())
         )));
     }
-    crate::run_dir::write_atomic(path, kept.as_bytes())?;
-    Ok(count)
+    Ok((kept, count))
+}
+
+/// zstd level of `episodes.jsonl.zst` (zstd's default: fast enough to keep up with paper-scale
+/// episode rates on one core, and within a few percent of the higher levels on these lines).
+pub const EPISODE_ZSTD_LEVEL: i32 = 3;
+
+/// A new frame encoder over `out`, with a content checksum (so a damaged frame fails to decode
+/// instead of yielding wrong lines).
+fn frame_encoder<W: std::io::Write>(
+    out: W,
+) -> std::io::Result<zstd::stream::write::Encoder<'static, W>> {
+    let mut enc = zstd::stream::write::Encoder::new(out, EPISODE_ZSTD_LEVEL)?;
+    enc.include_checksum(true)?;
+    Ok(enc)
+}
+
+/// `data` as one complete zstd frame.
+pub fn compress_frame(data: &[u8]) -> anyhow::Result<Vec<u8>> {
+    let mut enc = frame_encoder(Vec::new()).context("starting a zstd frame")?;
+    enc.write_all(data).context("compressing")?;
+    enc.finish().context("finishing a zstd frame")
+}
+
+/// What [`decode_zst_frames`] found in a `.jsonl.zst` log.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ZstLog {
+    /// The decompressed content of the complete frames, in order.
+    pub text: Vec<u8>,
+    /// How many complete frames there were.
+    pub frames: usize,
+    /// The byte offset of a torn (incomplete) last frame, which was left out.
+    pub torn_at: Option<usize>,
+}
+
+/// Decode a sequence of zstd frames (`episodes.jsonl.zst`). A last frame cut short (the input ends
+/// inside it: a kill while it was being written) is left out and reported in `torn_at`; a frame
+/// that fails to decode otherwise (bad magic, corrupt block, checksum mismatch) is refused as bad
+/// input naming `path`, the frame and its byte offset.
+pub fn decode_zst_frames(bytes: &[u8], path: &Path) -> anyhow::Result<ZstLog> {
+    let mut text = Vec::new();
+    let mut pos = 0;
+    let mut frames = 0;
+    while pos < bytes.len() {
+        let rest = &bytes[pos..];
+        let before = text.len();
+        let decoded = zstd::stream::read::Decoder::with_buffer(rest)
+            .map(zstd::stream::read::Decoder::single_frame)
+            .and_then(|mut d| d.read_to_end(&mut text));
+        let size = match decoded {
+            Ok(_) => zstd::zstd_safe::find_frame_compressed_size(rest).ok(),
+            Err(e) if e.kind() == std::io::ErrorKind::UnexpectedEof => {
+                text.truncate(before);
+                return Ok(ZstLog { text, frames, torn_at: Some(pos) });
+            }
+            Err(_) => None,
+        };
+        let Some(size) = size.filter(|s| (1..=rest.len()).contains(s)) else {
+            let e = decoded.err().map_or_else(|| "bad frame size".to_string(), |e| e.to_string());
+            return Err(crate::error::bad_input(format!(
+                "{}: zstd frame {} (byte {pos} of {}) does not decode ({e}): the log is damaged \
+                 before its last sync (restore the file, or start the run again)",
+                path.display(),
+                frames + 1,
+                bytes.len()
+            )));
+        };
+        pos += size;
+        frames += 1;
+    }
+    Ok(ZstLog { text, frames, torn_at: None })
 }
 
 /// One line of `metrics.jsonl`: the bookkeeping fields first, then every named metric in the
@@ -352,7 +630,7 @@ mod tests {
 #[derive(Debug)]
 pub struct RunLogs {
     metrics: JsonlWriter,
-    episodes: Option<JsonlWriter>,
+    episodes: Option<EpisodeWriter>,
     allocation: JsonlWriter,
     tb: tensorboard::EventWriter,
 }
@@ -369,16 +647,18 @@ pub struct IterationRecord<'a> {
 impl RunLogs {
     /// Open the logs of `run`. When resuming at `resume_at` (the next iteration), the JSONL logs
     /// are first cut back to the iterations before it and the new TensorBoard file starts with a
-    /// SessionLog START there.
+    /// SessionLog START there. The episode log (when `episode_log`) is written in `format`.
     pub fn open(
         run: &crate::run_dir::RunDir,
         episode_log: bool,
+        format: EpisodeLogFormat,
         resume_at: Option<u64>,
     ) -> anyhow::Result<RunLogs> {
+        let episodes = run.episodes_in(format);
         if let Some(next) = resume_at {
             truncate_jsonl(&run.metrics(), next, Coverage::EveryIteration, false)?;
             truncate_jsonl(&run.allocation(), next, Coverage::EveryIteration, true)?;
-            truncate_jsonl(&run.episodes(), next, Coverage::Ordered, true)?;
+            truncate_episodes(&episodes, format, next)?;
         }
         let mut tb = tensorboard::EventWriter::create(&run.tb_dir())?;
         if let Some(next) = resume_at {
@@ -387,14 +667,18 @@ impl RunLogs {
         }
         Ok(RunLogs {
             metrics: JsonlWriter::append(&run.metrics())?,
-            episodes: if episode_log { Some(JsonlWriter::append(&run.episodes())?) } else { None },
+            episodes: if episode_log {
+                Some(EpisodeWriter::append(&episodes, format)?)
+            } else {
+                None
+            },
             allocation: JsonlWriter::append(&run.allocation())?,
             tb,
         })
     }
 
-    /// fsync the JSONL logs: called before a checkpoint is published, so that a checkpoint never
-    /// points past logs a crash could lose.
+    /// fsync the JSONL logs (finishing the open frame of `episodes.jsonl.zst`): called before a
+    /// checkpoint is published, so that a checkpoint never points past logs a crash could lose.
     pub fn sync(&mut self) -> anyhow::Result<()> {
         self.metrics.sync()?;
         if let Some(w) = &mut self.episodes {
