@@ -611,6 +611,147 @@ mod tests {
         assert!(truncate_jsonl(&dir, 3, Coverage::Ordered, true).is_err());
     }
 
+    fn line(it: u64, x: u64) -> serde_json::Value {
+        serde_json::json!({"iteration": it, "x": x, "pad": "some repeated text to compress"})
+    }
+
+    /// The frames of a `.zst` log, as (offset, size).
+    fn frames(bytes: &[u8]) -> Vec<(usize, usize)> {
+        let mut v = Vec::new();
+        let mut pos = 0;
+        while pos < bytes.len() {
+            let size = zstd::zstd_safe::find_frame_compressed_size(&bytes[pos..]).expect("frame");
+            v.push((pos, size));
+            pos += size;
+        }
+        v
+    }
+
+    /// The zstd writer's frames decode (one by one, and as one stream) to exactly the plain
+    /// writer's bytes; each sync finishes one frame, a sync with nothing new adds none, and
+    /// dropping the writer finishes the open frame.
+    #[test]
+    fn zstd_writer_frames_decode_to_the_plain_log() {
+        let tmp = tempfile::tempdir().expect("tmp");
+        let (pp, zp) = (tmp.path().join("e.jsonl"), tmp.path().join("e.jsonl.zst"));
+        {
+            let mut plain = JsonlWriter::append(&pp).expect("open");
+            let mut z = ZstdJsonlWriter::append(&zp).expect("open");
+            for it in 0..6 {
+                for x in 0..3 {
+                    plain.write(&line(it, x)).expect("w");
+                    z.write(&line(it, x)).expect("w");
+                }
+                if it % 2 == 1 {
+                    z.sync().expect("sync");
+                    z.sync().expect("sync again: no empty frame");
+                }
+            }
+            z.write(&line(6, 0)).expect("w");
+            plain.write(&line(6, 0)).expect("w");
+        }
+        let bytes = std::fs::read(&zp).expect("r");
+        let log = decode_zst_frames(&bytes, &zp).expect("decode");
+        assert_eq!((log.frames, log.torn_at), (4, None));
+        assert_eq!(log.text, std::fs::read(&pp).expect("r"));
+        assert_eq!(zstd::stream::decode_all(&bytes[..]).expect("stream"), log.text);
+        assert_eq!(frames(&bytes).len(), 4);
+        // Appending to an existing file adds frames.
+        let mut z = ZstdJsonlWriter::append(&zp).expect("open");
+        z.write(&line(7, 0)).expect("w");
+        z.sync().expect("sync");
+        let log = decode_zst_frames(&std::fs::read(&zp).expect("r"), &zp).expect("decode");
+        assert_eq!(log.frames, 5);
+        assert_eq!(log.text.iter().filter(|b| **b == b'\n').count(), 6 * 3 + 2);
+    }
+
+    /// Resume on a `.zst` log: complete frames are cut exactly as the plain log is, a torn last
+    /// frame is dropped, and the file becomes one frame holding the kept lines.
+    #[test]
+    fn truncate_zst_cuts_like_plain_and_drops_a_torn_last_frame() {
+        let tmp = tempfile::tempdir().expect("tmp");
+        let zp = tmp.path().join("episodes.jsonl.zst");
+        let text = |lines: &[(u64, u64)]| -> Vec<u8> {
+            lines
+                .iter()
+                .flat_map(|&(it, x)| {
+                    let mut l = serde_json::to_vec(&line(it, x)).expect("json");
+                    l.push(b'\n');
+                    l
+                })
+                .collect()
+        };
+        let mut bytes = compress_frame(&text(&[(0, 0), (1, 0)])).expect("f");
+        bytes.extend(compress_frame(&text(&[(1, 1), (2, 0), (3, 0)])).expect("f"));
+        let torn = compress_frame(&text(&[(3, 1), (4, 0), (4, 1)])).expect("f");
+        for cut in [1, 3, 4, 9, torn.len() - 1] {
+            let mut damaged = bytes.clone();
+            damaged.extend_from_slice(&torn[..cut]);
+            std::fs::write(&zp, &damaged).expect("w");
+            let log = decode_zst_frames(&damaged, &zp).expect("decode");
+            assert_eq!((log.frames, log.torn_at), (2, Some(bytes.len())), "cut {cut}");
+            assert_eq!(truncate_jsonl_zst(&zp, 3, Coverage::Ordered, true).expect("t"), 4);
+            let kept = std::fs::read(&zp).expect("r");
+            assert_eq!(frames(&kept).len(), 1, "one frame");
+            let log = decode_zst_frames(&kept, &zp).expect("decode");
+            assert_eq!(log.text, text(&[(0, 0), (1, 0), (1, 1), (2, 0)]));
+        }
+        // The same cut as the plain log's.
+        let pp = tmp.path().join("episodes.jsonl");
+        std::fs::write(&pp, text(&[(0, 0), (1, 0), (1, 1), (2, 0), (3, 0)])).expect("w");
+        assert_eq!(truncate_jsonl(&pp, 2, Coverage::Ordered, true).expect("t"), 3);
+        assert_eq!(truncate_jsonl_zst(&zp, 2, Coverage::Ordered, true).expect("t"), 3);
+        assert_eq!(
+            decode_zst_frames(&std::fs::read(&zp).expect("r"), &zp).expect("d").text,
+            std::fs::read(&pp).expect("r")
+        );
+        // Nothing kept: an empty file (no frames); missing is fine.
+        assert_eq!(truncate_jsonl_zst(&zp, 0, Coverage::Ordered, true).expect("t"), 0);
+        assert_eq!(std::fs::read(&zp).expect("r"), b"");
+        assert_eq!(truncate_jsonl_zst(&zp, 4, Coverage::Ordered, true).expect("t"), 0);
+        let missing = tmp.path().join("missing.jsonl.zst");
+        assert_eq!(truncate_jsonl_zst(&missing, 5, Coverage::Ordered, true).expect("t"), 0);
+    }
+
+    /// A frame that fails to decode before the last one (a damaged checksum or magic), or a bad
+    /// line inside a complete frame, is refused as bad input naming the file; the file stays.
+    #[test]
+    fn truncate_zst_refuses_a_damaged_frame() {
+        let tmp = tempfile::tempdir().expect("tmp");
+        let zp = tmp.path().join("episodes.jsonl.zst");
+        let one = |it: u64| {
+            let mut l = serde_json::to_vec(&line(it, 0)).expect("json");
+            l.push(b'\n');
+            compress_frame(&l).expect("f")
+        };
+        let good: Vec<u8> = [one(0), one(1), one(2)].concat();
+        let f = frames(&good);
+        let (second, size) = f[1];
+        let mut checksum = good.clone();
+        checksum[second + size - 1] ^= 0x55;
+        let mut magic = good.clone();
+        magic[second] ^= 0xff;
+        for damaged in [checksum, magic] {
+            std::fs::write(&zp, &damaged).expect("w");
+            let err = truncate_jsonl_zst(&zp, 2, Coverage::Ordered, true).expect_err("damaged");
+            assert_eq!(crate::error::exit_code_for(&err), crate::error::EXIT_BAD_INPUT, "{err}");
+            let msg = format!("{err}");
+            assert!(msg.contains("episodes.jsonl.zst: zstd frame 2 (byte"), "{msg}");
+            assert_eq!(std::fs::read(&zp).expect("r"), damaged, "left as it was");
+        }
+        let bad_line = [one(0), compress_frame(b"{\"iteration\":1}\nxx\n").expect("f")].concat();
+        std::fs::write(&zp, &bad_line).expect("w");
+        let err = truncate_jsonl_zst(&zp, 2, Coverage::Ordered, true).expect_err("bad line");
+        assert!(
+            format!("{err}").contains("episodes.jsonl.zst (decompressed) line 3: not JSON"),
+            "{err}"
+        );
+        let partial = compress_frame(b"{\"iteration\":0}\n{\"iteration\":1").expect("f");
+        std::fs::write(&zp, &partial).expect("w");
+        let err = truncate_jsonl_zst(&zp, 2, Coverage::Ordered, true).expect_err("partial line");
+        assert!(format!("{err}").contains("line 2: not JSON (a partial last line"), "{err}");
+    }
+
     #[test]
     fn nested3_layout() {
         let a = ndarray::Array3::from_shape_fn((2, 1, 3), |(t, l, b)| (t * 10 + l * 3 + b) as i32);
