@@ -80,4 +80,4 @@ for stage in "${stages[@]}"; do
   esac
 done
 python3 scripts/summarize_gpu.py "$RUNS" "${stages[@]}" | tee "$OUT/summary_${tag}.md"
-tar czf "$OUT/runs_${tag}.tgz" -C "$RUNS" --exclude=checkpoints --exclude=tb --exclude='*.tfevents*' --exclude=allocation.jsonl --exclude=episodes.jsonl .
+tar czf "$OUT/runs_${tag}.tgz" -C "$RUNS" --exclude=checkpoints --exclude=tb --exclude='*.tfevents*' --exclude=allocation.jsonl --exclude=episodes.jsonl --exclude=episodes.jsonl.zst .
