@@ -377,8 +377,9 @@ fn cut_lines(
     Ok((kept, count))
 }
 
-/// zstd level of `episodes.jsonl.zst` (zstd's default: fast enough to keep up with paper-scale
-/// episode rates on one core, and within a few percent of the higher levels on these lines).
+/// zstd level of `episodes.jsonl.zst`: zstd's default, a cheap level for a log written inside the
+/// training loop. On the fake quickstart's lines as one frame (zstd CLI) level 3 gives 26,182
+/// bytes, 9 gives 24,203 and 19 gives 21,000 (of 126,656); the slow high levels were not worth it.
 pub const EPISODE_ZSTD_LEVEL: i32 = 3;
 
 /// A new frame encoder over `out`, with a content checksum (so a damaged frame fails to decode
