@@ -183,6 +183,34 @@ pub fn remove_partial(run: &RunDir) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// `run.keep_checkpoints = keep > 0`: delete all but the newest `keep` complete checkpoints, never
+/// `protect` (the one the run manifest names). Each goes in two steps: renamed to
+/// `.old-iter_NNNNNN-PID` (at once no longer a checkpoint), then removed; a kill in between leaves
+/// only an `.old-*` dir, which [`remove_partial`] removes — never a half-deleted `iter_NNNNNN` that
+/// still lists as complete, or one that lost its manifest first and is never pruned.
+pub fn prune(run: &RunDir, keep: u64, protect: Option<u64>) -> anyhow::Result<()> {
+    if keep == 0 {
+        return Ok(());
+    }
+    let all = list(run);
+    let old = all.len().saturating_sub(keep as usize);
+    for (iteration, dir) in &all[..old] {
+        if Some(*iteration) == protect {
+            continue;
+        }
+        let aside = run.checkpoints_dir().join(format!(
+            ".old-{}-{}",
+            checkpoint_name(*iteration),
+            std::process::id()
+        ));
+        std::fs::rename(dir, &aside)
+            .with_context(|| format!("removing the old checkpoint {}", dir.display()))?;
+        std::fs::remove_dir_all(&aside)
+            .with_context(|| format!("removing the old checkpoint {}", aside.display()))?;
+    }
+    Ok(())
+}
+
 /// The complete checkpoints of a run (by iteration, ascending).
 pub fn list(run: &RunDir) -> Vec<(u64, PathBuf)> {
     let mut out: Vec<(u64, PathBuf)> = std::fs::read_dir(run.checkpoints_dir())
@@ -366,5 +394,30 @@ mod tests {
         assert_eq!(std::fs::read_dir(run.checkpoints_dir()).expect("ls").count(), 1);
         assert!(!run.root().join(".manifest.json.tmp-4242").exists());
         assert!(run.root().join("notes.txt").exists());
+    }
+
+    /// A kill while the last checkpoint pruned an older one left a half-deleted `iter_NNNNNN`:
+    /// listed as complete while its manifest was still there, never pruned once it was gone.
+    /// Pruning now moves it aside first, and what a kill leaves is an `.old-*` leftover.
+    #[test]
+    fn prune_keeps_the_newest_and_never_leaves_a_half_deleted_checkpoint() {
+        let (_tmp, run, mut fb) = setup();
+        for it in [2, 4, 6] {
+            let meta = CheckpointMeta { iteration: it, env_steps: it, git_revision: None };
+            write(&run, &meta, &mut fb, "{}").expect("write");
+        }
+        prune(&run, 1, Some(6)).expect("prune");
+        let names: Vec<String> = std::fs::read_dir(run.checkpoints_dir())
+            .expect("ls")
+            .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+            .collect();
+        assert_eq!(names, vec!["iter_000006".to_string()]);
+        prune(&run, 1, Some(6)).expect("nothing more to prune");
+        assert_eq!(list(&run), vec![(6, run.checkpoint(6))]);
+        // a kill between the rename and the removal: remove_partial finishes it
+        std::fs::create_dir_all(run.checkpoints_dir().join(".old-iter_000004-4242/python"))
+            .expect("mkdir");
+        remove_partial(&run).expect("cleanup");
+        assert_eq!(std::fs::read_dir(run.checkpoints_dir()).expect("ls").count(), 1);
     }
 }

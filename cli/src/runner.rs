@@ -438,20 +438,7 @@ impl Trainer {
     /// `run.keep_checkpoints = K > 0`: delete all but the newest K complete checkpoints, once the
     /// manifest names the newest (so a kill at any point leaves the manifest's checkpoint intact).
     fn prune_checkpoints(&self) -> anyhow::Result<()> {
-        let keep = self.cfg.run.keep_checkpoints as usize;
-        if keep == 0 {
-            return Ok(());
-        }
-        let all = checkpoint::list(&self.run);
-        let old = all.len().saturating_sub(keep);
-        for (iteration, dir) in &all[..old] {
-            if Some(*iteration) == self.last_checkpoint {
-                continue;
-            }
-            std::fs::remove_dir_all(dir)
-                .with_context(|| format!("removing the old checkpoint {}", dir.display()))?;
-        }
-        Ok(())
+        checkpoint::prune(&self.run, self.cfg.run.keep_checkpoints, self.last_checkpoint)
     }
 
     fn write_run_manifest(&self, checkpoint_sha256: Option<String>) -> anyhow::Result<()> {

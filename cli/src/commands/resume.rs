@@ -43,6 +43,10 @@ pub fn run(args: ResumeArgs) -> anyhow::Result<ExitCode> {
     };
     let cfg = Config::load(&run.config_resolved(), &[])?;
     if at.iteration() >= cfg.run.iterations {
+        // A run killed after its last checkpoint was published, while it pruned older ones or
+        // before it removed a temp file, is finished but not tidy: finish that, as a resume would.
+        crate::checkpoint::remove_partial(&run)?;
+        crate::checkpoint::prune(&run, cfg.run.keep_checkpoints, Some(at.iteration()))?;
         #[allow(clippy::print_stderr)]
         {
             eprintln!(
