@@ -88,6 +88,26 @@ fn lock_holder(root: &Path) -> Option<String> {
     }
 }
 
+/// Whether `root` holds nothing but what [`RunDir::create`], [`lock`] and an interrupted
+/// [`write_atomic`] leave before a run's first file is written: empty `checkpoints/` and `tb/`,
+/// the lock file, `.NAME.tmp-PID` files. A `psc train` killed (or out of disk space) at that
+/// point leaves such a directory; `--overwrite` may replace it like any run dir.
+fn is_unstarted_run_dir(root: &Path) -> bool {
+    let Ok(entries) = std::fs::read_dir(root) else { return false };
+    entries.into_iter().all(|entry| {
+        let Ok(entry) = entry else { return false };
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let path = entry.path();
+        match name.as_str() {
+            "checkpoints" | "tb" => {
+                path.is_dir() && std::fs::read_dir(&path).is_ok_and(|mut d| d.next().is_none())
+            }
+            LOCK_FILE => path.is_file(),
+            _ => name.starts_with('.') && name.contains(".tmp-") && path.is_file(),
+        }
+    })
+}
+
 impl RunDir {
     /// A run dir at `root` (nothing is checked or created).
     pub fn at(root: impl Into<PathBuf>) -> RunDir {
@@ -120,8 +140,9 @@ impl RunDir {
         }
         // --overwrite empties only what is recognisably a run dir: never a home directory or a
         // folder of someone's files that happened to be named as --out.
-        let is_run_dir =
-            root.join("manifest.json").is_file() || root.join("config.resolved.toml").is_file();
+        let is_run_dir = root.join("manifest.json").is_file()
+            || root.join("config.resolved.toml").is_file()
+            || is_unstarted_run_dir(root);
         if non_empty && overwrite && is_run_dir {
             if let Some(busy) = lock_holder(root) {
                 return Err(bad_input(format!(
@@ -395,6 +416,25 @@ mod tests {
         let empty = tmp.path().join("empty");
         std::fs::create_dir_all(&empty).expect("mkdir");
         RunDir::create(&empty, true).expect("empty dir");
+    }
+
+    /// A `psc train` killed between creating the run dir and writing `config.resolved.toml` left
+    /// `checkpoints/`, `tb/` and `.psc.lock`: resume refuses it (no manifest) and --overwrite
+    /// refused it too ("not a PSC run directory"), so the run could not be started again.
+    #[test]
+    fn overwrite_accepts_the_skeleton_of_a_run_that_never_started() {
+        let tmp = tempfile::tempdir().expect("tmp");
+        let root = tmp.path().join("run");
+        RunDir::create(&root, false).expect("create");
+        drop(lock(&root, "train").expect("lock"));
+        std::fs::write(root.join(".config.resolved.toml.tmp-4242"), "# partial").expect("tmp");
+        assert!(RunDir::check_new(&root, false).is_err(), "still refused without --overwrite");
+        RunDir::create(&root, true).expect("--overwrite replaces the skeleton");
+        assert!(!root.join(".config.resolved.toml.tmp-4242").exists());
+        // but not once something else is in it
+        std::fs::write(root.join("tb").join("notes.txt"), "mine").expect("notes");
+        let e = RunDir::create(&root, true).expect_err("not only psc's skeleton");
+        assert!(format!("{e}").contains("not a PSC run directory"), "{e}");
     }
 
     #[test]
