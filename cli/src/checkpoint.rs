@@ -233,9 +233,11 @@ pub(crate) fn hash_files(dir: &Path) -> anyhow::Result<BTreeMap<String, String>>
     let mut files = BTreeMap::new();
     for rel in list_files(dir)? {
         let path = dir.join(&rel);
-        if let Ok(f) = std::fs::File::open(&path) {
-            let _ = f.sync_all();
-        }
+        // A failed fsync (ENOSPC, EIO) means the file may not be on disk: the checkpoint must not
+        // be published as if it were (the kernel may have dropped the dirty pages already).
+        std::fs::File::open(&path)
+            .and_then(|f| f.sync_all())
+            .with_context(|| format!("syncing {}", path.display()))?;
         files.insert(rel, sha256_file(&path)?);
     }
     Ok(files)
