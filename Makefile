@@ -7,7 +7,7 @@
 #               packages if missing; needs root or sudo)
 #
 # Needs only python3 (3.11+, with its shared libpython, as pyenv/Debian provide) and cargo; `make test`
-# also installs OSMesa from Debian packages where it is missing (render-deps).
+# also installs OSMesa and strace from Debian packages where they are missing (render-deps, test-deps).
 # JAX's persistent compilation cache lives in .cache/jax (ignored by git), so repeated runs and
 # tests skip most XLA compilation.
 
@@ -20,7 +20,7 @@ PSC := $(CARGO_TARGET_DIR)/release/psc
 export PYO3_PYTHON := $(VENV_PY)
 export JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.cache/jax
 
-.PHONY: venv build lint render-deps demo test test-rust test-python test-integration test-slurm \
+.PHONY: venv build lint render-deps test-deps demo test test-rust test-python test-integration test-slurm \
 	slurm-packages clean gpu-bundle
 
 venv: $(VENV)/.installed
@@ -61,6 +61,15 @@ render-deps:
 		SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
 		$$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq $(RENDER_PACKAGES); fi
 
+# strace, for the fault-injection test (tests/test_fault_injection.py: SIGKILL and ENOSPC at every
+# file-system call of `psc train`/`resume`), which fails without it: installed from the Debian
+# package when missing (needs root or sudo), else nothing.
+test-deps:
+	@if command -v strace >/dev/null 2>&1 || [ -x /usr/bin/strace ]; then :; \
+	else echo "installing strace (for tests/test_fault_injection.py)"; \
+		SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+		$$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq strace; fi
+
 # All features: the fake-backend loop tests and the embedded-Python tests (which must not skip).
 test-rust: build
 	PSC_REQUIRE_PYTHON_TESTS=1 PSC_TEST_VENV=$(CURDIR)/$(VENV) cargo test --release --locked --all-features
@@ -68,9 +77,9 @@ test-rust: build
 test-python: venv render-deps
 	cd jax_pipeline && JAX_PLATFORMS=cpu $(VENV_PY) -m pytest -q tests
 
-# The real binary driving real CPU JAX. `-P`: don't put the cwd on sys.path (the repo's
-# jax_pipeline/ project dir would shadow the installed package).
-test-integration: build render-deps
+# The real binary driving real CPU JAX (and the fake backend under strace: test-deps). `-P`: don't
+# put the cwd on sys.path (the repo's jax_pipeline/ project dir would shadow the installed package).
+test-integration: build render-deps test-deps
 	PSC_BIN=$(PSC) JAX_PLATFORMS=cpu $(VENV_PY) -P -m pytest -q tests --ignore=tests/slurm
 
 # Slurm, its accounting daemon and database, installed once (a no-op when they are there).
