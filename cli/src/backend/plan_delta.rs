@@ -139,7 +139,7 @@ mod tests {
         assert_eq!(contexts, vec![2, 5]);
         assert_eq!(payload.len(), 2 * 12);
         assert_eq!(probs.len(), 2 * 6);
-        assert_eq!(payload[12 + (1 * 3 + 2) * 2], 0.5); // row 1 = context 5, e=1, r=2, p=0
+        assert_eq!(payload[12 + (3 + 2) * 2], 0.5); // row 1 = context 5, (e=1)·R + (r=2), p=0
         assert_eq!(probs[1], 1.0); // row 0 = context 2, e=0, r=1
     }
 

@@ -107,8 +107,16 @@ class Session:
         e = len(self.events)
         assert plan["ctx_probs"].dtype == np.float32
         assert plan["ctx_probs"].shape == (self.t, self.l, self.b)
-        assert plan["evt_payload"].shape == (self.t, self.l, self.b, e, self.r, 9)
-        assert plan["evt_probs"].shape == (self.t, self.l, self.b, e, self.r)
+        if "evt_update" in plan:  # the rows that changed since the last plan (api.Session.plan_arrays)
+            u = plan["evt_update"]
+            n = len(u["contexts"])
+            assert u["payload"].shape == (n, e, self.r, 9) and u["probs"].shape == (n, e, self.r)
+            self.tables[0].reshape(-1, e, self.r, 9)[u["contexts"]] = u["payload"]
+            self.tables[1].reshape(-1, e, self.r)[u["contexts"]] = u["probs"]
+        else:
+            self.tables = (plan["evt_payload"].copy(), plan["evt_probs"].copy())
+        assert self.tables[0].shape == (self.t, self.l, self.b, e, self.r, 9)
+        assert self.tables[1].shape == (self.t, self.l, self.b, e, self.r)
         assert np.allclose(plan["ctx_probs"].sum(axis=(1, 2)), 1.0)
         if os.environ.get("FAKE_PIPELINE_SLEEP"):
             import signal, time
@@ -147,7 +155,7 @@ class Session:
         resets = np.zeros((self.t, self.l, self.b), np.int32)
         resets[self.t - 1, self.l - 1, self.b - 1] = k
         metrics = np.array([self.rng.normal(), self.iteration, plan["ctx_probs"].sum(),
-                            plan["evt_payload"].sum()], np.float32)
+                            self.tables[0].sum()], np.float32)
         self.iteration += 1
         return {"metrics": metrics, "episodes": episodes, "occupancy": occupancy,
                 "resets": resets, "python_seconds": 0.001}
