@@ -253,10 +253,12 @@ def test_kill_at_every_file_syscall_of_train(psc, setup):
     assert not failures, f"{len(failures)} of {len(calls)} kill points failed:\n" + "\n".join(failures[:10])
 
 
-def test_kill_at_every_file_syscall_of_resume(psc, setup):
+@pytest.fixture(scope="module")
+def half_done(psc, setup):
+    """A run killed as it publishes its second checkpoint (the manifest names iter_000002, the logs
+    run past it and checkpoints/.tmp-iter_000004-PID is complete but not renamed into place), and
+    the file-system calls of its `psc resume`."""
     root, reference, train_calls = setup
-    # A run killed as it publishes its second checkpoint: the manifest names iter_000002, the logs
-    # run past it and checkpoints/.tmp-iter_000004-PID is complete but not renamed into place.
     name, n = next((name, n) for name, n, line in train_calls
                    if name == "rename" and ".tmp-iter_000004" in line and '"run/checkpoints/iter_000004"' in line)
     base = workdir(root, "half-done")
@@ -264,17 +266,23 @@ def test_kill_at_every_file_syscall_of_resume(psc, setup):
     assert killed(p), p.stderr
     assert json.loads((base / "run" / "manifest.json").read_text())["iteration"] == 2
     assert len((base / "run" / "metrics.jsonl").read_text().splitlines()) == 4
+    calls = trace_calls(psc, copy_of(root, base, "trace-resume"), "resume", "run")
+    return base, calls
 
-    def fresh(label):
-        cwd = root / label
-        shutil.copytree(base, cwd, symlinks=True)
-        return cwd
 
-    calls = trace_calls(psc, fresh("trace-resume"), "resume", "run")
+def copy_of(root: Path, base: Path, label: str) -> Path:
+    cwd = root / label
+    shutil.copytree(base, cwd, symlinks=True)
+    return cwd
+
+
+def test_kill_at_every_file_syscall_of_resume(psc, setup, half_done):
+    root, reference, _ = setup
+    base, calls = half_done
 
     def job(point):
         name, n, line = point
-        cwd = fresh(f"kill-resume-{name}-{n}")
+        cwd = copy_of(root, base, f"kill-resume-{name}-{n}")
         p = run(injected(psc, name, "signal=SIGKILL", n, "resume", "run"), cwd)
         where = f"SIGKILL at {name} #{n} of resume ({line[:160]})"
         if not killed(p):
@@ -302,29 +310,56 @@ def best_effort(line: str) -> bool:
     return line.startswith("fsync(") and is_dir
 
 
+def write_points(calls):
+    return [c for c in calls if c[0] in WRITE_SYSCALLS and (c[0] not in ("open", "openat") or "O_CREAT" in c[2])]
+
+
+def enospc_problem(p: subprocess.CompletedProcess, line: str, where: str) -> str | None:
+    """What is wrong with how psc met ENOSPC (None: one clear error, or a best-effort write)."""
+    errors = [s for s in p.stderr.splitlines() if s.startswith("error:")]
+    if p.returncode == 101 or "panicked" in p.stderr:
+        return f"{where}: psc panicked\n{p.stderr}"
+    if p.returncode == 0:
+        return None if best_effort(line) else f"{where}: psc exited 0 although a write of run state failed"
+    if p.returncode not in (1, 2):
+        return f"{where}: exit {p.returncode}\n{p.stderr}"
+    if len(errors) != 1 or "No space left on device" not in p.stderr:
+        return f"{where}: expected one `error:` line naming ENOSPC, got\n{p.stderr}"
+    return None
+
+
 def test_enospc_at_every_write_of_train(psc, setup):
     root, reference, calls = setup
-    points = [c for c in calls if c[0] in WRITE_SYSCALLS and (c[0] not in ("open", "openat") or "O_CREAT" in c[2])]
+    points = write_points(calls)
 
     def job(point):
         name, n, line = point
         cwd = workdir(root, f"enospc-{name}-{n}")
         p = run(injected(psc, name, "error=ENOSPC", n, *TRAIN), cwd)
         where = f"ENOSPC at {name} #{n} of train ({line[:160]})"
-        errors = [s for s in p.stderr.splitlines() if s.startswith("error:")]
-        if p.returncode == 101 or "panicked" in p.stderr:
-            return f"{where}: psc panicked\n{p.stderr}"
-        if p.returncode == 0:
-            if not best_effort(line):
-                return f"{where}: psc exited 0 although a write of run state failed"
-        elif p.returncode not in (1, 2):
-            return f"{where}: exit {p.returncode}\n{p.stderr}"
-        elif len(errors) != 1 or "No space left on device" not in p.stderr:
-            return f"{where}: expected one `error:` line naming ENOSPC, got\n{p.stderr}"
-        err = recover(psc, cwd) or check_finished(psc, cwd, reference)
+        err = enospc_problem(p, line, where) or recover(psc, cwd) or check_finished(psc, cwd, reference)
         shutil.rmtree(cwd)
         return err and f"{where}: {err}"
 
     failures = sweep(points, job)
     print(f"ENOSPC during train: {len(points)} injection points")
+    assert not failures, f"{len(failures)} of {len(points)} ENOSPC points failed:\n" + "\n".join(failures[:10])
+
+
+def test_enospc_at_every_write_of_resume(psc, setup, half_done):
+    root, reference, _ = setup
+    base, calls = half_done
+    points = write_points(calls)
+
+    def job(point):
+        name, n, line = point
+        cwd = copy_of(root, base, f"enospc-resume-{name}-{n}")
+        p = run(injected(psc, name, "error=ENOSPC", n, "resume", "run"), cwd)
+        where = f"ENOSPC at {name} #{n} of resume ({line[:160]})"
+        err = enospc_problem(p, line, where) or recover(psc, cwd) or check_finished(psc, cwd, reference)
+        shutil.rmtree(cwd)
+        return err and f"{where}: {err}"
+
+    failures = sweep(points, job)
+    print(f"ENOSPC during resume: {len(points)} injection points")
     assert not failures, f"{len(failures)} of {len(points)} ENOSPC points failed:\n" + "\n".join(failures[:10])

@@ -193,10 +193,18 @@ impl RunDir {
             return Err(bad_input(format!("{} is not a directory", root.display())));
         }
         if !run.config_resolved().is_file() || !run.manifest().is_file() {
+            // What a `psc train` killed before it wrote its first file leaves behind.
+            let again = if is_unstarted_run_dir(root) {
+                format!(
+                    "it is what a run killed before its first file leaves; start it again with \
+                     `psc train --config FILE --out {} --overwrite`",
+                    root.display()
+                )
+            } else {
+                format!("start one with `psc train --config FILE --out {}`", root.display())
+            };
             return Err(bad_input(format!(
-                "{} is not a PSC run directory (no config.resolved.toml / manifest.json); \
-                 start one with `psc train --config FILE --out {}`",
-                root.display(),
+                "{} is not a PSC run directory (no config.resolved.toml / manifest.json); {again}",
                 root.display()
             )));
         }
@@ -436,6 +444,8 @@ mod tests {
         drop(lock(&root, "train").expect("lock"));
         std::fs::write(root.join(".config.resolved.toml.tmp-4242"), "# partial").expect("tmp");
         assert!(RunDir::check_new(&root, false).is_err(), "still refused without --overwrite");
+        let e = RunDir::open(&root).expect_err("a skeleton is not a run to resume");
+        assert!(format!("{e:#}").contains("--overwrite"), "{e:#}");
         RunDir::create(&root, true).expect("--overwrite replaces the skeleton");
         assert!(!root.join(".config.resolved.toml.tmp-4242").exists());
         // but not once something else is in it
