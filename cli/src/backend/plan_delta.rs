@@ -25,51 +25,44 @@ impl EventTablesSent {
     /// What to send for `plan`, remembering its tables as held by the backend. Call
     /// [`EventTablesSent::forget`] if the send then fails, so the next one is whole again.
     pub fn next(&mut self, plan: &Plan) -> EventTables {
-        let payload = standard_vec(plan.evt_payload.as_slice(), || plan.evt_payload.iter());
-        let probs = standard_vec(plan.evt_probs.as_slice(), || plan.evt_probs.iter());
-        let contexts = plan.ctx_probs.len();
-        let tables = match &self.held {
-            Some((held_payload, held_probs))
-                if held_payload.len() == payload.len() && held_probs.len() == probs.len() =>
-            {
-                let changed = changed_rows(held_payload, &payload, held_probs, &probs, contexts);
-                // Rows only pay off while they are a minority of the table.
-                if changed.len() * 2 > contexts {
-                    EventTables::Whole { payload: payload.clone(), probs: probs.clone() }
-                } else {
-                    let (pr, qr) = (payload.len() / contexts, probs.len() / contexts);
-                    let mut rows = Vec::with_capacity(changed.len() * pr);
-                    let mut row_probs = Vec::with_capacity(changed.len() * qr);
-                    for &c in &changed {
-                        rows.extend_from_slice(&payload[c * pr..(c + 1) * pr]);
-                        row_probs.extend_from_slice(&probs[c * qr..(c + 1) * qr]);
-                    }
-                    EventTables::Rows {
-                        contexts: changed.iter().map(|&c| c as i32).collect(),
-                        payload: rows,
-                        probs: row_probs,
-                    }
-                }
-            }
-            _ => EventTables::Whole { payload: payload.clone(), probs: probs.clone() },
+        let payload = plan.evt_payload.as_standard_layout();
+        let probs = plan.evt_probs.as_standard_layout();
+        let (Some(payload), Some(probs)) = (payload.as_slice(), probs.as_slice()) else {
+            unreachable!("as_standard_layout gives contiguous arrays")
         };
-        self.held = Some((payload, probs));
-        tables
+        let contexts = plan.ctx_probs.len();
+        let whole = || EventTables::Whole { payload: payload.to_vec(), probs: probs.to_vec() };
+        let Some((held_payload, held_probs)) =
+            self.held.as_mut().filter(|(p, q)| p.len() == payload.len() && q.len() == probs.len())
+        else {
+            self.held = Some((payload.to_vec(), probs.to_vec()));
+            return whole();
+        };
+        let changed = changed_rows(held_payload, payload, held_probs, probs, contexts);
+        let (pr, qr) = (payload.len() / contexts.max(1), probs.len() / contexts.max(1));
+        // The held copy follows the plan row by row: no 6 MB copy per iteration.
+        for &c in &changed {
+            held_payload[c * pr..(c + 1) * pr].copy_from_slice(&payload[c * pr..(c + 1) * pr]);
+            held_probs[c * qr..(c + 1) * qr].copy_from_slice(&probs[c * qr..(c + 1) * qr]);
+        }
+        // Rows only pay off while they are a minority of the table.
+        if changed.len() * 2 > contexts {
+            return whole();
+        }
+        EventTables::Rows {
+            contexts: changed.iter().map(|&c| c as i32).collect(),
+            payload: changed
+                .iter()
+                .flat_map(|&c| &payload[c * pr..(c + 1) * pr])
+                .copied()
+                .collect(),
+            probs: changed.iter().flat_map(|&c| &probs[c * qr..(c + 1) * qr]).copied().collect(),
+        }
     }
 
     /// The backend's tables are unknown (a failed send): the next plan goes whole.
     pub fn forget(&mut self) {
         self.held = None;
-    }
-}
-
-fn standard_vec<'a, I: Iterator<Item = &'a f32>>(
-    slice: Option<&[f32]>,
-    iter: impl Fn() -> I,
-) -> Vec<f32> {
-    match slice {
-        Some(s) => s.to_vec(),
-        None => iter().copied().collect(),
     }
 }
 
