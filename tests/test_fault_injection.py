@@ -231,6 +231,18 @@ def workdir(root: Path, label: str) -> Path:
     return d
 
 
+def kill_and_recover(psc: Path, cwd: Path, point, args, reference: dict) -> str | None:
+    """SIGKILL `psc ARGS` in `cwd` at `point`, then recover as a user would and compare."""
+    name, n, line = point
+    p = run(injected(psc, name, "signal=SIGKILL", n, *args), cwd)
+    where = f"SIGKILL at {name} #{n} of {args[0]} ({line[:160]})"
+    if not killed(p):
+        return f"{where}: not reached (exit {p.returncode}); the trace changed?\n{p.stderr}"
+    err = recover(psc, cwd) or check_finished(psc, cwd, reference)
+    shutil.rmtree(cwd)
+    return err and f"{where}: {err}"
+
+
 def test_kill_at_every_file_syscall_of_train(psc, setup):
     root, reference, calls = setup
     kinds = {name for name, _, _ in calls}
@@ -238,15 +250,8 @@ def test_kill_at_every_file_syscall_of_train(psc, setup):
         kinds
 
     def job(point):
-        name, n, line = point
-        cwd = workdir(root, f"kill-train-{name}-{n}")
-        p = run(injected(psc, name, "signal=SIGKILL", n, *TRAIN), cwd)
-        where = f"SIGKILL at {name} #{n} of train ({line[:160]})"
-        if not killed(p):
-            return f"{where}: not reached (exit {p.returncode}); the trace changed?\n{p.stderr}"
-        err = recover(psc, cwd) or check_finished(psc, cwd, reference)
-        shutil.rmtree(cwd)
-        return err and f"{where}: {err}"
+        name, n, _ = point
+        return kill_and_recover(psc, workdir(root, f"kill-train-{name}-{n}"), point, TRAIN, reference)
 
     failures = sweep(calls, job)
     print(f"kill during train: {len(calls)} injection points")
@@ -281,15 +286,9 @@ def test_kill_at_every_file_syscall_of_resume(psc, setup, half_done):
     base, calls = half_done
 
     def job(point):
-        name, n, line = point
+        name, n, _ = point
         cwd = copy_of(root, base, f"kill-resume-{name}-{n}")
-        p = run(injected(psc, name, "signal=SIGKILL", n, "resume", "run"), cwd)
-        where = f"SIGKILL at {name} #{n} of resume ({line[:160]})"
-        if not killed(p):
-            return f"{where}: not reached (exit {p.returncode}); the trace changed?\n{p.stderr}"
-        err = recover(psc, cwd) or check_finished(psc, cwd, reference)
-        shutil.rmtree(cwd)
-        return err and f"{where}: {err}"
+        return kill_and_recover(psc, cwd, point, ("resume", "run"), reference)
 
     failures = sweep(calls, job)
     print(f"kill during resume: {len(calls)} injection points")
@@ -328,18 +327,24 @@ def enospc_problem(p: subprocess.CompletedProcess, line: str, where: str) -> str
     return None
 
 
+def enospc_and_recover(psc: Path, cwd: Path, point, args, reference: dict) -> str | None:
+    """ENOSPC at `point` of `psc ARGS` in `cwd`: one clear error (or a best-effort write), then
+    the run dir must finish to the reference."""
+    name, n, line = point
+    p = run(injected(psc, name, "error=ENOSPC", n, *args), cwd)
+    where = f"ENOSPC at {name} #{n} of {args[0]} ({line[:160]})"
+    err = enospc_problem(p, line, where) or recover(psc, cwd) or check_finished(psc, cwd, reference)
+    shutil.rmtree(cwd)
+    return err and f"{where}: {err}"
+
+
 def test_enospc_at_every_write_of_train(psc, setup):
     root, reference, calls = setup
     points = write_points(calls)
 
     def job(point):
-        name, n, line = point
-        cwd = workdir(root, f"enospc-{name}-{n}")
-        p = run(injected(psc, name, "error=ENOSPC", n, *TRAIN), cwd)
-        where = f"ENOSPC at {name} #{n} of train ({line[:160]})"
-        err = enospc_problem(p, line, where) or recover(psc, cwd) or check_finished(psc, cwd, reference)
-        shutil.rmtree(cwd)
-        return err and f"{where}: {err}"
+        name, n, _ = point
+        return enospc_and_recover(psc, workdir(root, f"enospc-{name}-{n}"), point, TRAIN, reference)
 
     failures = sweep(points, job)
     print(f"ENOSPC during train: {len(points)} injection points")
@@ -352,13 +357,9 @@ def test_enospc_at_every_write_of_resume(psc, setup, half_done):
     points = write_points(calls)
 
     def job(point):
-        name, n, line = point
+        name, n, _ = point
         cwd = copy_of(root, base, f"enospc-resume-{name}-{n}")
-        p = run(injected(psc, name, "error=ENOSPC", n, "resume", "run"), cwd)
-        where = f"ENOSPC at {name} #{n} of resume ({line[:160]})"
-        err = enospc_problem(p, line, where) or recover(psc, cwd) or check_finished(psc, cwd, reference)
-        shutil.rmtree(cwd)
-        return err and f"{where}: {err}"
+        return enospc_and_recover(psc, cwd, point, ("resume", "run"), reference)
 
     failures = sweep(points, job)
     print(f"ENOSPC during resume: {len(points)} injection points")

@@ -6,29 +6,16 @@
 mod common;
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Child, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{code, fake_config, fake_psc, stderr};
+use common::{code, stderr};
 
 const ZST: &str = "run.episode_log_format=jsonl.zst";
 
-struct Sandbox {
-    dir: tempfile::TempDir,
-}
+use common::FakeSandbox as Sandbox;
 
 impl Sandbox {
-    fn new() -> Sandbox {
-        let dir = tempfile::tempdir().expect("tmp");
-        std::fs::write(dir.path().join("cfg.toml"), fake_config(10, 3)).expect("write cfg");
-        Sandbox { dir }
-    }
-    fn path(&self, rel: &str) -> PathBuf {
-        self.dir.path().join(rel)
-    }
-    fn cmd(&self, args: &[&str]) -> Command {
-        fake_psc(self.dir.path(), args)
-    }
     fn train(&self, out: &str, extra: &[&str]) -> Output {
         let mut args = vec!["train", "--config", "cfg.toml", "--out", out];
         for e in extra {
@@ -57,16 +44,9 @@ fn decompressed(path: &Path) -> Vec<u8> {
     zstd::stream::decode_all(&bytes[..]).expect("decodes")
 }
 
-/// The (offset, size) of each frame.
+/// The (offset, size) of each complete frame (the decoder `psc` itself uses).
 fn frames(bytes: &[u8]) -> Vec<(usize, usize)> {
-    let mut v = Vec::new();
-    let mut pos = 0;
-    while pos < bytes.len() {
-        let size = zstd::zstd_safe::find_frame_compressed_size(&bytes[pos..]).expect("frame");
-        v.push((pos, size));
-        pos += size;
-    }
-    v
+    psc::logging::decode_zst_frames(bytes, Path::new("episodes.jsonl.zst")).expect("decodes").frames
 }
 
 fn wait_for_lines(path: &Path, n: usize, child: &mut Child) {

@@ -4,27 +4,14 @@
 mod common;
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Child, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{code, fake_config, fake_psc, stderr};
+use common::{code, stderr};
 
-struct Sandbox {
-    dir: tempfile::TempDir,
-}
+use common::FakeSandbox as Sandbox;
 
 impl Sandbox {
-    fn new() -> Sandbox {
-        let dir = tempfile::tempdir().expect("tmp");
-        std::fs::write(dir.path().join("cfg.toml"), fake_config(10, 3)).expect("write cfg");
-        Sandbox { dir }
-    }
-    fn path(&self, rel: &str) -> PathBuf {
-        self.dir.path().join(rel)
-    }
-    fn cmd(&self, args: &[&str]) -> Command {
-        fake_psc(self.dir.path(), args)
-    }
     fn train(&self, out: &str, extra: &[&str]) -> Output {
         let mut args = vec!["train", "--config", "cfg.toml", "--out", out];
         args.extend_from_slice(extra);

@@ -209,7 +209,7 @@ pub fn read_jsonl_any(path: &Path, note: bool) -> anyhow::Result<Box<dyn std::io
             stderr_line(&format!(
                 "note: {shown} ends in an incomplete zstd frame at byte {at} (a live or killed run: \
                  lines after its last log sync); reading its {} complete frame(s)",
-                log.frames
+                log.frames.len()
             ));
         }
         Ok(Box::new(std::io::Cursor::new(log.text)))
@@ -404,8 +404,8 @@ pub fn compress_frame(data: &[u8]) -> anyhow::Result<Vec<u8>> {
 pub struct ZstLog {
     /// The decompressed content of the complete frames, in order.
     pub text: Vec<u8>,
-    /// How many complete frames there were.
-    pub frames: usize,
+    /// The complete frames as (byte offset, compressed size), in order.
+    pub frames: Vec<(usize, usize)>,
     /// The byte offset of a torn (incomplete) last frame, which was left out.
     pub torn_at: Option<usize>,
 }
@@ -417,7 +417,7 @@ pub struct ZstLog {
 pub fn decode_zst_frames(bytes: &[u8], path: &Path) -> anyhow::Result<ZstLog> {
     let mut text = Vec::new();
     let mut pos = 0;
-    let mut frames = 0;
+    let mut frames = Vec::new();
     while pos < bytes.len() {
         let rest = &bytes[pos..];
         let before = text.len();
@@ -438,12 +438,12 @@ pub fn decode_zst_frames(bytes: &[u8], path: &Path) -> anyhow::Result<ZstLog> {
                 "{}: zstd frame {} (byte {pos} of {}) does not decode ({e}): the log is damaged \
                  before its last sync (restore the file, or start the run again)",
                 path.display(),
-                frames + 1,
+                frames.len() + 1,
                 bytes.len()
             )));
         };
+        frames.push((pos, size));
         pos += size;
-        frames += 1;
     }
     Ok(ZstLog { text, frames, torn_at: None })
 }
@@ -616,16 +616,9 @@ mod tests {
         serde_json::json!({"iteration": it, "x": x, "pad": "some repeated text to compress"})
     }
 
-    /// The frames of a `.zst` log, as (offset, size).
+    /// The complete frames of a `.zst` log, as (offset, size).
     fn frames(bytes: &[u8]) -> Vec<(usize, usize)> {
-        let mut v = Vec::new();
-        let mut pos = 0;
-        while pos < bytes.len() {
-            let size = zstd::zstd_safe::find_frame_compressed_size(&bytes[pos..]).expect("frame");
-            v.push((pos, size));
-            pos += size;
-        }
-        v
+        decode_zst_frames(bytes, Path::new("test.zst")).expect("decodes").frames
     }
 
     /// The zstd writer's frames decode (one by one, and as one stream) to exactly the plain
@@ -653,7 +646,7 @@ mod tests {
         }
         let bytes = std::fs::read(&zp).expect("r");
         let log = decode_zst_frames(&bytes, &zp).expect("decode");
-        assert_eq!((log.frames, log.torn_at), (4, None));
+        assert_eq!((log.frames.len(), log.torn_at), (4, None));
         assert_eq!(log.text, std::fs::read(&pp).expect("r"));
         assert_eq!(zstd::stream::decode_all(&bytes[..]).expect("stream"), log.text);
         assert_eq!(frames(&bytes).len(), 4);
@@ -662,7 +655,7 @@ mod tests {
         z.write(&line(7, 0)).expect("w");
         z.sync().expect("sync");
         let log = decode_zst_frames(&std::fs::read(&zp).expect("r"), &zp).expect("decode");
-        assert_eq!(log.frames, 5);
+        assert_eq!(log.frames.len(), 5);
         assert_eq!(log.text.iter().filter(|b| **b == b'\n').count(), 6 * 3 + 2);
     }
 
@@ -690,7 +683,7 @@ mod tests {
             damaged.extend_from_slice(&torn[..cut]);
             std::fs::write(&zp, &damaged).expect("w");
             let log = decode_zst_frames(&damaged, &zp).expect("decode");
-            assert_eq!((log.frames, log.torn_at), (2, Some(bytes.len())), "cut {cut}");
+            assert_eq!((log.frames.len(), log.torn_at), (2, Some(bytes.len())), "cut {cut}");
             assert_eq!(truncate_jsonl_zst(&zp, 3, Coverage::Ordered, true).expect("t"), 4);
             let kept = std::fs::read(&zp).expect("r");
             assert_eq!(frames(&kept).len(), 1, "one frame");

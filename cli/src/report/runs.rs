@@ -56,20 +56,25 @@ pub struct TeacherInfo {
     pub eval_problem: Option<String>,
 }
 
+/// A run's `eval/summary.json`, or why there is none.
+fn read_eval(dir: &Path) -> (Option<EvalSummary>, Option<String>) {
+    match std::fs::read_to_string(crate::sweep::status::eval_summary_path(dir)) {
+        Err(_) => (None, Some("no eval/summary.json".to_string())),
+        Ok(t) => match EvalSummary::from_json_str(&t) {
+            Ok(s) => (Some(s), None),
+            Err(e) => (None, Some(format!("eval/summary.json is unreadable: {e:#}"))),
+        },
+    }
+}
+
 /// `manifest.json`'s `teacher` record of a student run (None for a teacher).
 fn read_teacher(dir: &Path) -> Option<TeacherInfo> {
     let text = std::fs::read_to_string(dir.join("manifest.json")).ok()?;
     let v: serde_json::Value = serde_json::from_str(&text).ok()?;
     let t = v.get("teacher")?.as_object()?;
     let teacher_dir = PathBuf::from(t.get("run_dir")?.as_str()?);
-    let summary_path = crate::sweep::status::eval_summary_path(&teacher_dir);
-    let (eval, eval_problem) = match std::fs::read_to_string(&summary_path) {
-        Err(_) => (None, Some(format!("no {}", summary_path.display()))),
-        Ok(text) => match EvalSummary::from_json_str(&text) {
-            Ok(s) => (Some(s), None),
-            Err(e) => (None, Some(format!("{} is unreadable: {e:#}", summary_path.display()))),
-        },
-    };
+    let (eval, eval_problem) = read_eval(&teacher_dir);
+    let eval_problem = eval_problem.map(|p| format!("{p} ({})", teacher_dir.display()));
     Some(TeacherInfo {
         dir: teacher_dir,
         method: t.get("method").and_then(serde_json::Value::as_str).unwrap_or("unknown").into(),
@@ -151,14 +156,7 @@ pub fn load_run(dir: &Path) -> anyhow::Result<RunInfo> {
         _ => method.clone(),
     };
     let iteration = crate::sweep::status::manifest_iteration(dir);
-    let summary_path = crate::sweep::status::eval_summary_path(dir);
-    let (eval, eval_problem) = match std::fs::read_to_string(&summary_path) {
-        Err(_) => (None, Some("no eval/summary.json".to_string())),
-        Ok(t) => match EvalSummary::from_json_str(&t) {
-            Ok(s) => (Some(s), None),
-            Err(e) => (None, Some(format!("eval/summary.json is unreadable: {e:#}"))),
-        },
-    };
+    let (eval, eval_problem) = read_eval(dir);
     Ok(RunInfo {
         dir: dir.to_path_buf(),
         label,

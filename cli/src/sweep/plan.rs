@@ -80,41 +80,30 @@ pub fn expand(
     for cond in &spec.conditions {
         let mut overrides = cond.overrides.clone();
         overrides.extend(cli_overrides.iter().cloned());
-        let mut args: Vec<String> = overrides.iter().map(Override::to_set_arg).collect();
         let context = || format!("run {:?} of sweep {:?}", cond.label, spec.name);
-        let cfg = match (&cond.teacher, &teacher_plan) {
-            (Some(_), Some(_)) => None,
-            _ => {
-                let mut a = args.clone();
-                a.push(format!("seed={}", spec.seeds[0]));
-                Some(Config::load(&spec.base, &a).with_context(context)?)
-            }
-        };
         for &seed in &spec.seeds {
-            let (seeded, teacher) = match (&cfg, &cond.teacher, &teacher_plan) {
-                (Some(cfg), _, _) => {
-                    let mut seeded = cfg.clone();
-                    seeded.seed = seed;
-                    (seeded, None)
-                }
-                (None, Some(label), Some(tp)) => {
-                    let t =
-                        tp.runs.iter().find(|r| &r.label == label && r.seed == seed).with_context(
-                            || format!("{}: no teacher run {label}/seed_{seed}", context()),
-                        )?;
-                    // The teacher's own config once it exists (what `psc distill` will read), else
-                    // the one its sweep will give it.
+            let mut args: Vec<String> = overrides.iter().map(Override::to_set_arg).collect();
+            args.push(format!("seed={seed}"));
+            let teacher = match (&cond.teacher, &teacher_plan) {
+                (Some(label), Some(tp)) => Some(
+                    tp.runs.iter().find(|r| &r.label == label && r.seed == seed).with_context(
+                        || format!("{}: no teacher run {label}/seed_{seed}", context()),
+                    )?,
+                ),
+                _ => None,
+            };
+            // A student's config is the teacher's (its own once it exists, which is what `psc
+            // distill` will read, else the one its sweep will give it) with the base laid over it.
+            let seeded = match teacher {
+                Some(t) => {
                     let text = std::fs::read_to_string(t.run_dir.join("config.resolved.toml"))
                         .unwrap_or_else(|_| t.resolved_config.clone());
-                    args.push(format!("seed={seed}"));
-                    let c = Config::load_over(&text, &spec.base, &args).with_context(context)?;
-                    args.pop();
-                    (c, Some(t.run_dir.clone()))
+                    Config::load_over(&text, &spec.base, &args)
                 }
-                _ => {
-                    unreachable!("a condition with a teacher is in a sweep with teachers (spec.rs)")
-                }
-            };
+                None => Config::load(&spec.base, &args),
+            }
+            .with_context(context)?;
+            let teacher = teacher.map(|t| t.run_dir.clone());
             let resolved_config = seeded.to_toml_string()?;
             runs.push(PlannedRun {
                 index: runs.len(),

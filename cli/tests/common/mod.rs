@@ -30,6 +30,26 @@ pub fn fake_psc(dir: &Path, args: &[&str]) -> Command {
     c
 }
 
+/// A temp dir holding `cfg.toml` (the fake-backend config of 10 iterations, a checkpoint every
+/// 3), where `psc` runs with the fake backend; each test file adds the commands it needs.
+pub struct FakeSandbox {
+    pub dir: tempfile::TempDir,
+}
+
+impl FakeSandbox {
+    pub fn new() -> FakeSandbox {
+        let dir = tempfile::tempdir().expect("tmp");
+        std::fs::write(dir.path().join("cfg.toml"), fake_config(10, 3)).expect("write cfg");
+        FakeSandbox { dir }
+    }
+    pub fn path(&self, rel: &str) -> PathBuf {
+        self.dir.path().join(rel)
+    }
+    pub fn cmd(&self, args: &[&str]) -> Command {
+        fake_psc(self.dir.path(), args)
+    }
+}
+
 /// The exit code (-1 when killed by a signal).
 pub fn code(o: &Output) -> i32 {
     o.status.code().unwrap_or(-1)
