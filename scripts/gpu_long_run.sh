@@ -5,7 +5,7 @@
 # checkpoint (run.compact_checkpoints, ~17 MB at 8192 envs) and exits 130. The run dir comes back
 # as $OUT/<name>.tgz.part_* without its bulky logs (allocation.jsonl, the TensorBoard files, the psc
 # log, versions and any evaluation go to $OUT/extras_<name>_upto_<it>.tgz.part_*; episodes are not
-# logged). The device returns files up to a size and a count limit (4 MB parts of two archives stay
+# logged). The device returns files up to a size and a count limit (PART_SIZE parts of two archives stay
 # under both). Put the run .tgz into .gpu/long/ before the next call
 # and the next call — on a fresh machine — unpacks it and `psc resume`s. When the run has finished
 # (or with EVAL=1) it evaluates the last checkpoint on the six-condition grid (EVAL_SECONDS at most);
@@ -26,6 +26,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 METHOD="${METHOD:-psc}" SEED="${SEED:-13}"
 TRAIN_SECONDS="${TRAIN_SECONDS:-500}" EVAL="${EVAL:-0}" EVAL_SECONDS="${EVAL_SECONDS:-400}"
+# Files come back up to 16 MiB each and 8 in all: parts of 15 MB keep a 17 MB checkpoint to two.
+PART_SIZE="${PART_SIZE:-15m}"
 MODE="${MODE:-train}" TEACHER="${TEACHER:-models/psc_anymal_d_seed13_it3000}"
 case "$MODE" in
   train) default_config=configs/anymal_d_rough.toml name="long_${METHOD}_seed${SEED}" ;;
@@ -71,9 +73,9 @@ it=$(echo "$last" | tail -n 1 | cut -d' ' -f1)
 keep=(config.resolved.toml manifest.json metrics.jsonl log.txt)
 [ -d "$RUN/teacher" ] && keep+=(teacher)  # a student's copy of its teacher's parameters
 [ -n "$ckpt" ] && keep+=("$ckpt")
-# Files come back only up to a size limit: the archive travels in 4 MB parts (cat them together).
+# Files come back only up to a size limit: the archive travels in PART_SIZE parts (cat them together).
 tar czf "$RUNS/$name.tgz" -C "$RUN" "${keep[@]}"
-split -b 4m "$RUNS/$name.tgz" "$OUT/$name.tgz.part_"
+split -b "$PART_SIZE" "$RUNS/$name.tgz" "$OUT/$name.tgz.part_"
 echo "=== $name.tgz: $(du -sh "$RUNS/$name.tgz" | cut -f1) in $(ls "$OUT/$name.tgz.part_"* | wc -l) parts"
 
 if [ "$EVAL" = 1 ] || { [ "$EVAL" != skip ] && grep -q '"finished": *true' "$RUN/manifest.json"; }; then
@@ -93,4 +95,4 @@ for r in rows[:: max(1, len(rows) // 12)] + rows[-1:]:
     print("  ".join(f"{k}={r.get(k, float('nan')):.4g}" if isinstance(r.get(k), float) else f"{k}={r.get(k)}" for k in keys))
 PY
 tar czf "$RUNS/extras.tgz" -C "$EXTRA" .
-split -b 4m "$RUNS/extras.tgz" "$OUT/extras_${name}_upto_${it}.tgz.part_"
+split -b "$PART_SIZE" "$RUNS/extras.tgz" "$OUT/extras_${name}_upto_${it}.tgz.part_"

@@ -27,8 +27,17 @@ use crate::types::{Dims, EventSpec};
 /// Payload length of each replayable event type (the random draws that fully determine a
 /// realization, docs/environment.md): friction coefficient; added base mass; CoM offset (x, y, z); push
 /// schedule and vectors (the env's encoding of up to three pushes per episode: time, Δv_x, Δv_y).
-pub const EVENT_PAYLOAD_SIZES: [(&str, usize); 4] =
-    [("friction", 1), ("base_mass", 1), ("base_com", 3), ("push", 9)];
+/// The table is the env's own file (`jax_pipeline/env/event_payloads.json`), compiled in, so the two
+/// languages cannot disagree.
+pub static EVENT_PAYLOAD_SIZES: std::sync::LazyLock<Vec<(String, usize)>> =
+    std::sync::LazyLock::new(|| {
+        #[derive(Deserialize)]
+        struct Table {
+            payload_sizes: Vec<(String, usize)>,
+        }
+        let text = include_str!("../../jax_pipeline/jax_pipeline/env/event_payloads.json");
+        serde_json::from_str::<Table>(text).expect("event_payloads.json is valid").payload_sizes
+    });
 
 /// The whole run config. Sections mirror the TOML tables.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -952,7 +961,8 @@ impl Config {
         let mut seen = std::collections::BTreeSet::new();
         for name in &self.env.events.replayable {
             if payload_size(name).is_none() {
-                let known: Vec<&str> = EVENT_PAYLOAD_SIZES.iter().map(|(n, _)| *n).collect();
+                let known: Vec<&str> =
+                    EVENT_PAYLOAD_SIZES.iter().map(|(n, _)| n.as_str()).collect();
                 problems.push(format!(
                     "env.events.replayable: unknown event `{name}` (known: {})",
                     known.join(", ")
@@ -976,7 +986,7 @@ impl Config {
 
 /// Payload length of a replayable event type, `None` if the name is unknown.
 pub fn payload_size(name: &str) -> Option<usize> {
-    EVENT_PAYLOAD_SIZES.iter().find(|(n, _)| *n == name).map(|(_, s)| *s)
+    EVENT_PAYLOAD_SIZES.iter().find(|(n, _)| n == name).map(|(_, s)| *s)
 }
 
 /// The schema as a value tree: the default config serialized to TOML values. Tables are

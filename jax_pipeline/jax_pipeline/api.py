@@ -90,8 +90,6 @@ def validate_config(cfg: config_lib.Config) -> None:
         raise config_lib.ConfigError(f"ppo.init_std must be positive, got {cfg.ppo.init_std}")
     if cfg.safety_critic.num_quantiles < 1:
         raise config_lib.ConfigError("safety_critic.num_quantiles must be at least 1")
-    if not 0.0 < cfg.safety_critic.alpha <= 1.0:
-        raise config_lib.ConfigError(f"safety_critic.alpha must lie in (0, 1], got {cfg.safety_critic.alpha}")
     if cfg.safety_critic.kappa <= 0.0:
         raise config_lib.ConfigError(f"safety_critic.kappa must be positive, got {cfg.safety_critic.kappa}")
 

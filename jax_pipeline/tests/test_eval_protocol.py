@@ -79,17 +79,6 @@ def test_summary_and_csvs(tmp_path):
     assert loaded["checkpoint_id"] == "iter_000012"
 
 
-def test_validate_eval_config_names_the_keys():
-    import pytest
-
-    protocol.validate_eval_config(config.Config())
-    bad = config.from_dict({"eval": {"horizon": 0, "occupancy": [2, 2], "commands": []}})
-    with pytest.raises(config.ConfigError) as err:
-        protocol.validate_eval_config(bad)
-    for key in ("eval.horizon", "eval.occupancy", "eval.commands"):
-        assert key in str(err.value)
-
-
 def test_without_safety_critic_diagnostics_say_why(tmp_path):
     cfg = config.from_toml(QUICKSTART)
     records = {}

@@ -24,7 +24,7 @@ import pytest
 from onnx import TensorProto, helper, numpy_helper
 from safetensors.numpy import load_file
 
-from jax_pipeline import api, config
+from jax_pipeline import config
 from jax_pipeline.env import observations, robot
 from jax_pipeline.distill import student as student_lib
 from jax_pipeline.export import (ExportablePolicy, ExportVerificationError, GRUStudent, TeacherMLP, verify,
@@ -32,18 +32,8 @@ from jax_pipeline.export import (ExportablePolicy, ExportVerificationError, GRUS
 from jax_pipeline.export.checkpoint_export import export_checkpoint, student_interface_meta, verification_rollout
 from jax_pipeline.play import load_policy_params
 
-from test_eval_protocol import QUICKSTART
 
 
-@pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
-    cfg = config.from_toml(QUICKSTART)
-    session = api.Session(json.dumps(config.to_dict(cfg)))
-    ckpt = tmp_path_factory.mktemp("ckpt") / "iter_000000"
-    (ckpt / "python").mkdir(parents=True)
-    session.save(str(ckpt / "python"))
-    (ckpt / "manifest.json").write_text(json.dumps({"iteration": 0, "env_steps": 0}))
-    return cfg, ckpt, session
 
 
 @pytest.fixture(scope="module")

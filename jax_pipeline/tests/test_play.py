@@ -13,26 +13,16 @@ import imageio_ffmpeg
 import numpy as np
 import pytest
 
-from jax_pipeline import api, config
+from jax_pipeline import config
 from jax_pipeline.env import robot
 from jax_pipeline.play import play, render, rollout
 
-from test_eval_protocol import QUICKSTART
 
 
-@pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
-    cfg = config.from_toml(QUICKSTART)
-    session = api.Session(json.dumps(config.to_dict(cfg)))
-    ckpt = tmp_path_factory.mktemp("ckpt") / "iter_000000"
-    (ckpt / "python").mkdir(parents=True)
-    session.save(str(ckpt / "python"))
-    (ckpt / "manifest.json").write_text(json.dumps({"iteration": 0, "env_steps": 0}))
-    return cfg, ckpt
 
 
 def test_trajectory_file(checkpoint, tmp_path):
-    cfg, ckpt = checkpoint
+    cfg, ckpt, _ = checkpoint
     path = tmp_path / "walk.npz"
     summary = play(cfg, ckpt, {"trajectory": str(path), "seconds": 1.0, "envs": 16, "terrain_type": "boxes",
                                "level": 2, "command": [0.5, 0.0, 0.25]})
@@ -77,7 +67,7 @@ def test_trajectory_file(checkpoint, tmp_path):
 # Reading the clip back starts ffmpeg (fork + exec): CPython's fork warning does not apply.
 @pytest.mark.filterwarnings("ignore:os.fork:RuntimeWarning")
 def test_render_two_second_clip(checkpoint, tmp_path):
-    cfg, ckpt = checkpoint
+    cfg, ckpt, _ = checkpoint
     assert render.check_gl() == "osmesa"
     video, traj = tmp_path / "clip.mp4", tmp_path / "clip.npz"
     summary = play(cfg, ckpt, {"trajectory": str(traj), "video": str(video), "seconds": 2.0, "envs": 16,

@@ -22,6 +22,7 @@ use std::process::ExitCode;
 
 use anyhow::Context as _;
 
+use super::source::PolicySource;
 use crate::backend::BackendKind;
 use crate::checkpoint::{self, CheckpointManifest};
 use crate::config::Config;
@@ -31,22 +32,16 @@ use crate::run_dir::{RunDir, checkpoint_name};
 
 #[derive(Debug, clap::Args)]
 pub struct EvalArgs {
-    /// The run directory (as given to `psc train --out`).
-    #[arg(value_name = "RUN_DIR")]
-    pub run_dir: PathBuf,
-    /// Evaluate `checkpoints/iter_<ITER>` instead of the last complete checkpoint.
-    #[arg(long, value_name = "ITER")]
-    pub checkpoint: Option<u64>,
+    /// The policy to evaluate.
+    #[command(flatten)]
+    pub source: PolicySource,
     /// Override an evaluation key (`eval.*`, or `runtime.*`), e.g. --set eval.num_envs=200.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
     /// Where to write the evaluation (default: RUN_DIR/eval, or RUN_DIR/eval/iter_NNNNNN for a
-    /// checkpoint other than the last).
+    /// checkpoint other than the last; required for a shipped model).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
-    /// Python virtualenv holding jax_pipeline (default: $VIRTUAL_ENV, else ./.venv).
-    #[arg(long, value_name = "DIR")]
-    pub venv: Option<PathBuf>,
 }
 
 /// Everything `psc eval` resolved and verified before evaluating.
@@ -70,7 +65,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<ExitCode> {
     let job = prepare(&args)?;
     let _lock = crate::run_dir::lock(job.run.root(), "eval")?;
     let summary = match kind {
-        BackendKind::Python => evaluate_python(&job, args.venv.as_deref())?,
+        BackendKind::Python => evaluate_python(&job, args.source.venv())?,
         BackendKind::Fake => crate::backend::fake_eval::evaluate(&job)?,
     };
     println!("{}", format_table(&job, &summary));
@@ -86,9 +81,8 @@ pub fn run(args: EvalArgs) -> anyhow::Result<ExitCode> {
 
 /// Resolve and verify the input (nothing is written).
 pub fn prepare(args: &EvalArgs) -> anyhow::Result<EvalJob> {
-    let run = RunDir::open(&args.run_dir)?;
+    let (run, run_manifest) = args.source.open()?;
     check_overrides(&args.set)?;
-    let run_manifest = run.read_manifest()?;
     if run_manifest.model && args.out.is_none() {
         return Err(bad_input(format!(
             "{} is a shipped model: its eval/ is the shipped evaluation and is never replaced; \
@@ -98,7 +92,7 @@ pub fn prepare(args: &EvalArgs) -> anyhow::Result<EvalJob> {
     }
     let cfg = Config::load(&run.config_resolved(), &args.set)?;
     let (iteration, dir, manifest, is_last) =
-        resolve_checkpoint(&run, &run_manifest, args.checkpoint)?;
+        resolve_checkpoint(&run, &run_manifest, args.source.checkpoint)?;
     check_checkpoint(&dir, iteration, &manifest)?;
     let out_dir = match &args.out {
         Some(out) => out.clone(),
@@ -386,11 +380,9 @@ mod tests {
             crate::runner::Trainer::start(run.clone(), cfg, Box::new(fb)).expect("trainer");
         trainer.run(&AtomicBool::new(false)).expect("train");
         let args = |checkpoint: Option<u64>, out: Option<PathBuf>| EvalArgs {
-            run_dir: run.root().to_path_buf(),
-            checkpoint,
+            source: PolicySource { checkpoint, ..PolicySource::run(run.root()) },
             set: vec!["eval.steps=7".into()],
             out,
-            venv: None,
         };
         let last = prepare(&args(None, None)).expect("last");
         assert_eq!((last.iteration, last.checkpoint_id.as_str()), (4, "iter_000004"));

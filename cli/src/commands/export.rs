@@ -20,6 +20,7 @@ use std::process::ExitCode;
 use anyhow::Context as _;
 use serde_json::{Value, json};
 
+use super::source::PolicySource;
 use crate::backend::BackendKind;
 use crate::commands::eval::{check_checkpoint, resolve_checkpoint};
 use crate::config::Config;
@@ -28,22 +29,15 @@ use crate::run_dir::{RunDir, RunManifest, checkpoint_name};
 
 #[derive(Debug, clap::Args)]
 pub struct ExportArgs {
-    /// The run directory (or a shipped model, `psc model`).
-    #[arg(value_name = "RUN_DIR")]
-    pub run_dir: PathBuf,
+    /// The policy (`--checkpoint` is required for a training run that has not finished).
+    #[command(flatten)]
+    pub source: PolicySource,
     /// The export directory to create (must not exist).
     #[arg(long, value_name = "DIR")]
     pub out: PathBuf,
-    /// Export `checkpoints/iter_<ITER>` instead of the last complete checkpoint (required for a
-    /// training run that has not finished).
-    #[arg(long, value_name = "ITER")]
-    pub checkpoint: Option<u64>,
     /// Override a runtime key (`runtime.*`), e.g. --set runtime.platform=cpu.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
-    /// Python virtualenv holding jax_pipeline (default: $VIRTUAL_ENV, else ./.venv).
-    #[arg(long, value_name = "DIR")]
-    pub venv: Option<PathBuf>,
 }
 
 /// What `psc export` resolved and verified before anything runs.
@@ -64,7 +58,7 @@ pub fn run(args: ExportArgs) -> anyhow::Result<ExitCode> {
     }
     let job = prepare(&args)?;
     let (parent, tmp) = staging_dir(&args.out)?;
-    let result = export_python(&job, &tmp, args.venv.as_deref());
+    let result = export_python(&job, &tmp, args.source.venv());
     let summary = match result {
         Ok(v) => v,
         Err(e) => {
@@ -83,16 +77,15 @@ pub fn run(args: ExportArgs) -> anyhow::Result<ExitCode> {
 
 /// Resolve and verify the input (nothing is written).
 pub fn prepare(args: &ExportArgs) -> anyhow::Result<ExportJob> {
-    let run = RunDir::open(&args.run_dir)?;
+    let (run, manifest) = args.source.open()?;
     check_runtime_overrides("export", &args.set)?;
-    let manifest = run.read_manifest()?;
     if args.out.exists() {
         return Err(bad_input(format!(
             "--out {} already exists; choose a new directory",
             args.out.display()
         )));
     }
-    if !manifest.finished && !manifest.model && args.checkpoint.is_none() {
+    if !manifest.finished && !manifest.model && args.source.checkpoint.is_none() {
         return Err(bad_input(format!(
             "{} has not finished training (iteration {} of {}); name the checkpoint to export \
              with --checkpoint ITER (complete: {})",
@@ -103,7 +96,7 @@ pub fn prepare(args: &ExportArgs) -> anyhow::Result<ExportJob> {
         )));
     }
     let cfg = Config::load(&run.config_resolved(), &args.set)?;
-    let (iteration, dir, ckpt, _) = resolve_checkpoint(&run, &manifest, args.checkpoint)?;
+    let (iteration, dir, ckpt, _) = resolve_checkpoint(&run, &manifest, args.source.checkpoint)?;
     check_checkpoint(&dir, iteration, &ckpt)?;
     Ok(ExportJob { run, cfg, iteration, checkpoint_dir: dir, manifest })
 }
@@ -273,11 +266,9 @@ mod tests {
 
     fn args(run: &RunDir, out: PathBuf, checkpoint: Option<u64>, set: &[&str]) -> ExportArgs {
         ExportArgs {
-            run_dir: run.root().to_path_buf(),
+            source: PolicySource { checkpoint, ..PolicySource::run(run.root()) },
             out,
-            checkpoint,
             set: set.iter().map(|s| s.to_string()).collect(),
-            venv: None,
         }
     }
 

@@ -14,6 +14,7 @@ pub mod model;
 pub mod play;
 pub mod report;
 pub mod resume;
+pub mod source;
 pub mod sweep;
 pub mod terrain;
 pub mod train;

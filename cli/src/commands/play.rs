@@ -18,6 +18,7 @@ use std::process::ExitCode;
 
 use serde_json::{Value, json};
 
+use super::source::PolicySource;
 use crate::backend::BackendKind;
 use crate::commands::eval::{check_checkpoint, resolve_checkpoint};
 use crate::commands::export::check_runtime_overrides;
@@ -32,12 +33,9 @@ pub const MAX_ENVS: u32 = 4096;
 
 #[derive(Debug, clap::Args)]
 pub struct PlayArgs {
-    /// The run directory (or a shipped model, `psc model`).
-    #[arg(value_name = "RUN_DIR")]
-    pub run_dir: PathBuf,
-    /// Play `checkpoints/iter_<ITER>` instead of the last complete checkpoint.
-    #[arg(long, value_name = "ITER")]
-    pub checkpoint: Option<u64>,
+    /// The policy to roll out.
+    #[command(flatten)]
+    pub source: PolicySource,
     /// Terrain type: a column index 0..T or a type name (e.g. pyramid_stairs: its first column).
     #[arg(long, value_name = "T", default_value = "0")]
     pub terrain_type: String,
@@ -65,9 +63,6 @@ pub struct PlayArgs {
     /// Override a runtime key (`runtime.*`), e.g. --set runtime.platform=cpu.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
-    /// Python virtualenv holding jax_pipeline (default: $VIRTUAL_ENV, else ./.venv).
-    #[arg(long, value_name = "DIR")]
-    pub venv: Option<PathBuf>,
 }
 
 /// Everything `psc play` resolved and checked before anything runs.
@@ -151,9 +146,8 @@ fn check_target(
 
 /// Resolve and check the input (nothing is written).
 pub fn prepare(args: &PlayArgs) -> anyhow::Result<PlayJob> {
-    let run = RunDir::open(&args.run_dir)?;
+    let (run, manifest) = args.source.open()?;
     check_runtime_overrides("play", &args.set)?;
-    let manifest = run.read_manifest()?;
     let cfg = Config::load(&run.config_resolved(), &args.set)?;
     let command = parse_command(&args.command)?;
     if !(args.seconds.is_finite() && args.seconds > 0.0 && args.seconds <= MAX_SECONDS) {
@@ -185,7 +179,7 @@ pub fn prepare(args: &PlayArgs) -> anyhow::Result<PlayJob> {
         Ok(tau) => json!(tau),
         Err(_) => json!(args.terrain_type.trim()),
     };
-    let (iteration, dir, ckpt, _) = resolve_checkpoint(&run, &manifest, args.checkpoint)?;
+    let (iteration, dir, ckpt, _) = resolve_checkpoint(&run, &manifest, args.source.checkpoint)?;
     check_checkpoint(&dir, iteration, &ckpt)?;
 
     let (trajectory, create_dir) = match (&args.trajectory, &args.video) {
@@ -245,7 +239,7 @@ fn options(job: &PlayJob, args: &PlayArgs) -> Value {
 fn play_python(job: &PlayJob, args: &PlayArgs) -> anyhow::Result<Value> {
     use crate::backend::python::{PythonRuntime, RuntimeSettings};
     use anyhow::Context as _;
-    let mut settings = RuntimeSettings::new(&job.cfg, args.venv.as_deref())?;
+    let mut settings = RuntimeSettings::new(&job.cfg, args.source.venv())?;
     if args.video.is_some() {
         settings = settings.with_mujoco_gl();
     }
@@ -330,8 +324,7 @@ mod tests {
 
     fn args(run: &RunDir) -> PlayArgs {
         PlayArgs {
-            run_dir: run.root().to_path_buf(),
-            checkpoint: None,
+            source: PolicySource::run(run.root()),
             terrain_type: "0".into(),
             level: 0,
             command: "1,0,0".into(),
@@ -341,7 +334,6 @@ mod tests {
             trajectory: None,
             overwrite: false,
             set: vec![],
-            venv: None,
         }
     }
 
@@ -392,7 +384,7 @@ mod tests {
         assert!(msg(with(&|a| a.envs = 0)).contains("--envs"));
         assert!(msg(with(&|a| a.command = "1,0".into())).contains("--command"));
         assert!(msg(with(&|a| a.set = vec!["seed=3".into()])).contains("only runtime.*"));
-        assert!(msg(with(&|a| a.checkpoint = Some(1))).contains("no complete checkpoint"));
+        assert!(msg(with(&|a| a.source.checkpoint = Some(1))).contains("no complete checkpoint"));
         let video = tmp.path().join("walk.mp4");
         assert!(msg(with(&|a| a.video = Some(tmp.path().join("walk.avi")))).contains(".mp4"));
         assert!(

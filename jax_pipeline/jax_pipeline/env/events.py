@@ -18,6 +18,8 @@ All four events are always active. ``env.events.replayable`` lists the ones expo
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
 from typing import NamedTuple
 
 import jax
@@ -25,8 +27,11 @@ import jax.numpy as jnp
 
 from jax_pipeline.config import EventConfig
 
-PAYLOAD_SIZES = {"friction": 1, "base_mass": 1, "base_com": 3, "push": 9}
-PUSHES_PER_PAYLOAD = 3
+# The payload table shared with psc's config validation (one file, read by both languages).
+_TABLE = json.loads((Path(__file__).parent / "event_payloads.json").read_text())
+PAYLOAD_SIZES: dict[str, int] = {name: size for name, size in _TABLE["payload_sizes"]}
+PUSHES_PER_PAYLOAD: int = _TABLE["pushes_per_payload"]
+assert PAYLOAD_SIZES["push"] == 3 * PUSHES_PER_PAYLOAD, "a push payload is (time, dv_x, dv_y) per push"
 
 
 def check_replayable(names: tuple[str, ...]) -> None:

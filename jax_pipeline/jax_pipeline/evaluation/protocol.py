@@ -32,30 +32,6 @@ CONDITION_COLUMNS = (
 DIAGNOSTIC_COLUMNS = ("condition", "metric", "value", "n", "positives", "prevalence", "reason")
 
 
-def validate_eval_config(cfg: config.Config) -> None:
-    """Range checks of ``[eval]``, naming the key (``psc eval`` runs the same checks in Rust)."""
-    ev = cfg.eval
-    problems = []
-    if ev.num_envs < 1:
-        problems.append("eval.num_envs must be >= 1")
-    if ev.steps < 1:
-        problems.append("eval.steps must be >= 1")
-    if ev.horizon < 1:
-        problems.append("eval.horizon must be >= 1")
-    if not ev.timeout_s >= cfg.env.control_dt:
-        problems.append(f"eval.timeout_s must be at least one control step ({cfg.env.control_dt} s)")
-    if not ev.noise_multiplier >= 0:
-        problems.append("eval.noise_multiplier must be >= 0")
-    if not ev.clean_noise_scale >= 0:
-        problems.append("eval.clean_noise_scale must be >= 0")
-    if not ev.commands:
-        problems.append("eval.commands must list at least one (vx, vy, wz) command")
-    if not ev.occupancy or len(set(ev.occupancy)) != len(ev.occupancy):
-        problems.append("eval.occupancy must list distinct exponents v (e.g. [1, 2, 3])")
-    if problems:
-        raise config.ConfigError("invalid evaluation config: " + "; ".join(problems))
-
-
 def resolve_checkpoint(checkpoint_dir: str | Path) -> tuple[Path, Path | None]:
     """(directory the Python state was saved in, the checkpoint's manifest.json or None).
 
@@ -237,7 +213,8 @@ def evaluate(config_json: str, checkpoint_dir: str, out_dir: str, checkpoint_id:
     from jax_pipeline.evaluation import rollout  # JAX / MJX only past this point
 
     cfg = config.from_json(config_json)
-    validate_eval_config(cfg)
+    # psc validated [eval] with the key to change (cli/src/config.rs); only the invariants here
+    assert cfg.eval.num_envs >= 1 and cfg.eval.steps >= 1 and cfg.eval.occupancy, "unvalidated [eval]"
     state_dir, manifest = resolve_checkpoint(checkpoint_dir)
     checkpoint = {
         "id": checkpoint_id,
