@@ -240,7 +240,7 @@ impl Default for EnvConfig {
             decimation: 4,
             episode_length_s: 20.0,
             action_scale: 0.5,
-            kp: 80.0,
+            kp: 100.0,
             kd: 2.0,
             effort_limit: 80.0,
             saturation_effort: 120.0,

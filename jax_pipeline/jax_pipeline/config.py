@@ -111,7 +111,7 @@ class EnvConfig:
     decimation: int = 4
     episode_length_s: float = 20.0
     action_scale: float = 0.5
-    kp: float = 80.0
+    kp: float = 100.0
     kd: float = 2.0
     effort_limit: float = 80.0
     # DC motor torque-speed limits (robot.actuator_torques); velocity_limit ≤ 0 switches them off.

@@ -248,7 +248,7 @@ def test_robot_model_layout():
 
 
 def test_actuator_torques_follow_pd_within_the_dc_motor_curve():
-    cfg = EnvConfig()  # kp 80, kd 2, effort 80, saturation 120, 7.5 rad/s
+    cfg = dataclasses.replace(EnvConfig(), kp=80.0, kd=2.0)  # effort 80, saturation 120, 7.5 rad/s
     target, q = np.zeros(12, np.float32), np.zeros(12, np.float32)
     # small error at rest: plain PD
     tau = robot.actuator_torques(cfg, target + 0.1, q, np.full(12, 0.5, np.float32))

@@ -5,10 +5,9 @@ A standing quadruped under its nominal PD must come to rest, not sag, creep or f
 precondition of any learning (docs/environment.md "Standing"). From the default pose with events off,
 every env must be at rest within 3 cm of the nominal height after 1 s; from the training resets
 (joint positions × U(0.5, 1.5), base velocity ±0.5 in all six directions) with every event on
-(friction 0.4–1.2, ±5 kg, CoM offsets, 0.5 m/s pushes), ≥ 95 % must stand 20 s when the reset gives
-the base no velocity, and ≥ 90 % with the reset's ±0.5 m/s, rad/s base velocity as well: the envs that
-fall there are not held back by the nominal PD at all — their base keeps its initial velocity while
-the feet stay put (docs/environment.md "Standing").
+(friction 0.4–1.2, ±5 kg, CoM offsets, 0.5 m/s pushes), ≥ 95 % must stand 20 s. The second needs
+kp 100: at kp 80 the strained stance a reset leaves is close to neutrally stable and 10 % of envs
+topple within seconds (docs/environment.md "Standing").
 """
 
 from __future__ import annotations
@@ -20,7 +19,7 @@ import pytest
 
 from jax_pipeline import config as config_lib
 from jax_pipeline.api import uniform_plan
-from jax_pipeline.env import RoughTerrainEnv, robot, rough_terrain
+from jax_pipeline.env import RoughTerrainEnv, robot
 from jax_pipeline.env.terrain import height_at
 
 NUM_ENVS = 16
@@ -81,14 +80,5 @@ def test_zero_actions_stand_still_for_20_s_with_events_off(events_off):
 def test_zero_actions_stand_with_training_resets_and_events():
     heights, speeds, terminated = _stand(None, nominal_start=False, num_envs=RESET_ENVS)
     standing = ~terminated.any(0)
-    # measured: 59 of 64 (92 %) on seed 3; every fall starts from the reset's base velocity (below)
-    assert standing.mean() >= 0.90, f"only {standing.mean():.0%} of envs stood 20 s"
-
-
-def test_zero_actions_stand_from_resets_without_base_velocity(monkeypatch):
-    # The training reset's joint angles (× U(0.5, 1.5)) and every event, the base at rest: measured
-    # 64 of 64 stand (same seed); 0.25 m/s, rad/s leaves 63 of 64, 0.5 leaves 59 (docs/environment.md).
-    monkeypatch.setattr(rough_terrain, "RESET_VEL", 0.0)
-    heights, speeds, terminated = _stand(None, nominal_start=False, num_envs=RESET_ENVS)
-    standing = ~terminated.any(0)
+    # measured on seeds 3 / 4 / 5: 62 / 64 / 62 of 64 (at kp 80: 59 / 58 / 56)
     assert standing.mean() >= 0.95, f"only {standing.mean():.0%} of envs stood 20 s"

@@ -284,6 +284,27 @@ mod tests {
     }
 
     #[test]
+    fn model_flag_takes_a_shipped_model_and_refuses_a_training_run() {
+        let (tmp, run) = trained(4, None);
+        let by_flag = |dir: &std::path::Path| ExportArgs {
+            source: PolicySource {
+                run_dir: None,
+                model: Some(dir.to_path_buf()),
+                ..PolicySource::run("")
+            },
+            out: tmp.path().join("x"),
+            set: vec![],
+        };
+        let e = prepare(&by_flag(run.root())).expect_err("a training run is not a model");
+        assert_eq!(exit_code_for(&e), EXIT_BAD_INPUT, "{e}");
+        assert!(format!("{e}").contains("pass it as RUN_DIR"), "{e}");
+        let mut m = run.read_manifest().expect("manifest");
+        m.model = true;
+        run.write_manifest(&m).expect("write");
+        assert_eq!(prepare(&by_flag(run.root())).expect("a model").iteration, 4);
+    }
+
+    #[test]
     fn bad_input_is_refused_before_anything_runs() {
         let (tmp, run) = trained(4, Some(2));
         let msg = |a: ExportArgs| {
