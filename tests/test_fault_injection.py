@@ -217,11 +217,12 @@ def setup(psc, tmp_path_factory):
     return root, snapshot(ref / "run"), calls
 
 
-def sweep(points, job) -> list[str]:
-    """Run job(point) for every point on WORKERS threads; the failures, in point order."""
+def sweep(points, job, fault: str, command: str) -> None:
+    """Run job(point) for every point on WORKERS threads; every one must hold (failures in point order)."""
     with concurrent.futures.ThreadPoolExecutor(WORKERS) as pool:
-        results = list(pool.map(job, points))
-    return [r for r in results if r]
+        failures = [r for r in pool.map(job, points) if r]
+    print(f"{fault} during {command}: {len(points)} injection points")
+    assert not failures, f"{len(failures)} of {len(points)} {fault} points failed:\n" + "\n".join(failures[:10])
 
 
 def workdir(root: Path, label: str) -> Path:
@@ -253,9 +254,7 @@ def test_kill_at_every_file_syscall_of_train(psc, setup):
         name, n, _ = point
         return kill_and_recover(psc, workdir(root, f"kill-train-{name}-{n}"), point, TRAIN, reference)
 
-    failures = sweep(calls, job)
-    print(f"kill during train: {len(calls)} injection points")
-    assert not failures, f"{len(failures)} of {len(calls)} kill points failed:\n" + "\n".join(failures[:10])
+    sweep(calls, job, "kill", "train")
 
 
 @pytest.fixture(scope="module")
@@ -290,9 +289,7 @@ def test_kill_at_every_file_syscall_of_resume(psc, setup, half_done):
         cwd = copy_of(root, base, f"kill-resume-{name}-{n}")
         return kill_and_recover(psc, cwd, point, ("resume", "run"), reference)
 
-    failures = sweep(calls, job)
-    print(f"kill during resume: {len(calls)} injection points")
-    assert not failures, f"{len(failures)} of {len(calls)} kill points failed:\n" + "\n".join(failures[:10])
+    sweep(calls, job, "kill", "resume")
 
 
 def best_effort(line: str) -> bool:
@@ -346,9 +343,7 @@ def test_enospc_at_every_write_of_train(psc, setup):
         name, n, _ = point
         return enospc_and_recover(psc, workdir(root, f"enospc-{name}-{n}"), point, TRAIN, reference)
 
-    failures = sweep(points, job)
-    print(f"ENOSPC during train: {len(points)} injection points")
-    assert not failures, f"{len(failures)} of {len(points)} ENOSPC points failed:\n" + "\n".join(failures[:10])
+    sweep(points, job, "ENOSPC", "train")
 
 
 def test_enospc_at_every_write_of_resume(psc, setup, half_done):
@@ -361,6 +356,4 @@ def test_enospc_at_every_write_of_resume(psc, setup, half_done):
         cwd = copy_of(root, base, f"enospc-resume-{name}-{n}")
         return enospc_and_recover(psc, cwd, point, ("resume", "run"), reference)
 
-    failures = sweep(points, job)
-    print(f"ENOSPC during resume: {len(points)} injection points")
-    assert not failures, f"{len(failures)} of {len(points)} ENOSPC points failed:\n" + "\n".join(failures[:10])
+    sweep(points, job, "ENOSPC", "resume")

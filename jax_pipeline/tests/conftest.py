@@ -16,7 +16,8 @@ import pytest
 
 os.environ.setdefault("MUJOCO_GL", "osmesa")
 
-QUICKSTART = Path(__file__).resolve().parents[2] / "configs" / "quickstart.toml"
+REPO = Path(__file__).resolve().parents[2]
+QUICKSTART = REPO / "configs" / "quickstart.toml"
 
 
 @pytest.fixture(scope="module")

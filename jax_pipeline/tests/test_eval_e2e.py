@@ -21,7 +21,7 @@ import pytest
 from jax_pipeline import api, config
 from jax_pipeline.evaluation import grid, rollout
 
-from test_eval_protocol import QUICKSTART
+from conftest import QUICKSTART
 
 
 @pytest.fixture(scope="module")

@@ -9,12 +9,11 @@ import os
 from pathlib import Path
 
 import numpy as np
+from conftest import QUICKSTART, REPO
 
 from jax_pipeline import config
 from jax_pipeline.evaluation import grid, protocol
 
-REPO = Path(__file__).resolve().parents[2]
-QUICKSTART = REPO / "configs" / "quickstart.toml"
 # The summary schema's golden example (docs/evaluation.md §5), also read by the Rust schema test
 # (cli/src/eval_summary.rs). Regenerate with PSC_UPDATE_GOLDEN=1 after a deliberate schema change.
 GOLDEN = REPO / "docs" / "data" / "eval_example"

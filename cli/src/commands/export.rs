@@ -287,11 +287,7 @@ mod tests {
     fn model_flag_takes_a_shipped_model_and_refuses_a_training_run() {
         let (tmp, run) = trained(4, None);
         let by_flag = |dir: &std::path::Path| ExportArgs {
-            source: PolicySource {
-                run_dir: None,
-                model: Some(dir.to_path_buf()),
-                ..PolicySource::run("")
-            },
+            source: PolicySource::model(dir),
             out: tmp.path().join("x"),
             set: vec![],
         };

@@ -1,5 +1,5 @@
-//! The arguments every command that reads a trained policy shares (`psc eval`, `psc export`,
-//! `psc play`, `psc model`): which run or shipped model, which checkpoint, which virtualenv.
+//! The arguments the commands that read a trained policy share (`psc eval`, `psc export`,
+//! `psc play`): which run or shipped model, which checkpoint, which virtualenv.
 
 use std::path::{Path, PathBuf};
 
@@ -28,6 +28,11 @@ impl PolicySource {
     /// A source naming a run directory (for callers that build arguments in code).
     pub fn run(dir: impl Into<PathBuf>) -> Self {
         Self { run_dir: Some(dir.into()), model: None, checkpoint: None, venv: None }
+    }
+
+    /// A source naming a shipped model (`--model DIR`).
+    pub fn model(dir: impl Into<PathBuf>) -> Self {
+        Self { run_dir: None, model: Some(dir.into()), checkpoint: None, venv: None }
     }
 
     /// The directory given, whichever way.
