@@ -7,9 +7,12 @@
 # log, versions and any evaluation go to $OUT/extras_<name>_upto_<it>.tgz.part_*; episodes are not
 # logged). The device returns files up to a size and a count limit (PART_SIZE parts of two archives stay
 # under both). Put the run .tgz into .gpu/long/ before the next call
-# and the next call — on a fresh machine — unpacks it and `psc resume`s. When the run has finished
+# and the next call — on a fresh machine — unpacks it and `psc resume`s (a call that follows the last
+# within the machine's idle window finds the run dir still there and resumes it). When the run has finished
 # (or with EVAL=1) it evaluates the last checkpoint on the six-condition grid (EVAL_SECONDS at most);
-# EVAL=skip leaves evaluation to a later call (when training and evaluation don't fit one job).
+# EVAL=skip leaves evaluation to a later call (when training and evaluation don't fit one job). A
+# finished run also comes back as a shipped model, $OUT/model_<name>_it<N>.tgz (`psc model`, a few
+# MB): `psc eval --model` of it needs neither the run dir nor its optimizer and env state.
 #
 #   METHOD=psc SEED=13 TRAIN_SECONDS=500 scripts/gpu_long_run.sh     carry: [".whl", ".gpu"]
 #
@@ -46,9 +49,17 @@ RUN="$RUNS/$name"
 carried=".gpu/long/$name.tgz"
 
 rc=0
-if [ -f "$carried" ]; then
-  rm -rf "$RUN" && mkdir -p "$RUN" && tar xzf "$carried" -C "$RUN"
-  echo "=== resuming $name from the carried run dir ($(du -sh "$carried" | cut -f1))"
+finished() { grep -q '"finished": *true' "$RUN/manifest.json" 2>/dev/null; }
+if [ -f "$RUN/manifest.json" ] && finished; then
+  # A warm machine (the call follows the last within its idle window) still holds the run dir.
+  echo "=== $name has finished on this machine: nothing to train" && : > "$RUNS/$name.log"
+elif [ -f "$RUN/manifest.json" ] || [ -f "$carried" ]; then
+  if [ -f "$RUN/manifest.json" ]; then
+    echo "=== resuming $name from the run dir this warm machine still holds"
+  else
+    rm -rf "$RUN" && mkdir -p "$RUN" && tar xzf "$carried" -C "$RUN"
+    echo "=== resuming $name from the carried run dir ($(du -sh "$carried" | cut -f1))"
+  fi
   timeout --signal=TERM "$TRAIN_SECONDS" "$PSC" resume "$RUN" --venv "$prefix" > "$RUNS/$name.log" 2>&1 || rc=$?
 else
   echo "=== starting $name"
@@ -78,7 +89,7 @@ tar czf "$RUNS/$name.tgz" -C "$RUN" "${keep[@]}"
 split -b "$PART_SIZE" "$RUNS/$name.tgz" "$OUT/$name.tgz.part_"
 echo "=== $name.tgz: $(du -sh "$RUNS/$name.tgz" | cut -f1) in $(ls "$OUT/$name.tgz.part_"* | wc -l) parts"
 
-if [ "$EVAL" = 1 ] || { [ "$EVAL" != skip ] && grep -q '"finished": *true' "$RUN/manifest.json"; }; then
+if [ "$EVAL" = 1 ] || { [ "$EVAL" != skip ] && finished; }; then
   echo "=== psc eval (six conditions) of $ckpt"
   erc=0
   timeout --signal=TERM "$EVAL_SECONDS" "$PSC" eval "$RUN" --venv "$prefix" > "$RUNS/${name}_eval.log" 2>&1 || erc=$?
@@ -86,6 +97,11 @@ if [ "$EVAL" = 1 ] || { [ "$EVAL" != skip ] && grep -q '"finished": *true' "$RUN
   echo "=== psc eval exited $erc"
   cp "$RUNS/${name}_eval.log" "$EXTRA/eval_${name}.log"
   [ -d "$RUN/eval" ] && cp -r "$RUN/eval" "$EXTRA/eval_${name}"
+fi
+if finished; then  # the finished run as a shipped model (parameters only, with its evaluation if any)
+  rm -rf "$RUNS/model_$name"
+  "$PSC" model "$RUN" --out "$RUNS/model_$name" --venv "$prefix" 2>&1 | tail -n 1 &&
+    tar czf "$OUT/model_${name}_it${it}.tgz" -C "$RUNS" "model_$name" || echo "=== psc model failed"
 fi
 python3 - "$RUN/metrics.jsonl" <<'PY'
 import json, sys

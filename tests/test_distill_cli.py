@@ -79,6 +79,20 @@ def test_distill_checkpoint_kill_resume_eval(psc, repo, tmp_path):
     summary = json.loads((run / "eval" / "summary.json").read_text())
     assert summary["checkpoint_id"] == "iter_000005" and len(summary["conditions"]) == 6
 
+    # A shipped student (`psc model`): the student and its safety critic only, with the run's
+    # evaluation; evaluated again it gives the same numbers.
+    model = tmp_path / "student_model"
+    run_psc(psc, "model", str(run), "--out", str(model), *VENV)
+    assert json.loads((model / "checkpoints/iter_000005/python/state.json").read_text())["params_only"]
+    full = (run / "checkpoints/iter_000005/python/state.msgpack").stat().st_size
+    assert (model / "checkpoints/iter_000005/python/state.msgpack").stat().st_size < full / 2
+    assert json.loads((model / "eval/summary.json").read_text()) == summary
+    run_psc(psc, "eval", str(model), *VENV, "--set", "eval.num_envs=12", "--set", "eval.steps=40",
+            "--set", "eval.horizon=10", "--out", str(tmp_path / "student_model_eval"))
+    redo = json.loads((tmp_path / "student_model_eval" / "summary.json").read_text())
+    assert {n: (c["success_pct"], c["episodes"]) for n, c in redo["conditions"].items()} == \
+        {n: (c["success_pct"], c["episodes"]) for n, c in summary["conditions"].items()}
+
     # The student exports (GRU with its hidden state as input/output, verified against JAX along its
     # own rollout) and plays (16 envs: the export's rollout program, from the compilation cache).
     export = tmp_path / "export"

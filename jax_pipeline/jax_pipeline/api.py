@@ -348,11 +348,16 @@ def evaluate(config_json: str, checkpoint_dir: str, out_dir: str, checkpoint_id:
 def params_only(config_json: str, src_dir: str, dst_dir: str) -> dict:
     """`psc model`: copy the learner checkpoint `src_dir` (a checkpoint's `python/`) into the empty
     directory `dst_dir` with the parameters only (learner.checkpoint.params_only); returns
-    {"leaves", "bytes"}. The template comes from `jax.eval_shape` (nothing compiles)."""
-    from jax_pipeline.evaluation.rollout import state_template
-
+    {"leaves", "bytes"}. The template comes from `jax.eval_shape` (nothing compiles): a student's
+    (`psc distill`, the config has a [distill] section) keeps the student and its safety critic."""
     cfg = config_lib.from_json(config_json)
     env = _make_env(cfg)
+    if cfg.distill is not None:
+        from jax_pipeline.distill.evaluation import state_template as student_template
+
+        return checkpoint.params_only(student_template(cfg, env), src_dir, dst_dir)
+    from jax_pipeline.evaluation.rollout import state_template
+
     networks = nets.make_networks(cfg, env.obs_size, env.critic_obs_size, env.action_size)
     return checkpoint.params_only(state_template(cfg, env, networks), src_dir, dst_dir)
 
