@@ -46,7 +46,8 @@ def test_distill_checkpoint_kill_resume_eval(psc, repo, tmp_path):
     assert (t["method"], t["iteration"]) == ("psc", 3000)
     lines = read_jsonl(straight / "metrics.jsonl")
     assert [line["iteration"] for line in lines] == [0, 1, 2, 3, 4]
-    assert all(k in lines[0] for k in ("distill/action_mse", "distill/beta", "loss/safety"))
+    assert all(k in lines[0] for k in ("distill/action_mse", "distill/beta", "loss/safety", "teacher/tracking"))
+    assert lines[0]["distill/probe_fraction"] == 0.125  # configs/distill_quickstart.toml: every 8th env
 
     run = tmp_path / "killed"
     proc = subprocess.Popen([str(psc), *distill_args(repo, run)], env=dict(os.environ, PSC_PROGRESS="plain"),

@@ -584,6 +584,9 @@ pub struct DistillConfig {
     pub scan_fill_value: f64,
     pub scan_outage_prob: f64,
     pub scan_outage_steps: u64,
+    /// Every this-many-th env (i % k == k − 1) is driven by the teacher throughout and logged as
+    /// `teacher/*`; the curriculum does not see it. 0 = no probes.
+    pub teacher_probe_every: u64,
 }
 
 impl Default for DistillConfig {
@@ -610,6 +613,7 @@ impl Default for DistillConfig {
             scan_fill_value: 0.0,
             scan_outage_prob: 0.002,
             scan_outage_steps: 25,
+            teacher_probe_every: 32,
         }
     }
 }
@@ -627,6 +631,10 @@ impl DistillConfig {
         let nonneg = |x: f64| x.is_finite() && x >= 0.0;
         let prob = |x: f64| (0.0..=1.0).contains(&x);
         need(self.steps_per_env >= 1, "distill.steps_per_env must be ≥ 1");
+        need(
+            self.teacher_probe_every != 1,
+            "distill.teacher_probe_every must be 0 (no probes) or ≥ 2 (1 would leave no student env)",
+        );
         need(self.epochs >= 1, "distill.epochs must be ≥ 1");
         need(
             self.minibatches >= 1 && num_envs % self.minibatches as usize == 0,
@@ -1239,6 +1247,9 @@ mod tests {
         std::fs::write(&file, "[distill]\nminibatches = 3\n").expect("write");
         let e = Config::load_over(&teacher, &file, &[]).expect_err("minibatches");
         assert!(format!("{e}").contains("distill.minibatches"), "{e}");
+        std::fs::write(&file, "[distill]\nteacher_probe_every = 1\n").expect("write");
+        let e = Config::load_over(&teacher, &file, &[]).expect_err("probe every env");
+        assert!(format!("{e}").contains("distill.teacher_probe_every"), "{e}");
     }
 
     #[test]

@@ -243,6 +243,10 @@ class DistillConfig:
     scan_fill_value: float = 0.0
     scan_outage_prob: float = 0.002
     scan_outage_steps: int = 25
+    # Teacher probes: every teacher_probe_every-th env (i % k == k - 1) is driven by the teacher
+    # throughout, its episodes logged as teacher/* beside the student's episode/* (0 = none). The
+    # probes stay out of what the curriculum sees (episode records, occupancy, resets).
+    teacher_probe_every: int = 32
 
 
 @dataclass(frozen=True)

@@ -239,3 +239,30 @@ def test_dagger_iterations_reduce_the_action_error_on_the_real_env(teacher_dir):
         mse.append(float(out["metrics"][idx]))
     assert np.mean(mse[-2:]) < 0.5 * mse[0], mse
     assert float(out["metrics"][s.metric_names.index("distill/teacher_action_fraction")]) > 0.99
+
+
+def test_teacher_probes_drive_their_envs_and_stay_out_of_the_curriculum(teacher_dir):
+    from jax_pipeline import api
+    from jax_pipeline.distill.session import DistillSession
+
+    assert np.flatnonzero(np.asarray(it_lib.probe_envs(16, 4))).tolist() == [3, 7, 11, 15]
+    assert not np.asarray(it_lib.probe_envs(16, 0)).any()
+    tdir, tcfg = teacher_dir
+    base = config_lib.to_dict(config_lib.from_toml(ROOT / "configs" / "quickstart.toml"))
+    base["env"]["num_envs"] = 16
+    base["safety_critic"] = config_lib.to_dict(tcfg.safety_critic)
+    # β = 0: only the probes (every 4th env) run the teacher's action.
+    base["distill"] = {"gru_size": 16, "head_hidden": [32], "minibatches": 2, "steps_per_env": 8,
+                       "beta_start": 0.0, "beta_iterations": 0, "teacher_probe_every": 4}
+    s = DistillSession(json.dumps(base), str(tdir))
+    pa = api.uniform_plan(s.dims)
+    plan = {k: np.asarray(getattr(pa, k)) for k in api.PLAN_KEYS}
+    names = s.metric_names
+    for _ in range(2):
+        out = s.step(plan)
+        m = dict(zip(names, out["metrics"].tolist()))
+        assert np.isclose(m["distill/teacher_action_fraction"], 0.25) and np.isclose(m["distill/probe_fraction"], 0.25)
+        # The curriculum's occupancy counts the 12 student envs' steps only.
+        assert out["occupancy"].sum() == 8 * 12
+        assert all(np.isfinite(m[k]) for k in names if k.startswith("teacher/"))
+        assert 0.0 <= m["teacher/terrain_level"] < s.dims[1]

@@ -131,6 +131,8 @@ const SHOWN_METRICS: &[&str] = &[
     "distill/action_mse",
     "episode/return",
     "episode/terrain_level",
+    "teacher/return",
+    "teacher/terrain_level",
     "episode/safety_return",
     "episode/terminated",
     "loss/policy",

@@ -20,6 +20,8 @@ pub struct KeyMetrics {
     pub action_mse: Option<usize>,
     pub ret: Option<usize>,
     pub level: Option<usize>,
+    /// A student's teacher probes (`teacher/terrain_level`), shown beside the student's level.
+    pub teacher_level: Option<usize>,
     pub safety_loss: Option<usize>,
 }
 
@@ -45,8 +47,9 @@ impl KeyMetrics {
                     "mean_level",
                     "level",
                 ],
-                &|n| n.contains("level"),
+                &|n| n.contains("level") && !n.starts_with("teacher/"),
             ),
+            teacher_level: names.iter().position(|n| n == "teacher/terrain_level"),
             safety_loss: by(
                 &["loss/safety", "loss/safety_critic", "safety/loss", "safety_loss"],
                 &|n| n.contains("safety") && n.contains("loss"),
@@ -65,6 +68,7 @@ impl KeyMetrics {
         add("action mse", self.action_mse);
         add("return", self.ret);
         add("level", self.level);
+        add("teacher level", self.teacher_level);
         add("safety loss", self.safety_loss);
         parts.join("  ")
     }
@@ -228,7 +232,13 @@ mod tests {
         let k = KeyMetrics::find(&names);
         assert_eq!(
             k,
-            KeyMetrics { action_mse: None, ret: Some(3), level: Some(4), safety_loss: Some(1) }
+            KeyMetrics {
+                action_mse: None,
+                ret: Some(3),
+                level: Some(4),
+                teacher_level: None,
+                safety_loss: Some(1)
+            }
         );
         assert_eq!(
             k.describe(&[0.0, 0.25, 9.0, 3.5, 1.0]),
@@ -239,7 +249,31 @@ mod tests {
         let k = KeyMetrics::find(&other);
         assert_eq!(
             k,
-            KeyMetrics { action_mse: None, ret: Some(0), level: None, safety_loss: Some(1) }
+            KeyMetrics {
+                action_mse: None,
+                ret: Some(0),
+                level: None,
+                teacher_level: None,
+                safety_loss: Some(1)
+            }
+        );
+        // A student: its own level, and its teacher probes' beside it.
+        let student: Vec<String> = [
+            "distill/action_mse",
+            "teacher/terrain_level",
+            "episode/return",
+            "episode/terrain_level",
+        ]
+        .map(String::from)
+        .to_vec();
+        let k = KeyMetrics::find(&student);
+        assert_eq!(
+            (k.action_mse, k.ret, k.level, k.teacher_level),
+            (Some(0), Some(2), Some(3), Some(1))
+        );
+        assert_eq!(
+            k.describe(&[0.5, 2.0, 1.0, 1.5]),
+            "action mse 0.500  return 1.000  level 1.500  teacher level 2.000"
         );
     }
 

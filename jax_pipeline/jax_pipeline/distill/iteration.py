@@ -45,6 +45,14 @@ HEAD_METRICS = (
     "distill/teacher_action_fraction",
     "distill/grad_norm",
     "distill/scan_missing_fraction",
+    "distill/probe_fraction",
+    # The teacher's own episodes on the probe envs (distill.teacher_probe_every), beside episode/*.
+    "teacher/count",
+    "teacher/return",
+    "teacher/length",
+    "teacher/terminated",
+    "teacher/tracking",
+    "teacher/terrain_level",
     "loss/safety",
 )
 
@@ -111,6 +119,15 @@ def beta_at(iteration: jax.Array, d: config_lib.DistillConfig) -> jax.Array:
     return jnp.float32(d.beta_start) * jnp.clip(frac, 0.0, 1.0)
 
 
+def probe_envs(num_envs: int, every: int) -> jax.Array:
+    """bool[N]: the teacher-driven probe envs, i % every == every − 1 (none if ``every`` is 0).
+    Spread over the env index, so over every terrain type (τ_i = ⌊i·T/N⌋) alike."""
+    idx = jnp.arange(num_envs)
+    if every <= 0:
+        return jnp.zeros((num_envs,), bool)
+    return idx % every == every - 1
+
+
 def masked_action_mse(student_action: jax.Array, teacher_action: jax.Array, mask: jax.Array
                       ) -> tuple[jax.Array, jax.Array]:
     """(mean over unmasked samples of the per-dimension squared error, averaged over dimensions;
@@ -155,6 +172,8 @@ def make_distill_iteration(cfg: config_lib.Config, env: Any, student: student_li
                                 critic_obs_size=0, action_size=0)
     safety_cfg = cfg
     s_opt = student_optimizer(d)
+    probe = probe_envs(num_envs, d.teacher_probe_every)
+    student_envs = ~probe
 
     def rollout(state: DistillState, plan, teacher_policy, key, beta):
         params = state.params
@@ -168,7 +187,7 @@ def make_distill_iteration(cfg: config_lib.Config, env: Any, student: student_li
             obs = student_lib.student_observation(env_state.obs, scan)
             s_action, hidden = student.apply(params["student"], obs, student_lib.reset_hidden(hidden, first))
             t_action = teacher_lib.teacher_action(teacher_policy, env_state.critic_obs)
-            used_teacher = jax.random.uniform(k_mix, (num_envs,)) < beta
+            used_teacher = (jax.random.uniform(k_mix, (num_envs,)) < beta) | probe
             action = jnp.where(used_teacher[:, None], t_action, s_action)
             if safety is not None:
                 q = safety.apply(params["safety"], env_state.critic_obs)
@@ -220,7 +239,11 @@ def make_distill_iteration(cfg: config_lib.Config, env: Any, student: student_li
         beta = beta_at(state.iteration, d)
         env_state, hidden, percept, traj = rollout(state, plan, teacher_policy, k_roll, beta)
         step = traj.step
-        done = step.terminated | step.truncated
+        ended = step.terminated | step.truncated
+        # The curriculum (episode records, occupancy, resets) and the episode/* metrics see the
+        # student's envs only; the teacher's probe envs give the teacher/* metrics.
+        done = ended & student_envs
+        probe_done = ended & probe
 
         # --- the student's error on the visited states, before the update ---------------------
         per_step_mse = jnp.mean(jnp.square(traj.student_action - traj.teacher_action), axis=-1)
@@ -240,7 +263,7 @@ def make_distill_iteration(cfg: config_lib.Config, env: Any, student: student_li
         tracking = step.reward_terms.get(TRACKING_TERM, jnp.zeros_like(step.reward))
         per_step = {"cvar": traj.cvar, "mean": traj.mean_readout, "abs_gae": per_step_mse,
                     "tracking": tracking}
-        accumulators, episode_means, _ = episodes_lib.accumulate(state.accumulators, per_step, done)
+        accumulators, episode_means, _ = episodes_lib.accumulate(state.accumulators, per_step, ended)
         info = step.episode
         fields = {
             "terrain_type": info.terrain_type, "level": info.level, "bucket": info.bucket,
@@ -251,7 +274,10 @@ def make_distill_iteration(cfg: config_lib.Config, env: Any, student: student_li
             "graduated": info.graduated, "payload": info.payload, "replayed_slot": info.replayed_slot,
         }
         records, count = episodes_lib.compact_records(done, fields, capacity)
-        occupancy, resets = episodes_lib.context_counts(step.context, step.reset_context, num_contexts)
+        off = jnp.int32(num_contexts)  # out of range: context_counts drops it
+        occupancy, resets = episodes_lib.context_counts(jnp.where(student_envs, step.context, off),
+                                                        jnp.where(student_envs, step.reset_context, -1),
+                                                        num_contexts)
 
         values = {
             "distill/action_mse": mse,
@@ -262,8 +288,15 @@ def make_distill_iteration(cfg: config_lib.Config, env: Any, student: student_li
             "distill/teacher_action_fraction": jnp.mean(traj.used_teacher.astype(jnp.float32)),
             "distill/grad_norm": learn["grad_norm"],
             "distill/scan_missing_fraction": jnp.mean(traj.missing),
+            "distill/probe_fraction": jnp.mean(probe.astype(jnp.float32)),
+            "teacher/count": jnp.sum(probe_done.astype(jnp.float32)),
+            "teacher/return": metrics_lib.masked_mean(info.ret, probe_done),
+            "teacher/length": metrics_lib.masked_mean(info.length.astype(jnp.float32), probe_done),
+            "teacher/terminated": metrics_lib.masked_mean(step.terminated.astype(jnp.float32), probe_done),
+            "teacher/tracking": metrics_lib.masked_mean(episode_means["tracking"] / dt, probe_done),
+            "teacher/terrain_level": metrics_lib.masked_mean(step.level, jnp.broadcast_to(probe, step.level.shape)),
             **metrics_lib.rollout_metrics(step, traj, info, done, episode_means, learn, count, capacity,
-                                          dt, reward_names, cost_names),
+                                          dt, reward_names, cost_names, envs=student_envs),
         }
 
         new_state = DistillState(params=params, opt_state=opt_state, safety_opt_state=safety_opt,

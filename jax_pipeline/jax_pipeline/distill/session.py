@@ -49,6 +49,8 @@ def validate_distill_config(cfg: config_lib.Config) -> None:
             or d.scan_outage_steps < 0:
         problems.append("distill.scan_*: standard deviations >= 0, probabilities in [0, 1], "
                         "outage steps >= 0")
+    if d.teacher_probe_every < 0 or d.teacher_probe_every == 1:
+        problems.append("distill.teacher_probe_every must be 0 (no probes) or >= 2")
     if problems:
         raise config_lib.ConfigError("invalid [distill]: " + "; ".join(problems))
 

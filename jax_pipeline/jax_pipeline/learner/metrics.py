@@ -109,15 +109,22 @@ def masked_mean(x: jax.Array, mask: jax.Array) -> jax.Array:
 
 
 def rollout_metrics(step, traj, info, done, episode_means: dict, learn: dict, count, capacity: int,
-                    control_dt: float, reward_names: Sequence[str], cost_names: Sequence[str]) -> dict:
+                    control_dt: float, reward_names: Sequence[str], cost_names: Sequence[str],
+                    envs: jax.Array | None = None) -> dict:
     """The metrics of one iteration's rollout, shared by PPO and distillation iterations: step
     rewards and costs, the episodes that ended (``done``, their ``info``), the safety critic's
-    readouts along the trajectory and its update (``learn``'s ``safety_*``; zero when absent)."""
+    readouts along the trajectory and its update (``learn``'s ``safety_*``; zero when absent).
+    ``envs`` (bool[N], optional) restricts the per-step means to those envs (``done`` is the
+    caller's to restrict)."""
     zero = jnp.zeros((), jnp.float32)
+    if envs is None:
+        mean = jnp.mean
+    else:
+        mean = lambda x: masked_mean(x, jnp.broadcast_to(envs, x.shape[:2]))  # noqa: E731 - x [T, N, ...]
     values = {
         "loss/safety": learn.get("safety_loss", zero),
-        "reward/total": jnp.mean(step.reward),
-        "cost/total": jnp.mean(step.cost),
+        "reward/total": mean(step.reward),
+        "cost/total": mean(step.cost),
         "episode/count": count,
         "episode/overflow": jnp.maximum(count - capacity, 0),
         "episode/return": masked_mean(info.ret, done),
@@ -130,20 +137,20 @@ def rollout_metrics(step, traj, info, done, episode_means: dict, learn: dict, co
         "episode/score_cvar": masked_mean(episode_means["cvar"], done),
         "episode/score_mean": masked_mean(episode_means["mean"], done),
         "episode/abs_gae": masked_mean(episode_means["abs_gae"], done),
-        "episode/terrain_level": jnp.mean(step.level),
-        "safety/cvar_mean": jnp.mean(traj.cvar),
-        "safety/mean_readout": jnp.mean(traj.mean_readout),
+        "episode/terrain_level": mean(step.level),
+        "safety/cvar_mean": mean(traj.cvar),
+        "safety/mean_readout": mean(traj.mean_readout),
         "safety/target_mean": learn.get("safety_target_mean", zero),
         "safety/grad_norm": learn.get("safety_grad_norm", zero),
-        "safety/collision_rate": jnp.mean(step.collision.astype(jnp.float32)),
-        "safety/contact_rate": jnp.mean(step.contact.astype(jnp.float32)),
+        "safety/collision_rate": mean(step.collision.astype(jnp.float32)),
+        "safety/contact_rate": mean(step.contact.astype(jnp.float32)),
         # Env steps whose physics blew up and were reset by the env's guard (should stay 0).
         "env/physics_failures": jnp.sum(step.physics_failure.astype(jnp.float32)),
     }
     for n in reward_names:
-        values[f"reward/{n}"] = jnp.mean(step.reward_terms[n])
+        values[f"reward/{n}"] = mean(step.reward_terms[n])
     for n in cost_names:
-        values[f"cost/{n}"] = jnp.mean(step.cost_terms[n])
+        values[f"cost/{n}"] = mean(step.cost_terms[n])
     return values
 
 
