@@ -2,6 +2,10 @@
 and safety cost against the iteration.
 
     python scripts/plot_curves.py OUT.png LABEL=RUN_DIR/metrics.jsonl[.gz] ...
+    python scripts/plot_curves.py OUT.png student=S/metrics.jsonl teacher=S/metrics.jsonl@teacher
+
+A `@teacher` suffix reads a student's teacher probes (`teacher/*`, docs/distillation.md) in place
+of its `episode/*` (the safety-cost panel has no probe counterpart and stays empty for it).
 
 Reads psc's metrics.jsonl (or a gzipped copy, as kept in docs/data/). Curves are smoothed with a
 moving average over SMOOTH iterations (env variable, default 10); the episode panels skip
@@ -53,8 +57,13 @@ def main(argv: list[str]) -> int:
     out, runs = argv[0], [a.split("=", 1) for a in argv[1:]]
     k = int(os.environ.get("SMOOTH", "10"))
     fig, axes = plt.subplots(1, len(PANELS), figsize=(4.2 * len(PANELS), 3.3))
-    for label, path in runs:
+    for label, spec in runs:
+        path, _, prefix = spec.partition("@")
         rows = load(path)
+        if prefix:  # teacher/terrain_level → episode/terrain_level, …; nothing else of the run
+            rows = [{"iteration": r["iteration"], "episode/count": r.get(f"{prefix}/count", 1),
+                     **{"episode/" + k.split("/", 1)[1]: v for k, v in r.items() if k.startswith(prefix + "/")}}
+                    for r in rows]
         it = np.array([r["iteration"] for r in rows])
         for ax, (key, title) in zip(axes, PANELS):
             y = np.array([r.get(key, np.nan) for r in rows], dtype=float)
