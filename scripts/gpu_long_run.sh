@@ -50,7 +50,7 @@ carried=".gpu/long/$name.tgz"
 
 rc=0
 finished() { grep -q '"finished": *true' "$RUN/manifest.json" 2>/dev/null; }
-if [ -f "$RUN/manifest.json" ] && finished; then
+if finished; then
   # A warm machine (the call follows the last within its idle window) still holds the run dir.
   echo "=== $name has finished on this machine: nothing to train" && : > "$RUNS/$name.log"
 elif [ -f "$RUN/manifest.json" ] || [ -f "$carried" ]; then

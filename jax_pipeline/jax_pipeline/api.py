@@ -350,16 +350,10 @@ def params_only(config_json: str, src_dir: str, dst_dir: str) -> dict:
     directory `dst_dir` with the parameters only (learner.checkpoint.params_only); returns
     {"leaves", "bytes"}. The template comes from `jax.eval_shape` (nothing compiles): a student's
     (`psc distill`, the config has a [distill] section) keeps the student and its safety critic."""
+    from jax_pipeline.evaluation.rollout import checkpoint_template
+
     cfg = config_lib.from_json(config_json)
-    env = _make_env(cfg)
-    if cfg.distill is not None:
-        from jax_pipeline.distill.evaluation import state_template as student_template
-
-        return checkpoint.params_only(student_template(cfg, env), src_dir, dst_dir)
-    from jax_pipeline.evaluation.rollout import state_template
-
-    networks = nets.make_networks(cfg, env.obs_size, env.critic_obs_size, env.action_size)
-    return checkpoint.params_only(state_template(cfg, env, networks), src_dir, dst_dir)
+    return checkpoint.params_only(checkpoint_template(cfg, _make_env(cfg)), src_dir, dst_dir)
 
 
 def report_figures(data_json: str, out_dir: str) -> list[str]:

@@ -10,7 +10,6 @@ safety critic read at every state is the student run's own (the teacher's, train
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any, Callable
 
 import jax
@@ -42,12 +41,6 @@ def state_template(cfg: config_lib.Config, env: Any) -> Any:
 
     return jax.eval_shape(build)
 
-
-def load_student_params(cfg: config_lib.Config, env: Any, state_dir: Path) -> dict:
-    """{"student", "safety", "safety_target"} of a saved student checkpoint."""
-    from jax_pipeline.evaluation.rollout import load_params_of
-
-    return load_params_of(state_template(cfg, env), state_dir)
 
 
 def make_program(env: Any, cfg: config_lib.Config, tail_count: int, num_steps: int

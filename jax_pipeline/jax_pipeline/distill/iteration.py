@@ -35,6 +35,8 @@ from jax_pipeline.learner import safety_critic as sc
 from jax_pipeline.learner import update as update_lib
 from jax_pipeline.learner.iteration import TRACKING_TERM, IterationOutput
 
+# The probes' episode means logged as teacher/* (names of metrics.episode_stats).
+TEACHER_STATS = ("return", "length", "terminated", "tracking")
 # Metrics of a distillation iteration, before the learner's shared tail (metrics.TAIL_METRICS).
 HEAD_METRICS = (
     "distill/action_mse",
@@ -48,10 +50,7 @@ HEAD_METRICS = (
     "distill/probe_fraction",
     # The teacher's own episodes on the probe envs (distill.teacher_probe_every), beside episode/*.
     "teacher/count",
-    "teacher/return",
-    "teacher/length",
-    "teacher/terminated",
-    "teacher/tracking",
+    *(f"teacher/{k}" for k in TEACHER_STATS),
     "teacher/terrain_level",
     "loss/safety",
 )
@@ -275,6 +274,7 @@ def make_distill_iteration(cfg: config_lib.Config, env: Any, student: student_li
         }
         records, count = episodes_lib.compact_records(done, fields, capacity)
         off = jnp.int32(num_contexts)  # out of range: context_counts drops it
+        teacher_stats = metrics_lib.episode_stats(step, info, probe_done, episode_means, dt)
         occupancy, resets = episodes_lib.context_counts(jnp.where(student_envs, step.context, off),
                                                         jnp.where(student_envs, step.reset_context, -1),
                                                         num_contexts)
@@ -290,10 +290,7 @@ def make_distill_iteration(cfg: config_lib.Config, env: Any, student: student_li
             "distill/scan_missing_fraction": jnp.mean(traj.missing),
             "distill/probe_fraction": jnp.mean(probe.astype(jnp.float32)),
             "teacher/count": jnp.sum(probe_done.astype(jnp.float32)),
-            "teacher/return": metrics_lib.masked_mean(info.ret, probe_done),
-            "teacher/length": metrics_lib.masked_mean(info.length.astype(jnp.float32), probe_done),
-            "teacher/terminated": metrics_lib.masked_mean(step.terminated.astype(jnp.float32), probe_done),
-            "teacher/tracking": metrics_lib.masked_mean(episode_means["tracking"] / dt, probe_done),
+            **{f"teacher/{k}": v for k, v in teacher_stats.items() if k in TEACHER_STATS},
             "teacher/terrain_level": metrics_lib.masked_mean(step.level, jnp.broadcast_to(probe, step.level.shape)),
             **metrics_lib.rollout_metrics(step, traj, info, done, episode_means, learn, count, capacity,
                                           dt, reward_names, cost_names, envs=student_envs),

@@ -64,14 +64,27 @@ def state_template(cfg: config_lib.Config, env: Any, networks: nets.Networks) ->
     )
 
 
-def load_params(cfg: config_lib.Config, train_env: Any, networks: nets.Networks, state_dir: Path) -> dict:
-    """The params {"policy", "value", "safety", "safety_target"} of a saved TrainingState.
+def checkpoint_template(cfg: config_lib.Config, train_env: Any) -> Any:
+    """The structure of the state a run of ``cfg`` saves (jax.eval_shape: no compile, no device
+    memory): a student's DistillState when ``cfg`` has a [distill] section (`psc distill`), else
+    the TrainingState."""
+    if cfg.distill is not None:
+        from jax_pipeline.distill import evaluation as student_eval
 
-    ``Session.save`` writes the whole TrainingState (learner.checkpoint). Its template is built with
-    ``jax.eval_shape`` from the training config (no compile, no device memory), the saved treedef
-    and the params' shapes/dtypes are checked against it, and only the param leaves are kept.
+        return student_eval.state_template(cfg, train_env)
+    networks = nets.make_networks(cfg, train_env.obs_size, train_env.critic_obs_size, train_env.action_size)
+    return state_template(cfg, train_env, networks)
+
+
+def load_params(cfg: config_lib.Config, train_env: Any, state_dir: Path) -> dict:
+    """The params of a saved state: {"policy", "value", "safety", "safety_target"} of a
+    TrainingState, {"student", "safety", "safety_target"} of a student's DistillState.
+
+    ``Session.save`` writes the whole state (learner.checkpoint). Its template is built with
+    ``jax.eval_shape`` from the run's config (`checkpoint_template`), the saved treedef and the
+    params' shapes/dtypes are checked against it, and only the param leaves are kept.
     """
-    return load_params_of(state_template(cfg, train_env, networks), state_dir)
+    return load_params_of(checkpoint_template(cfg, train_env), state_dir)
 
 
 def load_params_of(template: Any, state_dir: Path) -> dict:
@@ -219,12 +232,7 @@ class Evaluator:
         self.networks = nets.make_networks(
             cfg, train_env.obs_size, train_env.critic_obs_size, train_env.action_size
         )
-        if cfg.distill is not None:  # a student (psc distill): its own params and observation
-            from jax_pipeline.distill import evaluation as student_eval
-
-            self.params = student_eval.load_student_params(cfg, train_env, Path(state_dir))
-        else:
-            self.params = load_params(cfg, train_env, self.networks, Path(state_dir))
+        self.params = load_params(cfg, train_env, Path(state_dir))  # a student's own, with [distill]
         self.tail_count = sc.cvar_tail_count(cfg.safety_critic.alpha, cfg.safety_critic.num_quantiles)
         if cfg.eval.steps < 1:
             raise config_lib.ConfigError(f"eval.steps must be >= 1, got {cfg.eval.steps}")

@@ -108,6 +108,23 @@ def masked_mean(x: jax.Array, mask: jax.Array) -> jax.Array:
     return jnp.sum(x * mask) / jnp.maximum(jnp.sum(mask), 1.0)
 
 
+def episode_stats(step, info, done, episode_means: dict, control_dt: float) -> dict:
+    """Means over the episodes that ended (``done`` bool[T, N]; 0 when none did), by short name:
+    return, length, terminated, distance, safety_return, tracking and the per-episode scores."""
+    return {
+        "return": masked_mean(info.ret, done),
+        "length": masked_mean(info.length.astype(jnp.float32), done),
+        "terminated": masked_mean(step.terminated.astype(jnp.float32), done),
+        "distance": masked_mean(info.distance, done),
+        "safety_return": masked_mean(info.safety_return, done),
+        # Σ_t term / (T_e·dt) = (episode-mean term) / dt
+        "tracking": masked_mean(episode_means["tracking"] / control_dt, done),
+        "score_cvar": masked_mean(episode_means["cvar"], done),
+        "score_mean": masked_mean(episode_means["mean"], done),
+        "abs_gae": masked_mean(episode_means["abs_gae"], done),
+    }
+
+
 def rollout_metrics(step, traj, info, done, episode_means: dict, learn: dict, count, capacity: int,
                     control_dt: float, reward_names: Sequence[str], cost_names: Sequence[str],
                     envs: jax.Array | None = None) -> dict:
@@ -127,16 +144,7 @@ def rollout_metrics(step, traj, info, done, episode_means: dict, learn: dict, co
         "cost/total": mean(step.cost),
         "episode/count": count,
         "episode/overflow": jnp.maximum(count - capacity, 0),
-        "episode/return": masked_mean(info.ret, done),
-        "episode/length": masked_mean(info.length.astype(jnp.float32), done),
-        "episode/terminated": masked_mean(step.terminated.astype(jnp.float32), done),
-        "episode/distance": masked_mean(info.distance, done),
-        "episode/safety_return": masked_mean(info.safety_return, done),
-        # Σ_t term / (T_e·dt) = (episode-mean term) / dt
-        "episode/tracking": masked_mean(episode_means["tracking"] / control_dt, done),
-        "episode/score_cvar": masked_mean(episode_means["cvar"], done),
-        "episode/score_mean": masked_mean(episode_means["mean"], done),
-        "episode/abs_gae": masked_mean(episode_means["abs_gae"], done),
+        **{f"episode/{k}": v for k, v in episode_stats(step, info, done, episode_means, control_dt).items()},
         "episode/terrain_level": mean(step.level),
         "safety/cvar_mean": mean(traj.cvar),
         "safety/mean_readout": mean(traj.mean_readout),

@@ -42,17 +42,10 @@ def load_policy_params(cfg: config_lib.Config, checkpoint_dir: str | Path) -> tu
     or for a distilled student (``cfg.distill``) the student's variables."""
     from jax_pipeline.evaluation import protocol
     from jax_pipeline.evaluation import rollout as eval_rollout
-    from jax_pipeline.learner import networks as nets
 
     state_dir, _ = protocol.resolve_checkpoint(checkpoint_dir)
-    env = eval_rollout.training_env(cfg)
-    if cfg.distill is not None:
-        from jax_pipeline.distill import evaluation as student_eval
-
-        return state_dir, student_eval.load_student_params(cfg, env, state_dir)["student"]
-    networks = nets.make_networks(cfg, env.obs_size, env.critic_obs_size, env.action_size)
-    params = eval_rollout.load_params(cfg, env, networks, state_dir)
-    return state_dir, params["policy"]
+    params = eval_rollout.load_params(cfg, eval_rollout.training_env(cfg), state_dir)
+    return state_dir, params["student" if cfg.distill is not None else "policy"]
 
 
 def resolve_terrain_type(terrain, value: Any) -> int:
