@@ -28,31 +28,16 @@ from jax_pipeline.learner.state import strip_weak_types
 
 
 def validate_distill_config(cfg: config_lib.Config) -> None:
+    """The invariants a distillation program is built on.
+
+    ``psc`` range-checks ``[distill]`` with the rest of the config, naming the key to change
+    (``DistillConfig::problems`` in cli/src/config.rs); this only guards direct Python use.
+    """
     d = cfg.distill
     if d is None:
         raise config_lib.ConfigError("a distillation needs a [distill] section in its config")
-    problems = []
-    if d.steps_per_env < 1 or d.epochs < 1 or d.minibatches < 1:
-        problems.append("distill.steps_per_env, distill.epochs and distill.minibatches must be >= 1")
-    elif cfg.env.num_envs % d.minibatches:
-        problems.append(f"distill.minibatches = {d.minibatches} must divide env.num_envs = {cfg.env.num_envs}")
-    if not d.learning_rate > 0 or not d.safety_learning_rate > 0 or not d.max_grad_norm > 0:
-        problems.append("distill.learning_rate, distill.safety_learning_rate, distill.max_grad_norm must be > 0")
-    if not 0.0 <= d.beta_start <= 1.0 or d.beta_iterations < 0:
-        problems.append("distill.beta_start must lie in [0, 1] and distill.beta_iterations be >= 0")
-    if d.gru_size < 1 or not d.head_hidden or min(d.head_hidden) < 1 or d.loss_mask_steps < 0:
-        problems.append("distill.gru_size >= 1, distill.head_hidden non-empty sizes >= 1, "
-                        "distill.loss_mask_steps >= 0")
-    stds = (d.scan_point_noise_std, d.scan_offset_z_std, d.scan_offset_xy_std, d.scan_drift_z_std,
-            d.scan_drift_xy_std)
-    if min(stds) < 0 or not 0 <= d.scan_missing_prob <= 1 or not 0 <= d.scan_outage_prob <= 1 \
-            or d.scan_outage_steps < 0:
-        problems.append("distill.scan_*: standard deviations >= 0, probabilities in [0, 1], "
-                        "outage steps >= 0")
-    if d.teacher_probe_every < 0 or d.teacher_probe_every == 1:
-        problems.append("distill.teacher_probe_every must be 0 (no probes) or >= 2")
-    if problems:
-        raise config_lib.ConfigError("invalid [distill]: " + "; ".join(problems))
+    assert d.steps_per_env >= 1 and d.epochs >= 1 and d.minibatches >= 1, "unvalidated [distill]"
+    assert cfg.env.num_envs % d.minibatches == 0 and d.teacher_probe_every != 1, "unvalidated [distill]"
 
 
 def check_teacher(cfg: config_lib.Config, env: Any, teacher: dict) -> None:
