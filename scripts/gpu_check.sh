@@ -34,7 +34,9 @@ trap 'kill $smi_pid 2>/dev/null || true' EXIT
 step() { echo "=== $*"; "$@" || echo "=== FAILED ($?): $*"; }
 train_run() {  # method envs iterations out [extra --set ...]
   local method=$1 n=$2 iters=$3 out=$4; shift 4
-  "$PSC" train --config configs/anymal_d_rough.toml --venv "$prefix" --out "$out" --overwrite \
+  # BENCH_SECONDS caps a run (SIGTERM: the iteration finishes, metrics are kept; 0 = no cap).
+  timeout --signal=TERM "${BENCH_SECONDS:-0}" \
+    "$PSC" train --config configs/anymal_d_rough.toml --venv "$prefix" --out "$out" --overwrite \
     --set curriculum.method="$method" --set env.num_envs="$n" --set run.iterations="$iters" \
     --set runtime.preallocate=false --set runtime.cache_dir="$JAX_COMPILATION_CACHE_DIR" "$@" 2>&1 | tail -n 4
 }
@@ -45,7 +47,7 @@ for stage in "${stages[@]}"; do
   iteration)
     step python3 -m jax_pipeline.bench_iteration configs/anymal_d_rough.toml "$SIZES" 10 "$RUNS/iteration.json" | tee -a "$RUNS/iteration.txt" ;;
   train)
-    for method in baseline psc; do
+    for method in ${METHODS:-baseline psc}; do  # METHODS="psc": the PSC rows only
       for n in ${SIZES//,/ }; do
         step train_run "$method" "$n" "${BENCH_ITERS:-25}" "$RUNS/train_${method}_${n}" \
           --set run.checkpoint_every=1000 --set run.episode_log=false
