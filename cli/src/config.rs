@@ -8,12 +8,16 @@
 //!    schema does not have is an error.
 //! 2. Every key of the tree is checked against the schema (the tree of the default config), so an
 //!    unknown key is reported as e.g. `env.terrain.num_levelz`, with the closest known key.
-//! 3. The tree is typed with serde (`deny_unknown_fields, default` on every section), tracking the
-//!    path so a wrong type is reported as e.g. `env.num_envs: invalid type: string "abc"`.
+//! 3. Every key the tree lacks gets its default from the schema ([`schema::fill_config_defaults`]),
+//!    and the tree is typed with serde (`deny_unknown_fields` on every section), tracking the path
+//!    so a wrong type is reported as e.g. `env.num_envs: invalid type: string "abc"`.
 //!
-//! The defaults below equal `configs/anymal_d_rough.toml` and `jax_pipeline/jax_pipeline/config.py`
-//! (tests check both). [`Config::to_toml_string`] writes the resolved config (all defaults filled)
-//! as `config.resolved.toml`; [`Config::to_json`] is what Python parses with `config.from_json`.
+//! No default is written here: every default is the schema's (`jax_pipeline/jax_pipeline/
+//! config_schema.toml`), and each section's `Default` is its part of [`DEFAULT`], the schema's
+//! defaults typed once. Python's dataclass defaults (`config.py`) are read from the same file and
+//! `configs/anymal_d_rough.toml` is generated from it ([`schema::paper_config`]).
+//! [`Config::to_toml_string`] writes the resolved config (all defaults filled) as
+//! `config.resolved.toml`; [`Config::to_json`] is what Python parses with `config.from_json`.
 
 use std::path::Path;
 
@@ -41,9 +45,65 @@ pub static EVENT_PAYLOAD_SIZES: std::sync::LazyLock<Vec<(String, usize)>> =
         serde_json::from_str::<Table>(text).expect("event_payloads.json is valid").payload_sizes
     });
 
+/// The default config with a `[distill]` section: the schema's defaults ([`schema::DEFAULTS`])
+/// typed, once. A struct field the schema does not list, or a schema key no struct has, makes this
+/// panic with the key's name (`schema_matches_the_typed_config_and_its_defaults` runs it).
+static DEFAULT: std::sync::LazyLock<Config> = std::sync::LazyLock::new(|| {
+    serde_path_to_error::deserialize(schema::DEFAULTS.clone()).unwrap_or_else(
+        |e: serde_path_to_error::Error<toml::de::Error>| {
+            panic!(
+                "the defaults of {} do not type as a config: `{}`: {}",
+                schema::SCHEMA_PATH,
+                e.path(),
+                e.inner()
+            )
+        },
+    )
+});
+
+/// Each section's `Default` is its part of [`DEFAULT`] (the schema's defaults).
+macro_rules! default_from_schema {
+    ($($ty:ty => $($field:ident).+;)*) => {$(
+        impl Default for $ty {
+            fn default() -> Self {
+                DEFAULT.$($field).+.clone()
+            }
+        }
+    )*};
+}
+
+default_from_schema! {
+    RunConfig => run;
+    RuntimeConfig => runtime;
+    EnvConfig => env;
+    TerrainConfig => env.terrain;
+    CommandConfig => env.commands;
+    RewardConfig => env.rewards;
+    SafetyConfig => env.safety;
+    EventConfig => env.events;
+    PpoConfig => ppo;
+    SafetyCriticConfig => safety_critic;
+    CurriculumConfig => curriculum;
+    EvalConfig => eval;
+}
+
+/// A teacher's default config: no `[distill]` section.
+impl Default for Config {
+    fn default() -> Self {
+        Config { distill: None, ..DEFAULT.clone() }
+    }
+}
+
+impl Default for DistillConfig {
+    fn default() -> Self {
+        // DEFAULT is typed from a tree with every section, `[distill]` included.
+        DEFAULT.distill.clone().unwrap_or_else(|| unreachable!("the defaults have [distill]"))
+    }
+}
+
 /// The whole run config. Sections mirror the TOML tables.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct Config {
     /// The run's seed (top level so sweeps can `--set seed=19`).
     pub seed: u64,
@@ -59,25 +119,9 @@ pub struct Config {
     pub distill: Option<DistillConfig>,
 }
 
-impl Default for Config {
-    fn default() -> Self {
-        Config {
-            seed: 13,
-            run: RunConfig::default(),
-            runtime: RuntimeConfig::default(),
-            env: EnvConfig::default(),
-            ppo: PpoConfig::default(),
-            safety_critic: SafetyCriticConfig::default(),
-            curriculum: CurriculumConfig::default(),
-            eval: EvalConfig::default(),
-            distill: None,
-        }
-    }
-}
-
 /// `[run]`: length and cadence of the run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct RunConfig {
     /// PPO iterations.
     pub iterations: u64,
@@ -94,19 +138,6 @@ pub struct RunConfig {
     /// Keep only the newest this many checkpoints (older ones are deleted once a newer one is
     /// published and named by the manifest); 0 keeps every one.
     pub keep_checkpoints: u64,
-}
-
-impl Default for RunConfig {
-    fn default() -> Self {
-        RunConfig {
-            iterations: 3000,
-            checkpoint_every: 100,
-            episode_log: true,
-            episode_log_format: "jsonl".to_string(),
-            compact_checkpoints: false,
-            keep_checkpoints: 0,
-        }
-    }
 }
 
 /// How `RUN_DIR/episodes.jsonl*` is written (`run.episode_log_format`); fixed for a run.
@@ -182,7 +213,7 @@ pub enum Physics {
 
 /// `[runtime]`: JAX/XLA settings, applied as environment variables before the interpreter starts.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct RuntimeConfig {
     /// Becomes `JAX_PLATFORMS` (`auto` leaves JAX to choose).
     pub platform: Platform,
@@ -198,22 +229,9 @@ pub struct RuntimeConfig {
     pub xla_flags: String,
 }
 
-impl Default for RuntimeConfig {
-    fn default() -> Self {
-        RuntimeConfig {
-            platform: Platform::Auto,
-            preallocate: true,
-            mem_fraction: 0.75,
-            compilation_cache: true,
-            cache_dir: String::new(),
-            xla_flags: String::new(),
-        }
-    }
-}
-
 /// `[env]`: the MJX rough-terrain environment (docs/environment.md).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct EnvConfig {
     pub num_envs: usize,
     /// Physics time step (s).
@@ -249,38 +267,9 @@ pub struct EnvConfig {
     pub events: EventConfig,
 }
 
-impl Default for EnvConfig {
-    fn default() -> Self {
-        EnvConfig {
-            num_envs: 8192,
-            sim_dt: 0.005,
-            decimation: 4,
-            episode_length_s: 20.0,
-            action_scale: 0.5,
-            kp: 100.0,
-            kd: 2.0,
-            effort_limit: 80.0,
-            saturation_effort: 120.0,
-            velocity_limit: 7.5,
-            impratio: 30.0,
-            solver_iterations: 2,
-            ls_iterations: 4,
-            max_contact_points: 16,
-            shank_colliders: "full".to_string(),
-            noise_scale: 1.0,
-            physics: Physics::Jax,
-            terrain: TerrainConfig::default(),
-            commands: CommandConfig::default(),
-            rewards: RewardConfig::default(),
-            safety: SafetyConfig::default(),
-            events: EventConfig::default(),
-        }
-    }
-}
-
 /// `[env.terrain]`: the terrain grid (levels ℓ = rows, types τ = columns).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct TerrainConfig {
     /// Levels L (grid rows).
     pub num_levels: usize,
@@ -306,26 +295,9 @@ pub struct TerrainConfig {
     pub stairs: String,
 }
 
-impl Default for TerrainConfig {
-    fn default() -> Self {
-        TerrainConfig {
-            num_levels: 10,
-            num_types: 20,
-            tile_size: 8.0,
-            horizontal_scale: 0.1,
-            border_width: 45.0,
-            seed: 0,
-            proportions: vec![0.2, 0.2, 0.2, 0.2, 0.1, 0.1],
-            difficulty_range: vec![0.0, 1.0],
-            max_init_level: 5,
-            stairs: "isaac".to_string(),
-        }
-    }
-}
-
 /// `[env.commands]`: velocity commands and their buckets b.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct CommandConfig {
     pub resample_s: f64,
     pub lin_vel_x: [f64; 2],
@@ -343,25 +315,9 @@ pub struct CommandConfig {
     pub law: String,
 }
 
-impl Default for CommandConfig {
-    fn default() -> Self {
-        CommandConfig {
-            resample_s: 10.0,
-            lin_vel_x: [-1.0, 1.0],
-            lin_vel_y: [-1.0, 1.0],
-            ang_vel_z: [-1.0, 1.0],
-            heading_stiffness: 0.5,
-            standing_fraction: 0.02,
-            num_buckets: 3,
-            max_speed: 1.0,
-            law: "square".to_string(),
-        }
-    }
-}
-
 /// `[env.rewards]`: reward-term weights (per second; each term is multiplied by weight × dt).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct RewardConfig {
     pub track_lin_vel_xy: f64,
     pub track_ang_vel_z: f64,
@@ -376,27 +332,9 @@ pub struct RewardConfig {
     pub feet_air_time_threshold: f64,
 }
 
-impl Default for RewardConfig {
-    fn default() -> Self {
-        RewardConfig {
-            track_lin_vel_xy: 1.0,
-            track_ang_vel_z: 0.5,
-            lin_vel_z: -2.0,
-            ang_vel_xy: -0.05,
-            joint_torques: -1.0e-5,
-            joint_acc: -2.5e-7,
-            action_rate: -0.01,
-            feet_air_time: 0.125,
-            undesired_contacts: -1.0,
-            tracking_std: 0.5,
-            feet_air_time_threshold: 0.5,
-        }
-    }
-}
-
 /// `[env.safety]`: the safety cost c_t = c_ori + c_dist + c_und (paper Sec. 3).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct SafetyConfig {
     pub orientation: bool,
     pub distance: bool,
@@ -408,22 +346,9 @@ pub struct SafetyConfig {
     pub contact_threshold: f64,
 }
 
-impl Default for SafetyConfig {
-    fn default() -> Self {
-        SafetyConfig {
-            orientation: true,
-            distance: true,
-            contact: true,
-            discount: 0.99,
-            d_nom: 0.35,
-            contact_threshold: 1.0,
-        }
-    }
-}
-
 /// `[env.events]`: randomized events; the replayable ones form the E axis, in this order.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct EventConfig {
     pub replayable: Vec<String>,
     pub friction: [f64; 2],
@@ -431,19 +356,6 @@ pub struct EventConfig {
     pub base_com: [f64; 3],
     pub push_interval_s: [f64; 2],
     pub push_velocity: f64,
-}
-
-impl Default for EventConfig {
-    fn default() -> Self {
-        EventConfig {
-            replayable: ["friction", "base_mass", "base_com", "push"].map(String::from).to_vec(),
-            friction: [0.5, 1.25],
-            base_mass: [-5.0, 5.0],
-            base_com: [0.05, 0.05, 0.01],
-            push_interval_s: [10.0, 15.0],
-            push_velocity: 0.5,
-        }
-    }
 }
 
 /// PPO learning-rate schedule.
@@ -457,7 +369,7 @@ pub enum LrSchedule {
 
 /// `[ppo]`: RSL-RL's ANYmal-D rough settings (docs/learner.md).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct PpoConfig {
     pub hidden: Vec<usize>,
     pub steps_per_env: u64,
@@ -479,34 +391,9 @@ pub struct PpoConfig {
     pub normalize_advantage: bool,
 }
 
-impl Default for PpoConfig {
-    fn default() -> Self {
-        PpoConfig {
-            hidden: vec![512, 256, 128],
-            steps_per_env: 24,
-            epochs: 5,
-            minibatches: 4,
-            learning_rate: 1.0e-3,
-            schedule: LrSchedule::Adaptive,
-            desired_kl: 0.01,
-            lr_min: 1.0e-5,
-            lr_max: 1.0e-2,
-            clip: 0.2,
-            clipped_value_loss: true,
-            value_coef: 1.0,
-            entropy_coef: 0.005,
-            gamma: 0.99,
-            lam: 0.95,
-            max_grad_norm: 1.0,
-            init_std: 1.0,
-            normalize_advantage: true,
-        }
-    }
-}
-
 /// `[safety_critic]`: the quantile safety critic (paper Sec. 2.2).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct SafetyCriticConfig {
     pub enabled: bool,
     pub hidden: Vec<usize>,
@@ -521,23 +408,9 @@ pub struct SafetyCriticConfig {
     pub alpha: f64,
 }
 
-impl Default for SafetyCriticConfig {
-    fn default() -> Self {
-        SafetyCriticConfig {
-            enabled: true,
-            hidden: vec![512, 256, 128],
-            num_quantiles: 32,
-            kappa: 1.0,
-            polyak: 0.01,
-            loss_coef: 1.0,
-            alpha: 0.05,
-        }
-    }
-}
-
 /// `[eval]`: the evaluation protocol (docs/evaluation.md).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct EvalConfig {
     pub num_envs: usize,
     /// Control steps per evaluation rollout.
@@ -559,33 +432,10 @@ pub struct EvalConfig {
     pub commands: Vec<[f64; 3]>,
 }
 
-impl Default for EvalConfig {
-    fn default() -> Self {
-        EvalConfig {
-            num_envs: 1000,
-            steps: 3000,
-            timeout_s: 40.0,
-            seed: 42,
-            noise_multiplier: 2.0,
-            clean_noise_scale: 0.0,
-            occupancy: vec![1, 2, 3],
-            horizon: 100,
-            pushes: false,
-            commands: vec![
-                [0.0, 0.0, 0.0],
-                [0.5, 0.0, 0.0],
-                [1.0, 0.0, 0.0],
-                [0.5, 0.5, 0.0],
-                [0.5, 0.0, 0.5],
-            ],
-        }
-    }
-}
-
-/// `[distill]`: teacher–student distillation with DAgger (docs/distillation.md). Defaults equal
-/// `configs/distill.toml` and `jax_pipeline/jax_pipeline/config.py`'s `DistillConfig`.
+/// `[distill]`: teacher–student distillation with DAgger (docs/distillation.md). Its defaults are
+/// the schema's; `configs/distill.toml` lists them (a test holds it to the schema).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct DistillConfig {
     /// Control steps per env per iteration (the rollout the GRU is unrolled over).
     pub steps_per_env: u64,
@@ -619,9 +469,9 @@ pub struct DistillConfig {
     /// Which height-scan noise model the student is trained and evaluated with: `"miki2022"`
     /// (Miki et al. 2022's nominal / offset / noisy mixture, the `scan_mode_*` and `scan_z_*` keys)
     /// or `"legacy"` (the `scan_*` keys above). A `[distill]` section without this key is one
-    /// written before the key existed and keeps the legacy model; `psc distill` fills the new
-    /// default into a distillation file that leaves it out ([`Config::load_over`]).
-    #[serde(default = "legacy_scan_noise_model")]
+    /// written before the key existed and keeps the legacy model ([`SECTION_LEGACY_DEFAULTS`]);
+    /// `psc distill` fills the new default into a distillation file that leaves it out
+    /// ([`Config::load_over`]).
     pub scan_noise_model: String,
     /// Probabilities of the nominal, offset and noisy conditions, drawn per env at every episode
     /// start (and again mid-episode with `scan_mode_redraw_mid_episode`).
@@ -642,49 +492,27 @@ pub struct DistillConfig {
     pub teacher_probe_every: u64,
 }
 
-impl Default for DistillConfig {
-    fn default() -> Self {
-        DistillConfig {
-            steps_per_env: 24,
-            epochs: 2,
-            minibatches: 4,
-            learning_rate: 5.0e-4,
-            max_grad_norm: 1.0,
-            beta_start: 1.0,
-            beta_iterations: 20,
-            loss_mask_steps: 1,
-            gru_size: 256,
-            head_hidden: vec![256, 128],
-            safety_critic_learning: true,
-            safety_learning_rate: 3.0e-4,
-            scan_point_noise_std: 0.02,
-            scan_offset_z_std: 0.05,
-            scan_offset_xy_std: 0.03,
-            scan_drift_z_std: 0.02,
-            scan_drift_xy_std: 0.02,
-            scan_missing_prob: 0.05,
-            scan_fill_value: 0.0,
-            scan_outage_prob: 0.002,
-            scan_outage_steps: 25,
-            scan_noise_model: SCAN_NOISE_MODELS[0].to_string(),
-            scan_mode_probs: vec![0.6, 0.3, 0.1],
-            scan_z_nominal: vec![0.004, 0.005, 0.01, 0.04, 0.03, 0.05, 0.1, 0.1],
-            scan_z_offset: vec![0.004, 0.005, 0.01, 0.1, 0.1, 0.02, 0.1, 0.1],
-            scan_z_noisy: vec![0.004, 0.1, 0.1, 0.3, 0.3, 0.3, 0.1, 0.1],
-            scan_noise_curriculum_iterations: 0,
-            scan_mode_redraw_mid_episode: true,
-            teacher_probe_every: 32,
+/// Keys of an optional section that a config's section predates, with the value that keeps the
+/// behaviour it was written for: a `[distill]` without `scan_noise_model` is a student's config
+/// from before the key, trained with the legacy height-scan noise. Filled into every config that
+/// has the section but not the key (a new student's distillation file gets the schema's default
+/// first, [`Config::load_over`]).
+pub const SECTION_LEGACY_DEFAULTS: &[(&str, &str)] = &[("distill.scan_noise_model", "\"legacy\"")];
+
+/// Fill the [`SECTION_LEGACY_DEFAULTS`] of the sections `value` has (see there).
+fn fill_section_legacy(value: &mut toml::Value) {
+    for (key, literal) in SECTION_LEGACY_DEFAULTS {
+        let (section, last) = key.rsplit_once('.').unwrap_or(("", key));
+        let node =
+            section.split('.').try_fold(&mut *value, |n, part| n.as_table_mut()?.get_mut(part));
+        if let Some(table) = node.and_then(|n| n.as_table_mut())
+            && !table.contains_key(last)
+            && let Ok(mut parsed) = format!("v = {literal}").parse::<toml::Table>()
+            && let Some(v) = parsed.remove("v")
+        {
+            table.insert(last.to_string(), v);
         }
     }
-}
-
-/// The height-scan noise models (`distill.scan_noise_model`); the first is the default of a new
-/// student.
-pub const SCAN_NOISE_MODELS: [&str; 2] = ["miki2022", "legacy"];
-
-/// What a `[distill]` section without `scan_noise_model` means: written before the key existed.
-fn legacy_scan_noise_model() -> String {
-    "legacy".to_string()
 }
 
 /// Keys added after runs were trained and shipped, with the value that reproduces those runs'
@@ -767,9 +595,10 @@ impl Config {
         }
         // A new student gets the current height-scan noise model unless the file names one; a
         // `[distill]` section read back without the key (an older run's) keeps the legacy one.
-        if let Some(toml::Value::Table(d)) = overlay.get_mut("distill") {
-            d.entry("scan_noise_model")
-                .or_insert_with(|| toml::Value::String(SCAN_NOISE_MODELS[0].to_string()));
+        if let Some(toml::Value::Table(d)) = overlay.get_mut("distill")
+            && let Some(default) = schema::lookup(&schema::DEFAULTS, "distill.scan_noise_model")
+        {
+            d.entry("scan_noise_model").or_insert_with(|| default.clone());
         }
         let mut merged = toml::Value::Table(parse(base, "the teacher's config.resolved.toml")?);
         fill_legacy(&mut merged);
@@ -798,11 +627,13 @@ impl Config {
         mut value: toml::Value,
         overrides: &[String],
     ) -> anyhow::Result<Config> {
-        let schema = schema();
+        let schema = &*schema::DEFAULTS;
         for ov in overrides {
-            apply_override(&mut value, &schema, ov)?;
+            apply_override(&mut value, schema, ov)?;
         }
-        check_keys(&value, &schema, "")?;
+        check_keys(&value, schema, "")?;
+        fill_section_legacy(&mut value);
+        schema::fill_config_defaults(&mut value);
         let cfg: Config = serde_path_to_error::deserialize(value).map_err(|e| {
             let path = e.path().to_string();
             bad_input(format!("config key `{path}`: {}", e.into_inner()))
@@ -887,7 +718,7 @@ impl Config {
         self.env.num_envs as u64 * steps
     }
 
-    /// Check every key against the schema (`config/schema.toml`: its type, range or set) and
+    /// Check every key against the schema (`config_schema.toml`: its type, range or set) and
     /// then the schema's rules that join keys. Every problem is listed; errors are
     /// [`crate::error::BadInput`]. Every command that loads a config calls this (through
     /// [`Config::load`] and friends) before it writes anything.
@@ -904,15 +735,6 @@ impl Config {
 /// Payload length of a replayable event type, `None` if the name is unknown.
 pub fn payload_size(name: &str) -> Option<usize> {
     EVENT_PAYLOAD_SIZES.iter().find(|(n, _)| n == name).map(|(_, s)| *s)
-}
-
-/// The schema as a value tree: the default config serialized to TOML values. Tables are
-/// sections; everything else is a leaf key.
-fn schema() -> toml::Value {
-    // The optional `[distill]` section is part of the schema (a default config leaves it out).
-    let full = Config { distill: Some(DistillConfig::default()), ..Config::default() };
-    // Serializing plain structs of numbers, strings and arrays cannot fail.
-    toml::Value::try_from(full).unwrap_or_else(|_| toml::Value::Table(toml::Table::new()))
 }
 
 /// Lay `overlay` over `base`: tables merge key by key, anything else replaces.

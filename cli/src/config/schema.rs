@@ -1,7 +1,11 @@
-//! The config schema as data (`schema.toml` beside this file, compiled in): every key's type, unit,
-//! valid range or set, default and meaning, and the rules that join keys. [`problems`] checks a
-//! resolved config against it (called by `Config::validate`, so by every command that loads a
-//! config); [`explain`] is `psc config --explain`; [`markdown_table`] is docs/config.md's table.
+//! The config schema as data (`jax_pipeline/jax_pipeline/config_schema.toml`, compiled in; it lives
+//! in the Python package because the dataclass defaults of `config.py` are read from it too): every
+//! key's type, unit, valid range or set, default and meaning, and the rules that join keys.
+//! [`problems`] checks a resolved config against it (called by `Config::validate`, so by every
+//! command that loads a config); [`DEFAULTS`] is every default, from which `Config::default` and
+//! the loader's filling-in of the keys a file leaves out both come; [`explain`] is
+//! `psc config --explain`; [`markdown_table`] is docs/config.md's table and [`paper_config`] is
+//! configs/anymal_d_rough.toml.
 //!
 //! A range is written `[lo, hi]` / `(lo, hi]` / `[lo, inf)` …: brackets include the bound,
 //! parentheses exclude it; NaN and ±inf never pass. List keys apply their range to every number.
@@ -12,15 +16,65 @@ use serde::Deserialize;
 
 use super::Config;
 
+/// The schema file, from the repository root.
+pub const SCHEMA_PATH: &str = "jax_pipeline/jax_pipeline/config_schema.toml";
+
 /// The schema file's text (also read by tests of the docs and of Python's defaults).
-pub const SCHEMA_TOML: &str = include_str!("schema.toml");
+pub const SCHEMA_TOML: &str = include_str!("../../../jax_pipeline/jax_pipeline/config_schema.toml");
 
 /// The parsed schema.
 pub static SCHEMA: LazyLock<Schema> = LazyLock::new(|| {
     // The file is part of the binary and tested (`schema_parses`); a broken one cannot ship.
     #[allow(clippy::expect_used)]
-    Schema::parse(SCHEMA_TOML).expect("cli/src/config/schema.toml is a valid schema")
+    Schema::parse(SCHEMA_TOML)
+        .expect("jax_pipeline/jax_pipeline/config_schema.toml is a valid schema")
 });
+
+/// Every key's default as a value tree, `[distill]` included ([`Schema::defaults_tree`]): the one
+/// place a default is read from. Sections are tables, everything else is a leaf key.
+pub static DEFAULTS: LazyLock<toml::Value> = LazyLock::new(|| SCHEMA.defaults_tree());
+
+/// Give every key `tree` lacks its default from `defaults` (the same place of [`DEFAULTS`]); keys
+/// `tree` has are kept, and so is a value where a section belongs (the typing pass reports it).
+pub fn fill_defaults(tree: &mut toml::Value, defaults: &toml::Value) {
+    let (Some(table), Some(defaults)) = (tree.as_table_mut(), defaults.as_table()) else {
+        return;
+    };
+    for (key, default) in defaults {
+        match table.get_mut(key) {
+            Some(sub) => fill_defaults(sub, default),
+            None => {
+                table.insert(key.clone(), default.clone());
+            }
+        }
+    }
+}
+
+/// One section's typed value from a tree that may lack keys (a `[curriculum]` kept in a checkpoint
+/// from before a key existed): every key it lacks gets its default first ([`fill_defaults`]).
+pub fn section_with_defaults<T: serde::de::DeserializeOwned>(
+    section: &str,
+    mut value: toml::Value,
+) -> Result<T, toml::de::Error> {
+    if let Some(defaults) = lookup(&DEFAULTS, section) {
+        fill_defaults(&mut value, defaults);
+    }
+    value.try_into()
+}
+
+/// A whole config's value tree with every key it lacks filled in ([`fill_defaults`]), but for an
+/// optional section (`[distill]`) it does not have.
+pub fn fill_config_defaults(tree: &mut toml::Value) {
+    let mut defaults = DEFAULTS.clone();
+    if let (Some(d), Some(t)) = (defaults.as_table_mut(), tree.as_table()) {
+        for section in &SCHEMA.optional_sections {
+            if !t.contains_key(section) {
+                d.remove(section);
+            }
+        }
+    }
+    fill_defaults(tree, &defaults);
+}
 
 /// The whole schema.
 #[derive(Debug, Clone, Deserialize)]
@@ -152,32 +206,34 @@ impl Schema {
     /// Parse a schema file and check that it is coherent (every rule has a check, ranges parse,
     /// every default passes its own key's checks).
     pub fn parse(text: &str) -> Result<Schema, String> {
-        let schema: Schema = toml::from_str(text).map_err(|e| format!("schema.toml: {e}"))?;
+        let schema: Schema = toml::from_str(text).map_err(|e| format!("{SCHEMA_PATH}: {e}"))?;
         let mut seen = std::collections::BTreeSet::new();
         for k in &schema.keys {
             if !seen.insert(k.name.as_str()) {
-                return Err(format!("schema.toml: key {} listed twice", k.name));
+                return Err(format!("{SCHEMA_PATH}: key {} listed twice", k.name));
             }
             if let Some(p) = key_problem(k, &k.default) {
                 return Err(format!(
-                    "schema.toml: the default of {} fails its own check: {p}",
+                    "{SCHEMA_PATH}: the default of {} fails its own check: {p}",
                     k.name
                 ));
             }
         }
         for r in &schema.rules {
             if !RULE_IDS.contains(&r.id.as_str()) {
-                return Err(format!("schema.toml: rule {} has no check in schema.rs", r.id));
+                return Err(format!("{SCHEMA_PATH}: rule {} has no check in schema.rs", r.id));
             }
             for key in &r.keys {
                 if schema.key(key).is_none() {
-                    return Err(format!("schema.toml: rule {} names unknown key {key}", r.id));
+                    return Err(format!("{SCHEMA_PATH}: rule {} names unknown key {key}", r.id));
                 }
             }
         }
         for id in RULE_IDS {
             if !schema.rules.iter().any(|r| r.id == *id) {
-                return Err(format!("schema.rs checks rule {id}, which schema.toml does not list"));
+                return Err(format!(
+                    "schema.rs checks rule {id}, which {SCHEMA_PATH} does not list"
+                ));
             }
         }
         Ok(schema)
@@ -628,6 +684,68 @@ pub fn markdown_table() -> String {
     out
 }
 
+/// `configs/anymal_d_rough.toml`, the paper config: every key of a teacher's config (the optional
+/// sections left out) at its default, one table per section in the schema's order, each key under
+/// a comment with its meaning and unit. Generated: `PSC_BLESS=1 cargo test --release --locked
+/// --all-features paper_config` rewrites the file, and the test fails while the two differ.
+pub fn paper_config() -> String {
+    let schema = &*SCHEMA;
+    let mut sections: Vec<(&str, Vec<&KeySpec>)> = Vec::new();
+    for k in &schema.keys {
+        let section = k.name.rsplit_once('.').map_or("", |(s, _)| s);
+        let top = section.split('.').next().unwrap_or_default();
+        if schema.optional_sections.iter().any(|o| o == top) {
+            continue;
+        }
+        match sections.iter_mut().find(|(s, _)| *s == section) {
+            Some((_, keys)) => keys.push(k),
+            None => sections.push((section, vec![k])),
+        }
+    }
+    // Top-level keys come first: TOML puts every key after a table header into that table.
+    sections.sort_by_key(|(s, _)| !s.is_empty());
+    let number =
+        |name: &str| schema.key(name).and_then(|k| k.default.as_integer()).unwrap_or_default();
+    let (envs, steps, iterations) =
+        (number("env.num_envs"), number("ppo.steps_per_env"), number("run.iterations"));
+    let mut out = format!(
+        "# ANYmal-D-like rough-terrain velocity tracking at paper scale (docs/environment.md,\n\
+         # docs/learner.md, docs/curriculum.md, docs/evaluation.md): {envs} envs × {steps} steps\n\
+         # × {iterations} iterations = {} transitions. Every key of a run config is listed at its\n\
+         # default, under its meaning and [unit]; `psc train --set a.b=c` overrides any of them\n\
+         # (docs/config.md has the valid ranges).\n\
+         #\n\
+         # Generated from {SCHEMA_PATH}: change a default or a\n\
+         # meaning there, then `PSC_BLESS=1 cargo test --release --locked --all-features paper_config`\n\
+         # rewrites this file.\n\n",
+        thousands(envs * steps * iterations)
+    );
+    for (section, keys) in sections {
+        if !section.is_empty() {
+            out.push_str(&format!("\n[{section}]\n"));
+        }
+        for k in keys {
+            let key = k.name.rsplit_once('.').map_or(k.name.as_str(), |(_, key)| key);
+            let unit = if k.unit.is_empty() { String::new() } else { format!(" [{}]", k.unit) };
+            out.push_str(&format!("# {}{unit}\n{key} = {}\n", k.doc, show(&k.default)));
+        }
+    }
+    out
+}
+
+/// `589824000` as `589,824,000`.
+fn thousands(n: i64) -> String {
+    let digits = n.unsigned_abs().to_string();
+    let mut out = String::new();
+    for (i, c) in digits.chars().enumerate() {
+        if i > 0 && (digits.len() - i) % 3 == 0 {
+            out.push(',');
+        }
+        out.push(c);
+    }
+    if n < 0 { format!("-{out}") } else { out }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -707,6 +825,58 @@ mod tests {
         assert_eq!(SCHEMA.defaults_tree(), full_default_tree());
     }
 
+    /// The typing of the schema's defaults ([`crate::config`]'s `DEFAULT`, every `Default`) fails
+    /// naming the key when a struct field has no schema entry or an entry has no field.
+    #[test]
+    fn a_key_only_the_structs_or_only_the_schema_have_is_named() {
+        let typed = |tree: toml::Value| {
+            serde_path_to_error::deserialize::<_, Config>(tree)
+                .map(|_| ())
+                .map_err(|e| format!("`{}`: {}", e.path(), e.inner()))
+        };
+        assert_eq!(typed(DEFAULTS.clone()), Ok(()));
+        let mut lacking = DEFAULTS.clone();
+        let ppo = lacking.get_mut("ppo").and_then(|p| p.as_table_mut()).expect("[ppo]");
+        ppo.remove("clip").expect("ppo.clip");
+        let e = typed(lacking).expect_err("a field without a default");
+        assert!(e.contains("`ppo`") && e.contains("missing field `clip`"), "{e}");
+        let mut extra = DEFAULTS.clone();
+        let terrain = extra
+            .get_mut("env")
+            .and_then(|e| e.get_mut("terrain"))
+            .and_then(|t| t.as_table_mut())
+            .expect("[env.terrain]");
+        terrain.insert("ramps".into(), toml::Value::Integer(3));
+        let e = typed(extra).expect_err("an entry without a field");
+        assert!(e.contains("`env.terrain.ramps`") && e.contains("unknown field `ramps`"), "{e}");
+    }
+
+    /// configs/anymal_d_rough.toml is generated: `PSC_BLESS=1 cargo test … paper_config` rewrites it.
+    #[test]
+    fn paper_config_is_generated_from_the_schema() {
+        let path = repo_file("configs/anymal_d_rough.toml");
+        let text = std::fs::read_to_string(&path).expect("configs/anymal_d_rough.toml");
+        let want = paper_config();
+        if text != want {
+            if std::env::var_os("PSC_BLESS").is_some() {
+                std::fs::write(&path, &want).expect("write");
+            } else {
+                panic!(
+                    "configs/anymal_d_rough.toml differs from {SCHEMA_PATH}; regenerate it with \
+                     `PSC_BLESS=1 cargo test --release --locked --all-features paper_config`"
+                );
+            }
+        }
+        // What it says is a teacher's default config.
+        assert_eq!(
+            Config::from_toml_str(&want).expect("the paper config loads"),
+            Config::default()
+        );
+        assert!(want.contains("8192 envs × 24 steps\n# × 3000 iterations = 589,824,000"), "{want}");
+        assert_eq!(thousands(1_000), "1,000");
+        assert_eq!(thousands(999), "999");
+    }
+
     #[test]
     fn the_paper_config_sets_every_key_to_its_schema_default() {
         let text = std::fs::read_to_string(repo_file("configs/anymal_d_rough.toml")).expect("read");
@@ -741,13 +911,17 @@ mod tests {
         let env: Vec<&str> =
             crate::config::EVENT_PAYLOAD_SIZES.iter().map(|(n, _)| n.as_str()).collect();
         let schema: Vec<&str> = spec.values.iter().map(String::as_str).collect();
-        assert_eq!(schema, env, "schema.toml's events vs jax_pipeline/env/event_payloads.json");
+        assert_eq!(
+            schema, env,
+            "config_schema.toml's events vs jax_pipeline/env/event_payloads.json"
+        );
     }
 
     /// docs/config.md's table is generated: `PSC_BLESS=1 cargo test … docs_table` rewrites it.
     #[test]
     fn docs_table_equals_the_schema() {
-        const BEGIN: &str = "<!-- schema table: generated from cli/src/config/schema.toml -->\n";
+        const BEGIN: &str =
+            "<!-- schema table: generated from jax_pipeline/jax_pipeline/config_schema.toml -->\n";
         const END: &str = "<!-- end of schema table -->";
         let path = repo_file("docs/config.md");
         let text = std::fs::read_to_string(&path).expect("docs/config.md");
@@ -759,7 +933,7 @@ mod tests {
                 std::fs::write(&path, format!("{head}{BEGIN}{want}{END}{tail}")).expect("write");
             } else {
                 panic!(
-                    "docs/config.md's key table differs from cli/src/config/schema.toml; regenerate \
+                    "docs/config.md's key table differs from jax_pipeline/jax_pipeline/config_schema.toml; regenerate \
                      it with `PSC_BLESS=1 cargo test --release --locked --all-features docs_table`"
                 );
             }

@@ -1,6 +1,7 @@
 //! The `[curriculum]` section of the run config and the six curriculum methods.
 //!
-//! Defaults are the paper's (configs/anymal_d_rough.toml, docs/curriculum.md). A method is fully
+//! Defaults are the paper's, written in the config schema (`jax_pipeline/jax_pipeline/
+//! config_schema.toml`; `Default` comes from it, `crate::config`), docs/curriculum.md. A method is fully
 //! described by two things (see [`Method::episode_score`] and `super::priority::Transform`):
 //! which per-episode signal it buffers per context, and how the context priorities become the
 //! table p_j^ctx(ℓ, b | τ). Everything else (support, staleness, coverage, event replay) is
@@ -83,9 +84,10 @@ impl std::fmt::Display for Method {
     }
 }
 
-/// The `[curriculum]` section of the run config; defaults = configs/anymal_d_rough.toml.
+/// The `[curriculum]` section of the run config; its `Default` is the schema's defaults
+/// (`crate::config`'s `default_from_schema!`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct CurriculumConfig {
     /// baseline | plr | lp | psc | qc_mean | empirical_cvar.
     pub method: Method,
@@ -112,29 +114,9 @@ pub struct CurriculumConfig {
     pub replay_before_graduation: bool,
 }
 
-impl Default for CurriculumConfig {
-    fn default() -> Self {
-        CurriculumConfig {
-            method: Method::Psc,
-            epsilon: 0.3,
-            lambda_score: 0.7,
-            lambda_staleness: 0.2,
-            lambda_coverage: 0.1,
-            buffer_size: 128,
-            plr_beta: 0.1,
-            plr_rho: 0.1,
-            lp_beta: 0.5,
-            lp_stage_iterations: 50,
-            event_buffer_size: 64,
-            event_replay_prob: 0.4,
-            replay_before_graduation: false,
-        }
-    }
-}
-
 impl CurriculumConfig {
     /// Reject values the formulas cannot use: the `curriculum.*` entries of the config schema
-    /// (cli/src/config/schema.toml); the message names the key. (The rules joining keys are
+    /// (`config_schema.toml`); the message names the key. (The rules joining keys are
     /// checked with the whole config, `Config::validate`.)
     pub fn validate(&self) -> anyhow::Result<()> {
         let problems = crate::config::schema::section_problems("curriculum", self);
@@ -144,6 +126,16 @@ impl CurriculumConfig {
             Err(bad_input(format!("invalid curriculum config: {}", problems.join("; "))))
         }
     }
+}
+
+/// A curriculum state's config (`curriculum.json` of a checkpoint), every key it lacks at its
+/// default (a checkpoint written before the key existed), as the run config's loader fills them.
+pub(super) fn with_defaults<'de, D: serde::Deserializer<'de>>(
+    d: D,
+) -> Result<CurriculumConfig, D::Error> {
+    let value = toml::Value::deserialize(d)?;
+    crate::config::schema::section_with_defaults("curriculum", value)
+        .map_err(serde::de::Error::custom)
 }
 
 #[cfg(test)]
@@ -165,6 +157,12 @@ mod tests {
         cfg.validate()
     }
 
+    /// A `[curriculum]` table's text typed, the keys it leaves out at their defaults.
+    fn section(text: &str) -> anyhow::Result<CurriculumConfig> {
+        let value: toml::Value = toml::from_str(text)?;
+        Ok(crate::config::schema::section_with_defaults("curriculum", value)?)
+    }
+
     #[test]
     fn method_names_round_trip_and_unknown_keys_are_rejected() -> anyhow::Result<()> {
         for m in [
@@ -175,11 +173,11 @@ mod tests {
             Method::QcMean,
             Method::EmpiricalCvar,
         ] {
-            let cfg: CurriculumConfig = toml::from_str(&format!("method = \"{m}\""))?;
-            assert_eq!(cfg.method, m);
+            let cfg: CurriculumConfig = section(&format!("method = \"{m}\""))?;
+            assert_eq!(cfg, CurriculumConfig { method: m, ..CurriculumConfig::default() });
         }
-        assert!(toml::from_str::<CurriculumConfig>("methd = \"psc\"").is_err());
-        assert!(toml::from_str::<CurriculumConfig>("method = \"qc-mean\"").is_err());
+        assert!(section("methd = \"psc\"").is_err());
+        assert!(section("method = \"qc-mean\"").is_err());
         Ok(())
     }
 

@@ -66,6 +66,7 @@ struct LevelState {
 #[serde(deny_unknown_fields)]
 struct State {
     version: u32,
+    #[serde(deserialize_with = "config::with_defaults")]
     config: CurriculumConfig,
     /// CVaR tail mass α (safety_critic.alpha), used by the empirical-CVaR ablation.
     alpha: f64,

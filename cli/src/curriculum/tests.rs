@@ -456,6 +456,20 @@ fn serde_round_trip_restores_the_state_exactly() {
 }
 
 #[test]
+fn a_state_from_before_a_config_key_gets_its_default() {
+    // A checkpoint's curriculum.json written before `replay_before_graduation` existed.
+    let c = new(Method::Psc, dims(1, 2, 1));
+    let mut json: serde_json::Value = serde_json::to_value(&c).unwrap();
+    json["config"].as_object_mut().unwrap().remove("replay_before_graduation").unwrap();
+    let back: Curriculum = serde_json::from_value(json.clone()).unwrap();
+    assert_eq!(back, c);
+    assert!(!back.config().replay_before_graduation);
+    // A wrong value is still refused.
+    json["config"]["epsilon"] = "high".into();
+    assert!(serde_json::from_value::<Curriculum>(json).is_err());
+}
+
+#[test]
 fn inconsistent_state_is_rejected_on_load() {
     let d = dims(1, 2, 1);
     let c = new(Method::Psc, d);
