@@ -49,7 +49,7 @@ def test_resolved_toml_parses_in_python(psc, repo, tmp_path):
 def _schema_keys(repo):
     import tomllib
 
-    with open(repo / "cli" / "src" / "config" / "schema.toml", "rb") as f:
+    with open(repo / "jax_pipeline" / "jax_pipeline" / "config_schema.toml", "rb") as f:
         return tomllib.load(f)["key"]
 
 
@@ -63,10 +63,37 @@ def _dotted(data, prefix=""):
 
 
 def test_python_defaults_equal_the_schema(repo):
-    """One source per default: every dataclass default is the schema's (cli/src/config/schema.toml),
-    and every key of the schema is a field of the dataclasses (a student's [distill] included)."""
+    """One source per default: every dataclass default is the schema's (the repo's
+    jax_pipeline/jax_pipeline/config_schema.toml, which psc compiles in, is the file the package
+    read), and every key of the schema is a field of the dataclasses (a student's [distill]
+    included)."""
+    schema_file = repo / "jax_pipeline" / "jax_pipeline" / "config_schema.toml"
+    assert pyconfig.SCHEMA_PATH.read_bytes() == schema_file.read_bytes()
     schema = {k["name"]: k["default"] for k in _schema_keys(repo)}
     python = dict(_dotted(pyconfig.to_dict(pyconfig.Config(distill=pyconfig.DistillConfig()))))
     assert sorted(python) == sorted(schema)
     for name, default in schema.items():
         assert python[name] == default, f"{name}: config.py has {python[name]!r}, the schema {default!r}"
+
+
+def test_a_section_takes_no_default_of_its_own_and_no_key_the_schema_lacks():
+    """Defaults are written in the schema only: a dataclass field with its own default, or one the
+    schema does not list, is refused when the module is imported."""
+    import pytest
+
+    with pytest.raises(TypeError, match="ppo.clip has a default of its own"):
+        @pyconfig.schema_section("ppo")
+        class _OwnDefault:
+            clip: float = 0.3
+
+    with pytest.raises(TypeError, match="ppo.clipp has no entry in config_schema.toml"):
+        @pyconfig.schema_section("ppo")
+        class _Unknown:
+            clipp: float
+
+    @pyconfig.schema_section("ppo")
+    class _Part:
+        clip: float
+        hidden: tuple[int, ...]
+
+    assert _Part() == _Part(clip=0.2, hidden=(512, 256, 128))
