@@ -1,7 +1,8 @@
 //! `psc config FILE [--set key=value]… [--json]`: print the resolved config (the file, its
 //! overrides and every default) — exactly what `psc train` would write as `config.resolved.toml`
 //! (or, with `--json`, hand to Python). `psc config --explain [KEY]`: the config schema (every
-//! key's type, default, valid range or set, unit and meaning; cli/src/config/schema.toml).
+//! key's type, default, valid range or set, unit and meaning;
+//! jax_pipeline/jax_pipeline/config_schema.toml).
 
 use std::path::PathBuf;
 use std::process::ExitCode;

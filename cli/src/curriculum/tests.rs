@@ -548,5 +548,5 @@ fn methods_are_the_schemas_values() {
     let spec = crate::config::schema::SCHEMA.key("curriculum.method").expect("schema entry");
     let methods: Vec<&str> = Method::value_variants().iter().map(|m| m.name()).collect();
     let values: Vec<&str> = spec.values.iter().map(String::as_str).collect();
-    assert_eq!(methods, values, "Method vs cli/src/config/schema.toml's curriculum.method");
+    assert_eq!(methods, values, "Method vs config_schema.toml's curriculum.method");
 }
