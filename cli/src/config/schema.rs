@@ -687,7 +687,8 @@ pub fn markdown_table() -> String {
 /// `configs/anymal_d_rough.toml`, the paper config: every key of a teacher's config (the optional
 /// sections left out) at its default, one table per section in the schema's order, each key under
 /// a comment with its meaning and unit. Generated: `PSC_BLESS=1 cargo test --release --locked
-/// --all-features paper_config` rewrites the file, and the test fails while the two differ.
+/// --all-features generated_configs` rewrites the file (and configs/distill.toml's section,
+/// [`distill_section`]), and the test fails while they differ.
 pub fn paper_config() -> String {
     let schema = &*SCHEMA;
     let mut sections: Vec<(&str, Vec<&KeySpec>)> = Vec::new();
@@ -716,19 +717,36 @@ pub fn paper_config() -> String {
          # (docs/config.md has the valid ranges).\n\
          #\n\
          # Generated from {SCHEMA_PATH}: change a default or a\n\
-         # meaning there, then `PSC_BLESS=1 cargo test --release --locked --all-features paper_config`\n\
-         # rewrites this file.\n\n",
+         # meaning there, then\n\
+         # `PSC_BLESS=1 cargo test --release --locked --all-features generated_configs` rewrites\n\
+         # this file.\n\n",
         thousands(envs * steps * iterations)
     );
     for (section, keys) in sections {
         if !section.is_empty() {
             out.push_str(&format!("\n[{section}]\n"));
         }
-        for k in keys {
-            let key = k.name.rsplit_once('.').map_or(k.name.as_str(), |(_, key)| key);
-            let unit = if k.unit.is_empty() { String::new() } else { format!(" [{}]", k.unit) };
-            out.push_str(&format!("# {}{unit}\n{key} = {}\n", k.doc, show(&k.default)));
-        }
+        out.push_str(&key_lines(&keys));
+    }
+    out
+}
+
+/// `configs/distill.toml`'s `[distill]` section: every `distill.*` key at its default, as
+/// [`paper_config`] writes a section. The file's head (its comment and the `[run]` keys a student
+/// run changes) is written by hand; the section is generated (`… generated_configs` rewrites it too).
+pub fn distill_section() -> String {
+    let keys: Vec<&KeySpec> =
+        SCHEMA.keys.iter().filter(|k| k.name.starts_with("distill.")).collect();
+    format!("[distill]\n{}", key_lines(&keys))
+}
+
+/// Each key of one section under its meaning and [unit]: `# meaning [unit]` then `key = default`.
+fn key_lines(keys: &[&KeySpec]) -> String {
+    let mut out = String::new();
+    for k in keys {
+        let key = k.name.rsplit_once('.').map_or(k.name.as_str(), |(_, key)| key);
+        let unit = if k.unit.is_empty() { String::new() } else { format!(" [{}]", k.unit) };
+        out.push_str(&format!("# {}{unit}\n{key} = {}\n", k.doc, show(&k.default)));
     }
     out
 }
@@ -794,7 +812,8 @@ mod tests {
     }
 
     /// Every key of the typed config has an entry and every entry a key, of the same type; and
-    /// Rust's `Default`s are the schema's defaults (one source per default: issue 33).
+    /// Rust's `Default`s are the schema's defaults (they are typed from it: building them panics,
+    /// naming the key, where a field and an entry do not pair up; one source per default).
     #[test]
     fn schema_matches_the_typed_config_and_its_defaults() {
         let mut typed = Vec::new();
@@ -851,9 +870,10 @@ mod tests {
         assert!(e.contains("`env.terrain.ramps`") && e.contains("unknown field `ramps`"), "{e}");
     }
 
-    /// configs/anymal_d_rough.toml is generated: `PSC_BLESS=1 cargo test … paper_config` rewrites it.
+    /// configs/anymal_d_rough.toml and configs/distill.toml's `[distill]` are generated:
+    /// `PSC_BLESS=1 cargo test … generated_configs` rewrites them.
     #[test]
-    fn paper_config_is_generated_from_the_schema() {
+    fn generated_configs_equal_the_schema() {
         let path = repo_file("configs/anymal_d_rough.toml");
         let text = std::fs::read_to_string(&path).expect("configs/anymal_d_rough.toml");
         let want = paper_config();
@@ -863,11 +883,27 @@ mod tests {
             } else {
                 panic!(
                     "configs/anymal_d_rough.toml differs from {SCHEMA_PATH}; regenerate it with \
-                     `PSC_BLESS=1 cargo test --release --locked --all-features paper_config`"
+                     `PSC_BLESS=1 cargo test --release --locked --all-features generated_configs`"
                 );
             }
         }
-        // What it says is a teacher's default config.
+        // configs/distill.toml: a hand-written head, then the generated [distill] section.
+        let path = repo_file("configs/distill.toml");
+        let text = std::fs::read_to_string(&path).expect("configs/distill.toml");
+        let (head, _) =
+            text.split_once("\n[distill]\n").expect("configs/distill.toml has [distill]");
+        let distill = format!("{head}\n{}", distill_section());
+        if text != distill {
+            if std::env::var_os("PSC_BLESS").is_some() {
+                std::fs::write(&path, &distill).expect("write");
+            } else {
+                panic!(
+                    "configs/distill.toml's [distill] differs from {SCHEMA_PATH}; regenerate it \
+                     with `PSC_BLESS=1 cargo test --release --locked --all-features generated_configs`"
+                );
+            }
+        }
+        // What the paper config says is a teacher's default config.
         assert_eq!(
             Config::from_toml_str(&want).expect("the paper config loads"),
             Config::default()
