@@ -456,6 +456,20 @@ fn serde_round_trip_restores_the_state_exactly() {
 }
 
 #[test]
+fn a_state_from_before_a_config_key_gets_its_default() {
+    // A checkpoint's curriculum.json written before `replay_before_graduation` existed.
+    let c = new(Method::Psc, dims(1, 2, 1));
+    let mut json: serde_json::Value = serde_json::to_value(&c).unwrap();
+    json["config"].as_object_mut().unwrap().remove("replay_before_graduation").unwrap();
+    let back: Curriculum = serde_json::from_value(json.clone()).unwrap();
+    assert_eq!(back, c);
+    assert!(!back.config().replay_before_graduation);
+    // A wrong value is still refused.
+    json["config"]["epsilon"] = "high".into();
+    assert!(serde_json::from_value::<Curriculum>(json).is_err());
+}
+
+#[test]
 fn inconsistent_state_is_rejected_on_load() {
     let d = dims(1, 2, 1);
     let c = new(Method::Psc, d);
@@ -534,5 +548,5 @@ fn methods_are_the_schemas_values() {
     let spec = crate::config::schema::SCHEMA.key("curriculum.method").expect("schema entry");
     let methods: Vec<&str> = Method::value_variants().iter().map(|m| m.name()).collect();
     let values: Vec<&str> = spec.values.iter().map(String::as_str).collect();
-    assert_eq!(methods, values, "Method vs cli/src/config/schema.toml's curriculum.method");
+    assert_eq!(methods, values, "Method vs config_schema.toml's curriculum.method");
 }
