@@ -9,6 +9,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::priority::Transform;
 use crate::error::bad_input;
 use crate::types::EpisodeRecord;
 
@@ -76,6 +77,30 @@ impl Method {
     pub fn replays_events(self) -> bool {
         self != Method::Baseline
     }
+
+    /// How a context's buffered episode scores become its score (the `score` signal of
+    /// [`super::priority::context_distribution`]).
+    pub fn context_score(self) -> ContextScore {
+        match self {
+            Method::Baseline => ContextScore::None,
+            Method::Psc | Method::QcMean | Method::Plr => ContextScore::BufferMean,
+            Method::EmpiricalCvar => ContextScore::UpperTailMean,
+            Method::Lp => ContextScore::Progress,
+        }
+    }
+}
+
+/// A method's context score from its buffer B_j(z) (Eq. 8).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ContextScore {
+    /// No score (the Baseline: its table is uniform).
+    None,
+    /// The mean of the buffered episode scores (PSC, QC-mean, PLR).
+    BufferMean,
+    /// The mean of the buffer's upper α-tail (empirical CVaR).
+    UpperTailMean,
+    /// LP's stage-difference estimate (`super::progress`), not the buffer.
+    Progress,
 }
 
 impl std::fmt::Display for Method {
@@ -112,6 +137,24 @@ pub struct CurriculumConfig {
     /// Replay events for every env from the first episode on (the first landing's behaviour);
     /// false (default): only envs that have graduated, where prioritized allocation applies.
     pub replay_before_graduation: bool,
+}
+
+impl CurriculumConfig {
+    /// The method's transform of context signals into a distribution, with this config's
+    /// temperatures and weights.
+    pub fn transform(&self) -> Transform {
+        match self.method {
+            Method::Baseline => Transform::Uniform,
+            Method::Plr => Transform::RankStaleness { beta: self.plr_beta, rho: self.plr_rho },
+            Method::Lp => Transform::Softmax { beta: self.lp_beta },
+            Method::Psc | Method::QcMean | Method::EmpiricalCvar => Transform::SafetyMixture {
+                epsilon: self.epsilon,
+                lambda_score: self.lambda_score,
+                lambda_staleness: self.lambda_staleness,
+                lambda_coverage: self.lambda_coverage,
+            },
+        }
+    }
 }
 
 impl CurriculumConfig {

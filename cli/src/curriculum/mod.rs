@@ -30,10 +30,10 @@ use ndarray::Array3;
 use serde::{Deserialize, Deserializer, Serialize};
 
 pub use allocation::{AllocationRow, allocation_row};
-pub use config::{CurriculumConfig, Method};
+pub use config::{ContextScore, CurriculumConfig, Method};
 use events::EventReplay;
 pub use events::{StoredRealization, sample_event};
-use priority::{ContextSignals, Transform, context_distribution};
+use priority::{ContextSignals, context_distribution};
 use progress::LearningProgress;
 use ring::Ring;
 
@@ -442,27 +442,11 @@ impl State {
     /// The method's context score (the `score` signal of the one context-distribution function).
     fn context_score(&self, ctx: usize) -> Option<f64> {
         let buffer = self.scores[ctx].slots();
-        match self.config.method {
-            Method::Baseline => None,
-            Method::Psc | Method::QcMean | Method::Plr => score::buffer_mean(buffer),
-            Method::EmpiricalCvar => score::upper_tail_mean(buffer, self.alpha),
-            Method::Lp => self.progress.progress(ctx),
-        }
-    }
-
-    /// The method's transform of signals into a distribution.
-    fn transform(&self) -> Transform {
-        let c = &self.config;
-        match c.method {
-            Method::Baseline => Transform::Uniform,
-            Method::Plr => Transform::RankStaleness { beta: c.plr_beta, rho: c.plr_rho },
-            Method::Lp => Transform::Softmax { beta: c.lp_beta },
-            Method::Psc | Method::QcMean | Method::EmpiricalCvar => Transform::SafetyMixture {
-                epsilon: c.epsilon,
-                lambda_score: c.lambda_score,
-                lambda_staleness: c.lambda_staleness,
-                lambda_coverage: c.lambda_coverage,
-            },
+        match self.config.method.context_score() {
+            ContextScore::None => None,
+            ContextScore::BufferMean => score::buffer_mean(buffer),
+            ContextScore::UpperTailMean => score::upper_tail_mean(buffer, self.alpha),
+            ContextScore::Progress => self.progress.progress(ctx),
         }
     }
 
@@ -479,7 +463,7 @@ impl State {
                 }
             })
             .collect();
-        context_distribution(&self.support(tau), &signals, self.transform())
+        context_distribution(&self.support(tau), &signals, self.config.transform())
     }
 
     fn check_iteration(
