@@ -51,10 +51,16 @@ def _stand(events: dict | None, nominal_start: bool, num_envs: int = NUM_ENVS):
             return s, (q[:, 2] - ground, jnp.linalg.norm(s.data.qvel[:, :3], axis=-1), out.terminated)
         return jax.lax.scan(one, state, None, length=CHUNK)
 
-    state = env.init(jax.random.PRNGKey(3), plan)
-    if nominal_start:  # the default pose at rest, upright, just above the ground (no reset noise)
-        q = state.data.qpos.at[:, 3:7].set(jnp.array([1.0, 0.0, 0.0, 0.0])).at[:, 7:].set(env._default)
-        state = state.replace(data=state.data.replace(qpos=q, qvel=jnp.zeros_like(state.data.qvel)))
+    # Jitted: one compile of the reset instead of a few hundred eager ones (one per op and shape).
+    @jax.jit
+    def start(key):
+        state = env.init(key, plan)
+        if nominal_start:  # the default pose at rest, upright, just above the ground (no reset noise)
+            q = state.data.qpos.at[:, 3:7].set(jnp.array([1.0, 0.0, 0.0, 0.0])).at[:, 7:].set(env._default)
+            state = state.replace(data=state.data.replace(qpos=q, qvel=jnp.zeros_like(state.data.qvel)))
+        return state
+
+    state = start(jax.random.PRNGKey(3))
     heights, speeds, terminated = [], [], []
     for _ in range(-(-STEPS // CHUNK)):
         state, (h, v, t) = chunk(state)
