@@ -66,11 +66,16 @@ def test_a_robot_at_the_end_of_the_walk_stands_and_one_past_the_edge_falls():
     assert edge_x - centre[0] - RESET_POS_XY > REACH  # half a tile + the border − the spawn jitter
     xs = np.array([centre[0] + REACH, edge_x + 1.0], np.float32)
     plan = uniform_plan(tuple(env.dims))
-    state = env.init(jax.random.PRNGKey(0), plan)
-    q = state.data.qpos
-    q = q.at[:, 0].set(jnp.asarray(xs)).at[:, 1].set(float(centre[1])).at[:, 2].set(0.62)
-    q = q.at[:, 3:7].set(jnp.array([1.0, 0.0, 0.0, 0.0])).at[:, 7:].set(env._default)
-    state = state.replace(data=state.data.replace(qpos=q, qvel=jnp.zeros_like(state.data.qvel)))
+
+    @jax.jit  # one compile of the reset, not one per eager op
+    def start(key):
+        state = env.init(key, plan)
+        q = state.data.qpos
+        q = q.at[:, 0].set(jnp.asarray(xs)).at[:, 1].set(float(centre[1])).at[:, 2].set(0.62)
+        q = q.at[:, 3:7].set(jnp.array([1.0, 0.0, 0.0, 0.0])).at[:, 7:].set(env._default)
+        return state.replace(data=state.data.replace(qpos=q, qvel=jnp.zeros_like(state.data.qvel)))
+
+    state = start(jax.random.PRNGKey(0))
     zeros = jnp.zeros((2, env.action_size))
 
     @jax.jit
