@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -49,6 +51,29 @@ def psc() -> Path:
 @pytest.fixture(scope="session")
 def repo() -> Path:
     return REPO
+
+
+# The tests that need a trained quickstart run (train's run dir, SIGKILL/resume's uninterrupted
+# reference, eval, export, play) share one: they run in one xdist worker (make's --dist loadgroup),
+# which trains it once, instead of one `psc train` each (docs/testing.md).
+QUICKSTART_RUN = pytest.mark.xdist_group("quickstart_run")
+QUICKSTART_RUN_ARGS = ("--set", "run.iterations=5", "--set", "run.checkpoint_every=2")
+
+
+@pytest.fixture(scope="session")
+def quickstart_run_trained(psc, tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess]:
+    """(run dir, the finished process) of `psc train --config configs/quickstart.toml` with
+    QUICKSTART_RUN_ARGS, trained once per process. Read it only: `quickstart_run` is a copy."""
+    run = tmp_path_factory.mktemp("quickstart_run") / "run"
+    proc = run_psc(psc, "train", "--config", str(REPO / "configs/quickstart.toml"), "--out", str(run),
+                   "--venv", sys.prefix, *QUICKSTART_RUN_ARGS)
+    return run, proc
+
+
+@pytest.fixture
+def quickstart_run(quickstart_run_trained, tmp_path) -> Path:
+    """This test's own copy (tmp_path/run) of the quickstart run of `quickstart_run_trained`."""
+    return Path(shutil.copytree(quickstart_run_trained[0], tmp_path / "run"))
 
 
 def run_psc(psc: Path, *args: str, cwd: Path | None = None, env: dict | None = None,

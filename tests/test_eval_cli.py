@@ -1,4 +1,4 @@
-"""`psc eval` driving the real JAX evaluation (quickstart run trained for one iteration, CPU).
+"""`psc eval` driving the real JAX evaluation (the shared quickstart run of five iterations, CPU).
 
 The evaluation protocol itself is tested in jax_pipeline/tests/test_eval_*.py; here: the binary
 finds the run's last checkpoint, verifies it, calls jax_pipeline.api.evaluate and prints the table,
@@ -12,7 +12,7 @@ import sys
 
 import pytest
 
-from conftest import run_psc
+from conftest import QUICKSTART_RUN, run_psc
 
 
 def _pipeline_ready() -> str | None:
@@ -30,17 +30,16 @@ VENV = ["--venv", sys.prefix]
 
 
 @pytest.mark.slow  # the real JAX pipeline: XLA compiles
-def test_psc_eval_quickstart(psc, repo, tmp_path):
-    run = tmp_path / "run"
-    run_psc(psc, "train", "--config", str(repo / "configs/quickstart.toml"), "--out", str(run), *VENV,
-            "--set", "run.iterations=1", "--set", "run.checkpoint_every=1")
+@QUICKSTART_RUN
+def test_psc_eval_quickstart(psc, tmp_path, quickstart_run):
+    run = quickstart_run  # 5 iterations, checkpoints at 2, 4 and 5
     proc = run_psc(psc, "eval", str(run), *VENV, "--set", "eval.steps=100")
     lines = proc.stdout.splitlines()  # (MJX may print import notes first)
-    assert any("iter_000001 (iteration 1) — 36 envs × 100 control steps" in line for line in lines), proc.stdout
+    assert any("iter_000005 (iteration 5) — 36 envs × 100 control steps" in line for line in lines), proc.stdout
     for name in ("clean_v1", "clean_v2", "clean_v3", "noise_v1", "noise_v2", "noise_v3"):
         assert any(line.startswith(name) for line in lines), proc.stdout
     summary = json.loads((run / "eval" / "summary.json").read_text())
-    assert summary["checkpoint_id"] == "iter_000001"
+    assert summary["checkpoint_id"] == "iter_000005"
     manifest = json.loads((run / "manifest.json").read_text())
     assert summary["checkpoint_manifest_sha256"] == manifest["last_checkpoint_sha256"]
     assert summary["config"]["eval"]["steps"] == 100
@@ -67,10 +66,10 @@ def test_psc_eval_quickstart(psc, repo, tmp_path):
     # eval/, and cannot be resumed.
     model = tmp_path / "model"
     run_psc(psc, "model", str(run), "--out", str(model), *VENV)
-    state = json.loads((model / "checkpoints/iter_000001/python/state.json").read_text())
-    assert state["params_only"] and not (model / "checkpoints/iter_000001/curriculum.json").exists()
-    full = (run / "checkpoints/iter_000001/python/state.msgpack").stat().st_size
-    assert (model / "checkpoints/iter_000001/python/state.msgpack").stat().st_size < full / 2
+    state = json.loads((model / "checkpoints/iter_000005/python/state.json").read_text())
+    assert state["params_only"] and not (model / "checkpoints/iter_000005/curriculum.json").exists()
+    full = (run / "checkpoints/iter_000005/python/state.msgpack").stat().st_size
+    assert (model / "checkpoints/iter_000005/python/state.msgpack").stat().st_size < full / 2
     assert json.loads((model / "eval/summary.json").read_text()) == summary
     assert json.loads((model / "manifest.json").read_text())["model"] is True
     again = run_psc(psc, "eval", str(model), *VENV, "--set", "eval.steps=100", "--out", str(tmp_path / "e2"))

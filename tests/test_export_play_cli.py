@@ -1,4 +1,4 @@
-"""`psc export` and `psc play` driving the real JAX pipeline (quickstart run, one iteration, CPU).
+"""`psc export` and `psc play` driving the real JAX pipeline (the shared quickstart run of five iterations, CPU).
 
 The export's verification and the renderer are tested in jax_pipeline/tests/test_{export,play}.py;
 here: the binary resolves the run's checkpoint, writes a verified export and a trajectory + MP4,
@@ -14,17 +14,15 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import run_psc
+from conftest import QUICKSTART_RUN, run_psc
 
 VENV = ["--venv", sys.prefix]
 
 
 @pytest.mark.slow  # the real JAX pipeline: XLA compiles
-def test_psc_export_and_play(psc, repo, tmp_path):
-    run = tmp_path / "run"
-    # The same run as test_eval_cli.py: its compiled iteration comes from the persistent cache.
-    run_psc(psc, "train", "--config", str(repo / "configs/quickstart.toml"), "--out", str(run), *VENV,
-            "--set", "run.iterations=1", "--set", "run.checkpoint_every=1")
+@QUICKSTART_RUN
+def test_psc_export_and_play(psc, tmp_path, quickstart_run):
+    run = quickstart_run  # 5 iterations, checkpoints at 2, 4 and 5 (trained once in this worker)
     out = tmp_path / "exports" / "policy"
     proc = run_psc(psc, "export", str(run), "--out", str(out), *VENV)
     assert "verified: onnx.checker passed" in proc.stdout and "1600 observations" in proc.stdout, proc.stdout
@@ -34,7 +32,7 @@ def test_psc_export_and_play(psc, repo, tmp_path):
     manifest = json.loads((run / "manifest.json").read_text())
     prov = doc["provenance"]
     assert prov["config_sha256"] == manifest["config_sha256"]
-    assert prov["checkpoint"] == "iter_000001" and prov["iteration"] == 1
+    assert prov["checkpoint"] == "iter_000005" and prov["iteration"] == 5
     assert prov["checkpoint_manifest_sha256"] == manifest["last_checkpoint_sha256"]
     assert max(doc["verification"]["max_abs_diff"].values()) <= 1e-5
 
@@ -42,9 +40,9 @@ def test_psc_export_and_play(psc, repo, tmp_path):
     before = (out / "policy.onnx").stat().st_mtime_ns
     bad = run_psc(psc, "export", str(run), "--out", str(out), *VENV, check_code=2)
     assert "already exists" in bad.stderr and "Traceback" not in bad.stderr
-    bad = run_psc(psc, "export", str(run), "--out", str(tmp_path / "x"), "--checkpoint", "5", *VENV,
+    bad = run_psc(psc, "export", str(run), "--out", str(tmp_path / "x"), "--checkpoint", "3", *VENV,
                   check_code=2)
-    assert "no complete checkpoint iter_000005" in bad.stderr
+    assert "no complete checkpoint iter_000003" in bad.stderr
     (tmp_path / "file").write_text("")
     bad = run_psc(psc, "export", str(run), "--out", str(tmp_path / "file" / "x"), *VENV, check_code=2)
     assert "cannot create" in bad.stderr

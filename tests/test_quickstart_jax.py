@@ -1,7 +1,9 @@
 """`psc` driving the real JAX pipeline (MJX env + PPO + safety critic) on CPU, quickstart-sized.
 
 Each psc process compiles the jitted iteration once; JAX's persistent cache
-(JAX_COMPILATION_CACHE_DIR, set by the Makefile) makes the later processes cheap.
+(JAX_COMPILATION_CACHE_DIR, set by the Makefile) makes the later processes cheap. The run dir test
+and the SIGKILL test's uninterrupted reference are one run, conftest's `quickstart_run_trained`
+(shared with test_eval_cli.py and test_export_play_cli.py in one xdist group).
 """
 
 from __future__ import annotations
@@ -20,10 +22,9 @@ import pytest
 from jax_pipeline import api  # noqa: F401
 from jax_pipeline.env import RoughTerrainEnv  # noqa: F401
 
-from conftest import read_jsonl, run_psc, without_timing
+from conftest import QUICKSTART_RUN, QUICKSTART_RUN_ARGS, read_jsonl, run_psc, without_timing
 
 VENV = ["--venv", sys.prefix]
-SHORT = ["--set", "run.iterations=3", "--set", "run.checkpoint_every=2"]
 
 
 def train_args(repo, out, *extra):
@@ -36,22 +37,22 @@ def comparable(lines):
 
 
 @pytest.mark.slow  # the real JAX pipeline: XLA compiles
-def test_train_quickstart_writes_the_run_dir(psc, repo, tmp_path):
-    run = tmp_path / "run"
-    proc = run_psc(psc, *train_args(repo, run, *SHORT))
-    assert "iter 3/3" in proc.stderr
+@QUICKSTART_RUN
+def test_train_quickstart_writes_the_run_dir(psc, quickstart_run_trained):
+    run, proc = quickstart_run_trained  # QUICKSTART_RUN_ARGS: 5 iterations, a checkpoint every 2
+    assert "iter 5/5" in proc.stderr
     metrics = read_jsonl(run / "metrics.jsonl")
-    assert [m["iteration"] for m in metrics] == [0, 1, 2]
+    assert [m["iteration"] for m in metrics] == [0, 1, 2, 3, 4]
     for m in metrics:
         for key in ("loss/policy", "loss/value", "loss/safety", "ppo/kl", "episode/return"):
             assert key in m and math.isfinite(m[key]), (key, m)
         assert m["python_seconds"] > 0 and m["rust_seconds"] >= 0
-    assert (run / "checkpoints/iter_000002/python").is_dir()
-    assert (run / "checkpoints/iter_000003/curriculum.json").is_file()
+    assert (run / "checkpoints/iter_000002/python").is_dir() and (run / "checkpoints/iter_000004/python").is_dir()
+    assert (run / "checkpoints/iter_000005/curriculum.json").is_file()
     manifest = json.loads((run / "manifest.json").read_text())
-    assert manifest["finished"] and manifest["last_checkpoint"] == "checkpoints/iter_000003"
+    assert manifest["finished"] and manifest["last_checkpoint"] == "checkpoints/iter_000005"
     episodes = read_jsonl(run / "episodes.jsonl")
-    assert episodes, "32 envs × 3 s episodes × 3 iterations complete some episodes"
+    assert episodes, "32 envs × 3 s episodes × 5 iterations complete some episodes"
     for ep in episodes:
         assert 0 <= ep["terrain_type"] < 6 and 0 <= ep["level"] < 3 and 0 <= ep["bucket"] < 3
         assert set(ep["events"]) == {"friction", "base_mass", "base_com", "push"}
@@ -59,16 +60,16 @@ def test_train_quickstart_writes_the_run_dir(psc, repo, tmp_path):
 
     acc = EventAccumulator(str(run / "tb"))
     acc.Reload()
-    assert [e.step for e in acc.Scalars("loss/value")] == [0, 1, 2]
+    assert [e.step for e in acc.Scalars("loss/value")] == [0, 1, 2, 3, 4]
     info = run_psc(psc, "info", str(run)).stdout
-    assert "3/3 iterations" in info and "checksums ok" in info
+    assert "5/5 iterations" in info and "checksums ok" in info
 
 
 @pytest.mark.slow  # the real JAX pipeline: XLA compiles
-def test_sigkill_then_resume_is_bitwise_identical(psc, repo, tmp_path):
-    extra = ["--set", "run.iterations=5", "--set", "run.checkpoint_every=2"]
-    straight = tmp_path / "straight"
-    run_psc(psc, *train_args(repo, straight, *extra))
+@QUICKSTART_RUN
+def test_sigkill_then_resume_is_bitwise_identical(psc, repo, tmp_path, quickstart_run_trained):
+    extra = QUICKSTART_RUN_ARGS
+    straight, _ = quickstart_run_trained  # the same `psc train`, not interrupted
 
     run = tmp_path / "killed"
     env = dict(os.environ, PSC_PROGRESS="plain")
