@@ -105,6 +105,10 @@ pub struct KeySpec {
     /// `enum` and `string[]`: the valid spellings.
     #[serde(default)]
     pub values: Vec<String>,
+    /// Instead of `values`: the file whose names are the valid spellings, so that they are written
+    /// once (`"env/event_payloads.json"`: the env's event table, [`super::EVENT_PAYLOAD_SIZES`]).
+    #[serde(default)]
+    pub values_from: Option<String>,
     /// Lists: exact length.
     #[serde(default)]
     pub len: Option<usize>,
@@ -206,7 +210,25 @@ impl Schema {
     /// Parse a schema file and check that it is coherent (every rule has a check, ranges parse,
     /// every default passes its own key's checks).
     pub fn parse(text: &str) -> Result<Schema, String> {
-        let schema: Schema = toml::from_str(text).map_err(|e| format!("{SCHEMA_PATH}: {e}"))?;
+        let mut schema: Schema = toml::from_str(text).map_err(|e| format!("{SCHEMA_PATH}: {e}"))?;
+        for k in &mut schema.keys {
+            let Some(source) = &k.values_from else { continue };
+            if !k.values.is_empty() {
+                return Err(format!("{SCHEMA_PATH}: {} has both values and values_from", k.name));
+            }
+            k.values = match source.as_str() {
+                "env/event_payloads.json" => {
+                    super::EVENT_PAYLOAD_SIZES.iter().map(|(n, _)| n.clone()).collect()
+                }
+                other => {
+                    return Err(format!(
+                        "{SCHEMA_PATH}: {}: values_from {other:?} is not a known table \
+                         (\"env/event_payloads.json\")",
+                        k.name
+                    ));
+                }
+            };
+        }
         let mut seen = std::collections::BTreeSet::new();
         for k in &schema.keys {
             if !seen.insert(k.name.as_str()) {
@@ -944,6 +966,8 @@ mod tests {
     #[test]
     fn replayable_events_are_the_envs_event_table() {
         let spec = SCHEMA.key("env.events.replayable").expect("entry");
+        // Written once: the schema names the env's table instead of listing the events again.
+        assert_eq!(spec.values_from.as_deref(), Some("env/event_payloads.json"));
         let env: Vec<&str> =
             crate::config::EVENT_PAYLOAD_SIZES.iter().map(|(n, _)| n.as_str()).collect();
         let schema: Vec<&str> = spec.values.iter().map(String::as_str).collect();
