@@ -97,3 +97,22 @@ def test_a_section_takes_no_default_of_its_own_and_no_key_the_schema_lacks():
         hidden: tuple[int, ...]
 
     assert _Part() == _Part(clip=0.2, hidden=(512, 256, 128))
+
+
+def test_the_reward_section_takes_its_fields_from_the_schema(repo):
+    """[env.rewards] declares no field: one per `env.rewards.*` key of the schema, in its order,
+    with its type and default; a class that also declares fields is refused."""
+    import dataclasses
+
+    import pytest
+
+    keys = [k for k in _schema_keys(repo) if k["name"].startswith("env.rewards.")]
+    fields = dataclasses.fields(pyconfig.RewardConfig)
+    assert [f.name for f in fields] == [k["name"].removeprefix("env.rewards.") for k in keys]
+    assert all(f.type is float for f in fields)
+    assert [getattr(pyconfig.RewardConfig(), f.name) for f in fields] == [k["default"] for k in keys]
+
+    with pytest.raises(TypeError, match="takes its fields from config_schema.toml"):
+        @pyconfig.schema_section("env.rewards", fields_from_schema=True)
+        class _Declared:
+            lin_vel_z: float

@@ -315,21 +315,76 @@ pub struct CommandConfig {
     pub law: String,
 }
 
-/// `[env.rewards]`: reward-term weights (per second; each term is multiplied by weight × dt).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct RewardConfig {
-    pub track_lin_vel_xy: f64,
-    pub track_ang_vel_z: f64,
-    pub lin_vel_z: f64,
-    pub ang_vel_xy: f64,
-    pub joint_torques: f64,
-    pub joint_acc: f64,
-    pub action_rate: f64,
-    pub feet_air_time: f64,
-    pub undesired_contacts: f64,
-    pub tracking_std: f64,
-    pub feet_air_time_threshold: f64,
+/// `[env.rewards]`: reward-term weights (per second; each term is multiplied by weight × dt), by
+/// name, in the schema's order. `psc` reads none of them, it hands them to the env; so the names
+/// are the schema's `env.rewards.*` keys and are written nowhere else in Rust: a new term's weight
+/// is one schema entry (docs/contributing.md "Add a reward term").
+#[derive(Debug, Clone, PartialEq)]
+pub struct RewardConfig(Vec<(&'static str, f64)>);
+
+/// The `env.rewards.*` key names of the schema, in its order.
+static REWARD_KEYS: std::sync::LazyLock<Vec<&'static str>> = std::sync::LazyLock::new(|| {
+    schema::SCHEMA
+        .keys
+        .iter()
+        .filter_map(|k| k.name.strip_prefix("env.rewards."))
+        .map(|n| &*Box::leak(n.to_owned().into_boxed_str()))
+        .collect()
+});
+
+impl RewardConfig {
+    /// The weight (or parameter) `name`, `None` for a name the schema does not have.
+    pub fn get(&self, name: &str) -> Option<f64> {
+        self.0.iter().find(|(n, _)| *n == name).map(|(_, v)| *v)
+    }
+}
+
+impl Serialize for RewardConfig {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeMap as _;
+        let mut map = serializer.serialize_map(Some(self.0.len()))?;
+        for (name, value) in &self.0 {
+            map.serialize_entry(name, value)?;
+        }
+        map.end()
+    }
+}
+
+impl<'de> Deserialize<'de> for RewardConfig {
+    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        struct Weights;
+        impl<'de> serde::de::Visitor<'de> for Weights {
+            type Value = RewardConfig;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a table of reward-term weights")
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(
+                self,
+                mut map: A,
+            ) -> Result<RewardConfig, A::Error> {
+                let keys: &'static [&'static str] =
+                    std::sync::LazyLock::force(&REWARD_KEYS).as_slice();
+                let mut values: Vec<Option<f64>> = vec![None; keys.len()];
+                while let Some(name) = map.next_key::<String>()? {
+                    let Some(i) = keys.iter().position(|k| *k == name) else {
+                        return Err(serde::de::Error::unknown_field(&name, keys));
+                    };
+                    if values[i].is_some() {
+                        return Err(serde::de::Error::duplicate_field(keys[i]));
+                    }
+                    values[i] = Some(map.next_value()?);
+                }
+                keys.iter()
+                    .zip(values)
+                    .map(|(k, v)| {
+                        v.map(|v| (*k, v)).ok_or_else(|| serde::de::Error::missing_field(k))
+                    })
+                    .collect::<Result<_, _>>()
+                    .map(RewardConfig)
+            }
+        }
+        deserializer.deserialize_map(Weights)
+    }
 }
 
 /// `[env.safety]`: the safety cost c_t = c_ori + c_dist + c_und (paper Sec. 3).
@@ -930,6 +985,38 @@ mod tests {
         let e = r.expect_err("expected an error");
         assert_eq!(crate::error::exit_code_for(&e), crate::error::EXIT_BAD_INPUT, "{e:#}");
         format!("{e:#}")
+    }
+
+    #[test]
+    fn reward_weights_are_the_schemas_keys_in_its_order() {
+        let names: Vec<&str> = schema::SCHEMA
+            .keys
+            .iter()
+            .filter_map(|k| k.name.strip_prefix("env.rewards."))
+            .collect();
+        let r = RewardConfig::default();
+        assert_eq!(r.0.iter().map(|(n, _)| *n).collect::<Vec<_>>(), names);
+        assert_eq!(r.get("lin_vel_z"), Some(-2.0));
+        assert_eq!(r.get("lin_vel_zz"), None);
+        // Written in the schema's order whatever the order read; a round trip is the identity.
+        let shuffled: RewardConfig =
+            toml::from_str("tracking_std = 0.25\nlin_vel_z = -1.0\ntrack_lin_vel_xy = 1.0\ntrack_ang_vel_z = 0.5\nang_vel_xy = -0.05\njoint_torques = -1e-5\njoint_acc = -2.5e-7\naction_rate = -0.01\nfeet_air_time = 0.125\nundesired_contacts = -1.0\nfeet_air_time_threshold = 0.5\n")
+                .expect("parses");
+        assert_eq!(shuffled.0.iter().map(|(n, _)| *n).collect::<Vec<_>>(), names);
+        assert_eq!(
+            (shuffled.get("tracking_std"), shuffled.get("lin_vel_z")),
+            (Some(0.25), Some(-1.0))
+        );
+        let text = toml::to_string(&shuffled).expect("writes");
+        assert_eq!(toml::from_str::<RewardConfig>(&text).expect("reads"), shuffled);
+        // An unknown or a missing name is serde's error, as for the typed sections.
+        let e = toml::from_str::<RewardConfig>("wind = 1.0").expect_err("unknown");
+        assert!(
+            e.to_string().contains("unknown field `wind`, expected one of `track_lin_vel_xy`"),
+            "{e}"
+        );
+        let e = toml::from_str::<RewardConfig>("lin_vel_z = 1.0").expect_err("missing");
+        assert!(e.to_string().contains("missing field `track_lin_vel_xy`"), "{e}");
     }
 
     #[test]

@@ -78,13 +78,32 @@ def _is_section(tp: Any) -> bool:
     return all(dataclasses.is_dataclass(m) for m in members)
 
 
-def schema_section(prefix: str) -> Callable[[type], type]:
+_SCALAR_TYPES = {"float": float, "int": int, "bool": bool, "string": str}
+
+
+def schema_section(prefix: str, *, fields_from_schema: bool = False) -> Callable[[type], type]:
     """A frozen dataclass of the config section ``prefix`` ("" = the top level) whose fields take
     their defaults from the schema: a field without an entry, or a key field with a default of its
     own (defaults are written only in the schema), is an error at import. A section field keeps its
-    own default: ``field(default_factory=…)``, or ``None`` for an optional section."""
+    own default: ``field(default_factory=…)``, or ``None`` for an optional section.
+
+    ``fields_from_schema``: the class declares no fields; every scalar key of the section in the
+    schema becomes one, in the schema's order (``[env.rewards]``: a new weight is one schema
+    entry)."""
 
     def wrap(cls: type) -> type:
+        if fields_from_schema:
+            if cls.__dict__.get("__annotations__"):
+                raise TypeError(f"config.py: [{prefix}] takes its fields from {SCHEMA_PATH.name}; "
+                                "it declares none")
+            annotations: dict[str, type] = {}
+            for dotted, key in SCHEMA_KEYS.items():
+                name = dotted.removeprefix(f"{prefix}.")
+                if dotted.startswith(f"{prefix}.") and "." not in name:
+                    if key["type"] not in _SCALAR_TYPES:
+                        raise TypeError(f"config.py: {dotted} ({key['type']}) is not a scalar key")
+                    annotations[name] = _SCALAR_TYPES[key["type"]]
+            cls.__annotations__ = annotations
         for name, tp in typing.get_type_hints(cls).items():
             dotted = f"{prefix}.{name}" if prefix else name
             if _is_section(tp):
@@ -156,21 +175,11 @@ class CommandConfig:
     law: str
 
 
-@schema_section("env.rewards")
+@schema_section("env.rewards", fields_from_schema=True)
 class RewardConfig:
-    """Reward-term weights (per second: each term is multiplied by weight × dt)."""
-
-    track_lin_vel_xy: float
-    track_ang_vel_z: float
-    lin_vel_z: float
-    ang_vel_xy: float
-    joint_torques: float
-    joint_acc: float
-    action_rate: float
-    feet_air_time: float
-    undesired_contacts: float
-    tracking_std: float
-    feet_air_time_threshold: float
+    """Reward-term weights (per second: each term is multiplied by weight × dt) and the terms'
+    parameters: one field per ``env.rewards.*`` key of the schema (``env/rewards.py`` reads them
+    by name)."""
 
 
 @schema_section("env.safety")
