@@ -324,20 +324,9 @@ pub struct RewardConfig(Vec<(&'static str, f64)>);
 
 /// The `env.rewards.*` key names of the schema, in its order.
 static REWARD_KEYS: std::sync::LazyLock<Vec<&'static str>> = std::sync::LazyLock::new(|| {
-    schema::SCHEMA
-        .keys
-        .iter()
-        .filter_map(|k| k.name.strip_prefix("env.rewards."))
-        .map(|n| &*Box::leak(n.to_owned().into_boxed_str()))
-        .collect()
+    let schema: &'static schema::Schema = std::sync::LazyLock::force(&schema::SCHEMA);
+    schema.keys.iter().filter_map(|k| k.name.strip_prefix("env.rewards.")).collect()
 });
-
-impl RewardConfig {
-    /// The weight (or parameter) `name`, `None` for a name the schema does not have.
-    pub fn get(&self, name: &str) -> Option<f64> {
-        self.0.iter().find(|(n, _)| *n == name).map(|(_, v)| *v)
-    }
-}
 
 impl Serialize for RewardConfig {
     fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
@@ -554,22 +543,6 @@ pub struct DistillConfig {
 /// first, [`Config::load_over`]).
 pub const SECTION_LEGACY_DEFAULTS: &[(&str, &str)] = &[("distill.scan_noise_model", "\"legacy\"")];
 
-/// Fill the [`SECTION_LEGACY_DEFAULTS`] of the sections `value` has (see there).
-fn fill_section_legacy(value: &mut toml::Value) {
-    for (key, literal) in SECTION_LEGACY_DEFAULTS {
-        let (section, last) = key.rsplit_once('.').unwrap_or(("", key));
-        let node =
-            section.split('.').try_fold(&mut *value, |n, part| n.as_table_mut()?.get_mut(part));
-        if let Some(table) = node.and_then(|n| n.as_table_mut())
-            && !table.contains_key(last)
-            && let Ok(mut parsed) = format!("v = {literal}").parse::<toml::Table>()
-            && let Some(v) = parsed.remove("v")
-        {
-            table.insert(last.to_string(), v);
-        }
-    }
-}
-
 /// Keys added after runs were trained and shipped, with the value that reproduces those runs'
 /// behaviour. A run directory's `config.resolved.toml` lists every key its `psc` knew; one that
 /// lacks a key below was trained before it existed, so [`Config::load_run`] fills in the old value
@@ -581,15 +554,21 @@ pub const LEGACY_DEFAULTS: &[(&str, &str)] = &[
     ("eval.pushes", "true"),
 ];
 
-/// Fill the [`LEGACY_DEFAULTS`] a run's resolved config lacks (see there).
-fn fill_legacy(value: &mut toml::Value) {
-    for (key, literal) in LEGACY_DEFAULTS {
+/// Fill each `(key, literal)` of `table` that `value` lacks (a TOML literal: the old behaviour's
+/// value). `create_sections`: a missing section is made (a run's keys, [`LEGACY_DEFAULTS`]); else
+/// only the sections `value` has get their keys (an optional section's, [`SECTION_LEGACY_DEFAULTS`]).
+fn fill_absent(value: &mut toml::Value, table: &[(&str, &str)], create_sections: bool) {
+    for (key, literal) in table {
         let (sections, last) = key.rsplit_once('.').unwrap_or(("", key));
         let mut node = Some(&mut *value);
         for part in sections.split('.').filter(|p| !p.is_empty()) {
-            node = node
-                .and_then(|n| n.as_table_mut())
-                .map(|t| t.entry(part).or_insert_with(|| toml::Value::Table(toml::Table::new())));
+            node = node.and_then(|n| n.as_table_mut()).and_then(|t| {
+                if create_sections {
+                    Some(t.entry(part).or_insert_with(|| toml::Value::Table(toml::Table::new())))
+                } else {
+                    t.get_mut(part)
+                }
+            });
         }
         if let Some(table) = node.and_then(|n| n.as_table_mut())
             && !table.contains_key(last)
@@ -599,6 +578,11 @@ fn fill_legacy(value: &mut toml::Value) {
             table.insert(last.to_string(), v);
         }
     }
+}
+
+/// Fill the [`LEGACY_DEFAULTS`] a run's resolved config lacks (see there).
+fn fill_legacy(value: &mut toml::Value) {
+    fill_absent(value, LEGACY_DEFAULTS, true);
 }
 
 impl Config {
@@ -648,12 +632,17 @@ impl Config {
                 path.display()
             )));
         }
-        // A new student gets the current height-scan noise model unless the file names one; a
-        // `[distill]` section read back without the key (an older run's) keeps the legacy one.
-        if let Some(toml::Value::Table(d)) = overlay.get_mut("distill")
-            && let Some(default) = schema::lookup(&schema::DEFAULTS, "distill.scan_noise_model")
-        {
-            d.entry("scan_noise_model").or_insert_with(|| default.clone());
+        // A new student gets today's default of every [`SECTION_LEGACY_DEFAULTS`] key its file
+        // leaves out; a `[distill]` section read back without one (an older run's) keeps the old
+        // value.
+        if let Some(toml::Value::Table(d)) = overlay.get_mut("distill") {
+            for (key, _) in SECTION_LEGACY_DEFAULTS {
+                if let Some(last) = key.strip_prefix("distill.")
+                    && let Some(default) = schema::lookup(&schema::DEFAULTS, key)
+                {
+                    d.entry(last).or_insert_with(|| default.clone());
+                }
+            }
         }
         let mut merged = toml::Value::Table(parse(base, "the teacher's config.resolved.toml")?);
         fill_legacy(&mut merged);
@@ -687,7 +676,7 @@ impl Config {
             apply_override(&mut value, schema, ov)?;
         }
         check_keys(&value, schema, "")?;
-        fill_section_legacy(&mut value);
+        fill_absent(&mut value, SECTION_LEGACY_DEFAULTS, false);
         schema::fill_config_defaults(&mut value);
         let cfg: Config = serde_path_to_error::deserialize(value).map_err(|e| {
             let path = e.path().to_string();
@@ -994,17 +983,18 @@ mod tests {
             .iter()
             .filter_map(|k| k.name.strip_prefix("env.rewards."))
             .collect();
+        let get = |r: &RewardConfig, name: &str| r.0.iter().find(|(n, _)| *n == name).map(|p| p.1);
         let r = RewardConfig::default();
         assert_eq!(r.0.iter().map(|(n, _)| *n).collect::<Vec<_>>(), names);
-        assert_eq!(r.get("lin_vel_z"), Some(-2.0));
-        assert_eq!(r.get("lin_vel_zz"), None);
+        assert_eq!(get(&r, "lin_vel_z"), Some(-2.0));
+        assert_eq!(get(&r, "lin_vel_zz"), None);
         // Written in the schema's order whatever the order read; a round trip is the identity.
         let shuffled: RewardConfig =
             toml::from_str("tracking_std = 0.25\nlin_vel_z = -1.0\ntrack_lin_vel_xy = 1.0\ntrack_ang_vel_z = 0.5\nang_vel_xy = -0.05\njoint_torques = -1e-5\njoint_acc = -2.5e-7\naction_rate = -0.01\nfeet_air_time = 0.125\nundesired_contacts = -1.0\nfeet_air_time_threshold = 0.5\n")
                 .expect("parses");
         assert_eq!(shuffled.0.iter().map(|(n, _)| *n).collect::<Vec<_>>(), names);
         assert_eq!(
-            (shuffled.get("tracking_std"), shuffled.get("lin_vel_z")),
+            (get(&shuffled, "tracking_std"), get(&shuffled, "lin_vel_z")),
             (Some(0.25), Some(-1.0))
         );
         let text = toml::to_string(&shuffled).expect("writes");
