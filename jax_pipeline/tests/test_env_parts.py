@@ -399,6 +399,11 @@ def test_observation_layout_and_noise():
     dev = np.abs(noisy[:, :48])
     assert np.all(dev <= width + 1e-6) and np.all(dev.max(0)[width > 0] > 0.9 * width[width > 0])
     assert np.all(noisy[:, 48:] <= 1.0) and noisy[:, 48:].min() < 0.8  # ±0.2 noise, re-clipped to 1
+    # The evaluation passes the scale as a traced value (one program for all conditions): at 0 the
+    # observation is exactly the clean one, at 2 exactly the constant-scale program's.
+    traced = jax.jit(lambda k, c, s: observations.corrupt(k, c, s))
+    assert jnp.array_equal(traced(jax.random.PRNGKey(0), clean, jnp.float32(0.0)), clean)
+    assert np.array_equal(np.asarray(traced(jax.random.PRNGKey(0), clean, jnp.float32(2.0))), noisy)
 
 
 def test_contact_forces_match_mujoco_contact_force():

@@ -96,9 +96,10 @@ def test_two_policies_identical_assignment(checkpoints, tmp_path):
     cfg, ckpt, session = checkpoints[13]
     ev = rollout.Evaluator(cfg, ckpt / "python")
     cond = grid.conditions(cfg)[2]  # clean_v3
-    program = ev._program(cond.noise_scale)
-    state = program.init(jax.random.PRNGKey(cfg.eval.seed), program.plan, cond.eval_assignment())
-    state, rec = program.chunk(ev.params, state, program.plan)
+    program = ev._program()
+    scale = np.float32(cond.noise_scale)
+    state = program.init(jax.random.PRNGKey(cfg.eval.seed), program.plan, cond.eval_assignment(), scale)
+    state, rec = program.chunk(ev.params, state, program.plan, scale)
     assert np.asarray(rec["terminated"] | rec["truncated"]).any(), "some envs were reset"
     assert np.array_equal(np.asarray(state.context.level), cond.level)
     assert np.array_equal(np.asarray(state.context.terrain_type), cond.terrain_type)

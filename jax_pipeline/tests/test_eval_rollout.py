@@ -92,3 +92,40 @@ def test_run_without_safety_critic(tmp_path):
     assert not ev.has_safety_critic
     streams = ev.run(grid.conditions(cfg)[0])
     assert not streams["score_cvar"].any() and not streams["score_mean"].any()
+
+
+def test_params_load_whatever_the_rest_of_the_saved_state_holds(tmp_path):
+    """Evaluation reads the parameters only. A checkpoint whose state differs after them (another
+    MuJoCo's mjx.Data fields, say) still loads, with the same params; one whose params subtree
+    differs is refused."""
+    cfg = toy_cfg()
+    session, path = saved_state(cfg, tmp_path, 13)
+    meta_file = path / "state.json"
+    meta = json.loads(meta_file.read_text())
+    original = dict(meta)
+    # One more env-state leaf: the treedef gains a `*` in its last node, and the leaf list an entry.
+    meta["treedef"] = meta["treedef"][: meta["treedef"].rindex("*")] + "*, *" + meta["treedef"][meta["treedef"].rindex("*") + 1:]
+    meta["leaves"] = meta["leaves"] + [{"shape": [3], "dtype": "float32", "dropped": True}]
+    meta_file.write_text(json.dumps(meta))
+    ev = rollout.Evaluator(cfg, path, make_env=ToyEnv)
+    same = jax.tree.map(lambda a, b: bool(np.array_equal(a, b)), ev.params, session.state.params)
+    assert all(jax.tree.leaves(same))
+    # A params subtree of another shape of tree (a renamed network field) is another model.
+    meta = dict(original, treedef=original["treedef"].replace("'log_std'", "'log_sigma'", 1))
+    assert meta["treedef"] != original["treedef"]
+    meta_file.write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match="different structure"):
+        rollout.Evaluator(cfg, path, make_env=ToyEnv)
+
+
+def test_the_shipped_model_loads_under_this_mujoco():
+    """models/: saved under an older mujoco-mjx, whose mjx.Data had fewer fields; its parameters
+    load (`psc eval`, `psc play`, `psc export` of it). About a second: the env is built, nothing
+    is compiled."""
+    from pathlib import Path
+
+    model = Path(__file__).resolve().parents[2] / "models" / "psc_anymal_d_seed13_it3000"
+    cfg = config.from_toml(model / "config.resolved.toml")
+    params = rollout.load_params(cfg, rollout.training_env(cfg), model / "checkpoints" / "iter_003000" / "python")
+    assert params["policy"]["params"]["mlp"]["hidden_0"]["kernel"].shape == (235, 512)
+    assert params["safety"] is not None

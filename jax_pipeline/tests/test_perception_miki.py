@@ -226,6 +226,24 @@ def test_zero_noise_reads_the_exact_scan():
     assert abs(dev.std() - 0.025) < 0.0008
 
 
+def test_a_traced_noise_scale_reads_what_a_constant_one_does():
+    """Evaluation passes the condition's noise scale as a value (one program for the clean and
+    noisy conditions): both noise models give the constant-scale program's scan, bit for bit."""
+    n = 64
+    qpos = _qpos(n)
+    for d in (D, dataclasses.replace(D, scan_noise_model=config_lib.LEGACY_SCAN_NOISE_MODEL)):
+        state = pl.init_perception(n, d)
+        first = jnp.ones(n, bool)
+        for scale in (0.0, 2.0):
+            const = jax.jit(lambda k, s, f, c=scale, d=d: pl.observe_scan(k, FLAT, qpos, s, f, d, c, 0.02))
+            traced = jax.jit(lambda k, s, f, c, d=d: pl.observe_scan(k, FLAT, qpos, s, f, d, c, 0.02))
+            a, sa = const(jax.random.PRNGKey(3), state, first)
+            b, sb = traced(jax.random.PRNGKey(3), state, first, jnp.float32(scale))
+            assert np.array_equal(np.asarray(a), np.asarray(b)), (d.scan_noise_model, scale)
+            assert all(np.array_equal(np.asarray(x), np.asarray(y))
+                       for x, y in zip(jax.tree.leaves(sa), jax.tree.leaves(sb)))
+
+
 def test_the_scan_stays_in_its_range_and_the_state_is_jittable():
     d = dataclasses.replace(D, scan_mode_probs=(0.0, 0.0, 1.0))
     n = 512

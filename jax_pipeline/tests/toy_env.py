@@ -84,7 +84,7 @@ class ToyEnv:
         pos = 0.1 * jax.random.normal(k_pos, (n, 2))
         return level.astype(jnp.int32), bucket.astype(jnp.int32), command, payload, replayed_slot, pos, ctx
 
-    def init(self, rng, plan: PlanArrays, assignment=None) -> ToyState:
+    def init(self, rng, plan: PlanArrays, assignment=None, noise_scale=None) -> ToyState:  # noqa: ARG002
         n = self.num_envs
         rng, key = jax.random.split(rng)
         level, bucket, command, payload, slot, pos, _ = self._draw_episodes(key, plan, n)
@@ -95,7 +95,7 @@ class ToyEnv:
         obs, critic_obs = self._obs(s)
         return s.replace(obs=obs, critic_obs=critic_obs)
 
-    def step(self, s: ToyState, action, plan: PlanArrays):
+    def step(self, s: ToyState, action, plan: PlanArrays, noise_scale=None):  # noqa: ARG002
         n, d = self.num_envs, self.dims
         pos = s.pos + 0.2 * jnp.tanh(action) * (0.5 + s.payload[:, 0, :1])
         err = jnp.sum(jnp.square(pos - s.command[:, :2]), -1)

@@ -45,14 +45,15 @@ def state_template(cfg: config_lib.Config, env: Any) -> Any:
 
 def make_program(env: Any, cfg: config_lib.Config, tail_count: int, num_steps: int
                  ) -> tuple[Callable, Callable]:
-    """Jitted ``init(key, plan, assignment) -> carry`` and
-    ``chunk(params, carry, plan) -> (carry, records [num_steps, N])`` (evaluation.rollout's contract)."""
+    """Jitted ``init(key, plan, assignment, noise_scale) -> carry`` and
+    ``chunk(params, carry, plan, noise_scale) -> (carry, records [num_steps, N])``
+    (evaluation.rollout's contract; ``noise_scale`` f32[] is the condition's)."""
     d = cfg.distill
-    scale, dt = cfg.env.noise_scale, cfg.env.control_dt
+    dt = cfg.env.control_dt
     n = env.num_envs
 
-    def init(key, plan: PlanArrays, assignment):
-        state = env.init(key, plan, assignment)
+    def init(key, plan: PlanArrays, assignment, noise_scale):
+        state = env.init(key, plan, assignment, noise_scale=noise_scale)
         return (state, student_lib.initial_hidden(n, d.gru_size), perception_lib.init_perception(n, d),
                 jax.random.fold_in(key, 7))
 
@@ -60,14 +61,14 @@ def make_program(env: Any, cfg: config_lib.Config, tail_count: int, num_steps: i
 
     bounds = rollout.tile_bounds(env)
 
-    def chunk(params, carry, plan):
+    def chunk(params, carry, plan, noise_scale):
         def body(c, _):
             state, hidden, percept, key = c
             off = None if bounds is None else rollout.off_tiles_flag(bounds, state)
             key, k_scan = jax.random.split(key)
             first = state.episode.length == 0
             scan, percept = perception_lib.observe_scan(k_scan, env, state.data.qpos, percept, first, d,
-                                                        scale, dt)
+                                                        noise_scale, dt)
             obs = student_lib.student_observation(state.obs, scan)
             action, hidden = student_lib.student_apply(params["student"], obs,
                                                        student_lib.reset_hidden(hidden, first))
@@ -78,7 +79,7 @@ def make_program(env: Any, cfg: config_lib.Config, tail_count: int, num_steps: i
                 cvar, mean = sc.cvar_readout(q, tail_count), sc.mean_readout(q)
             else:
                 cvar = mean = jnp.zeros((n,), jnp.float32)
-            state, out = env.step(state, action, plan)
+            state, out = env.step(state, action, plan, noise_scale=noise_scale)
             record = {
                 "terminated": out.terminated,
                 "truncated": out.truncated,

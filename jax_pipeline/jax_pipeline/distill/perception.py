@@ -92,8 +92,13 @@ def check_model(d: config_lib.DistillConfig) -> None:
                                      f"{config_lib.SCAN_NOISE_MODELS}, got {d.scan_noise_model!r}")
 
 
-def _scaled(d: config_lib.DistillConfig, scale: float) -> dict:
-    prob = lambda p: min(max(p * scale, 0.0), 1.0)  # noqa: E731
+def _scaled(d: config_lib.DistillConfig, scale: float | jax.Array) -> dict:
+    """The magnitudes at ``scale``: a Python number (training: a constant of the program) or a
+    traced f32[] (evaluation: one program for every condition's scale)."""
+    if isinstance(scale, (int, float)):
+        prob = lambda p: min(max(p * scale, 0.0), 1.0)  # noqa: E731
+    else:
+        prob = lambda p: jnp.clip(jnp.float32(p) * scale, 0.0, 1.0)  # noqa: E731
     return {
         "point": d.scan_point_noise_std * scale,
         "offset": jnp.asarray([d.scan_offset_xy_std, d.scan_offset_xy_std, d.scan_offset_z_std]) * scale,

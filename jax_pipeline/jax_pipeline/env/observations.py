@@ -92,10 +92,12 @@ def policy_terms(base_lin_vel, base_ang_vel, projected_gravity, command, joint_p
                             joint_vel, last_action, scan], axis=-1)
 
 
-def corrupt(key: jax.Array, clean: jax.Array, noise_scale: float) -> jax.Array:
+def corrupt(key: jax.Array, clean: jax.Array, noise_scale: float | jax.Array) -> jax.Array:
     """Isaac Lab's additive uniform noise U(−w, w)·noise_scale per term; the height scan is re-clipped
-    to [−1, 1] after the noise (Isaac Lab applies noise before the term's clip)."""
-    if noise_scale == 0.0:
+    to [−1, 1] after the noise (Isaac Lab applies noise before the term's clip). ``noise_scale`` is
+    a Python number (a constant of the program: 0 draws nothing) or a traced f32[] (evaluation's
+    one program for all conditions: at 0 the noise is drawn and is exactly zero)."""
+    if isinstance(noise_scale, (int, float)) and noise_scale == 0.0:
         return clean
     noise = jax.random.uniform(key, clean.shape, minval=-1.0, maxval=1.0) * (_NOISE * noise_scale)
     noisy = clean + noise

@@ -469,8 +469,11 @@ class RoughTerrainEnv:
         obs = observations.corrupt(jax.random.fold_in(state.rng, 1), clean, self.cfg.env.noise_scale)
         return state.replace(events=ev, obs=obs, critic_obs=critic)
 
-    def init(self, rng: jax.Array, plan: PlanArrays, assignment: EvalAssignment | None = None) -> EnvState:
-        """Reset every env. ``assignment`` (evaluation) pins each env's cell and command."""
+    def init(self, rng: jax.Array, plan: PlanArrays, assignment: EvalAssignment | None = None,
+             noise_scale: jax.Array | None = None) -> EnvState:
+        """Reset every env. ``assignment`` (evaluation) pins each env's cell and command;
+        ``noise_scale`` (evaluation: f32[], the condition's) replaces ``env.noise_scale`` for the
+        policy observation (see ``step``)."""
         self._check_plan(plan)
         n = self.num_envs
         if assignment is None:
@@ -491,7 +494,8 @@ class RoughTerrainEnv:
         zeros_a = jnp.zeros((n, self.action_size))
         flags = jnp.zeros((n, 12))
         clean, critic = self._observe(new.qpos, new.qvel, command.command, zeros_a, flags, new.events)
-        obs = observations.corrupt(k_noise, clean, self.cfg.env.noise_scale)
+        scale = self.cfg.env.noise_scale if noise_scale is None else noise_scale
+        obs = observations.corrupt(k_noise, clean, scale)
         return EnvState(data=data, obs=obs, critic_obs=critic, rng=k_next, context=new.context, command=command,
                         events=new.events, episode=new.episode, last_action=zeros_a,
                         air_time=jnp.zeros((n, 4)), contact_flags=flags, pin=pin)
@@ -528,8 +532,12 @@ class RoughTerrainEnv:
             since_push=jnp.where(fire, 0.0, jnp.where(done, ev.since_push, ev.since_push + dt)))
         return ev, qvel
 
-    def step(self, state: EnvState, action: jax.Array, plan: PlanArrays) -> tuple[EnvState, StepOutput]:
-        """One control step for all envs (action f32[N, 12]); done envs are reset inside (auto-reset)."""
+    def step(self, state: EnvState, action: jax.Array, plan: PlanArrays,
+             noise_scale: jax.Array | None = None) -> tuple[EnvState, StepOutput]:
+        """One control step for all envs (action f32[N, 12]); done envs are reset inside (auto-reset).
+        ``noise_scale``: None (training) reads ``env.noise_scale``, a constant of the program; the
+        evaluation passes its condition's scale as a traced f32[], so its clean and noisy
+        conditions share one compiled program."""
         self._check_plan(plan)
         ec = self.cfg.env
         dt, thr = self.control_dt, ec.safety.contact_threshold
@@ -613,7 +621,7 @@ class RoughTerrainEnv:
         data = data.replace(qpos=qpos, qvel=qvel,
                             qacc_warmstart=jnp.where(done[:, None], 0.0, data.qacc_warmstart))
         clean, critic = self._observe(qpos, qvel, command.command, last_action, flags, ev)
-        obs = observations.corrupt(k_noise, clean, ec.noise_scale)
+        obs = observations.corrupt(k_noise, clean, ec.noise_scale if noise_scale is None else noise_scale)
 
         new_state = EnvState(data=data, obs=obs, critic_obs=critic, rng=k_next, context=context, command=command,
                              events=ev, episode=episode, last_action=last_action, air_time=air_time,

@@ -1,7 +1,8 @@
 """Evaluation rollouts of one checkpoint (paper Sec. 3 "Evaluation protocol"; docs/evaluation.md).
 
 For one condition of the grid: the MJX env rebuilt at evaluation size (``cfg.eval.num_envs`` envs,
-episode timeout ``cfg.eval.timeout_s``, policy-observation noise scale of the condition), every env
+episode timeout ``cfg.eval.timeout_s``), the condition's policy-observation noise scale passed to the
+compiled program as a value (so the clean and noisy conditions share one program), every env
 pinned to its cell and command by an :class:`~jax_pipeline.env.types.EvalAssignment` (no terrain
 progression, no command resampling, resets return to the same cell), the checkpoint's policy acting
 deterministically (the Gaussian's mean), and the safety critic read at every visited state
@@ -68,16 +69,16 @@ def off_tiles_flag(bounds: tuple[float, float, float, float], state: Any) -> jax
     return (x < x0) | (x > x1) | (y < y0) | (y > y1)
 
 
-def eval_env_config(cfg: config_lib.Config, noise_scale: float) -> config_lib.Config:
-    """The config of the evaluation env: eval env count, eval timeout, the condition's noise scale,
-    and without interval pushes unless ``eval.pushes`` (their Δv is zeroed; the schedule's draws stay,
-    so the rest of the episode's random stream is the same either way)."""
+def eval_env_config(cfg: config_lib.Config) -> config_lib.Config:
+    """The config of the evaluation env: eval env count, eval timeout, and without interval pushes
+    unless ``eval.pushes`` (their Δv is zeroed; the schedule's draws stay, so the rest of the
+    episode's random stream is the same either way). Its ``env.noise_scale`` stays the trained one:
+    the program takes each condition's noise scale as an argument."""
     events = cfg.env.events if cfg.eval.pushes else dataclasses.replace(cfg.env.events, push_velocity=0.0)
     env = dataclasses.replace(
         cfg.env,
         num_envs=cfg.eval.num_envs,
         episode_length_s=cfg.eval.timeout_s,
-        noise_scale=noise_scale,
         events=events,
     )
     return dataclasses.replace(cfg, env=env)
@@ -133,7 +134,19 @@ def load_params_of(template: Any, state_dir: Path) -> dict:
             f"evaluate: {meta_file} has format {meta.get('format')!r}, expected {ckpt_lib.STATE_FORMAT!r}"
         )
     with_path, treedef = jax.tree_util.tree_flatten_with_path(template)
-    if meta.get("treedef") != ckpt_lib._treedef_text(treedef) or len(meta.get("leaves", [])) != len(with_path):
+    # Only the parameters are read, and they flatten first (the state's leading field): the saved
+    # structure must agree with the template's up to the end of the params subtree. The rest (the
+    # optimizer, and the env state, whose mjx.Data fields change with the MuJoCo version) is not
+    # read, so a model saved under another MuJoCo still evaluates.
+    n_params = len(jax.tree_util.tree_leaves(template.params))
+    if any(p[0] != jax.tree_util.GetAttrKey("params") for p, _ in with_path[:n_params]):
+        raise ckpt_lib.CheckpointError("evaluate: the state template does not flatten its params first")
+    full_text = ckpt_lib._treedef_text(treedef)
+    params_text = ckpt_lib._treedef_text(jax.tree_util.tree_structure(template.params))
+    params_text = params_text.removeprefix("PyTreeDef(").removesuffix(")")
+    at = full_text.find(params_text)
+    if (at < 0 or not str(meta.get("treedef", "")).startswith(full_text[: at + len(params_text)])
+            or len(meta.get("leaves", [])) < n_params):
         raise ckpt_lib.CheckpointError(
             f"evaluate: {state_dir} holds a training state of a different structure than this "
             "config builds — evaluate with the run's own config.resolved.toml"
@@ -158,11 +171,11 @@ def load_params_of(template: Any, state_dir: Path) -> dict:
 
 
 def make_chunk(env: Any, tail_count: int, num_steps: int) -> Callable:
-    """Jitted ``(params, env_state, plan) -> (env_state, records [num_steps, N])``."""
+    """Jitted ``(params, env_state, plan, noise_scale f32[]) -> (env_state, records [num_steps, N])``."""
 
     bounds = tile_bounds(env)
 
-    def chunk(params, env_state, plan):
+    def chunk(params, env_state, plan, noise_scale):
         def body(state, _):
             off = None if bounds is None else off_tiles_flag(bounds, state)
             action = nets.policy_apply(params["policy"], state.obs, deterministic=True)
@@ -172,7 +185,7 @@ def make_chunk(env: Any, tail_count: int, num_steps: int) -> Callable:
                 mean = sc.mean_readout(quantiles)
             else:
                 cvar = mean = jnp.zeros(action.shape[0], jnp.float32)
-            state, out = env.step(state, action, plan)
+            state, out = env.step(state, action, plan, noise_scale=noise_scale)
             # The env's guard against blown-up physics (an extension of the StepOutput contract).
             failure = getattr(out, "physics_failure", None)
             record = {
@@ -224,6 +237,9 @@ def training_env(cfg: config_lib.Config):
 
 
 class _Program(NamedTuple):
+    """``init(key, plan, assignment, noise_scale)`` and ``chunk(params, state, plan, noise_scale)``,
+    jitted; ``noise_scale`` is the condition's (f32[], a value: one program for all conditions)."""
+
     env: Any
     init: Callable
     chunk: Callable
@@ -237,7 +253,10 @@ def _build_program(env: Any, tail_count: int, chunk_steps: int) -> _Program:
 
         init, chunk = student_eval.make_program(env, cfg, tail_count, chunk_steps)
         return _Program(env, init, chunk, uniform_plan(env.dims))
-    return _Program(env, jax.jit(env.init), make_chunk(env, tail_count, chunk_steps), uniform_plan(env.dims))
+    def init(key, plan, assignment, noise_scale):
+        return env.init(key, plan, assignment, noise_scale=noise_scale)
+
+    return _Program(env, jax.jit(init), make_chunk(env, tail_count, chunk_steps), uniform_plan(env.dims))
 
 
 @functools.lru_cache(maxsize=8)
@@ -248,7 +267,8 @@ def _cached_program(canonical_eval_config_json: str, tail_count: int, chunk_step
 
 
 class Evaluator:
-    """One checkpoint's params plus a compiled evaluation program per noise scale.
+    """One checkpoint's params plus the compiled evaluation program (one for all conditions: the
+    noise scale is an argument).
 
     ``make_env(cfg)`` builds an env with the documented interface (default: the MJX
     ``RoughTerrainEnv``); tests may pass a stand-in.
@@ -269,23 +289,21 @@ class Evaluator:
         if cfg.eval.steps < 1:
             raise config_lib.ConfigError(f"eval.steps must be >= 1, got {cfg.eval.steps}")
         self.chunk_steps = max(1, min(chunk_steps, cfg.eval.steps))
-        self._programs: dict[float, _Program] = {}  # only with an injected make_env
+        self._injected: _Program | None = None  # only with an injected make_env
         self.setup_seconds = time.perf_counter() - t0
 
     @property
     def has_safety_critic(self) -> bool:
         return self.params["safety"] is not None
 
-    def _program(self, noise_scale: float) -> _Program:
-        eval_cfg = eval_env_config(self.cfg, noise_scale)
+    def _program(self) -> _Program:
+        eval_cfg = eval_env_config(self.cfg)
         if self._make_env is None:
             program = _cached_program(_env_key(eval_cfg), self.tail_count, self.chunk_steps)
         else:
-            if noise_scale not in self._programs:
-                self._programs[noise_scale] = _build_program(
-                    self._make_env(eval_cfg), self.tail_count, self.chunk_steps
-                )
-            program = self._programs[noise_scale]
+            if self._injected is None:
+                self._injected = _build_program(self._make_env(eval_cfg), self.tail_count, self.chunk_steps)
+            program = self._injected
         if int(program.env.num_envs) != self.cfg.eval.num_envs:
             raise ValueError(f"eval env has {program.env.num_envs} envs, expected {self.cfg.eval.num_envs}")
         return program
@@ -296,13 +314,14 @@ class Evaluator:
         if cond.num_envs != self.cfg.eval.num_envs:
             raise ValueError(f"condition {cond.name} has {cond.num_envs} envs, eval.num_envs is "
                              f"{self.cfg.eval.num_envs}")
-        _, init, chunk, plan = self._program(cond.noise_scale)
-        state = init(jax.random.PRNGKey(self.cfg.eval.seed), plan, cond.eval_assignment())
+        _, init, chunk, plan = self._program()
+        scale = jnp.float32(cond.noise_scale)
+        state = init(jax.random.PRNGKey(self.cfg.eval.seed), plan, cond.eval_assignment(), scale)
         steps = self.cfg.eval.steps
         pieces = {k: [] for k in STREAM_FIELDS}
         done_steps = 0
         while done_steps < steps:
-            state, rec = chunk(self.params, state, plan)
+            state, rec = chunk(self.params, state, plan, scale)
             host = jax.device_get(rec)  # [chunk, N] per field: one transfer per chunk
             for k in STREAM_FIELDS + tuple(f for f in OPTIONAL_FIELDS if f in host):
                 pieces.setdefault(k, []).append(np.asarray(host[k]))
