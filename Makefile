@@ -22,13 +22,18 @@ PSC := $(CARGO_TARGET_DIR)/release/psc
 export PYO3_PYTHON := $(VENV_PY)
 export JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.cache/jax
 
-.PHONY: venv build lint render-deps test-deps demo test test-all test-fast test-rust test-python \
+.PHONY: venv build cargo-build setup system-deps lint render-deps test-deps demo test test-all test-fast test-rust test-python \
 	test-python-fast test-integration test-integration-fast test-slurm slurm-packages clean gpu-bundle
 
 venv: $(VENV)/.installed
 
+# The bare interpreter: what pip installs into and what cargo's pyo3 build reads (so the release
+# build need not wait for pip).
+$(VENV)/bin/python:
+	$(PYTHON) -m venv $(VENV)
+
 # Re-install when the pinned dependencies change.
-$(VENV)/.installed: jax_pipeline/pyproject.toml
+$(VENV)/.installed: jax_pipeline/pyproject.toml | $(VENV)/bin/python
 	$(PYTHON) -m venv $(VENV)
 	$(VENV_PY) -m pip install --quiet --upgrade pip
 	$(VENV_PY) -m pip install --quiet -e './jax_pipeline[test]'
@@ -38,8 +43,20 @@ $(VENV)/.installed: jax_pipeline/pyproject.toml
 		--no-deps "mujoco==4.2.0" "mujoco-core==4.2.0"
 	touch $@
 
-build: venv
+build: venv cargo-build
+
+cargo-build: | $(VENV)/bin/python
 	cargo build --release --locked
+
+# make test's set-up, three jobs at once (on a fresh machine each waits on the network or the CPU
+# at other times): pip into the venv, the release build, the Debian packages (one after another:
+# apt takes a lock).
+setup: $(VENV)/bin/python
+	@$(MAKE) --no-print-directory -j3 --output-sync=target venv cargo-build system-deps
+
+system-deps:
+	@$(MAKE) --no-print-directory render-deps && $(MAKE) --no-print-directory test-deps && \
+		$(MAKE) --no-print-directory slurm-packages
 
 # The shipped model on a CPU-sized grid (≈ 6 min on 2 cores), next to the quickstart cohort.
 MODEL := models/psc_anymal_d_seed13_it3000
@@ -55,7 +72,7 @@ test:
 	@start=$$(date +%s); $(MAKE) --no-print-directory test-all; rc=$$?; \
 	echo "make test: $$(( $$(date +%s) - start )) s in all (exit $$rc)"; exit $$rc
 
-test-all: build lint render-deps test-rust test-python test-integration test-slurm
+test-all: setup lint test-rust test-python test-integration test-slurm
 
 # The edit-test loop: no root, no apt, no real MJX env (docs/testing.md); make test stays the suite.
 test-fast:
