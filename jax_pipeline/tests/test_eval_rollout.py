@@ -15,7 +15,7 @@ import pytest
 
 from jax_pipeline import api, config
 from jax_pipeline.evaluation import grid, rollout
-from jax_pipeline.learner.checkpoint import CheckpointError
+from jax_pipeline.learner.checkpoint import CheckpointError, params_only
 import toy_env
 
 
@@ -110,6 +110,13 @@ def test_params_load_whatever_the_rest_of_the_saved_state_holds(tmp_path):
     ev = rollout.Evaluator(cfg, path, make_env=ToyEnv)
     same = jax.tree.map(lambda a, b: bool(np.array_equal(a, b)), ev.params, session.state.params)
     assert all(jax.tree.leaves(same))
+    # `psc model` of it (parameters only) likewise, and that model evaluates to the same params.
+    model = tmp_path / "model"
+    model.mkdir()
+    template = rollout.checkpoint_template(cfg, ToyEnv(cfg))
+    assert params_only(template, path, model)["leaves"] == len(jax.tree.leaves(session.state.params))
+    again = rollout.Evaluator(cfg, model, make_env=ToyEnv)
+    assert all(jax.tree.leaves(jax.tree.map(lambda a, b: bool(np.array_equal(a, b)), again.params, ev.params)))
     # A params subtree of another shape of tree (a renamed network field) is another model.
     meta = dict(original, treedef=original["treedef"].replace("'log_std'", "'log_sigma'", 1))
     assert meta["treedef"] != original["treedef"]

@@ -133,32 +133,16 @@ def load_params_of(template: Any, state_dir: Path) -> dict:
         raise ckpt_lib.CheckpointError(
             f"evaluate: {meta_file} has format {meta.get('format')!r}, expected {ckpt_lib.STATE_FORMAT!r}"
         )
-    with_path, treedef = jax.tree_util.tree_flatten_with_path(template)
-    # Only the parameters are read, and they flatten first (the state's leading field): the saved
-    # structure must agree with the template's up to the end of the params subtree. The rest (the
-    # optimizer, and the env state, whose mjx.Data fields change with the MuJoCo version) is not
-    # read, so a model saved under another MuJoCo still evaluates.
-    n_params = len(jax.tree_util.tree_leaves(template.params))
-    if any(p[0] != jax.tree_util.GetAttrKey("params") for p, _ in with_path[:n_params]):
-        raise ckpt_lib.CheckpointError("evaluate: the state template does not flatten its params first")
-    full_text = ckpt_lib._treedef_text(treedef)
-    params_text = ckpt_lib._treedef_text(jax.tree_util.tree_structure(template.params))
-    params_text = params_text.removeprefix("PyTreeDef(").removesuffix(")")
-    at = full_text.find(params_text)
-    if (at < 0 or not str(meta.get("treedef", "")).startswith(full_text[: at + len(params_text)])
-            or len(meta.get("leaves", [])) < n_params):
-        raise ckpt_lib.CheckpointError(
-            f"evaluate: {state_dir} holds a training state of a different structure than this "
-            "config builds — evaluate with the run's own config.resolved.toml"
-        )
+    # Only the parameters are read (the state's leading field): the structure is checked up to
+    # their end, so a model saved under another MuJoCo (other mjx.Data fields) evaluates too.
+    n_params = ckpt_lib.check_params_structure(template, meta, f"evaluate: {state_dir}")
+    with_path = jax.tree_util.tree_flatten_with_path(template)[0][:n_params]
     try:
         payload = serialization.msgpack_restore(data_file.read_bytes())
     except Exception as err:  # msgpack raises several unrelated types on corrupt input
         raise ckpt_lib.CheckpointError(f"evaluate: {data_file} is corrupt ({type(err).__name__}: {err})") from err
     leaves = []
     for i, (path, leaf) in enumerate(with_path):
-        if path[0] != jax.tree_util.GetAttrKey("params"):
-            continue
         arr = payload.get(str(i))
         want = (tuple(leaf.shape), str(leaf.dtype))
         if arr is None or (tuple(np.shape(arr)), str(np.asarray(arr).dtype)) != want:

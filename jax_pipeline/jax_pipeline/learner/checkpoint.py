@@ -139,9 +139,32 @@ def restore_state(template: Any, path: str | Path) -> Any:
     return jax.tree_util.tree_unflatten(treedef, restored)
 
 
+def check_params_structure(template: Any, meta: dict, what: str) -> int:
+    """The number of parameter leaves of ``template`` (a full state, or its ``jax.eval_shape``)
+    after checking that the saved state's ``meta`` (its state.json) has the template's structure up
+    to the end of the params subtree — the state's leading field, so those are the saved leaves
+    0 … n−1. The rest (the optimizer; the env state, whose mjx.Data fields change with the MuJoCo
+    version) is not compared: what reads only the parameters reads a state saved under another
+    MuJoCo too. Raises CheckpointError naming ``what``."""
+    with_path, treedef = jax.tree_util.tree_flatten_with_path(template)
+    n_params = len(jax.tree_util.tree_leaves(template.params))
+    if any(p[0] != jax.tree_util.GetAttrKey("params") for p, _ in with_path[:n_params]):
+        raise CheckpointError("the state template does not flatten its params first")
+    full_text = _treedef_text(treedef)
+    params_text = _treedef_text(jax.tree_util.tree_structure(template.params))
+    params_text = params_text.removeprefix("PyTreeDef(").removesuffix(")")
+    at = full_text.find(params_text)
+    if (at < 0 or not str(meta.get("treedef", "")).startswith(full_text[: at + len(params_text)])
+            or len(meta.get("leaves", [])) < n_params):
+        raise CheckpointError(f"{what} holds a training state of a different structure than this "
+                              "config builds — use the run's own config.resolved.toml")
+    return n_params
+
+
 def params_only(template: Any, src: str | Path, dst: str | Path) -> dict:
     """Copy the checkpoint in `src` into the (existing, empty) directory `dst` keeping only the
-    parameters (policy, value, safety critic and its target): a shipped model, a few MB. The other
+    parameters (policy, value, safety critic and its target): a shipped model, a few MB (of a
+    checkpoint saved under another MuJoCo too: see `check_params_structure`). The other
     leaves are marked dropped and `state.json` says `"params_only": true`, so `restore_state`
     refuses it (nothing to resume from) while evaluation, which reads parameters only, loads it.
     `template` is a full state (or its `jax.eval_shape`) of the checkpoint's config."""
@@ -149,11 +172,8 @@ def params_only(template: Any, src: str | Path, dst: str | Path) -> dict:
     meta = json.loads((src / "state.json").read_text())
     if meta.get("format") != STATE_FORMAT:
         raise CheckpointError(f"{src}/state.json has format {meta.get('format')!r}, expected {STATE_FORMAT!r}")
-    with_path, treedef = jax.tree_util.tree_flatten_with_path(template)
-    if meta.get("treedef") != _treedef_text(treedef) or len(meta["leaves"]) != len(with_path):
-        raise CheckpointError(f"{src} holds a state of a different structure than its config builds")
+    keep = set(range(check_params_structure(template, meta, str(src))))
     payload = serialization.msgpack_restore((src / "state.msgpack").read_bytes())
-    keep = {i for i, (p, _) in enumerate(with_path) if p[0] == jax.tree_util.GetAttrKey("params")}
     missing = [i for i in keep if str(i) not in payload or meta["leaves"][i].get("dropped")]
     if missing:
         raise CheckpointError(f"{src} lacks parameter leaves {missing[:5]}")
