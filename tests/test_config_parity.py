@@ -116,3 +116,17 @@ def test_the_reward_section_takes_its_fields_from_the_schema(repo):
         @pyconfig.schema_section("env.rewards", fields_from_schema=True)
         class _Declared:
             lin_vel_z: float
+
+
+def test_the_safety_section_takes_its_fields_from_the_schema(repo):
+    """[env.safety] declares no field: the cost terms' bool switches and the typed keys are the
+    schema's `env.safety.*` keys, in its order, with their types and defaults."""
+    import dataclasses
+
+    types = {"bool": bool, "float": float}
+    keys = [k for k in _schema_keys(repo) if k["name"].startswith("env.safety.")]
+    fields = dataclasses.fields(pyconfig.SafetyConfig)
+    assert [f.name for f in fields] == [k["name"].removeprefix("env.safety.") for k in keys]
+    assert [f.type for f in fields] == [types[k["type"]] for k in keys]
+    assert [getattr(pyconfig.SafetyConfig(), f.name) for f in fields] == [k["default"] for k in keys]
+    assert {f.name for f in fields if f.type is bool} == {"orientation", "distance", "contact"}

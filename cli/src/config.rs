@@ -376,18 +376,177 @@ impl<'de> Deserialize<'de> for RewardConfig {
     }
 }
 
-/// `[env.safety]`: the safety cost c_t = c_ori + c_dist + c_und (paper Sec. 3).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+/// `[env.safety]`: the safety cost c_t, the sum of the cost terms switched on (paper Sec. 3). The
+/// switches are the schema's bool keys of the section, by name, in its order: `psc` reads none of
+/// them, it hands them to the env, so a new cost term's switch is one schema entry and is written
+/// nowhere else in Rust (docs/contributing.md "Add a cost term"). The other keys are typed fields.
+/// Serde reads and writes the section as its derive would for the same fields in the schema's
+/// order: the same errors for an unknown, missing or mistyped key, and the same table.
+#[derive(Debug, Clone, PartialEq)]
 pub struct SafetyConfig {
-    pub orientation: bool,
-    pub distance: bool,
-    pub contact: bool,
+    /// The cost terms' switches (`env.safety.<term>`), in the schema's order.
+    switches: Vec<(&'static str, bool)>,
     /// γ_c.
     pub discount: f64,
     pub d_nom: f64,
     /// Contact force (N) above which a thigh/shank contact counts.
     pub contact_threshold: f64,
+}
+
+/// The typed (non-switch) fields of [`SafetyConfig`].
+const SAFETY_TYPED: [&str; 3] = ["discount", "d_nom", "contact_threshold"];
+
+/// What one key of `[env.safety]` is.
+#[derive(Clone, Copy, PartialEq)]
+enum SafetyField {
+    Switch,
+    /// The index in [`SAFETY_TYPED`].
+    Typed(usize),
+}
+
+/// The fields of [`SafetyConfig`] in the schema's order: each `env.safety.*` key that is a typed
+/// field or a bool (a switch). A schema key that is neither has no field: typing the defaults
+/// then fails naming it, as for any section.
+static SAFETY_FIELDS: std::sync::LazyLock<(Vec<&'static str>, Vec<SafetyField>)> =
+    std::sync::LazyLock::new(|| {
+        let schema: &'static schema::Schema = std::sync::LazyLock::force(&schema::SCHEMA);
+        schema
+            .keys
+            .iter()
+            .filter_map(|k| {
+                let name = k.name.strip_prefix("env.safety.")?;
+                match SAFETY_TYPED.iter().position(|t| *t == name) {
+                    Some(i) => Some((name, SafetyField::Typed(i))),
+                    None => (k.ty == "bool").then_some((name, SafetyField::Switch)),
+                }
+            })
+            .unzip()
+    });
+
+impl SafetyConfig {
+    fn typed(&self, i: usize) -> f64 {
+        [self.discount, self.d_nom, self.contact_threshold][i]
+    }
+
+    /// The section from its fields' values in [`SAFETY_FIELDS`]' order (`None`: missing).
+    fn from_values<E: serde::de::Error>(values: Vec<Option<SafetyValue>>) -> Result<Self, E> {
+        let (names, kinds) = &*SAFETY_FIELDS;
+        let mut switches = Vec::new();
+        let mut typed: [Option<f64>; 3] = [None; 3];
+        for ((name, kind), value) in names.iter().zip(kinds).zip(values) {
+            match (kind, value) {
+                (_, None) => return Err(E::missing_field(name)),
+                (SafetyField::Switch, Some(SafetyValue::Bool(b))) => switches.push((*name, b)),
+                (SafetyField::Typed(i), Some(SafetyValue::Float(x))) => typed[*i] = Some(x),
+                _ => unreachable!("each field's value is read as its kind"),
+            }
+        }
+        let field = |i: usize| typed[i].ok_or_else(|| E::missing_field(SAFETY_TYPED[i]));
+        Ok(SafetyConfig {
+            switches,
+            discount: field(0)?,
+            d_nom: field(1)?,
+            contact_threshold: field(2)?,
+        })
+    }
+}
+
+/// One field's value while [`SafetyConfig`] is read.
+enum SafetyValue {
+    Bool(bool),
+    Float(f64),
+}
+
+impl Serialize for SafetyConfig {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeStruct as _;
+        let (names, kinds) = &*SAFETY_FIELDS;
+        let mut out = serializer.serialize_struct("SafetyConfig", names.len())?;
+        let mut switches = self.switches.iter();
+        for (name, kind) in names.iter().zip(kinds) {
+            match kind {
+                SafetyField::Switch => {
+                    let (_, on) = switches.next().unwrap_or_else(|| unreachable!("one per switch"));
+                    out.serialize_field(name, on)?;
+                }
+                SafetyField::Typed(i) => out.serialize_field(name, &self.typed(*i))?,
+            }
+        }
+        out.end()
+    }
+}
+
+/// A key of `[env.safety]` as its index in [`SAFETY_FIELDS`]; an unknown one is an error while
+/// the key is read, as the derive's field identifier gives it (so the error's path names the key).
+struct SafetyKey;
+
+impl<'de> serde::de::DeserializeSeed<'de> for SafetyKey {
+    type Value = usize;
+    fn deserialize<D: serde::Deserializer<'de>>(self, d: D) -> Result<usize, D::Error> {
+        d.deserialize_identifier(self)
+    }
+}
+
+impl<'de> serde::de::Visitor<'de> for SafetyKey {
+    type Value = usize;
+    fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        f.write_str("field identifier")
+    }
+    fn visit_str<E: serde::de::Error>(self, name: &str) -> Result<usize, E> {
+        let names = SAFETY_FIELDS.0.as_slice();
+        names.iter().position(|k| *k == name).ok_or_else(|| E::unknown_field(name, names))
+    }
+}
+
+impl<'de> Deserialize<'de> for SafetyConfig {
+    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        struct Section;
+        impl<'de> serde::de::Visitor<'de> for Section {
+            type Value = SafetyConfig;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("struct SafetyConfig")
+            }
+            // The fields in order, as serde's derive reads a struct from an array.
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                mut seq: A,
+            ) -> Result<SafetyConfig, A::Error> {
+                let (names, kinds) = &*SAFETY_FIELDS;
+                let expected = format!("struct SafetyConfig with {} elements", names.len());
+                let mut values = Vec::with_capacity(names.len());
+                for (i, kind) in kinds.iter().enumerate() {
+                    let value = match kind {
+                        SafetyField::Switch => seq.next_element()?.map(SafetyValue::Bool),
+                        SafetyField::Typed(_) => seq.next_element()?.map(SafetyValue::Float),
+                    };
+                    let value = value
+                        .ok_or_else(|| serde::de::Error::invalid_length(i, &expected.as_str()))?;
+                    values.push(Some(value));
+                }
+                SafetyConfig::from_values(values)
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(
+                self,
+                mut map: A,
+            ) -> Result<SafetyConfig, A::Error> {
+                let (names, kinds) = &*SAFETY_FIELDS;
+                let mut values: Vec<Option<SafetyValue>> = names.iter().map(|_| None).collect();
+                while let Some(i) = map.next_key_seed(SafetyKey)? {
+                    if values[i].is_some() {
+                        return Err(serde::de::Error::duplicate_field(names[i]));
+                    }
+                    values[i] = Some(match kinds[i] {
+                        SafetyField::Switch => SafetyValue::Bool(map.next_value()?),
+                        SafetyField::Typed(_) => SafetyValue::Float(map.next_value()?),
+                    });
+                }
+                SafetyConfig::from_values(values)
+            }
+        }
+        let names: &'static [&'static str] =
+            std::sync::LazyLock::force(&SAFETY_FIELDS).0.as_slice();
+        deserializer.deserialize_struct("SafetyConfig", names, Section)
+    }
 }
 
 /// `[env.events]`: randomized events; the replayable ones form the E axis, in this order.
@@ -1007,6 +1166,113 @@ mod tests {
         );
         let e = toml::from_str::<RewardConfig>("lin_vel_z = 1.0").expect_err("missing");
         assert!(e.to_string().contains("missing field `track_lin_vel_xy`"), "{e}");
+    }
+
+    #[test]
+    fn safety_switches_are_the_schemas_bool_keys_in_its_order() {
+        let switches: Vec<&str> = schema::SCHEMA
+            .keys
+            .iter()
+            .filter(|k| k.ty == "bool")
+            .filter_map(|k| k.name.strip_prefix("env.safety."))
+            .collect();
+        let s = SafetyConfig::default();
+        assert_eq!(s.switches.iter().map(|(n, _)| *n).collect::<Vec<_>>(), switches);
+        assert_eq!(switches, ["orientation", "distance", "contact"]);
+        assert!(s.switches.iter().all(|(_, on)| *on));
+        assert_eq!((s.discount, s.d_nom, s.contact_threshold), (0.99, 0.35, 1.0));
+        // Written in the schema's order, switches and typed keys interleaved as there, whatever
+        // the order read; a round trip is the identity.
+        let shuffled: SafetyConfig = toml::from_str(
+            "d_nom = 0.5\ncontact = false\ncontact_threshold = 2\norientation = true\n\
+             discount = 0.9\ndistance = false\n",
+        )
+        .expect("parses");
+        assert_eq!(
+            shuffled.switches,
+            [("orientation", true), ("distance", false), ("contact", false)]
+        );
+        assert_eq!(
+            (shuffled.discount, shuffled.d_nom, shuffled.contact_threshold),
+            (0.9, 0.5, 2.0)
+        );
+        let text = toml::to_string(&shuffled).expect("writes");
+        assert_eq!(
+            text,
+            "orientation = true\ndistance = false\ncontact = false\ndiscount = 0.9\n\
+             d_nom = 0.5\ncontact_threshold = 2.0\n"
+        );
+        assert_eq!(toml::from_str::<SafetyConfig>(&text).expect("reads"), shuffled);
+        let json = serde_json::to_string(&shuffled).expect("json");
+        assert_eq!(
+            json,
+            r#"{"orientation":true,"distance":false,"contact":false,"discount":0.9,"d_nom":0.5,"contact_threshold":2.0}"#
+        );
+        assert_eq!(serde_json::from_str::<SafetyConfig>(&json).expect("reads"), shuffled);
+        // An unknown, a missing or a mistyped key is serde's error, as the derive gave.
+        let e = toml::from_str::<SafetyConfig>("wind = true").expect_err("unknown");
+        assert!(
+            e.to_string().contains(
+                "unknown field `wind`, expected one of `orientation`, `distance`, `contact`, \
+                 `discount`, `d_nom`, `contact_threshold`"
+            ),
+            "{e}"
+        );
+        let e = toml::from_str::<SafetyConfig>(
+            "orientation = true\ncontact = true\ndiscount = 0.9\nd_nom = 0.5\ncontact_threshold = 1.0\n",
+        )
+        .expect_err("missing");
+        assert!(e.to_string().contains("missing field `distance`"), "{e}");
+        let e = toml::from_str::<SafetyConfig>(
+            &text.replace("discount = 0.9", "discount = 0.9\ndiscount = 0.8"),
+        )
+        .expect_err("twice");
+        assert!(e.to_string().contains("duplicate key"), "{e}");
+        let typed = |toml: &str| {
+            let tree: toml::Value = toml::from_str(toml).expect("toml");
+            serde_path_to_error::deserialize::<_, SafetyConfig>(tree)
+                .map_err(|e| format!("`{}`: {}", e.path(), e.inner()))
+        };
+        let e =
+            typed(&text.replace("orientation = true", "orientation = \"yes\"")).expect_err("str");
+        assert!(
+            e.starts_with("`orientation`: invalid type: string \"yes\", expected a boolean"),
+            "{e}"
+        );
+        let e = typed(&text.replace("d_nom = 0.5", "d_nom = true")).expect_err("bool");
+        assert!(e.starts_with("`d_nom`: invalid type: boolean `true`, expected f64"), "{e}");
+        // Through the whole config: the key's full path, bad input.
+        let msg = err_text(Config::from_toml_str("[env.safety]\ncontact = 1\n"));
+        assert!(
+            msg.contains(
+                "config key `env.safety.contact`: invalid type: integer `1`, expected a boolean"
+            ),
+            "{msg}"
+        );
+        let msg = err_text(Config::from_toml_str("[env.safety]\nwind = true\n"));
+        assert!(msg.contains("unknown config key `env.safety.wind`"), "{msg}");
+        // As the derive did, the section may also be an array of its values in order.
+        let msg = err_text(Config::from_toml_str("[env]\nsafety = [true, false]\n"));
+        assert!(
+            msg.contains("invalid length 2, expected struct SafetyConfig with 6 elements"),
+            "{msg}"
+        );
+        let cfg = Config::from_toml_str("[env]\nsafety = [true, false, true, 0.9, 0.5, 2.0]\n")
+            .expect("array");
+        assert_eq!(cfg.env.safety.switches[1], ("distance", false));
+        assert_eq!(cfg.env.safety.contact_threshold, 2.0);
+        // A schema key of the section that is neither a switch (bool) nor a typed field has no
+        // field: typing the defaults names it.
+        let mut extra = schema::DEFAULTS.clone();
+        let safety = extra
+            .get_mut("env")
+            .and_then(|e| e.get_mut("safety"))
+            .and_then(|t| t.as_table_mut())
+            .expect("[env.safety]");
+        safety.insert("weight".into(), toml::Value::Float(1.0));
+        let e = serde_path_to_error::deserialize::<_, Config>(extra).expect_err("no field");
+        assert_eq!(e.path().to_string(), "env.safety.weight");
+        assert!(e.inner().to_string().contains("unknown field `weight`"), "{e}");
     }
 
     #[test]

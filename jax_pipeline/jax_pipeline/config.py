@@ -182,16 +182,11 @@ class RewardConfig:
     by name)."""
 
 
-@schema_section("env.safety")
+@schema_section("env.safety", fields_from_schema=True)
 class SafetyConfig:
-    """Safety cost c_t = c_ori + c_dist + c_und (paper Sec. 3); never enters the reward."""
-
-    orientation: bool
-    distance: bool
-    contact: bool
-    discount: float
-    d_nom: float
-    contact_threshold: float
+    """Safety cost c_t, the sum of the cost terms switched on (paper Sec. 3); never enters the
+    reward. One field per ``env.safety.*`` key of the schema: each term's bool switch (``env/
+    safety.py`` reads ``cfg.<switch>``), the discount γ_c, ``d_nom`` and ``contact_threshold``."""
 
 
 @schema_section("env.events")
