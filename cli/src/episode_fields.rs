@@ -227,7 +227,7 @@ pub fn markdown_table() -> anyhow::Result<String> {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
-    use crate::types::{EpisodeRecord, EventRealization};
+    use crate::types::{Carried, EpisodeRecord, EventRealization};
 
     fn record() -> EpisodeRecord {
         EpisodeRecord {
@@ -238,23 +238,42 @@ mod tests {
             bucket: 1,
             length: 20,
             ret: 1.5,
-            terminated: true,
-            distance: 2.0,
-            command: [0.5, 0.0, 0.25],
             safety_return: 0.5,
             score_cvar: 0.75,
             score_mean: 0.25,
             abs_gae: Some(1.0),
             action_mse: None,
-            collisions: 1,
-            contacts: 2,
             graduated: false,
             events: [(
                 "friction".to_string(),
                 EventRealization { payload: vec![0.5], replayed_slot: Some(2) },
             )]
             .into(),
+            carried: five_carried(),
         }
+    }
+
+    /// The carried fields of the old typed record, with values.
+    fn five_carried() -> BTreeMap<&'static str, Carried> {
+        [
+            ("terminated", Carried::bool(true)),
+            ("distance", Carried::f32(2.0)),
+            ("command", Carried::f32s(&[0.5, 0.0, 0.25])),
+            ("collisions", Carried::count(1)),
+            ("contacts", Carried::count(2)),
+        ]
+        .into()
+    }
+
+    /// A record with every field of the registry: [`record`]'s, and any other carried field at
+    /// its zero.
+    fn full_record() -> EpisodeRecord {
+        let mut r = record();
+        for f in fields().unwrap().iter().filter(|f| EpisodeRecord::carries(f)) {
+            let shape = f.shape_for(1, 1, 1).unwrap();
+            r.carried.entry(f.name.as_str()).or_insert_with(|| Carried::zero(f, &shape[1..]));
+        }
+        r
     }
 
     /// The keys of an `episodes.jsonl` line of a run kind, in order: the registry's own-key
@@ -301,8 +320,8 @@ mod tests {
         let mut candidates: Vec<String> =
             fields().unwrap().iter().filter(|f| !f.events).map(|f| f.name.clone()).collect();
         candidates.push("events".into());
-        let train = record();
-        let mut student = record();
+        let train = full_record();
+        let mut student = full_record();
         (student.abs_gae, student.action_mse) = (None, Some(0.5));
         for (run, r) in [(Run::Train, &train), (Run::Distill, &student)] {
             let line = serde_json::to_string(r).unwrap();
@@ -322,6 +341,77 @@ mod tests {
             let back: EpisodeRecord = serde_json::from_str(&line).unwrap();
             assert_eq!(&back, r);
         }
+    }
+
+    /// Which fields psc reads: [`EpisodeRecord::TYPED`] (and the events) are the registry's, every
+    /// finite score among them (the run loop checks those); the rest are carried.
+    #[test]
+    fn the_typed_fields_are_the_registrys_and_the_rest_are_carried() {
+        let f = fields().unwrap();
+        for name in EpisodeRecord::TYPED {
+            assert!(f.iter().any(|f| f.name == name && !f.events), "{name} is no field");
+        }
+        for f in f.iter().filter(|f| f.finite) {
+            assert!(!EpisodeRecord::carries(f), "{}: a finite score is read by psc", f.name);
+        }
+        // The five fields psc has never read are carried (more may follow; none of these may
+        // become typed without a reader).
+        for name in ["terminated", "distance", "command", "collisions", "contacts"] {
+            assert!(f.iter().any(|f| f.name == name && EpisodeRecord::carries(f)), "{name}");
+        }
+    }
+
+    /// The line is what the typed struct's derive wrote: keys in the registry's order, f32 in
+    /// their shortest form, counts as integers; a field of some runs only left out where absent
+    /// (the fields of the old struct: a field added since is not in this record, so not written).
+    #[test]
+    fn an_episode_line_is_byte_for_byte_the_old_format() {
+        let want = r#"{"iteration":4,"env":1,"terrain_type":2,"level":3,"bucket":1,"length":20,"return":1.5,"terminated":true,"distance":2.0,"command":[0.5,0.0,0.25],"safety_return":0.5,"score_cvar":0.75,"score_mean":0.25,"abs_gae":1.0,"collisions":1,"contacts":2,"graduated":false,"events":{"friction":{"payload":[0.5],"replayed_slot":2}}}"#;
+        assert_eq!(serde_json::to_string(&record()).unwrap(), want);
+        let mut r = record();
+        r.carried.insert("distance", Carried::f32(0.1));
+        r.carried.insert("command", Carried::f32s(&[0.1, -1e-7, 3.0e10]));
+        r.ret = 0.1;
+        let line = serde_json::to_string(&r).unwrap();
+        assert!(line.contains(r#""return":0.1,"#), "{line}");
+        let carried = r#""distance":0.1,"command":[0.1,-1e-7,30000000000.0],"#;
+        assert!(line.contains(carried), "{line}");
+        assert_eq!(serde_json::from_str::<EpisodeRecord>(&line).unwrap(), r);
+    }
+
+    /// Reading a line back: serde's errors for a missing, repeated or mistyped key, as the typed
+    /// struct gave them; an unknown key is ignored; `null` is an absent optional score.
+    #[test]
+    fn reading_a_line_names_the_bad_key() {
+        let line = serde_json::to_string(&record()).unwrap();
+        let read = |l: &str| serde_json::from_str::<EpisodeRecord>(l).map_err(|e| e.to_string());
+        let e = read(&line.replace(r#""distance":2.0,"#, "")).unwrap_err();
+        assert!(e.starts_with("missing field `distance`"), "{e}");
+        let e = read(&line.replace(r#""level":3,"#, "")).unwrap_err();
+        assert!(e.starts_with("missing field `level`"), "{e}");
+        let e = read(
+            &line.replace(r#","events":{"friction":{"payload":[0.5],"replayed_slot":2}}"#, ""),
+        )
+        .unwrap_err();
+        assert!(e.starts_with("missing field `events`"), "{e}");
+        let e =
+            read(&line.replace(r#""contacts":2,"#, r#""contacts":2,"contacts":2,"#)).unwrap_err();
+        assert!(e.starts_with("duplicate field `contacts`"), "{e}");
+        let e = read(&line.replace("[0.5,0.0,0.25]", "[0.5]")).unwrap_err();
+        assert!(e.starts_with("invalid length 1, expected an array of length 3"), "{e}");
+        let e = read(&line.replace("[0.5,0.0,0.25]", "\"x\"")).unwrap_err();
+        assert!(e.starts_with("invalid type: string \"x\", expected an array of length 3"), "{e}");
+        let e = read(&line.replace(r#""collisions":1"#, r#""collisions":-1"#)).unwrap_err();
+        assert!(e.starts_with("invalid value: integer `-1`, expected u32"), "{e}");
+        let e = read(&line.replace(r#""terminated":true"#, r#""terminated":1"#)).unwrap_err();
+        assert!(e.starts_with("invalid type: integer `1`, expected a boolean"), "{e}");
+        let e = read("3").unwrap_err();
+        assert!(e.starts_with("invalid type: integer `3`, expected struct EpisodeRecord"), "{e}");
+        let extra = line.replacen('{', r#"{"wind":[1,{"a":null}],"#, 1);
+        assert_eq!(read(&extra).unwrap(), record());
+        let mut no_gae = record();
+        no_gae.abs_gae = None;
+        assert_eq!(read(&line.replace(r#""abs_gae":1.0"#, r#""abs_gae":null"#)).unwrap(), no_gae);
     }
 
     #[test]

@@ -70,18 +70,14 @@ fn to_record(raw: &RawEpisode, d: &Dims, iteration: u64, env: u32) -> EpisodeRec
         bucket: raw.context.2 % d.b as u32,
         length: 1 + (env % 7),
         ret,
-        terminated: env % 3 == 0,
-        distance: 1.0,
-        command: [0.5, 0.0, 0.0],
         safety_return,
         score_cvar,
         score_mean,
         abs_gae: Some(abs_gae),
         action_mse: None,
-        collisions: 0,
-        contacts: 0,
         graduated: raw.graduated,
         events,
+        carried: BTreeMap::new(),
     }
 }
 

@@ -33,18 +33,14 @@ fn episodes(d: &Dims, events: &[EventSpec], iteration: u64, n: usize) -> Vec<Epi
                 bucket: (ctx % d.b) as u32,
                 length: 1000,
                 ret: 10.0 * x,
-                terminated: false,
-                distance: 4.0,
-                command: [1.0, 0.0, 0.0],
                 safety_return: 3.0 * x,
                 score_cvar: x,
                 score_mean: x / 2.0,
                 abs_gae: Some(1.0 - x),
                 action_mse: None,
-                collisions: 0,
-                contacts: 0,
                 graduated: true,
                 events,
+                carried: BTreeMap::new(),
             }
         })
         .collect()

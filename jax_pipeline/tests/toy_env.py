@@ -14,6 +14,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from jax_pipeline.env.types import Dims, EpisodeInfo, PlanArrays, StepOutput
+from jax_pipeline.learner import episodes
 
 
 @struct.dataclass
@@ -123,13 +124,20 @@ class ToyEnv:
         reached = s.replace(pos=pos, steps=steps)
         _, final_critic_obs = self._obs(reached)
         context = (self.terrain_type * d.l + s.level) * d.b + s.bucket
-        info = EpisodeInfo(
+        info = dict(
             terrain_type=self.terrain_type.astype(jnp.int32), level=s.level, bucket=s.bucket,
             length=steps, ret=ret, distance=jnp.linalg.norm(pos - s.start, axis=-1),
             command=s.command, safety_return=safety_return, collisions=collisions,
             contacts=contacts, graduated=s.graduated, payload=s.payload,
             replayed_slot=s.replayed_slot,
         )
+        # An EpisodeInfo attribute the toy does not model (a new registry field): its zero.
+        for f in episodes.FIELDS:
+            attr = f.get("attr", f["name"])
+            if f["from"] == "episode" and attr not in info:
+                axes = [{"E": s.payload.shape[1], "P": s.payload.shape[2]}.get(a, a) for a in f["shape"]]
+                info[attr] = jnp.zeros((n, *axes), episodes.HOST_DTYPES[f["name"]])
+        info = EpisodeInfo(**info)
         rng, key = jax.random.split(s.rng)
         level, bucket, command, payload, slot, new_pos, new_ctx = self._draw_episodes(key, plan, n)
 

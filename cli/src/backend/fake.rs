@@ -26,7 +26,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::backend::Backend;
 use crate::config::Config;
-use crate::types::{Dims, EpisodeRecord, EventRealization, EventSpec, Plan, Spec, StepResult};
+use crate::episode_fields::Run;
+use crate::types::{
+    Carried, Dims, EpisodeRecord, EventRealization, EventSpec, Plan, Spec, StepResult,
+};
 
 /// Metric names of the fake backend: a subset of the learner's real ones
 /// (`crate::metric_names`, checked by a test), in the learner's order.
@@ -107,6 +110,8 @@ pub struct FakeBackend {
     options: FakeOptions,
     steps_per_env: u64,
     state: FakeState,
+    /// Every field a training record carries ([`EpisodeRecord::carried`]) at its zero.
+    zero_fields: BTreeMap<&'static str, Carried>,
 }
 
 impl FakeBackend {
@@ -135,11 +140,20 @@ impl FakeBackend {
                 events: fresh_events(&mut rng, &events),
             })
             .collect();
+        let zero_fields = crate::episode_fields::fields()?
+            .iter()
+            .filter(|f| EpisodeRecord::carries(f) && f.crosses() && f.runs.contains(&Run::Train))
+            .map(|f| {
+                let shape = f.shape_for(1, dims.e, dims.p)?;
+                Ok((f.name.as_str(), Carried::zero(f, &shape[1..])))
+            })
+            .collect::<anyhow::Result<_>>()?;
         Ok(FakeBackend {
             spec,
             options,
             steps_per_env: cfg.steps_per_iteration() / (cfg.env.num_envs.max(1) as u64),
             state: FakeState { seed: cfg.seed, iteration: 0, envs, skill: 0.0 },
+            zero_fields,
         })
     }
 
@@ -224,6 +238,23 @@ impl Backend for FakeBackend {
             for (spec, ev) in events.iter().zip(&env.events) {
                 realized.insert(spec.name.clone(), ev.clone());
             }
+            let command = [rng.random_range(-1.0f32..1.0), rng.random_range(-1.0f32..1.0), 0.0];
+            let abs_gae = rng.random_range(0.0f32..2.0);
+            let contacts: u32 = rng.random_range(0..5);
+            // The fields psc carries without reading: the ones the fake models, every other
+            // field of the registry its zero (so a new field needs nothing here).
+            let mut carried = self.zero_fields.clone();
+            for (name, value) in [
+                ("terminated", Carried::bool(terminated)),
+                ("distance", Carried::f32(distance)),
+                ("command", Carried::f32s(&command)),
+                ("collisions", Carried::count(u32::from(terminated))),
+                ("contacts", Carried::count(contacts)),
+            ] {
+                if let Some(slot) = carried.get_mut(name) {
+                    *slot = value;
+                }
+            }
             episodes.push(EpisodeRecord {
                 iteration: it,
                 env: i as u32,
@@ -232,18 +263,14 @@ impl Backend for FakeBackend {
                 bucket: env.bucket,
                 length: env.age * self.steps_per_env as u32,
                 ret: (self.state.skill as f32) + distance - if terminated { 1.0 } else { 0.0 },
-                terminated,
-                distance,
-                command: [rng.random_range(-1.0f32..1.0), rng.random_range(-1.0f32..1.0), 0.0],
                 safety_return,
                 score_cvar,
                 score_mean: 0.5 * score_cvar,
-                abs_gae: Some(rng.random_range(0.0f32..2.0)),
+                abs_gae: Some(abs_gae),
                 action_mse: None,
-                collisions: u32::from(terminated),
-                contacts: rng.random_range(0..5),
                 graduated: env.graduated,
                 events: realized,
+                carried,
             });
             // Terrain progression (Isaac Lab's rule, simplified): far → up, short → down.
             let top = d.l as u32 - 1;
@@ -383,6 +410,42 @@ mod tests {
             assert!(pos >= Some(at), "{name} out of the learner's order");
             at = pos.unwrap_or(0);
         }
+    }
+
+    /// Every fake record is a whole training line of the registry: each field a training run
+    /// has, in its place, typed or carried (a carried field the fake does not model is its zero).
+    #[test]
+    fn records_have_every_training_field_of_the_registry() {
+        let cfg = small_cfg();
+        let mut fb = FakeBackend::new(&cfg, FakeOptions::default()).expect("fake");
+        let plan = Plan::uniform(&cfg.dims());
+        let mut want: Vec<String> = crate::episode_fields::fields()
+            .expect("registry")
+            .iter()
+            .filter(|f| !f.events && f.runs.contains(&Run::Train))
+            .map(|f| format!("\"{}\":", f.name))
+            .collect();
+        want.push("\"events\":".into());
+        let mut seen = 0;
+        for _ in 0..3 {
+            for r in fb.step(&plan).expect("step").episodes {
+                let line = serde_json::to_string(&r).expect("json");
+                let at: Vec<usize> =
+                    want.iter().map(|k| line.find(k.as_str()).expect(k.as_str())).collect();
+                assert!(at.windows(2).all(|w| w[0] < w[1]), "{line}");
+                let back: EpisodeRecord = serde_json::from_str(&line).expect("reads back");
+                assert_eq!(back, r);
+                seen += 1;
+            }
+        }
+        assert!(seen > 0);
+        // A registry field the fake does not model is carried at its zero.
+        let contacts = crate::episode_fields::fields()
+            .expect("registry")
+            .iter()
+            .find(|f| f.name == "contacts")
+            .expect("contacts");
+        assert_eq!(Carried::zero(contacts, &[]), Carried::count(0));
     }
 
     #[test]

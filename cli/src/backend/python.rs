@@ -38,7 +38,7 @@ use crate::backend::plan_delta::{EventTables, EventTablesSent};
 use crate::config::{Config, Platform};
 use crate::episode_fields::Dtype;
 use crate::error::bad_input;
-use crate::types::{EpisodeRecord, EventRealization, Plan, Spec, StepResult};
+use crate::types::{Carried, EpisodeRecord, EventRealization, Plan, Scalars, Spec, StepResult};
 
 /// How to start the interpreter: which venv, and the JAX/XLA settings of `[runtime]`.
 #[derive(Debug, Clone, PartialEq)]
@@ -685,7 +685,7 @@ impl PythonSession {
         let env = i("env")?;
         let (terrain_type, level, bucket, length) =
             (i("terrain_type")?, i("level")?, i("bucket")?, i("length")?);
-        let (ret, distance, safety_return) = (f("return")?, f("distance")?, f("safety_return")?);
+        let (ret, safety_return) = (f("return")?, f("safety_return")?);
         let (score_cvar, score_mean) = (f("score_cvar")?, f("score_mean")?);
         // PLR's signal: |GAE| in training, the action error in a student's records.
         let optional = |k: &str| -> anyhow::Result<Option<&ArrayD<f32>>> {
@@ -693,9 +693,23 @@ impl PythonSession {
             blobs.0.contains_key(&name).then(|| blobs.f32(&name)).transpose()
         };
         let (abs_gae, action_mse) = (optional("abs_gae")?, optional("action_mse")?);
-        let (collisions, contacts) = (i("collisions")?, i("contacts")?);
-        let (terminated, graduated) = (b("terminated")?, b("graduated")?);
-        let command = f("command")?;
+        let graduated = b("graduated")?;
+        // Every other field of the registry is carried as it is (psc reads none of them).
+        let carried: Vec<(&'static str, Column<'_>)> = crate::episode_fields::fields()?
+            .iter()
+            .filter(|f| EpisodeRecord::carries(f) && f.crosses())
+            .filter(|f| blobs.0.contains_key(&format!("episodes/{}", f.name)))
+            .map(|f| {
+                let name = format!("episodes/{}", f.name);
+                let column = match f.dtype {
+                    Dtype::F32 => Column::F32(blobs.f32(&name)?),
+                    Dtype::I32 => Column::I32(blobs.i32(&name)?),
+                    Dtype::Bool => Column::Bool(blobs.bool(&name)?),
+                    Dtype::U64 => anyhow::bail!("{name}: psc reads no u64 arrays"),
+                };
+                Ok((f.name.as_str(), column))
+            })
+            .collect::<anyhow::Result<_>>()?;
         let payload = f("payload")?;
         let replayed = i("replayed_slot")?;
         let u = |v: i32, what: &str| -> anyhow::Result<u32> {
@@ -722,21 +736,59 @@ impl PythonSession {
                 bucket: u(bucket[k], "bucket")?,
                 length: u(length[k], "length")?,
                 ret: ret[k],
-                terminated: terminated[k],
-                distance: distance[k],
-                command: [command[[k, 0]], command[[k, 1]], command[[k, 2]]],
                 safety_return: safety_return[k],
                 score_cvar: score_cvar[k],
                 score_mean: score_mean[k],
                 abs_gae: abs_gae.map(|a| a[k]),
                 action_mse: action_mse.map(|a| a[k]),
-                collisions: u(collisions[k], "collisions")?,
-                contacts: u(contacts[k], "contacts")?,
                 graduated: graduated[k],
                 events,
+                carried: carried
+                    .iter()
+                    .map(|(name, column)| Ok((*name, column.row(k, name)?)))
+                    .collect::<anyhow::Result<_>>()?,
             });
         }
         Ok(out)
+    }
+}
+
+/// One carried field's array of a step result ([`EpisodeRecord::carried`]).
+enum Column<'a> {
+    F32(&'a ArrayD<f32>),
+    I32(&'a ArrayD<i32>),
+    Bool(&'a ArrayD<bool>),
+}
+
+impl Column<'_> {
+    /// Episode `k`'s value: the row's scalars in row-major order, its shape after the episode
+    /// axis. An `i32` is a count or an index: a negative one is refused.
+    fn row(&self, k: usize, name: &str) -> anyhow::Result<Carried> {
+        fn take<T: Copy>(a: &ArrayD<T>, k: usize) -> (Vec<usize>, Vec<T>) {
+            let row = a.index_axis(ndarray::Axis(0), k);
+            (row.shape().to_vec(), row.iter().copied().collect())
+        }
+        Ok(match self {
+            Column::F32(a) => {
+                let (shape, v) = take(a, k);
+                Carried { shape, values: Scalars::F32(v) }
+            }
+            Column::Bool(a) => {
+                let (shape, v) = take(a, k);
+                Carried { shape, values: Scalars::Bool(v) }
+            }
+            Column::I32(a) => {
+                let (shape, v) = take(a, k);
+                let v = v
+                    .into_iter()
+                    .map(|x| {
+                        u32::try_from(x)
+                            .map_err(|_| anyhow::anyhow!("episodes/{name} = {x} is negative"))
+                    })
+                    .collect::<anyhow::Result<_>>()?;
+                Carried { shape, values: Scalars::Count(v) }
+            }
+        })
     }
 }
 

@@ -41,18 +41,14 @@ fn record(tau: u32, level: u32, bucket: u32) -> EpisodeRecord {
         bucket,
         length: 10,
         ret: 0.0,
-        terminated: false,
-        distance: 1.0,
-        command: [0.5, 0.0, 0.0],
         safety_return: 0.0,
         score_cvar: 0.0,
         score_mean: 0.0,
         abs_gae: Some(0.0),
         action_mse: None,
-        collisions: 0,
-        contacts: 0,
         graduated: false,
         events: BTreeMap::new(),
+        carried: BTreeMap::new(),
     }
 }
 

@@ -170,6 +170,14 @@ class Session:
             "payload": payload,
             "replayed_slot": replayed,
         }
+        # Any other field of a training record in the registry (a new one): its zero.
+        with open(os.path.join(os.path.dirname(__file__), "episode_fields.json")) as f:
+            registry = json.load(f)["fields"]
+        dtypes = {"i32": np.int32, "f32": np.float32, "bool": np.bool_}
+        for field in registry:
+            if field["from"] != "psc" and "train" in field["runs"] and field["name"] not in episodes:
+                dims = [{"E": e, "P": payload.shape[2]}.get(d, d) for d in field["shape"]]
+                episodes[field["name"]] = np.zeros([k, *dims], dtypes[field["dtype"]])
         occupancy = np.zeros((self.t, self.l, self.b), np.float32)
         occupancy[0, 0, 0] = self.n * self.steps
         resets = np.zeros((self.t, self.l, self.b), np.int32)
@@ -229,6 +237,7 @@ pub fn write_pipeline(dir: &Path) -> PathBuf {
     std::fs::create_dir_all(&pkg).expect("mkdir");
     std::fs::write(pkg.join("__init__.py"), "").expect("init");
     std::fs::write(pkg.join("api.py"), API).expect("api");
+    std::fs::write(pkg.join("episode_fields.json"), psc::episode_fields::JSON).expect("registry");
     std::fs::write(pkg.join("config.py"), "class ConfigError(ValueError):\n    pass\n")
         .expect("config");
     dir.join("pipeline")
