@@ -377,16 +377,23 @@ mod tests {
         let carried = r#""distance":0.1,"command":[0.1,-1e-7,30000000000.0],"#;
         assert!(line.contains(carried), "{line}");
         assert_eq!(serde_json::from_str::<EpisodeRecord>(&line).unwrap(), r);
+        let mut full = full_record();
+        full.carried.insert("distance", Carried::f32(0.1));
+        let line = serde_json::to_string(&full).unwrap();
+        assert_eq!(serde_json::from_str::<EpisodeRecord>(&line).unwrap(), full);
     }
 
-    /// Reading a line back: serde's errors for a missing, repeated or mistyped key, as the typed
-    /// struct gave them; an unknown key is ignored; `null` is an absent optional score.
+    /// Reading a line back: serde's errors for a missing typed key and a repeated or mistyped
+    /// key, as the typed struct gave them; an unknown key is ignored, and so is a carried one's
+    /// absence; `null` is an absent optional score.
     #[test]
     fn reading_a_line_names_the_bad_key() {
-        let line = serde_json::to_string(&record()).unwrap();
+        let line = serde_json::to_string(&full_record()).unwrap();
         let read = |l: &str| serde_json::from_str::<EpisodeRecord>(l).map_err(|e| e.to_string());
-        let e = read(&line.replace(r#""distance":2.0,"#, "")).unwrap_err();
-        assert!(e.starts_with("missing field `distance`"), "{e}");
+        // A carried field may be absent (a line from before it existed): it is not carried.
+        let mut no_distance = full_record();
+        no_distance.carried.remove("distance");
+        assert_eq!(read(&line.replace(r#""distance":2.0,"#, "")).unwrap(), no_distance);
         let e = read(&line.replace(r#""level":3,"#, "")).unwrap_err();
         assert!(e.starts_with("missing field `level`"), "{e}");
         let e = read(
@@ -408,8 +415,8 @@ mod tests {
         let e = read("3").unwrap_err();
         assert!(e.starts_with("invalid type: integer `3`, expected struct EpisodeRecord"), "{e}");
         let extra = line.replacen('{', r#"{"wind":[1,{"a":null}],"#, 1);
-        assert_eq!(read(&extra).unwrap(), record());
-        let mut no_gae = record();
+        assert_eq!(read(&extra).unwrap(), full_record());
+        let mut no_gae = full_record();
         no_gae.abs_gae = None;
         assert_eq!(read(&line.replace(r#""abs_gae":1.0"#, r#""abs_gae":null"#)).unwrap(), no_gae);
     }

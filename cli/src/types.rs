@@ -111,8 +111,9 @@ pub struct EventRealization {
 /// shape), so a field psc does not read is the registry entry and its producer alone
 /// (docs/contributing.md "Add an episode-record field"). Serde writes and reads the line as its
 /// derive did for all the fields as typed ones: the keys in the registry's order (a field of
-/// some runs only left out where absent), the same number formats, the same errors for a missing,
-/// repeated or mistyped key; an unknown key is ignored.
+/// some runs only left out where absent), the same number formats, the same errors for a missing
+/// typed key and a repeated or mistyped key; an unknown key is ignored, and so is the absence of a
+/// carried one (a line from before the field existed).
 #[derive(Debug, Clone, PartialEq)]
 pub struct EpisodeRecord {
     /// PPO iteration (0-based) during which the episode completed.
@@ -500,9 +501,13 @@ impl<'de> Deserialize<'de> for EpisodeRecord {
                         },
                     }
                 }
-                // A missing key, in the registry's order: one every run has (a field of some
-                // runs only may be absent).
-                for f in fields.iter().filter(|f| !f.events && f.in_every_run()) {
+                // A missing key, in the registry's order: a typed one every run has (a field of
+                // some runs only may be absent, and so may a carried one: a line written before
+                // the field existed stays readable).
+                for f in fields.iter().filter(|f| f.in_every_run() && !EpisodeRecord::carries(f)) {
+                    if f.events {
+                        continue;
+                    }
                     let name = f.name.as_str();
                     let present = match name {
                         "iteration" => iteration.is_some(),
@@ -518,7 +523,7 @@ impl<'de> Deserialize<'de> for EpisodeRecord {
                         "abs_gae" => abs_gae.is_some(),
                         "action_mse" => action_mse.is_some(),
                         "graduated" => graduated.is_some(),
-                        _ => carried.contains_key(name),
+                        _ => true,
                     };
                     if !present {
                         return Err(A::Error::missing_field(name));
