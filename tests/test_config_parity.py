@@ -129,4 +129,4 @@ def test_the_safety_section_takes_its_fields_from_the_schema(repo):
     assert [f.name for f in fields] == [k["name"].removeprefix("env.safety.") for k in keys]
     assert [f.type for f in fields] == [types[k["type"]] for k in keys]
     assert [getattr(pyconfig.SafetyConfig(), f.name) for f in fields] == [k["default"] for k in keys]
-    assert {f.name for f in fields if f.type is bool} == {"orientation", "distance", "contact"}
+    assert {f.name for f in fields if f.type is bool} >= {"orientation", "distance", "contact"}

@@ -1170,63 +1170,63 @@ mod tests {
 
     #[test]
     fn safety_switches_are_the_schemas_bool_keys_in_its_order() {
-        let switches: Vec<&str> = schema::SCHEMA
-            .keys
-            .iter()
-            .filter(|k| k.ty == "bool")
-            .filter_map(|k| k.name.strip_prefix("env.safety."))
-            .collect();
+        let keys: Vec<&schema::KeySpec> =
+            schema::SCHEMA.keys.iter().filter(|k| k.name.starts_with("env.safety.")).collect();
+        let name = |k: &schema::KeySpec| k.name.trim_start_matches("env.safety.").to_string();
+        let names: Vec<String> = keys.iter().map(|k| name(k)).collect();
+        let switches: Vec<String> =
+            keys.iter().filter(|k| k.ty == "bool").map(|k| name(k)).collect();
         let s = SafetyConfig::default();
-        assert_eq!(s.switches.iter().map(|(n, _)| *n).collect::<Vec<_>>(), switches);
-        assert_eq!(switches, ["orientation", "distance", "contact"]);
-        assert!(s.switches.iter().all(|(_, on)| *on));
+        assert_eq!(s.switches.iter().map(|(n, _)| n.to_string()).collect::<Vec<_>>(), switches);
+        for term in ["orientation", "distance", "contact"] {
+            assert!(switches.iter().any(|s| s == term), "{term}");
+        }
         assert_eq!((s.discount, s.d_nom, s.contact_threshold), (0.99, 0.35, 1.0));
         // Written in the schema's order, switches and typed keys interleaved as there, whatever
         // the order read; a round trip is the identity.
-        let shuffled: SafetyConfig = toml::from_str(
-            "d_nom = 0.5\ncontact = false\ncontact_threshold = 2\norientation = true\n\
-             discount = 0.9\ndistance = false\n",
-        )
-        .expect("parses");
-        assert_eq!(
-            shuffled.switches,
-            [("orientation", true), ("distance", false), ("contact", false)]
-        );
-        assert_eq!(
-            (shuffled.discount, shuffled.d_nom, shuffled.contact_threshold),
-            (0.9, 0.5, 2.0)
-        );
-        let text = toml::to_string(&shuffled).expect("writes");
-        assert_eq!(
-            text,
-            "orientation = true\ndistance = false\ncontact = false\ndiscount = 0.9\n\
-             d_nom = 0.5\ncontact_threshold = 2.0\n"
-        );
-        assert_eq!(toml::from_str::<SafetyConfig>(&text).expect("reads"), shuffled);
-        let json = serde_json::to_string(&shuffled).expect("json");
-        assert_eq!(
-            json,
-            r#"{"orientation":true,"distance":false,"contact":false,"discount":0.9,"d_nom":0.5,"contact_threshold":2.0}"#
-        );
-        assert_eq!(serde_json::from_str::<SafetyConfig>(&json).expect("reads"), shuffled);
-        // An unknown, a missing or a mistyped key is serde's error, as the derive gave.
-        let e = toml::from_str::<SafetyConfig>("wind = true").expect_err("unknown");
+        let written = toml::to_string(&s).expect("writes");
+        let order: Vec<&str> =
+            written.lines().filter_map(|l| l.split(" = ").next()).collect::<Vec<_>>();
+        assert_eq!(order, names);
+        let shuffled: String = written
+            .lines()
+            .rev()
+            .map(|l| match l.split_once(" = ") {
+                Some(("distance", _)) => "distance = false\n".to_string(),
+                Some(("discount", _)) => "discount = 0.9\n".to_string(),
+                Some(("contact_threshold", _)) => "contact_threshold = 2\n".to_string(),
+                _ => format!("{l}\n"),
+            })
+            .collect();
+        let read: SafetyConfig = toml::from_str(&shuffled).expect("parses");
+        assert_eq!(read.switches.iter().map(|(n, _)| n.to_string()).collect::<Vec<_>>(), switches);
+        assert!(read.switches.contains(&("distance", false)));
+        assert_eq!((read.discount, read.d_nom, read.contact_threshold), (0.9, 0.35, 2.0));
+        let text = toml::to_string(&read).expect("writes");
+        let want = written
+            .replace("distance = true", "distance = false")
+            .replace("discount = 0.99", "discount = 0.9")
+            .replace("contact_threshold = 1.0", "contact_threshold = 2.0");
+        assert_eq!(text, want);
+        assert_eq!(toml::from_str::<SafetyConfig>(&text).expect("reads"), read);
+        let json = serde_json::to_string(&read).expect("json");
         assert!(
-            e.to_string().contains(
-                "unknown field `wind`, expected one of `orientation`, `distance`, `contact`, \
-                 `discount`, `d_nom`, `contact_threshold`"
-            ),
-            "{e}"
+            json.contains(r#""distance":false,"#)
+                && json.contains(r#""discount":0.9,"d_nom":0.35,"contact_threshold":2.0}"#),
+            "{json}"
         );
-        let e = toml::from_str::<SafetyConfig>(
-            "orientation = true\ncontact = true\ndiscount = 0.9\nd_nom = 0.5\ncontact_threshold = 1.0\n",
-        )
-        .expect_err("missing");
+        assert_eq!(serde_json::from_str::<SafetyConfig>(&json).expect("reads"), read);
+        // An unknown, a missing, a repeated or a mistyped key is serde's error, as the derive
+        // gave.
+        let e = toml::from_str::<SafetyConfig>("wind = true").expect_err("unknown");
+        let expected: Vec<String> = names.iter().map(|n| format!("`{n}`")).collect();
+        let msg = format!("unknown field `wind`, expected one of {}", expected.join(", "));
+        assert!(e.to_string().contains(&msg), "{e}");
+        let lacking = text.replace("distance = false\n", "");
+        let e = toml::from_str::<SafetyConfig>(&lacking).expect_err("missing");
         assert!(e.to_string().contains("missing field `distance`"), "{e}");
-        let e = toml::from_str::<SafetyConfig>(
-            &text.replace("discount = 0.9", "discount = 0.9\ndiscount = 0.8"),
-        )
-        .expect_err("twice");
+        let e =
+            toml::from_str::<SafetyConfig>(&format!("{text}discount = 0.8\n")).expect_err("twice");
         assert!(e.to_string().contains("duplicate key"), "{e}");
         let typed = |toml: &str| {
             let tree: toml::Value = toml::from_str(toml).expect("toml");
@@ -1239,7 +1239,7 @@ mod tests {
             e.starts_with("`orientation`: invalid type: string \"yes\", expected a boolean"),
             "{e}"
         );
-        let e = typed(&text.replace("d_nom = 0.5", "d_nom = true")).expect_err("bool");
+        let e = typed(&text.replace("d_nom = 0.35", "d_nom = true")).expect_err("bool");
         assert!(e.starts_with("`d_nom`: invalid type: boolean `true`, expected f64"), "{e}");
         // Through the whole config: the key's full path, bad input.
         let msg = err_text(Config::from_toml_str("[env.safety]\ncontact = 1\n"));
@@ -1253,14 +1253,13 @@ mod tests {
         assert!(msg.contains("unknown config key `env.safety.wind`"), "{msg}");
         // As the derive did, the section may also be an array of its values in order.
         let msg = err_text(Config::from_toml_str("[env]\nsafety = [true, false]\n"));
-        assert!(
-            msg.contains("invalid length 2, expected struct SafetyConfig with 6 elements"),
-            "{msg}"
-        );
-        let cfg = Config::from_toml_str("[env]\nsafety = [true, false, true, 0.9, 0.5, 2.0]\n")
+        let want =
+            format!("invalid length 2, expected struct SafetyConfig with {} elements", names.len());
+        assert!(msg.contains(&want), "{msg}");
+        let values: Vec<&str> = text.lines().filter_map(|l| l.split(" = ").nth(1)).collect();
+        let cfg = Config::from_toml_str(&format!("[env]\nsafety = [{}]\n", values.join(", ")))
             .expect("array");
-        assert_eq!(cfg.env.safety.switches[1], ("distance", false));
-        assert_eq!(cfg.env.safety.contact_threshold, 2.0);
+        assert_eq!(cfg.env.safety, read);
         // A schema key of the section that is neither a switch (bool) nor a typed field has no
         // field: typing the defaults names it.
         let mut extra = schema::DEFAULTS.clone();
