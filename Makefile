@@ -45,8 +45,10 @@ $(VENV)/.installed: jax_pipeline/pyproject.toml | $(VENV)/bin/python
 
 build: venv cargo-build
 
+# Without make's jobserver: under `make setup`'s -j3 every token is held by the three jobs, and
+# cargo (a jobserver client) would compile one crate at a time until pip is done.
 cargo-build: | $(VENV)/bin/python
-	cargo build --release --locked
+	MAKEFLAGS= MFLAGS= cargo build --release --locked
 
 # make test's set-up, three jobs at once (on a fresh machine each waits on the network or the CPU
 # at other times): pip into the venv, the release build, the Debian packages (one after another:
