@@ -234,9 +234,9 @@ def test_a_traced_noise_scale_reads_what_a_constant_one_does():
     for d in (D, dataclasses.replace(D, scan_noise_model=config_lib.LEGACY_SCAN_NOISE_MODEL)):
         state = pl.init_perception(n, d)
         first = jnp.ones(n, bool)
+        traced = jax.jit(lambda k, s, f, c, d=d: pl.observe_scan(k, FLAT, qpos, s, f, d, c, 0.02))
         for scale in (0.0, 2.0):
             const = jax.jit(lambda k, s, f, c=scale, d=d: pl.observe_scan(k, FLAT, qpos, s, f, d, c, 0.02))
-            traced = jax.jit(lambda k, s, f, c, d=d: pl.observe_scan(k, FLAT, qpos, s, f, d, c, 0.02))
             a, sa = const(jax.random.PRNGKey(3), state, first)
             b, sb = traced(jax.random.PRNGKey(3), state, first, jnp.float32(scale))
             assert np.array_equal(np.asarray(a), np.asarray(b)), (d.scan_noise_model, scale)
