@@ -8,7 +8,8 @@ setup, call and teardown together, so a module fixture counts for the first test
   cache hit counts in `cache_hits`, not here), `compile_s` their time, `trace_s` the time spent
   tracing and lowering to MLIR (in this process);
 - `new_cache_files`: entries added to `$JAX_COMPILATION_CACHE_DIR` while the test ran, which also
-  counts the compiles of `psc` child processes (only compiles longer than JAX's
+  counts the compiles of `psc` child processes (`new_programs` in the JSON lines names those that
+  took ≥ 3 s, with the seconds JAX stored) (only compiles longer than JAX's
   `jax_persistent_cache_min_compile_time_secs`, 1 s by default, 0 under psc, are stored there);
   under pytest-xdist it includes what the other workers added meanwhile.
 
@@ -74,11 +75,22 @@ def _listen() -> None:
     monitoring.register_event_listener(on_event)
 
 
-def _cache_files() -> int:
+def _cache_names() -> set[str]:
     d = os.environ.get("JAX_COMPILATION_CACHE_DIR")
     if not d or not os.path.isdir(d):
-        return 0
-    return sum(1 for name in os.listdir(d) if name.endswith("-cache"))
+        return set()
+    return {name for name in os.listdir(d) if name.endswith("-cache")}
+
+
+def _stored_compile_s(name: str) -> int | None:
+    """The compile seconds JAX stored with a cache entry (None: unreadable or zstd-compressed)."""
+    import zlib
+
+    try:
+        blob = zlib.decompress(Path(os.environ["JAX_COMPILATION_CACHE_DIR"], name).read_bytes())
+    except (OSError, zlib.error):
+        return None
+    return int.from_bytes(blob[:4], "big")
 
 
 _controller = False
@@ -98,7 +110,7 @@ def pytest_runtest_logstart(nodeid, location) -> None:  # noqa: ARG001
     _listen()  # the test modules have imported JAX by now
     _current = {"test": nodeid, "wall_s": 0.0, "compiles": 0, "compile_s": 0.0, "trace_s": 0.0,
                 "cache_hits": 0, "cache_load_s": 0.0, "new_cache_files": 0,
-                "_t0": time.perf_counter(), "_files0": _cache_files()}
+                "_t0": time.perf_counter(), "_files0": _cache_names()}
 
 
 def pytest_runtest_logfinish(nodeid, location) -> None:  # noqa: ARG001
@@ -108,7 +120,11 @@ def pytest_runtest_logfinish(nodeid, location) -> None:  # noqa: ARG001
     rec = _current
     _current = None
     rec["wall_s"] = time.perf_counter() - rec.pop("_t0")
-    rec["new_cache_files"] = _cache_files() - rec.pop("_files0")
+    new = sorted(_cache_names() - rec.pop("_files0"))
+    rec["new_cache_files"] = len(new)
+    # The programs that took ≥ 3 s to compile, by name (jitted function + key prefix) and seconds.
+    big = [(n, _stored_compile_s(n)) for n in new]
+    rec["new_programs"] = [f"{n.rsplit('-', 2)[0]}-{n.rsplit('-', 2)[1][:6]}:{s}s" for n, s in big if s and s >= 3]
     rec["worker"] = os.environ.get("PYTEST_XDIST_WORKER", "main")
     _records.append(rec)
     path = os.environ.get("PSC_COMPILE_REPORT")

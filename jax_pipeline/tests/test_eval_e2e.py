@@ -1,11 +1,11 @@
 """End-to-end evaluation on the real MJX env: quickstart config, freshly initialized Sessions.
 
 One module-scoped pair of saved checkpoints (seeds 13 and 19, i.e. two differently initialized
-policies and critics). The first test runs the quickstart evaluation as configured (36 envs × 300
-steps per condition); the second evaluates both checkpoints on a shorter recording and checks that
-they were evaluated on identical cells and commands — by the reported hashes and by the env's own
-pinned state after resets. Compiled programs are shared within the process, so the second test
-compiles nothing new.
+policies and critics), each evaluated once with the quickstart evaluation on a 200-step recording
+(36 envs × 200 steps per condition: the 4-s timeout once; the quickstart's 300 steps run the same
+program longer). The first test checks seed 13's summary and files; the second that both were evaluated
+on identical cells and commands — by the reported hashes and by the env's own pinned state after
+resets. Compiled programs are shared within the process, so the second test compiles nothing new.
 """
 
 from __future__ import annotations
@@ -43,18 +43,32 @@ def checkpoints(tmp_path_factory):
     return out
 
 
-def test_quickstart_eval_end_to_end(checkpoints, tmp_path):
-    cfg, ckpt, _ = checkpoints[13]
-    summary = api.evaluate(json.dumps(config.to_dict(cfg)), str(ckpt), str(tmp_path), "iter_000000")
+STEPS = 200
+
+
+@pytest.fixture(scope="module")
+def evaluated(checkpoints, tmp_path_factory):
+    """Each checkpoint's evaluation summary and output directory (STEPS control steps)."""
+    out = {}
+    for seed, (cfg, ckpt, _) in checkpoints.items():
+        short = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, steps=STEPS))
+        where = tmp_path_factory.mktemp(f"eval_{seed}")
+        out[seed] = (api.evaluate(json.dumps(config.to_dict(short)), str(ckpt), str(where), "iter_000000"), where)
+    return out
+
+
+def test_quickstart_eval_end_to_end(checkpoints, evaluated):
+    cfg, _, _ = checkpoints[13]
+    summary, where = evaluated[13]
     names = [c.name for c in grid.conditions(cfg)]
     assert list(summary["conditions"]) == names
     assert summary["checkpoint_id"] == "iter_000000"
     assert summary["checkpoint"]["iteration"] == 0 and len(summary["checkpoint_manifest_sha256"]) == 64
-    on_disk = json.loads((tmp_path / "summary.json").read_text())
+    on_disk = json.loads((where / "summary.json").read_text())
     assert on_disk["conditions"].keys() == summary["conditions"].keys()
     for cond in grid.conditions(cfg):
         c = summary["conditions"][cond.name]
-        assert c["steps"] == 300 and c["num_envs"] == 36
+        assert c["steps"] == STEPS and c["num_envs"] == 36
         assert c["assignment_sha256"] == cond.assignment_sha256
         # An untrained policy falls within the 4 s timeout: episodes end, some by base contact.
         assert c["episodes"] > 36 and c["failures"] > 0
@@ -68,7 +82,7 @@ def test_quickstart_eval_end_to_end(checkpoints, tmp_path):
             c["failure_causes"]["base_contact"] / c["episodes"])
     for name in ("clean_v1", "clean_v2", "clean_v3"):
         d = summary["conditions"][name]["diagnostics"]
-        assert d["valid_window_states"] <= d["states"] == 36 * 300
+        assert d["valid_window_states"] <= d["states"] == 36 * STEPS
         for metric in ("spearman", "collision_auprc_gain", "collision_top_decile_lift"):
             assert d[metric]["value"] is not None, (name, metric, d[metric])
             assert np.isfinite(d[metric]["value"])
@@ -76,17 +90,12 @@ def test_quickstart_eval_end_to_end(checkpoints, tmp_path):
     pooled = summary["diagnostics"]["clean_pooled"]
     assert pooled["valid_window_states"] == sum(
         summary["conditions"][n]["diagnostics"]["valid_window_states"] for n in names[:3])
-    with open(tmp_path / "diagnostics.csv") as f:
+    with open(where / "diagnostics.csv") as f:
         assert len(list(csv.DictReader(f))) == 4 * 5
 
 
-def test_two_policies_identical_assignment(checkpoints, tmp_path):
-    summaries = {}
-    for seed, (cfg, ckpt, _) in checkpoints.items():
-        short = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, steps=100))
-        summaries[seed] = api.evaluate(json.dumps(config.to_dict(short)), str(ckpt),
-                                       str(tmp_path / f"eval_{seed}"), "iter_000000")
-    a, b = summaries[13]["conditions"], summaries[19]["conditions"]
+def test_two_policies_identical_assignment(checkpoints, evaluated):
+    a, b = evaluated[13][0]["conditions"], evaluated[19][0]["conditions"]
     assert [a[n]["assignment_sha256"] for n in a] == [b[n]["assignment_sha256"] for n in b]
     # Different policies behave differently on those cells.
     assert [a[n]["episodes"] for n in a] != [b[n]["episodes"] for n in b] or \
