@@ -4,8 +4,9 @@ Each "job" is one call of the real driver with ``LOCAL=1`` on a fresh work dir (
 nothing), a deadline of a few seconds, and its ``$OUT`` unpacked afterwards into the results dir
 (committed state) and the carry dir (the next job's input), exactly as on the development machine.
 
-1. Bookkeeping with the fake backend (``PSC_BACKEND=fake``, 100 ms per iteration): four runs that do
-   not fit one job; runs stopped at the deadline resume in the next job from the carried archive;
+1. Bookkeeping with the fake backend (``PSC_BACKEND=fake``, 150 ms per iteration): four runs that do
+   not fit one job, each one's training longer than any job's leg (so some leg is always stopped in
+   training, however loaded the machine); runs stopped at the deadline resume in the next job from the carried archive;
    every job returns before its deadline; the finished runs land in the results layout with the same
    curves and late-training allocation as an uninterrupted run; ``psc report`` over the results
    has the Table 1 comparison and the paired PSC − Baseline table; a damaged return is refused.
@@ -76,7 +77,10 @@ def test_fake_cohort_across_jobs(psc, tmp_path):
                       {"run.iterations": iters, "run.compact_checkpoints": True,
                        "run.checkpoint_every": 100000, "run.episode_log": False},
                       ["baseline/13", "psc/13", "psc/19", "baseline/19"])
-    env = {"PSC_BACKEND": "fake", "PSC_FAKE_SLEEP_MS": "100", "PACK_SECONDS": "0.5", "MIN_LEG": "0.5",
+    # 40 × 150 ms = 6 s of training, more than a leg's most (deadline − pack − grace = 5.5 s): every
+    # run's first leg stops in training. At 100 ms a loaded machine could stop every leg in its
+    # evaluation instead (seen 2026-12-21 under a load of 3), and the resume-in-training case went untested.
+    env = {"PSC_BACKEND": "fake", "PSC_FAKE_SLEEP_MS": "150", "PACK_SECONDS": "0.5", "MIN_LEG": "0.5",
            "EVAL_SECONDS": "0.5", "GRACE": "2"}
     deadline = 8.0
     statuses = []
