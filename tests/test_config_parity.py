@@ -130,3 +130,43 @@ def test_the_safety_section_takes_its_fields_from_the_schema(repo):
     assert [f.type for f in fields] == [types[k["type"]] for k in keys]
     assert [getattr(pyconfig.SafetyConfig(), f.name) for f in fields] == [k["default"] for k in keys]
     assert {f.name for f in fields if f.type is bool} >= {"orientation", "distance", "contact"}
+
+
+def test_the_event_section_takes_its_fields_from_the_schema(repo, psc):
+    """[env.events] declares no field: `replayable` and each event's ranges are the schema's
+    `env.events.*` keys, in its order, arrays as tuples of their schema type, and Rust's JSON of the
+    section reads back into the same values."""
+    import dataclasses
+
+    types = {"string[]": tuple[str, ...], "float": float, "float[2]": tuple[float, float],
+             "float[3]": tuple[float, float, float]}
+    keys = [k for k in _schema_keys(repo) if k["name"].startswith("env.events.")]
+    fields = dataclasses.fields(pyconfig.EventConfig)
+    assert [f.name for f in fields] == [k["name"].removeprefix("env.events.") for k in keys]
+    assert [f.type for f in fields] == [types[k["type"]] for k in keys]
+    events = pyconfig.EventConfig()
+    assert [getattr(events, f.name) for f in fields] == [
+        tuple(k["default"]) if isinstance(k["default"], list) else k["default"] for k in keys]
+    assert events.replayable == ("friction", "base_mass", "base_com", "push")
+    assert events.base_com == (0.05, 0.05, 0.01) and isinstance(events.push_velocity, float)
+    out = resolved_json(psc, repo, "configs/quickstart.toml", "--set", "env.events.friction=[1, 2]",
+                        "--set", "env.events.replayable=[\"push\"]")
+    got = pyconfig.from_json(out).env.events
+    assert got == dataclasses.replace(events, friction=(1.0, 2.0), replayable=("push",))
+    assert all(isinstance(x, float) for x in got.friction)
+
+
+def test_schema_types_become_field_types():
+    """A section that takes its fields from the schema types each key as a hand-written field of
+    its schema type would be: scalars, and tuples for arrays (fixed length where the type says)."""
+    import pytest
+
+    assert pyconfig._schema_type("k", "enum") is str
+    assert pyconfig._schema_type("k", "float[8]") == tuple[(float,) * 8]
+    assert pyconfig._schema_type("k", "int[]") == tuple[int, ...]
+    assert pyconfig._schema_type("k", "float[3][]") == tuple[tuple[float, float, float], ...]
+    for bad in ("table", "float[x]", "float[2"):
+        with pytest.raises(TypeError, match="k has type"):
+            pyconfig._schema_type("k", bad)
+    for key in _schema_keys(pyconfig.SCHEMA_PATH.parents[2]):
+        pyconfig._schema_type(key["name"], key["type"])

@@ -29,6 +29,9 @@ use crate::error::bad_input;
 use crate::types::{Dims, EventSpec};
 
 pub mod schema;
+pub mod section;
+
+use section::schema_section;
 
 /// Payload length of each replayable event type (the random draws that fully determine a
 /// realization, docs/environment.md): friction coefficient; added base mass; CoM offset (x, y, z); push
@@ -315,250 +318,33 @@ pub struct CommandConfig {
     pub law: String,
 }
 
-/// `[env.rewards]`: reward-term weights (per second; each term is multiplied by weight × dt), by
-/// name, in the schema's order. `psc` reads none of them, it hands them to the env; so the names
-/// are the schema's `env.rewards.*` keys and are written nowhere else in Rust: a new term's weight
-/// is one schema entry (docs/contributing.md "Add a reward term").
-#[derive(Debug, Clone, PartialEq)]
-pub struct RewardConfig(Vec<(&'static str, f64)>);
+schema_section! {
+    /// `[env.rewards]`: reward-term weights (per second; each term is multiplied by weight × dt)
+    /// and the terms' parameters. `psc` reads none of them, it hands them to the env: every key is
+    /// carried, by name in the schema's order, so a new term's weight is one schema entry
+    /// (docs/contributing.md "Add a reward term").
+    pub struct RewardConfig("env.rewards", table "a table of reward-term weights") {}
+}
 
-/// The `env.rewards.*` key names of the schema, in its order.
-static REWARD_KEYS: std::sync::LazyLock<Vec<&'static str>> = std::sync::LazyLock::new(|| {
-    let schema: &'static schema::Schema = std::sync::LazyLock::force(&schema::SCHEMA);
-    schema.keys.iter().filter_map(|k| k.name.strip_prefix("env.rewards.")).collect()
-});
-
-impl Serialize for RewardConfig {
-    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
-        use serde::ser::SerializeMap as _;
-        let mut map = serializer.serialize_map(Some(self.0.len()))?;
-        for (name, value) in &self.0 {
-            map.serialize_entry(name, value)?;
-        }
-        map.end()
+schema_section! {
+    /// `[env.safety]`: the safety cost c_t, the sum of the cost terms switched on (paper Sec. 3).
+    /// `psc` reads only the discount; the cost terms' switches and the terms' parameters are
+    /// carried, so a new cost term's switch is one schema entry (docs/contributing.md "Add a cost
+    /// term").
+    pub struct SafetyConfig("env.safety") {
+        /// γ_c (the fake evaluation's safety returns).
+        pub discount: f64,
     }
 }
 
-impl<'de> Deserialize<'de> for RewardConfig {
-    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
-        struct Weights;
-        impl<'de> serde::de::Visitor<'de> for Weights {
-            type Value = RewardConfig;
-            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
-                f.write_str("a table of reward-term weights")
-            }
-            fn visit_map<A: serde::de::MapAccess<'de>>(
-                self,
-                mut map: A,
-            ) -> Result<RewardConfig, A::Error> {
-                let keys: &'static [&'static str] =
-                    std::sync::LazyLock::force(&REWARD_KEYS).as_slice();
-                let mut values: Vec<Option<f64>> = vec![None; keys.len()];
-                while let Some(name) = map.next_key::<String>()? {
-                    let Some(i) = keys.iter().position(|k| *k == name) else {
-                        return Err(serde::de::Error::unknown_field(&name, keys));
-                    };
-                    if values[i].is_some() {
-                        return Err(serde::de::Error::duplicate_field(keys[i]));
-                    }
-                    values[i] = Some(map.next_value()?);
-                }
-                keys.iter()
-                    .zip(values)
-                    .map(|(k, v)| {
-                        v.map(|v| (*k, v)).ok_or_else(|| serde::de::Error::missing_field(k))
-                    })
-                    .collect::<Result<_, _>>()
-                    .map(RewardConfig)
-            }
-        }
-        deserializer.deserialize_map(Weights)
+schema_section! {
+    /// `[env.events]`: randomized events; the replayable ones form the E axis, in this order.
+    /// `psc` reads only `replayable` (the E axis and the payload sizes); each event's ranges are
+    /// carried, so a new event's range key is one schema entry (docs/contributing.md "Add a
+    /// replayable event type").
+    pub struct EventConfig("env.events") {
+        pub replayable: Vec<String>,
     }
-}
-
-/// `[env.safety]`: the safety cost c_t, the sum of the cost terms switched on (paper Sec. 3). The
-/// switches are the schema's bool keys of the section, by name, in its order: `psc` reads none of
-/// them, it hands them to the env, so a new cost term's switch is one schema entry and is written
-/// nowhere else in Rust (docs/contributing.md "Add a cost term"). The other keys are typed fields.
-/// Serde reads and writes the section as its derive would for the same fields in the schema's
-/// order: the same errors for an unknown, missing or mistyped key, and the same table.
-#[derive(Debug, Clone, PartialEq)]
-pub struct SafetyConfig {
-    /// The cost terms' switches (`env.safety.<term>`), in the schema's order.
-    switches: Vec<(&'static str, bool)>,
-    /// γ_c.
-    pub discount: f64,
-    pub d_nom: f64,
-    /// Contact force (N) above which a thigh/shank contact counts.
-    pub contact_threshold: f64,
-}
-
-/// The typed (non-switch) fields of [`SafetyConfig`].
-const SAFETY_TYPED: [&str; 3] = ["discount", "d_nom", "contact_threshold"];
-
-/// What one key of `[env.safety]` is.
-#[derive(Clone, Copy, PartialEq)]
-enum SafetyField {
-    Switch,
-    /// The index in [`SAFETY_TYPED`].
-    Typed(usize),
-}
-
-/// The fields of [`SafetyConfig`] in the schema's order: each `env.safety.*` key that is a typed
-/// field or a bool (a switch). A schema key that is neither has no field: typing the defaults
-/// then fails naming it, as for any section.
-static SAFETY_FIELDS: std::sync::LazyLock<(Vec<&'static str>, Vec<SafetyField>)> =
-    std::sync::LazyLock::new(|| {
-        let schema: &'static schema::Schema = std::sync::LazyLock::force(&schema::SCHEMA);
-        schema
-            .keys
-            .iter()
-            .filter_map(|k| {
-                let name = k.name.strip_prefix("env.safety.")?;
-                match SAFETY_TYPED.iter().position(|t| *t == name) {
-                    Some(i) => Some((name, SafetyField::Typed(i))),
-                    None => (k.ty == "bool").then_some((name, SafetyField::Switch)),
-                }
-            })
-            .unzip()
-    });
-
-impl SafetyConfig {
-    fn typed(&self, i: usize) -> f64 {
-        [self.discount, self.d_nom, self.contact_threshold][i]
-    }
-
-    /// The section from its fields' values in [`SAFETY_FIELDS`]' order (`None`: missing).
-    fn from_values<E: serde::de::Error>(values: Vec<Option<SafetyValue>>) -> Result<Self, E> {
-        let (names, kinds) = &*SAFETY_FIELDS;
-        let mut switches = Vec::new();
-        let mut typed: [Option<f64>; 3] = [None; 3];
-        for ((name, kind), value) in names.iter().zip(kinds).zip(values) {
-            match (kind, value) {
-                (_, None) => return Err(E::missing_field(name)),
-                (SafetyField::Switch, Some(SafetyValue::Bool(b))) => switches.push((*name, b)),
-                (SafetyField::Typed(i), Some(SafetyValue::Float(x))) => typed[*i] = Some(x),
-                _ => unreachable!("each field's value is read as its kind"),
-            }
-        }
-        let field = |i: usize| typed[i].ok_or_else(|| E::missing_field(SAFETY_TYPED[i]));
-        Ok(SafetyConfig {
-            switches,
-            discount: field(0)?,
-            d_nom: field(1)?,
-            contact_threshold: field(2)?,
-        })
-    }
-}
-
-/// One field's value while [`SafetyConfig`] is read.
-enum SafetyValue {
-    Bool(bool),
-    Float(f64),
-}
-
-impl Serialize for SafetyConfig {
-    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
-        use serde::ser::SerializeStruct as _;
-        let (names, kinds) = &*SAFETY_FIELDS;
-        let mut out = serializer.serialize_struct("SafetyConfig", names.len())?;
-        let mut switches = self.switches.iter();
-        for (name, kind) in names.iter().zip(kinds) {
-            match kind {
-                SafetyField::Switch => {
-                    let (_, on) = switches.next().unwrap_or_else(|| unreachable!("one per switch"));
-                    out.serialize_field(name, on)?;
-                }
-                SafetyField::Typed(i) => out.serialize_field(name, &self.typed(*i))?,
-            }
-        }
-        out.end()
-    }
-}
-
-/// A key of `[env.safety]` as its index in [`SAFETY_FIELDS`]; an unknown one is an error while
-/// the key is read, as the derive's field identifier gives it (so the error's path names the key).
-struct SafetyKey;
-
-impl<'de> serde::de::DeserializeSeed<'de> for SafetyKey {
-    type Value = usize;
-    fn deserialize<D: serde::Deserializer<'de>>(self, d: D) -> Result<usize, D::Error> {
-        d.deserialize_identifier(self)
-    }
-}
-
-impl<'de> serde::de::Visitor<'de> for SafetyKey {
-    type Value = usize;
-    fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
-        f.write_str("field identifier")
-    }
-    fn visit_str<E: serde::de::Error>(self, name: &str) -> Result<usize, E> {
-        let names = SAFETY_FIELDS.0.as_slice();
-        names.iter().position(|k| *k == name).ok_or_else(|| E::unknown_field(name, names))
-    }
-}
-
-impl<'de> Deserialize<'de> for SafetyConfig {
-    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
-        struct Section;
-        impl<'de> serde::de::Visitor<'de> for Section {
-            type Value = SafetyConfig;
-            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
-                f.write_str("struct SafetyConfig")
-            }
-            // The fields in order, as serde's derive reads a struct from an array.
-            fn visit_seq<A: serde::de::SeqAccess<'de>>(
-                self,
-                mut seq: A,
-            ) -> Result<SafetyConfig, A::Error> {
-                let (names, kinds) = &*SAFETY_FIELDS;
-                let expected = format!("struct SafetyConfig with {} elements", names.len());
-                let mut values = Vec::with_capacity(names.len());
-                for (i, kind) in kinds.iter().enumerate() {
-                    let value = match kind {
-                        SafetyField::Switch => seq.next_element()?.map(SafetyValue::Bool),
-                        SafetyField::Typed(_) => seq.next_element()?.map(SafetyValue::Float),
-                    };
-                    let value = value
-                        .ok_or_else(|| serde::de::Error::invalid_length(i, &expected.as_str()))?;
-                    values.push(Some(value));
-                }
-                SafetyConfig::from_values(values)
-            }
-            fn visit_map<A: serde::de::MapAccess<'de>>(
-                self,
-                mut map: A,
-            ) -> Result<SafetyConfig, A::Error> {
-                let (names, kinds) = &*SAFETY_FIELDS;
-                let mut values: Vec<Option<SafetyValue>> = names.iter().map(|_| None).collect();
-                while let Some(i) = map.next_key_seed(SafetyKey)? {
-                    if values[i].is_some() {
-                        return Err(serde::de::Error::duplicate_field(names[i]));
-                    }
-                    values[i] = Some(match kinds[i] {
-                        SafetyField::Switch => SafetyValue::Bool(map.next_value()?),
-                        SafetyField::Typed(_) => SafetyValue::Float(map.next_value()?),
-                    });
-                }
-                SafetyConfig::from_values(values)
-            }
-        }
-        let names: &'static [&'static str] =
-            std::sync::LazyLock::force(&SAFETY_FIELDS).0.as_slice();
-        deserializer.deserialize_struct("SafetyConfig", names, Section)
-    }
-}
-
-/// `[env.events]`: randomized events; the replayable ones form the E axis, in this order.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct EventConfig {
-    pub replayable: Vec<String>,
-    pub friction: [f64; 2],
-    pub base_mass: [f64; 2],
-    pub base_com: [f64; 3],
-    pub push_interval_s: [f64; 2],
-    pub push_velocity: f64,
 }
 
 /// PPO learning-rate schedule.
@@ -1135,26 +921,32 @@ mod tests {
         format!("{e:#}")
     }
 
+    /// The `prefix.*` keys of the schema, in its order.
+    fn section_keys(prefix: &str) -> Vec<&'static str> {
+        let schema: &'static schema::Schema = std::sync::LazyLock::force(&schema::SCHEMA);
+        schema.keys.iter().filter_map(|k| k.name.strip_prefix(prefix)?.strip_prefix('.')).collect()
+    }
+
+    fn carried_names<T: section::SchemaSection>(s: &T) -> Vec<&'static str> {
+        s.carried().iter().map(|(n, _)| *n).collect()
+    }
+
     #[test]
     fn reward_weights_are_the_schemas_keys_in_its_order() {
-        let names: Vec<&str> = schema::SCHEMA
-            .keys
-            .iter()
-            .filter_map(|k| k.name.strip_prefix("env.rewards."))
-            .collect();
-        let get = |r: &RewardConfig, name: &str| r.0.iter().find(|(n, _)| *n == name).map(|p| p.1);
+        use section::{SchemaSection as _, Value};
+        let names = section_keys("env.rewards");
         let r = RewardConfig::default();
-        assert_eq!(r.0.iter().map(|(n, _)| *n).collect::<Vec<_>>(), names);
-        assert_eq!(get(&r, "lin_vel_z"), Some(-2.0));
-        assert_eq!(get(&r, "lin_vel_zz"), None);
+        assert_eq!(carried_names(&r), names);
+        assert_eq!(r.get("lin_vel_z"), Some(&Value::Float(-2.0)));
+        assert_eq!(r.get("lin_vel_zz"), None);
         // Written in the schema's order whatever the order read; a round trip is the identity.
         let shuffled: RewardConfig =
             toml::from_str("tracking_std = 0.25\nlin_vel_z = -1.0\ntrack_lin_vel_xy = 1.0\ntrack_ang_vel_z = 0.5\nang_vel_xy = -0.05\njoint_torques = -1e-5\njoint_acc = -2.5e-7\naction_rate = -0.01\nfeet_air_time = 0.125\nundesired_contacts = -1.0\nfeet_air_time_threshold = 0.5\n")
                 .expect("parses");
-        assert_eq!(shuffled.0.iter().map(|(n, _)| *n).collect::<Vec<_>>(), names);
+        assert_eq!(carried_names(&shuffled), names);
         assert_eq!(
-            (get(&shuffled, "tracking_std"), get(&shuffled, "lin_vel_z")),
-            (Some(0.25), Some(-1.0))
+            (shuffled.get("tracking_std"), shuffled.get("lin_vel_z")),
+            (Some(&Value::Float(0.25)), Some(&Value::Float(-1.0)))
         );
         let text = toml::to_string(&shuffled).expect("writes");
         assert_eq!(toml::from_str::<RewardConfig>(&text).expect("reads"), shuffled);
@@ -1166,10 +958,19 @@ mod tests {
         );
         let e = toml::from_str::<RewardConfig>("lin_vel_z = 1.0").expect_err("missing");
         assert!(e.to_string().contains("missing field `track_lin_vel_xy`"), "{e}");
+        // The section is a table of weights: neither another value nor an array of them.
+        for (toml, got) in [("rewards = 3", "integer `3`"), ("rewards = [1.0]", "sequence")] {
+            let msg = err_text(Config::from_toml_str(&format!("[env]\n{toml}\n")));
+            let want = format!(
+                "config key `env.rewards`: invalid type: {got}, expected a table of reward-term weights"
+            );
+            assert!(msg.contains(&want), "{msg}");
+        }
     }
 
     #[test]
     fn safety_switches_are_the_schemas_bool_keys_in_its_order() {
+        use section::{SchemaSection as _, Value};
         let keys: Vec<&schema::KeySpec> =
             schema::SCHEMA.keys.iter().filter(|k| k.name.starts_with("env.safety.")).collect();
         let name = |k: &schema::KeySpec| k.name.trim_start_matches("env.safety.").to_string();
@@ -1177,12 +978,19 @@ mod tests {
         let switches: Vec<String> =
             keys.iter().filter(|k| k.ty == "bool").map(|k| name(k)).collect();
         let s = SafetyConfig::default();
-        assert_eq!(s.switches.iter().map(|(n, _)| n.to_string()).collect::<Vec<_>>(), switches);
+        // Every key but the typed `discount` is carried, the switches among them.
+        let carried: Vec<String> = names.iter().filter(|n| *n != "discount").cloned().collect();
+        assert_eq!(carried_names(&s), carried);
         for term in ["orientation", "distance", "contact"] {
             assert!(switches.iter().any(|s| s == term), "{term}");
+            assert_eq!(s.get(term), Some(&Value::Bool(true)), "{term}");
         }
-        assert_eq!((s.discount, s.d_nom, s.contact_threshold), (0.99, 0.35, 1.0));
-        // Written in the schema's order, switches and typed keys interleaved as there, whatever
+        assert_eq!(s.discount, 0.99);
+        assert_eq!(
+            (s.get("d_nom"), s.get("contact_threshold")),
+            (Some(&Value::Float(0.35)), Some(&Value::Float(1.0)))
+        );
+        // Written in the schema's order, typed and carried keys interleaved as there, whatever
         // the order read; a round trip is the identity.
         let written = toml::to_string(&s).expect("writes");
         let order: Vec<&str> =
@@ -1199,9 +1007,10 @@ mod tests {
             })
             .collect();
         let read: SafetyConfig = toml::from_str(&shuffled).expect("parses");
-        assert_eq!(read.switches.iter().map(|(n, _)| n.to_string()).collect::<Vec<_>>(), switches);
-        assert!(read.switches.contains(&("distance", false)));
-        assert_eq!((read.discount, read.d_nom, read.contact_threshold), (0.9, 0.35, 2.0));
+        assert_eq!(carried_names(&read), carried);
+        assert_eq!(read.get("distance"), Some(&Value::Bool(false)));
+        assert_eq!(read.discount, 0.9);
+        assert_eq!(read.get("contact_threshold"), Some(&Value::Float(2.0)));
         let text = toml::to_string(&read).expect("writes");
         let want = written
             .replace("distance = true", "distance = false")
@@ -1222,9 +1031,12 @@ mod tests {
         let expected: Vec<String> = names.iter().map(|n| format!("`{n}`")).collect();
         let msg = format!("unknown field `wind`, expected one of {}", expected.join(", "));
         assert!(e.to_string().contains(&msg), "{e}");
-        let lacking = text.replace("distance = false\n", "");
-        let e = toml::from_str::<SafetyConfig>(&lacking).expect_err("missing");
-        assert!(e.to_string().contains("missing field `distance`"), "{e}");
+        for key in ["distance", "discount"] {
+            let lacking: String =
+                text.lines().filter(|l| !l.starts_with(key)).map(|l| format!("{l}\n")).collect();
+            let e = toml::from_str::<SafetyConfig>(&lacking).expect_err("missing");
+            assert!(e.to_string().contains(&format!("missing field `{key}`")), "{e}");
+        }
         let e =
             toml::from_str::<SafetyConfig>(&format!("{text}discount = 0.8\n")).expect_err("twice");
         assert!(e.to_string().contains("duplicate key"), "{e}");
@@ -1241,6 +1053,8 @@ mod tests {
         );
         let e = typed(&text.replace("d_nom = 0.35", "d_nom = true")).expect_err("bool");
         assert!(e.starts_with("`d_nom`: invalid type: boolean `true`, expected f64"), "{e}");
+        let e = typed(&text.replace("discount = 0.9", "discount = true")).expect_err("bool");
+        assert!(e.starts_with("`discount`: invalid type: boolean `true`, expected f64"), "{e}");
         // Through the whole config: the key's full path, bad input.
         let msg = err_text(Config::from_toml_str("[env.safety]\ncontact = 1\n"));
         assert!(
@@ -1260,8 +1074,7 @@ mod tests {
         let cfg = Config::from_toml_str(&format!("[env]\nsafety = [{}]\n", values.join(", ")))
             .expect("array");
         assert_eq!(cfg.env.safety, read);
-        // A schema key of the section that is neither a switch (bool) nor a typed field has no
-        // field: typing the defaults names it.
+        // A key of the section that the schema lacks has no field: typing the defaults names it.
         let mut extra = schema::DEFAULTS.clone();
         let safety = extra
             .get_mut("env")
@@ -1272,6 +1085,93 @@ mod tests {
         let e = serde_path_to_error::deserialize::<_, Config>(extra).expect_err("no field");
         assert_eq!(e.path().to_string(), "env.safety.weight");
         assert!(e.inner().to_string().contains("unknown field `weight`"), "{e}");
+    }
+
+    /// `[env.events]`: `replayable` is typed (psc reads it), the ranges are carried as their schema
+    /// types and written as the derive of the typed struct wrote them.
+    #[test]
+    fn event_ranges_are_carried_as_their_schema_types() {
+        use section::{SchemaSection as _, Value};
+        let names = section_keys("env.events");
+        let e = EventConfig::default();
+        assert_eq!(e.replayable, ["friction", "base_mass", "base_com", "push"]);
+        let carried: Vec<&str> = names.iter().copied().filter(|n| *n != "replayable").collect();
+        assert_eq!(carried_names(&e), carried);
+        assert_eq!(e.get("friction"), Some(&Value::FixedFloats(vec![0.5, 1.25])));
+        assert_eq!(e.get("base_com"), Some(&Value::FixedFloats(vec![0.05, 0.05, 0.01])));
+        assert_eq!(e.get("push_velocity"), Some(&Value::Float(0.5)));
+        // What `EventConfig`'s derive wrote (config.resolved.toml's section and the JSON psc
+        // hands to Python), byte for byte.
+        let cfg = Config::from_toml_str("[env.events]\nfriction = [1, 2]\npush_velocity = 1\n")
+            .expect("cfg");
+        let toml = cfg.to_toml_string().expect("toml");
+        let section = toml.split_once("[env.events]\n").expect("section").1;
+        let section = section.split_once("\n[").expect("next section").0;
+        assert_eq!(
+            section,
+            "replayable = [\n    \"friction\",\n    \"base_mass\",\n    \"base_com\",\n    \"push\",\n]\n\
+             friction = [\n    1.0,\n    2.0,\n]\nbase_mass = [\n    -5.0,\n    5.0,\n]\n\
+             base_com = [\n    0.05,\n    0.05,\n    0.01,\n]\npush_interval_s = [\n    10.0,\n    \
+             15.0,\n]\npush_velocity = 1.0\n"
+        );
+        let json = serde_json::to_string(&cfg.env.events).expect("json");
+        assert_eq!(
+            json,
+            r#"{"replayable":["friction","base_mass","base_com","push"],"friction":[1.0,2.0],"base_mass":[-5.0,5.0],"base_com":[0.05,0.05,0.01],"push_interval_s":[10.0,15.0],"push_velocity":1.0}"#
+        );
+        assert_eq!(serde_json::from_str::<EventConfig>(&json).expect("reads"), cfg.env.events);
+        assert_eq!(Config::from_toml_str(&toml).expect("round trip"), cfg);
+        // The errors of the typed fields the derive had.
+        for (toml, want) in [
+            (
+                "[env.events]\nfriction = [1.0]\n",
+                "config key `env.events.friction`: invalid length 1, expected an array of length 2",
+            ),
+            (
+                "[env.events]\nbase_com = [0.1, 0.1, 0.1, 0.1]\n",
+                "config key `env.events.base_com`: invalid length 4, expected fewer elements in array",
+            ),
+            (
+                "[env.events]\npush_interval_s = [1, \"a\"]\n",
+                "config key `env.events.push_interval_s[1]`: invalid type: string \"a\", expected f64",
+            ),
+            (
+                "[env.events]\nreplayable = \"push\"\n",
+                "config key `env.events.replayable`: invalid type: string \"push\", expected a sequence",
+            ),
+            (
+                "[env]\nevents = 3\n",
+                "config key `env.events`: invalid type: integer `3`, expected struct EventConfig",
+            ),
+            (
+                "[env]\nevents = [[\"push\"], [1, 2]]\n",
+                "config key `env.events`: invalid length 2, expected struct EventConfig with 6 elements",
+            ),
+        ] {
+            let msg = err_text(Config::from_toml_str(toml));
+            assert!(msg.contains(want), "{toml}: {msg}");
+        }
+    }
+
+    /// A typed field of another type than its key's kind, or one the schema lacks, is named when
+    /// the section is typed (as the defaults are, once).
+    #[test]
+    fn a_typed_field_is_its_keys_kind_and_in_the_schema() {
+        schema_section! {
+            pub struct Mistyped("env.safety") {
+                pub discount: bool,
+            }
+        }
+        schema_section! {
+            pub struct Lacking("env.safety") {
+                pub gamma: f64,
+            }
+        }
+        let defaults = schema::lookup(&schema::DEFAULTS, "env.safety").expect("[env.safety]");
+        let e = Mistyped::deserialize(defaults.clone()).expect_err("mistyped");
+        assert!(e.to_string().contains("env.safety.discount: the typed field is not"), "{e}");
+        let e = Lacking::deserialize(defaults.clone()).expect_err("lacking");
+        assert!(e.to_string().contains("missing field `gamma`"), "{e}");
     }
 
     #[test]

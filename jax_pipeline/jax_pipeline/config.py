@@ -78,7 +78,22 @@ def _is_section(tp: Any) -> bool:
     return all(dataclasses.is_dataclass(m) for m in members)
 
 
-_SCALAR_TYPES = {"float": float, "int": int, "bool": bool, "string": str}
+_SCALAR_TYPES = {"float": float, "int": int, "bool": bool, "string": str, "enum": str}
+
+
+def _schema_type(dotted: str, ty: str) -> Any:
+    """The field type of a schema type: a scalar, or a tuple (``float[2]`` → ``tuple[float,
+    float]``, ``string[]`` → ``tuple[str, ...]``, ``float[3][]`` → tuple of 3-tuples)."""
+    if ty in _SCALAR_TYPES:
+        return _SCALAR_TYPES[ty]
+    if ty == "float[3][]":
+        return tuple[tuple[float, float, float], ...]
+    base, _, rest = ty.partition("[")
+    size = rest.removesuffix("]")
+    if base in _SCALAR_TYPES and rest.endswith("]") and (size == "" or size.isdigit()):
+        elem = _SCALAR_TYPES[base]
+        return tuple[elem, ...] if size == "" else tuple[(elem,) * int(size)]
+    raise TypeError(f"config.py: {dotted} has type {ty}, which no field type holds")
 
 
 def schema_section(prefix: str, *, fields_from_schema: bool = False) -> Callable[[type], type]:
@@ -87,9 +102,9 @@ def schema_section(prefix: str, *, fields_from_schema: bool = False) -> Callable
     own (defaults are written only in the schema), is an error at import. A section field keeps its
     own default: ``field(default_factory=…)``, or ``None`` for an optional section.
 
-    ``fields_from_schema``: the class declares no fields; every scalar key of the section in the
-    schema becomes one, in the schema's order (``[env.rewards]``: a new weight is one schema
-    entry)."""
+    ``fields_from_schema``: the class declares no fields; every key of the section in the schema
+    becomes one, in the schema's order, of its schema type (:func:`_schema_type`: arrays are
+    tuples), so a new key of the section is one schema entry."""
 
     def wrap(cls: type) -> type:
         if fields_from_schema:
@@ -100,9 +115,7 @@ def schema_section(prefix: str, *, fields_from_schema: bool = False) -> Callable
             for dotted, key in SCHEMA_KEYS.items():
                 name = dotted.removeprefix(f"{prefix}.")
                 if dotted.startswith(f"{prefix}.") and "." not in name:
-                    if key["type"] not in _SCALAR_TYPES:
-                        raise TypeError(f"config.py: {dotted} ({key['type']}) is not a scalar key")
-                    annotations[name] = _SCALAR_TYPES[key["type"]]
+                    annotations[name] = _schema_type(dotted, key["type"])
             cls.__annotations__ = annotations
         for name, tp in typing.get_type_hints(cls).items():
             dotted = f"{prefix}.{name}" if prefix else name
@@ -189,14 +202,11 @@ class SafetyConfig:
     safety.py`` reads ``cfg.<switch>``), the discount γ_c, ``d_nom`` and ``contact_threshold``."""
 
 
-@schema_section("env.events")
+@schema_section("env.events", fields_from_schema=True)
 class EventConfig:
-    replayable: tuple[str, ...]
-    friction: tuple[float, float]
-    base_mass: tuple[float, float]
-    base_com: tuple[float, float, float]
-    push_interval_s: tuple[float, float]
-    push_velocity: float
+    """Randomized events (env/events.py): one field per ``env.events.*`` key of the schema, in its
+    order — ``replayable`` (a tuple of names) and each event's ranges (``[lo, hi]`` and half-width
+    keys are tuples of floats), which ``events.draw_fresh`` reads by name."""
 
 
 @schema_section("env")
