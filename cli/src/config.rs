@@ -33,20 +33,51 @@ pub mod section;
 
 use section::schema_section;
 
-/// Payload length of each replayable event type (the random draws that fully determine a
-/// realization, docs/environment.md): friction coefficient; added base mass; CoM offset (x, y, z); push
-/// schedule and vectors (the env's encoding of up to three pushes per episode: time, Δv_x, Δv_y).
-/// The table is the env's own file (`jax_pipeline/env/event_payloads.json`), compiled in, so the two
-/// languages cannot disagree.
+/// One replayable event type of the env's table (`jax_pipeline/env/event_payloads.json`, compiled
+/// in, so the two languages cannot disagree): its payload length (the random draws that fully
+/// determine a realization) and its documentation, docs/environment.md's "Replayable events"
+/// table ([`events_markdown_table`]).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EventType {
+    pub name: String,
+    pub size: usize,
+    /// What the payload's numbers are.
+    pub payload: String,
+    /// How a fresh realization is drawn and applied.
+    pub fresh_draw: String,
+}
+
+/// The env's event table, in its order.
+pub static EVENT_TYPES: std::sync::LazyLock<Vec<EventType>> = std::sync::LazyLock::new(|| {
+    #[derive(Deserialize)]
+    struct Table {
+        events: Vec<EventType>,
+    }
+    let text = include_str!("../../jax_pipeline/jax_pipeline/env/event_payloads.json");
+    // The file is part of the binary and tested (`events_docs_table_is_the_event_table`).
+    serde_json::from_str::<Table>(text).expect("event_payloads.json is valid").events
+});
+
+/// Payload length of each replayable event type ([`EVENT_TYPES`]), by name in the table's order.
 pub static EVENT_PAYLOAD_SIZES: std::sync::LazyLock<Vec<(String, usize)>> =
-    std::sync::LazyLock::new(|| {
-        #[derive(Deserialize)]
-        struct Table {
-            payload_sizes: Vec<(String, usize)>,
-        }
-        let text = include_str!("../../jax_pipeline/jax_pipeline/env/event_payloads.json");
-        serde_json::from_str::<Table>(text).expect("event_payloads.json is valid").payload_sizes
-    });
+    std::sync::LazyLock::new(|| EVENT_TYPES.iter().map(|e| (e.name.clone(), e.size)).collect());
+
+/// docs/environment.md's "Replayable events" table (between its markers), generated from
+/// [`EVENT_TYPES`].
+pub fn events_markdown_table() -> String {
+    let cell = |s: &str| s.replace('|', "\\|");
+    let mut out = String::from("| event | payload | fresh draw |\n|---|---|---|\n");
+    for e in EVENT_TYPES.iter() {
+        out.push_str(&format!(
+            "| `{}` | {} | {} |\n",
+            e.name,
+            cell(&e.payload),
+            cell(&e.fresh_draw)
+        ));
+    }
+    out
+}
 
 /// The default config with a `[distill]` section: the schema's defaults ([`schema::DEFAULTS`])
 /// typed, once. A struct field the schema does not list, or a schema key no struct has, makes this
@@ -1524,6 +1555,38 @@ mod tests {
         assert_eq!(p(r#"["friction"]"#), 1);
         assert_eq!(p("[]"), 1);
         assert_eq!(p(r#"["push", "friction"]"#), 9);
+    }
+
+    /// docs/environment.md's "Replayable events" table is generated from the env's event table:
+    /// `PSC_BLESS=1 cargo test … events_docs` rewrites it.
+    #[test]
+    fn events_docs_table_is_the_event_table() {
+        const BEGIN: &str = "<!-- event table: generated from jax_pipeline/jax_pipeline/env/event_payloads.json -->\n";
+        const END: &str = "<!-- end of event table -->";
+        let path = repo_file("docs/environment.md");
+        let text = std::fs::read_to_string(&path).expect("docs/environment.md");
+        let (head, rest) = text.split_once(BEGIN).expect("docs/environment.md's begin marker");
+        let (table, tail) = rest.split_once(END).expect("docs/environment.md's end marker");
+        let want = events_markdown_table();
+        if table != want {
+            if std::env::var_os("PSC_BLESS").is_some() {
+                std::fs::write(&path, format!("{head}{BEGIN}{want}{END}{tail}")).expect("write");
+            } else {
+                panic!(
+                    "docs/environment.md's event table differs from \
+                     jax_pipeline/jax_pipeline/env/event_payloads.json; regenerate it with \
+                     `PSC_BLESS=1 cargo test --release --locked --all-features events_docs`"
+                );
+            }
+        }
+        // Every entry is documented, and the names are distinct.
+        let mut names: Vec<&str> = EVENT_TYPES.iter().map(|e| e.name.as_str()).collect();
+        for e in EVENT_TYPES.iter() {
+            assert!(e.size > 0 && !e.payload.is_empty() && !e.fresh_draw.is_empty(), "{e:?}");
+        }
+        names.sort_unstable();
+        names.dedup();
+        assert_eq!(names.len(), EVENT_TYPES.len(), "event_payloads.json lists a name twice");
     }
 
     #[test]

@@ -5,14 +5,12 @@ payloads fresh, choosing between fresh draws and buffered realizations from the 
 (``evt_payload`` / ``evt_probs`` / ``evt_replay_prob``), and turning payloads into the per-env
 physical parameters (batched ``mjx.Model`` fields) and the push schedule.
 
-Payloads (zero-padded to P = max payload size on the E axis):
-  friction   [μ]                      μ ~ U(0.5, 1.25), applied to every colliding geom and the terrain
-  base_mass  [Δm]                     Δm ~ U(−5, 5) kg added to the base (inertia scaled with it)
-  base_com   [dx, dy, dz]             base CoM offset ~ U(±0.05, ±0.05, ±0.01) m
-  push       3 × [interval, dvx, dvy] interval ~ U(10, 15) s before the push, Δv_xy ~ U(±0.5) m/s
-                                      added to the base velocity; cycles if an episode has > 3 pushes
+The event types, their payload sizes and what each payload is and how it is drawn are listed once,
+in ``event_payloads.json`` beside this module (docs/environment.md's table is generated from it);
+payloads are zero-padded to P = max payload size on the E axis, and each fresh draw's ranges are
+the ``env.events.*`` keys.
 
-All four events are always active. ``env.events.replayable`` lists the ones exposed on the E axis
+Every event is always active. ``env.events.replayable`` lists the ones exposed on the E axis
 (in that order): only those can be replayed and are reported per episode; the others are drawn fresh.
 """
 
@@ -27,9 +25,9 @@ import jax.numpy as jnp
 
 from jax_pipeline.config import EventConfig
 
-# The payload table shared with psc's config validation (one file, read by both languages).
-_TABLE = json.loads((Path(__file__).parent / "event_payloads.json").read_text())
-PAYLOAD_SIZES: dict[str, int] = {name: size for name, size in _TABLE["payload_sizes"]}
+# The event table shared with psc's config validation (one file, read by both languages).
+_TABLE = json.loads((Path(__file__).parent / "event_payloads.json").read_text(encoding="utf-8"))
+PAYLOAD_SIZES: dict[str, int] = {e["name"]: e["size"] for e in _TABLE["events"]}
 PUSHES_PER_PAYLOAD: int = _TABLE["pushes_per_payload"]
 assert PAYLOAD_SIZES["push"] == 3 * PUSHES_PER_PAYLOAD, "a push payload is (time, dv_x, dv_y) per push"
 
