@@ -216,6 +216,8 @@ def test_model_fields_from_payloads():
     p = {"friction": jnp.array([[0.5]]), "base_mass": jnp.array([[-3.0]]), "base_com": jnp.array([[0.01, 0.02, -0.01]]),
          "push": jnp.zeros((1, 9))}
     f = events.model_fields(p, nominal, base_body=1)
+    # The fields set are those whose nominal values the env hands over (events.MODEL_FIELDS).
+    assert tuple(f) == events.MODEL_FIELDS == tuple(nominal)
     np.testing.assert_allclose(f["geom_friction"][0], [[0.5, 0.005, 1e-4]] * 3, rtol=1e-6)
     np.testing.assert_allclose(f["body_mass"][0], [0.0, 27.0, 2.0])
     np.testing.assert_allclose(f["body_inertia"][0, 1], np.array([1.0, 2.0, 3.0]) * 27 / 30, rtol=1e-6)

@@ -30,6 +30,9 @@ _TABLE = json.loads((Path(__file__).parent / "event_payloads.json").read_text(en
 PAYLOAD_SIZES: dict[str, int] = {e["name"]: e["size"] for e in _TABLE["events"]}
 PUSHES_PER_PAYLOAD: int = _TABLE["pushes_per_payload"]
 assert PAYLOAD_SIZES["push"] == 3 * PUSHES_PER_PAYLOAD, "a push payload is (time, dv_x, dv_y) per push"
+# The mjx.Model fields the events set per env (model_fields' keys): the env hands their nominal
+# values to model_fields and substitutes the batched result into the model.
+MODEL_FIELDS: tuple[str, ...] = ("geom_friction", "body_mass", "body_ipos", "body_inertia")
 
 
 def check_replayable(names: tuple[str, ...]) -> None:
@@ -107,8 +110,8 @@ def model_fields(payloads: dict[str, jax.Array], nominal: dict[str, jax.Array], 
 
     Args:
       payloads: the used realizations (name → f32[N, size]).
-      nominal: the model's nominal ``geom_friction`` f32[G, 3], ``body_mass`` f32[NB],
-        ``body_ipos`` f32[NB, 3], ``body_inertia`` f32[NB, 3].
+      nominal: the model's nominal value of each of ``MODEL_FIELDS``: ``geom_friction`` f32[G, 3],
+        ``body_mass`` f32[NB], ``body_ipos`` f32[NB, 3], ``body_inertia`` f32[NB, 3].
       base_body: body id of the base.
     Returns: geom_friction f32[N, G, 3], body_mass f32[N, NB], body_ipos f32[N, NB, 3],
       body_inertia f32[N, NB, 3].

@@ -204,8 +204,7 @@ class RoughTerrainEnv:
             # Rows of efc_force holding each contact's 4 pyramid forces (their sum is the normal force).
             contact = self._data0._impl.contact
             self._efc_rows = np.asarray(contact.efc_address)[:, None] + np.arange(4)[None]
-        self._nominal = {k: jnp.asarray(getattr(m, k), dtype=jnp.float32)
-                         for k in ("geom_friction", "body_mass", "body_ipos", "body_inertia")}
+        self._nominal = {k: jnp.asarray(getattr(m, k), dtype=jnp.float32) for k in events.MODEL_FIELDS}
         self._heights = jnp.asarray(self.terrain.heights)
         self._origins = jnp.asarray(self.terrain.origins)
         self._tau = jnp.asarray(contexts.terrain_type_of_env(self.num_envs, self.terrain.num_types))
