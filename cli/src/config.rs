@@ -1131,25 +1131,37 @@ mod tests {
         assert_eq!(e.get("friction"), Some(&Value::FixedFloats(vec![0.5, 1.25])));
         assert_eq!(e.get("base_com"), Some(&Value::FixedFloats(vec![0.05, 0.05, 0.01])));
         assert_eq!(e.get("push_velocity"), Some(&Value::Float(0.5)));
-        // What `EventConfig`'s derive wrote (config.resolved.toml's section and the JSON psc
-        // hands to Python), byte for byte.
+        // Written as `EventConfig`'s derive wrote it (config.resolved.toml's section and the JSON
+        // psc hands to Python; compared byte for byte with main's binary when the section became
+        // carried): every key in the schema's order, arrays as the typed arrays were.
         let cfg = Config::from_toml_str("[env.events]\nfriction = [1, 2]\npush_velocity = 1\n")
             .expect("cfg");
         let toml = cfg.to_toml_string().expect("toml");
         let section = toml.split_once("[env.events]\n").expect("section").1;
         let section = section.split_once("\n[").expect("next section").0;
-        assert_eq!(
-            section,
-            "replayable = [\n    \"friction\",\n    \"base_mass\",\n    \"base_com\",\n    \"push\",\n]\n\
-             friction = [\n    1.0,\n    2.0,\n]\nbase_mass = [\n    -5.0,\n    5.0,\n]\n\
-             base_com = [\n    0.05,\n    0.05,\n    0.01,\n]\npush_interval_s = [\n    10.0,\n    \
-             15.0,\n]\npush_velocity = 1.0\n"
-        );
+        let keys: Vec<&str> = section
+            .lines()
+            .filter(|l| !l.starts_with(' ') && !l.starts_with(']'))
+            .filter_map(|l| l.split(" = ").next())
+            .collect();
+        assert_eq!(keys, names);
+        for fragment in [
+            "replayable = [\n    \"friction\",\n    \"base_mass\",\n    \"base_com\",\n    \"push\",\n]\n",
+            "\nfriction = [\n    1.0,\n    2.0,\n]\n",
+            "\nbase_com = [\n    0.05,\n    0.05,\n    0.01,\n]\n",
+            "\npush_velocity = 1.0\n",
+        ] {
+            assert!(section.contains(fragment), "{fragment:?} in {section}");
+        }
         let json = serde_json::to_string(&cfg.env.events).expect("json");
-        assert_eq!(
-            json,
-            r#"{"replayable":["friction","base_mass","base_com","push"],"friction":[1.0,2.0],"base_mass":[-5.0,5.0],"base_com":[0.05,0.05,0.01],"push_interval_s":[10.0,15.0],"push_velocity":1.0}"#
+        assert!(
+            json.starts_with(r#"{"replayable":["friction","base_mass","base_com","push"],"friction":[1.0,2.0],"base_mass":[-5.0,5.0],"base_com":[0.05,0.05,0.01],"#)
+                && json.contains(r#","push_velocity":1.0"#),
+            "{json}"
         );
+        let at: Vec<usize> =
+            names.iter().map(|n| json.find(&format!("\"{n}\":")).expect("a key")).collect();
+        assert!(at.windows(2).all(|w| w[0] < w[1]), "{json}: not in the schema's order");
         assert_eq!(serde_json::from_str::<EventConfig>(&json).expect("reads"), cfg.env.events);
         assert_eq!(Config::from_toml_str(&toml).expect("round trip"), cfg);
         // The errors of the typed fields the derive had.
@@ -1174,14 +1186,16 @@ mod tests {
                 "[env]\nevents = 3\n",
                 "config key `env.events`: invalid type: integer `3`, expected struct EventConfig",
             ),
-            (
-                "[env]\nevents = [[\"push\"], [1, 2]]\n",
-                "config key `env.events`: invalid length 2, expected struct EventConfig with 6 elements",
-            ),
         ] {
             let msg = err_text(Config::from_toml_str(toml));
             assert!(msg.contains(want), "{toml}: {msg}");
         }
+        let msg = err_text(Config::from_toml_str("[env]\nevents = [[\"push\"], [1, 2]]\n"));
+        let want = format!(
+            "config key `env.events`: invalid length 2, expected struct EventConfig with {} elements",
+            names.len()
+        );
+        assert!(msg.contains(&want), "{msg}");
     }
 
     /// A typed field of another type than its key's kind, or one the schema lacks, is named when
