@@ -5,14 +5,12 @@ payloads fresh, choosing between fresh draws and buffered realizations from the 
 (``evt_payload`` / ``evt_probs`` / ``evt_replay_prob``), and turning payloads into the per-env
 physical parameters (batched ``mjx.Model`` fields) and the push schedule.
 
-Payloads (zero-padded to P = max payload size on the E axis):
-  friction   [μ]                      μ ~ U(0.5, 1.25), applied to every colliding geom and the terrain
-  base_mass  [Δm]                     Δm ~ U(−5, 5) kg added to the base (inertia scaled with it)
-  base_com   [dx, dy, dz]             base CoM offset ~ U(±0.05, ±0.05, ±0.01) m
-  push       3 × [interval, dvx, dvy] interval ~ U(10, 15) s before the push, Δv_xy ~ U(±0.5) m/s
-                                      added to the base velocity; cycles if an episode has > 3 pushes
+The event types, their payload sizes and what each payload is and how it is drawn are listed once,
+in ``event_payloads.json`` beside this module (docs/environment.md's table is generated from it);
+payloads are zero-padded to P = max payload size on the E axis, and each fresh draw's ranges are
+the ``env.events.*`` keys.
 
-All four events are always active. ``env.events.replayable`` lists the ones exposed on the E axis
+Every event is always active. ``env.events.replayable`` lists the ones exposed on the E axis
 (in that order): only those can be replayed and are reported per episode; the others are drawn fresh.
 """
 
@@ -27,11 +25,14 @@ import jax.numpy as jnp
 
 from jax_pipeline.config import EventConfig
 
-# The payload table shared with psc's config validation (one file, read by both languages).
-_TABLE = json.loads((Path(__file__).parent / "event_payloads.json").read_text())
-PAYLOAD_SIZES: dict[str, int] = {name: size for name, size in _TABLE["payload_sizes"]}
+# The event table shared with psc's config validation (one file, read by both languages).
+_TABLE = json.loads((Path(__file__).parent / "event_payloads.json").read_text(encoding="utf-8"))
+PAYLOAD_SIZES: dict[str, int] = {e["name"]: e["size"] for e in _TABLE["events"]}
 PUSHES_PER_PAYLOAD: int = _TABLE["pushes_per_payload"]
 assert PAYLOAD_SIZES["push"] == 3 * PUSHES_PER_PAYLOAD, "a push payload is (time, dv_x, dv_y) per push"
+# The mjx.Model fields the events set per env (model_fields' keys): the env hands their nominal
+# values to model_fields and substitutes the batched result into the model.
+MODEL_FIELDS: tuple[str, ...] = ("geom_friction", "body_mass", "body_ipos", "body_inertia")
 
 
 def check_replayable(names: tuple[str, ...]) -> None:
@@ -109,8 +110,8 @@ def model_fields(payloads: dict[str, jax.Array], nominal: dict[str, jax.Array], 
 
     Args:
       payloads: the used realizations (name → f32[N, size]).
-      nominal: the model's nominal ``geom_friction`` f32[G, 3], ``body_mass`` f32[NB],
-        ``body_ipos`` f32[NB, 3], ``body_inertia`` f32[NB, 3].
+      nominal: the model's nominal value of each of ``MODEL_FIELDS``: ``geom_friction`` f32[G, 3],
+        ``body_mass`` f32[NB], ``body_ipos`` f32[NB, 3], ``body_inertia`` f32[NB, 3].
       base_body: body id of the base.
     Returns: geom_friction f32[N, G, 3], body_mass f32[N, NB], body_ipos f32[N, NB, 3],
       body_inertia f32[N, NB, 3].
