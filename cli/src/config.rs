@@ -489,7 +489,7 @@ pub struct DistillConfig {
     /// Which height-scan noise model the student is trained and evaluated with: `"miki2022"`
     /// (Miki et al. 2022's nominal / offset / noisy mixture, the `scan_mode_*` and `scan_z_*` keys)
     /// or `"legacy"` (the `scan_*` keys above). A `[distill]` section without this key is one
-    /// written before the key existed and keeps the legacy model ([`SECTION_LEGACY_DEFAULTS`]);
+    /// written before the key existed and keeps the legacy model (the key's `legacy` in the schema);
     /// `psc distill` fills the new default into a distillation file that leaves it out
     /// ([`Config::load_over`]).
     pub scan_noise_model: String,
@@ -513,28 +513,28 @@ pub struct DistillConfig {
 }
 
 /// Keys of an optional section that a config's section predates, with the value that keeps the
-/// behaviour it was written for: a `[distill]` without `scan_noise_model` is a student's config
-/// from before the key, trained with the legacy height-scan noise. Filled into every config that
-/// has the section but not the key (a new student's distillation file gets the schema's default
-/// first, [`Config::load_over`]).
-pub const SECTION_LEGACY_DEFAULTS: &[(&str, &str)] = &[("distill.scan_noise_model", "\"legacy\"")];
+/// behaviour it was written for (their `legacy` in the schema): a `[distill]` without
+/// `scan_noise_model` is a student's config from before the key, trained with the legacy
+/// height-scan noise. Filled into every config that has the section but not the key (a new
+/// student's distillation file gets the schema's default first, [`Config::load_over`]).
+pub fn section_legacy_defaults() -> Vec<(&'static str, &'static toml::Value)> {
+    schema::legacy_values(true)
+}
 
 /// Keys added after runs were trained and shipped, with the value that reproduces those runs'
-/// behaviour. A run directory's `config.resolved.toml` lists every key its `psc` knew; one that
-/// lacks a key below was trained before it existed, so [`Config::load_run`] fills in the old value
-/// instead of today's default (docs/runs.md "Older runs"). New keys that change behaviour go here.
-pub const LEGACY_DEFAULTS: &[(&str, &str)] = &[
-    ("env.terrain.stairs", "\"legacy\""),
-    ("env.commands.law", "\"disc\""),
-    ("env.shank_colliders", "\"mid\""),
-    ("eval.pushes", "true"),
-];
+/// behaviour (their `legacy` in the schema). A run directory's `config.resolved.toml` lists every
+/// key its `psc` knew; one that lacks such a key was trained before it existed, so
+/// [`Config::load_run`] fills in the old value instead of today's default (docs/runs.md "Older
+/// runs"). A new key that changes behaviour gets a `legacy` entry.
+pub fn legacy_defaults() -> Vec<(&'static str, &'static toml::Value)> {
+    schema::legacy_values(false)
+}
 
-/// Fill each `(key, literal)` of `table` that `value` lacks (a TOML literal: the old behaviour's
-/// value). `create_sections`: a missing section is made (a run's keys, [`LEGACY_DEFAULTS`]); else
-/// only the sections `value` has get their keys (an optional section's, [`SECTION_LEGACY_DEFAULTS`]).
-fn fill_absent(value: &mut toml::Value, table: &[(&str, &str)], create_sections: bool) {
-    for (key, literal) in table {
+/// Fill each `(key, value)` of `table` that `value` lacks (the old behaviour's value).
+/// `create_sections`: a missing section is made (a run's keys, [`legacy_defaults`]); else only the
+/// sections `value` has get their keys (an optional section's, [`section_legacy_defaults`]).
+fn fill_absent(value: &mut toml::Value, table: &[(&str, &toml::Value)], create_sections: bool) {
+    for (key, old) in table {
         let (sections, last) = key.rsplit_once('.').unwrap_or(("", key));
         let mut node = Some(&mut *value);
         for part in sections.split('.').filter(|p| !p.is_empty()) {
@@ -548,22 +548,20 @@ fn fill_absent(value: &mut toml::Value, table: &[(&str, &str)], create_sections:
         }
         if let Some(table) = node.and_then(|n| n.as_table_mut())
             && !table.contains_key(last)
-            && let Ok(mut parsed) = format!("v = {literal}").parse::<toml::Table>()
-            && let Some(v) = parsed.remove("v")
         {
-            table.insert(last.to_string(), v);
+            table.insert(last.to_string(), (*old).clone());
         }
     }
 }
 
-/// Fill the [`LEGACY_DEFAULTS`] a run's resolved config lacks (see there).
+/// Fill the [`legacy_defaults`] a run's resolved config lacks (see there).
 fn fill_legacy(value: &mut toml::Value) {
-    fill_absent(value, LEGACY_DEFAULTS, true);
+    fill_absent(value, &legacy_defaults(), true);
 }
 
 impl Config {
     /// Load a run directory's `config.resolved.toml` (train/resume/eval/play/model/info/distill's
-    /// teacher): as [`Config::load`], with the [`LEGACY_DEFAULTS`] of keys it predates filled in.
+    /// teacher): as [`Config::load`], with the [`legacy_defaults`] of keys it predates filled in.
     pub fn load_run(path: &Path, overrides: &[String]) -> anyhow::Result<Config> {
         let text = read_user_file(path)
             .map_err(|e| bad_input(format!("cannot read config file {}: {e}", path.display())))?;
@@ -608,11 +606,11 @@ impl Config {
                 path.display()
             )));
         }
-        // A new student gets today's default of every [`SECTION_LEGACY_DEFAULTS`] key its file
+        // A new student gets today's default of every [`section_legacy_defaults`] key its file
         // leaves out; a `[distill]` section read back without one (an older run's) keeps the old
         // value.
         if let Some(toml::Value::Table(d)) = overlay.get_mut("distill") {
-            for (key, _) in SECTION_LEGACY_DEFAULTS {
+            for (key, _) in section_legacy_defaults() {
                 if let Some(last) = key.strip_prefix("distill.")
                     && let Some(default) = schema::lookup(&schema::DEFAULTS, key)
                 {
@@ -652,7 +650,7 @@ impl Config {
             apply_override(&mut value, schema, ov)?;
         }
         check_keys(&value, schema, "")?;
-        fill_absent(&mut value, SECTION_LEGACY_DEFAULTS, false);
+        fill_absent(&mut value, &section_legacy_defaults(), false);
         schema::fill_config_defaults(&mut value);
         let cfg: Config = serde_path_to_error::deserialize(value).map_err(|e| {
             let path = e.path().to_string();

@@ -10,6 +10,8 @@ here too, so a schema drift between the two parsers fails loudly.
 
 from __future__ import annotations
 
+import copy
+
 import dataclasses
 import json
 import tomllib
@@ -313,10 +315,21 @@ class EvalConfig:
     commands: tuple[tuple[float, float, float], ...]
 
 
-# The height-scan noise models (the schema's values of distill.scan_noise_model), and the one a
-# [distill] section without the key was trained with (it predates the key; Rust fills the same).
+# The height-scan noise models (the schema's values of distill.scan_noise_model), and the older
+# one's name (also the key's `legacy` value: a [distill] section without the key predates it).
 SCAN_NOISE_MODELS = tuple(SCHEMA_KEYS["distill.scan_noise_model"]["values"])
 LEGACY_SCAN_NOISE_MODEL = "legacy"
+
+# The schema's `legacy` values (config_schema.toml; Rust reads the same entries): the keys of
+# optional sections, filled into a config whose section is there without the key, and the others,
+# filled into a run's config.resolved.toml that lacks them (:func:`from_run_toml`).
+_OPTIONAL_SECTIONS = tuple(SCHEMA["optional_sections"])
+SECTION_LEGACY_DEFAULTS: tuple[tuple[str, Any], ...] = tuple(
+    (k["name"], k["legacy"]) for k in SCHEMA["key"]
+    if "legacy" in k and k["name"].split(".")[0] in _OPTIONAL_SECTIONS)
+LEGACY_DEFAULTS: tuple[tuple[str, Any], ...] = tuple(
+    (k["name"], k["legacy"]) for k in SCHEMA["key"]
+    if "legacy" in k and k["name"].split(".")[0] not in _OPTIONAL_SECTIONS)
 
 
 @schema_section("distill")
@@ -399,15 +412,31 @@ def _build(cls: type, data: dict[str, Any], prefix: str) -> Any:
     for name, value in data.items():
         path = f"{prefix}.{name}" if prefix else name
         kwargs[name] = _convert(hints[name], value, path)
-    if cls is DistillConfig:
-        # A distill section without the key predates it: it keeps the model it was trained with.
-        kwargs.setdefault("scan_noise_model", LEGACY_SCAN_NOISE_MODEL)
     return cls(**kwargs)
 
 
+def _fill_absent(data: dict[str, Any], table: tuple[tuple[str, Any], ...], create_sections: bool) -> dict[str, Any]:
+    """A copy of ``data`` with each (dotted key, value) of ``table`` it lacks filled in; sections
+    it lacks are made (``create_sections``) or left out (then so are their keys)."""
+    out = copy.deepcopy(data)
+    for dotted, value in table:
+        *sections, last = dotted.split(".")
+        node = out
+        for part in sections:
+            if not isinstance(node, dict) or (part not in node and not create_sections):
+                node = None
+                break
+            node = node.setdefault(part, {})
+        if isinstance(node, dict):
+            node.setdefault(last, copy.deepcopy(value))
+    return out
+
+
 def from_dict(data: dict[str, Any]) -> Config:
-    """Build a :class:`Config` from a (possibly partial) nested dict; missing keys keep defaults."""
-    return _build(Config, data, "")
+    """Build a :class:`Config` from a (possibly partial) nested dict; missing keys keep defaults,
+    but a section of ``optional_sections`` keeps the schema's ``legacy`` value of a key it lacks
+    (a ``[distill]`` without ``scan_noise_model`` predates the key; Rust does the same)."""
+    return _build(Config, _fill_absent(data, SECTION_LEGACY_DEFAULTS, create_sections=False), "")
 
 
 def from_json(text: str) -> Config:
@@ -426,6 +455,15 @@ def from_toml(path: str | Path, overrides: dict[str, Any] | None = None) -> Conf
             node = node.setdefault(p, {})
         node[leaf] = value
     return from_dict(data)
+
+
+def from_run_toml(path: str | Path) -> Config:
+    """Load a run directory's ``config.resolved.toml`` as ``psc`` does (``psc resume``/``eval``/
+    ``play``): a key the file lacks was added after the run was trained, so it gets the schema's
+    ``legacy`` value where it has one (the behaviour the run was trained with), else the default."""
+    with open(path, "rb") as f:
+        data = tomllib.load(f)
+    return from_dict(_fill_absent(data, LEGACY_DEFAULTS, create_sections=True))
 
 
 def split_set_args(argv: list[str]) -> tuple[list[str], dict[str, Any]]:

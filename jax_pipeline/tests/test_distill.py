@@ -197,7 +197,7 @@ def test_student_fits_a_linear_teacher_on_a_fixed_batch():
 
 @pytest.fixture(scope="module")
 def teacher_dir(tmp_path_factory):
-    tcfg = config_lib.from_toml(TEACHER / "config.resolved.toml")
+    tcfg = config_lib.from_run_toml(TEACHER / "config.resolved.toml")
     out = tmp_path_factory.mktemp("teacher")
     teacher_lib.extract(json.dumps(config_lib.to_dict(tcfg)),
                         TEACHER / "checkpoints" / "iter_003000" / "python", out)

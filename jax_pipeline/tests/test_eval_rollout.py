@@ -132,7 +132,29 @@ def test_the_shipped_model_loads_under_this_mujoco():
     from pathlib import Path
 
     model = Path(__file__).resolve().parents[2] / "models" / "psc_anymal_d_seed13_it3000"
-    cfg = config.from_toml(model / "config.resolved.toml")
+    cfg = config.from_run_toml(model / "config.resolved.toml")
     params = rollout.load_params(cfg, rollout.training_env(cfg), model / "checkpoints" / "iter_003000" / "python")
     assert params["policy"]["params"]["mlp"]["hidden_0"]["kernel"].shape == (235, 512)
     assert params["safety"] is not None
+
+
+def test_a_run_config_gets_the_legacy_value_of_keys_it_predates(tmp_path):
+    """The shipped model was trained before the stairs, command-law, shank-collider and eval-push
+    keys: read as a run's config (as psc reads it), it gets the schema's `legacy` values, the task
+    it was trained on; read as a plain config file, today's defaults. A key the file has wins."""
+    from pathlib import Path
+
+    resolved = Path(__file__).resolve().parents[2] / "models" / "psc_anymal_d_seed13_it3000" / "config.resolved.toml"
+    old = config.from_run_toml(resolved)
+    assert (old.env.terrain.stairs, old.env.commands.law, old.env.shank_colliders, old.eval.pushes) == \
+        ("legacy", "disc", "mid", True)
+    today = config.from_toml(resolved)
+    assert (today.env.terrain.stairs, today.env.commands.law, today.env.shank_colliders, today.eval.pushes) == \
+        ("isaac", "square", "full", False)
+    assert dict(config.LEGACY_DEFAULTS) == {"env.terrain.stairs": "legacy", "env.commands.law": "disc",
+                                            "env.shank_colliders": "mid", "eval.pushes": True}
+    assert dict(config.SECTION_LEGACY_DEFAULTS) == {"distill.scan_noise_model": "legacy"}
+    # A key the run's file has (as every key is in a run of today's psc) is not replaced.
+    current = tmp_path / "config.resolved.toml"
+    current.write_text(resolved.read_text().replace("[eval]\n", "[eval]\npushes = false\n", 1))
+    assert config.from_run_toml(current).eval.pushes is False

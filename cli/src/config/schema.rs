@@ -123,6 +123,13 @@ pub struct KeySpec {
     pub distinct: bool,
     pub unit: String,
     pub doc: String,
+    /// The value that keeps the behaviour of configs written before the key existed. A key of a
+    /// required section: filled into a run's `config.resolved.toml` that lacks it
+    /// ([`legacy_values`]`(false)`, `Config::load_run`: older runs resume, evaluate and play as they
+    /// were trained). A key of an optional section: filled into any config whose section is there
+    /// without the key (`(true)`: a `[distill]` from before `scan_noise_model`).
+    #[serde(default)]
+    pub legacy: Option<toml::Value>,
 }
 
 /// A rule joining several keys; its check is [`check_rule`] under the same id.
@@ -240,6 +247,12 @@ impl Schema {
                     k.name
                 ));
             }
+            if let Some(p) = k.legacy.as_ref().and_then(|v| key_problem(k, v)) {
+                return Err(format!(
+                    "{SCHEMA_PATH}: the legacy value of {} fails its own check: {p}",
+                    k.name
+                ));
+            }
         }
         for r in &schema.rules {
             if !RULE_IDS.contains(&r.id.as_str()) {
@@ -283,6 +296,21 @@ impl Schema {
         }
         toml::Value::Table(root)
     }
+}
+
+/// The `(key, legacy value)` of every schema key that has one ([`KeySpec::legacy`]), of the
+/// optional sections (`optional_sections`: `true`) or of the others (`false`), in schema order.
+pub fn legacy_values(optional_sections: bool) -> Vec<(&'static str, &'static toml::Value)> {
+    let schema: &'static Schema = &SCHEMA;
+    schema
+        .keys
+        .iter()
+        .filter_map(|k| Some((k.name.as_str(), k.legacy.as_ref()?)))
+        .filter(|(name, _)| {
+            let section = name.split('.').next().unwrap_or("");
+            schema.optional_sections.iter().any(|o| o == section) == optional_sections
+        })
+        .collect()
 }
 
 /// The value at a dotted path of a tree.
@@ -825,6 +853,30 @@ mod tests {
             },
             _ => "table".into(),
         }
+    }
+
+    #[test]
+    fn legacy_values_are_the_schemas_split_by_optional_section() {
+        let names = |v: Vec<(&str, &toml::Value)>| -> Vec<String> {
+            v.iter().map(|(k, val)| format!("{k}={val}")).collect()
+        };
+        assert_eq!(
+            names(legacy_values(false)),
+            [
+                "env.shank_colliders=\"mid\"",
+                "env.terrain.stairs=\"legacy\"",
+                "env.commands.law=\"disc\"",
+                "eval.pushes=true"
+            ]
+        );
+        assert_eq!(names(legacy_values(true)), ["distill.scan_noise_model=\"legacy\""]);
+        // A legacy value is checked like a default.
+        let bad = SCHEMA_TOML.replacen("legacy = \"mid\"", "legacy = \"half\"", 1);
+        let err = Schema::parse(&bad).expect_err("a legacy value outside the key's values");
+        assert!(
+            err.contains("the legacy value of env.shank_colliders fails its own check"),
+            "{err}"
+        );
     }
 
     #[test]
