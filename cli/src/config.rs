@@ -940,9 +940,7 @@ mod tests {
     use super::*;
     use crate::curriculum::Method;
 
-    fn repo_file(rel: &str) -> std::path::PathBuf {
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel)
-    }
+    use crate::generated::repo_file;
 
     fn err_text(r: anyhow::Result<Config>) -> String {
         let e = r.expect_err("expected an error");
@@ -1573,24 +1571,17 @@ mod tests {
     /// `PSC_BLESS=1 cargo test … events_docs` rewrites it.
     #[test]
     fn events_docs_table_is_the_event_table() {
-        const BEGIN: &str = "<!-- event table: generated from jax_pipeline/jax_pipeline/env/event_payloads.json -->\n";
-        const END: &str = "<!-- end of event table -->";
-        let path = repo_file("docs/environment.md");
-        let text = std::fs::read_to_string(&path).expect("docs/environment.md");
-        let (head, rest) = text.split_once(BEGIN).expect("docs/environment.md's begin marker");
-        let (table, tail) = rest.split_once(END).expect("docs/environment.md's end marker");
-        let want = events_markdown_table();
-        if table != want {
-            if std::env::var_os("PSC_BLESS").is_some() {
-                std::fs::write(&path, format!("{head}{BEGIN}{want}{END}{tail}")).expect("write");
-            } else {
-                panic!(
-                    "docs/environment.md's event table differs from \
-                     jax_pipeline/jax_pipeline/env/event_payloads.json; regenerate it with \
-                     `PSC_BLESS=1 cargo test --release --locked --all-features events_docs`"
-                );
-            }
-        }
+        crate::generated::check_generated(
+            "docs/environment.md",
+            Some((
+                "<!-- event table: generated from jax_pipeline/jax_pipeline/env/event_payloads.json -->\n",
+                "<!-- end of event table -->",
+            )),
+            &events_markdown_table(),
+            "event table",
+            "jax_pipeline/jax_pipeline/env/event_payloads.json",
+            "events_docs",
+        );
         // Every entry is documented, and the names are distinct.
         let mut names: Vec<&str> = EVENT_TYPES.iter().map(|e| e.name.as_str()).collect();
         for e in EVENT_TYPES.iter() {

@@ -469,24 +469,16 @@ mod tests {
     /// docs/architecture.md's table is generated: `PSC_BLESS=1 cargo test … episode_fields_docs`.
     #[test]
     fn episode_fields_docs_table_is_the_registrys() {
-        const BEGIN: &str =
-            "<!-- episode fields: generated from jax_pipeline/learner/episode_fields.json -->\n";
-        const END: &str = "<!-- end of episode fields -->";
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/architecture.md");
-        let text = std::fs::read_to_string(&path).unwrap();
-        let (head, rest) = text.split_once(BEGIN).expect("docs/architecture.md's begin marker");
-        let (table, tail) = rest.split_once(END).expect("docs/architecture.md's end marker");
-        let want = markdown_table().unwrap();
-        if table != want {
-            if std::env::var_os("PSC_BLESS").is_some() {
-                std::fs::write(&path, format!("{head}{BEGIN}{want}{END}{tail}")).unwrap();
-            } else {
-                panic!(
-                    "docs/architecture.md's episode-field table differs from \
-                     jax_pipeline/learner/episode_fields.json; regenerate it with `PSC_BLESS=1 \
-                     cargo test --release --locked --all-features episode_fields_docs`"
-                );
-            }
-        }
+        crate::generated::check_generated(
+            "docs/architecture.md",
+            Some((
+                "<!-- episode fields: generated from jax_pipeline/learner/episode_fields.json -->\n",
+                "<!-- end of episode fields -->",
+            )),
+            &markdown_table().unwrap(),
+            "episode-field table",
+            "jax_pipeline/learner/episode_fields.json",
+            "episode_fields_docs",
+        );
     }
 }

@@ -13,6 +13,8 @@ pub mod curriculum;
 pub mod episode_fields;
 pub mod error;
 pub mod eval_summary;
+#[cfg(test)]
+pub mod generated;
 pub mod logging;
 pub mod metric_names;
 pub mod policy_source;

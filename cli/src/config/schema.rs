@@ -819,9 +819,7 @@ mod tests {
     use super::*;
     use crate::config::DistillConfig;
 
-    fn repo_file(rel: &str) -> std::path::PathBuf {
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel)
-    }
+    use crate::generated::{check_generated, repo_file};
 
     /// The default config with a `[distill]` section, as a value tree.
     fn full_default_tree() -> toml::Value {
@@ -948,35 +946,29 @@ mod tests {
     /// `PSC_BLESS=1 cargo test … generated_configs` rewrites them.
     #[test]
     fn generated_configs_equal_the_schema() {
-        let path = repo_file("configs/anymal_d_rough.toml");
-        let text = std::fs::read_to_string(&path).expect("configs/anymal_d_rough.toml");
         let want = paper_config();
-        if text != want {
-            if std::env::var_os("PSC_BLESS").is_some() {
-                std::fs::write(&path, &want).expect("write");
-            } else {
-                panic!(
-                    "configs/anymal_d_rough.toml differs from {SCHEMA_PATH}; regenerate it with \
-                     `PSC_BLESS=1 cargo test --release --locked --all-features generated_configs`"
-                );
-            }
-        }
+        check_generated(
+            "configs/anymal_d_rough.toml",
+            None,
+            &want,
+            "text",
+            SCHEMA_PATH,
+            "generated_configs",
+        );
         // configs/distill.toml: a hand-written head, then the generated [distill] section.
-        let path = repo_file("configs/distill.toml");
-        let text = std::fs::read_to_string(&path).expect("configs/distill.toml");
+        let text =
+            std::fs::read_to_string(repo_file("configs/distill.toml")).expect("distill.toml");
         let (head, _) =
             text.split_once("\n[distill]\n").expect("configs/distill.toml has [distill]");
         let distill = format!("{head}\n{}", distill_section());
-        if text != distill {
-            if std::env::var_os("PSC_BLESS").is_some() {
-                std::fs::write(&path, &distill).expect("write");
-            } else {
-                panic!(
-                    "configs/distill.toml's [distill] differs from {SCHEMA_PATH}; regenerate it \
-                     with `PSC_BLESS=1 cargo test --release --locked --all-features generated_configs`"
-                );
-            }
-        }
+        check_generated(
+            "configs/distill.toml",
+            None,
+            &distill,
+            "[distill]",
+            SCHEMA_PATH,
+            "generated_configs",
+        );
         // What the paper config says is a teacher's default config.
         assert_eq!(
             Config::from_toml_str(&want).expect("the paper config loads"),
@@ -1032,24 +1024,17 @@ mod tests {
     /// docs/config.md's table is generated: `PSC_BLESS=1 cargo test … docs_table` rewrites it.
     #[test]
     fn docs_table_equals_the_schema() {
-        const BEGIN: &str =
-            "<!-- schema table: generated from jax_pipeline/jax_pipeline/config_schema.toml -->\n";
-        const END: &str = "<!-- end of schema table -->";
-        let path = repo_file("docs/config.md");
-        let text = std::fs::read_to_string(&path).expect("docs/config.md");
-        let (head, rest) = text.split_once(BEGIN).expect("docs/config.md has the begin marker");
-        let (table, tail) = rest.split_once(END).expect("docs/config.md has the end marker");
-        let want = markdown_table();
-        if table != want {
-            if std::env::var_os("PSC_BLESS").is_some() {
-                std::fs::write(&path, format!("{head}{BEGIN}{want}{END}{tail}")).expect("write");
-            } else {
-                panic!(
-                    "docs/config.md's key table differs from jax_pipeline/jax_pipeline/config_schema.toml; regenerate \
-                     it with `PSC_BLESS=1 cargo test --release --locked --all-features docs_table`"
-                );
-            }
-        }
+        check_generated(
+            "docs/config.md",
+            Some((
+                "<!-- schema table: generated from jax_pipeline/jax_pipeline/config_schema.toml -->\n",
+                "<!-- end of schema table -->",
+            )),
+            &markdown_table(),
+            "key table",
+            SCHEMA_PATH,
+            "docs_table",
+        );
     }
 
     #[test]
