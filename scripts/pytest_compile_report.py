@@ -82,12 +82,13 @@ def _cache_names() -> set[str]:
     return {name for name in os.listdir(d) if name.endswith("-cache")}
 
 
-def _stored_compile_s(name: str) -> int | None:
-    """The compile seconds JAX stored with a cache entry (None: unreadable or zstd-compressed)."""
+def _stored_compile_s(name: str, cache_dir: str | None = None) -> int | None:
+    """The compile seconds JAX stored with a cache entry (whole seconds, as measured when it was
+    compiled; None: unreadable or zstd-compressed, with the zstandard package)."""
     import zlib
 
     try:
-        blob = zlib.decompress(Path(os.environ["JAX_COMPILATION_CACHE_DIR"], name).read_bytes())
+        blob = zlib.decompress(Path(cache_dir or os.environ["JAX_COMPILATION_CACHE_DIR"], name).read_bytes())
     except (OSError, zlib.error):
         return None
     return int.from_bytes(blob[:4], "big")
@@ -157,22 +158,16 @@ def pytest_terminal_summary(terminalreporter) -> None:
 
 def cache_table(cache_dir: str) -> str:
     """The programs in a persistent compilation cache by jitted function: entries and the compile
-    seconds JAX stored with each (whole seconds, as measured when it was compiled)."""
-    import zlib
+    seconds JAX stored with each."""
     from collections import defaultdict
 
     per_fn: dict[str, list[int]] = defaultdict(lambda: [0, 0])
     for name in os.listdir(cache_dir):
-        if not name.endswith("-cache"):
-            continue
-        blob = Path(cache_dir, name).read_bytes()
-        try:
-            blob = zlib.decompress(blob)
-        except zlib.error:  # zstd-compressed (with the zstandard package): time unknown here
+        if not name.endswith("-cache") or (secs := _stored_compile_s(name, cache_dir)) is None:
             continue
         fn = name.rsplit("-", 2)[0]
         per_fn[fn][0] += 1
-        per_fn[fn][1] += int.from_bytes(blob[:4], "big")
+        per_fn[fn][1] += secs
     rows = sorted(per_fn.items(), key=lambda kv: -kv[1][1])
     out = [f"{'compile_s':>9} {'entries':>7}  jitted function"]
     out += [f"{secs:9d} {n:7d}  {fn}" for fn, (n, secs) in rows]
