@@ -11,7 +11,6 @@ here too, so a schema drift between the two parsers fails loudly.
 from __future__ import annotations
 
 import copy
-
 import dataclasses
 import json
 import tomllib
@@ -323,13 +322,14 @@ LEGACY_SCAN_NOISE_MODEL = "legacy"
 # The schema's `legacy` values (config_schema.toml; Rust reads the same entries): the keys of
 # optional sections, filled into a config whose section is there without the key, and the others,
 # filled into a run's config.resolved.toml that lacks them (:func:`from_run_toml`).
-_OPTIONAL_SECTIONS = tuple(SCHEMA["optional_sections"])
-SECTION_LEGACY_DEFAULTS: tuple[tuple[str, Any], ...] = tuple(
-    (k["name"], k["legacy"]) for k in SCHEMA["key"]
-    if "legacy" in k and k["name"].split(".")[0] in _OPTIONAL_SECTIONS)
-LEGACY_DEFAULTS: tuple[tuple[str, Any], ...] = tuple(
-    (k["name"], k["legacy"]) for k in SCHEMA["key"]
-    if "legacy" in k and k["name"].split(".")[0] not in _OPTIONAL_SECTIONS)
+def _legacy_values(optional_sections: bool) -> tuple[tuple[str, Any], ...]:
+    """(dotted key, legacy value) of the schema's keys of optional sections, or of the others."""
+    return tuple((k["name"], k["legacy"]) for k in SCHEMA["key"] if "legacy" in k
+                 and (k["name"].split(".")[0] in SCHEMA["optional_sections"]) == optional_sections)
+
+
+SECTION_LEGACY_DEFAULTS = _legacy_values(optional_sections=True)
+LEGACY_DEFAULTS = _legacy_values(optional_sections=False)
 
 
 @schema_section("distill")
@@ -416,18 +416,21 @@ def _build(cls: type, data: dict[str, Any], prefix: str) -> Any:
 
 
 def _fill_absent(data: dict[str, Any], table: tuple[tuple[str, Any], ...], create_sections: bool) -> dict[str, Any]:
-    """A copy of ``data`` with each (dotted key, value) of ``table`` it lacks filled in; sections
-    it lacks are made (``create_sections``) or left out (then so are their keys)."""
-    out = copy.deepcopy(data)
+    """``data`` with each (dotted key, value) of ``table`` it lacks filled in (the sections on the
+    way copied, ``data`` itself left as it is); sections it lacks are made (``create_sections``) or
+    left out (then so are their keys)."""
+    out = dict(data)
     for dotted, value in table:
         *sections, last = dotted.split(".")
-        node = out
+        node: dict[str, Any] | None = out
         for part in sections:
-            if not isinstance(node, dict) or (part not in node and not create_sections):
+            sub = node.get(part, {} if create_sections else None)
+            if not isinstance(sub, dict):
                 node = None
                 break
-            node = node.setdefault(part, {})
-        if isinstance(node, dict):
+            node[part] = dict(sub)
+            node = node[part]
+        if node is not None:
             node.setdefault(last, copy.deepcopy(value))
     return out
 
