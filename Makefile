@@ -21,6 +21,12 @@ PSC := $(CARGO_TARGET_DIR)/release/psc
 # The interpreter pyo3 builds against (its libpython gets an rpath in the binary).
 export PYO3_PYTHON := $(VENV_PY)
 export JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.cache/jax
+# The suites compile at XLA's backend optimization level 0: on CPU the MJX env's programs then compile
+# in about half the time and run about 3× slower, which pays where a test runs a program for a few
+# iterations or steps; the long rollouts (evaluation, the standing tests) keep level 3
+# (jax_pipeline/xla.py, docs/testing.md). `make test TEST_XLA_FLAGS=`: XLA's defaults throughout.
+TEST_XLA_FLAGS ?= --xla_backend_optimization_level=0
+TEST_JAX_ENV = JAX_PLATFORMS=cpu XLA_FLAGS="$(TEST_XLA_FLAGS) $$XLA_FLAGS"
 
 .PHONY: venv build cargo-build setup system-deps lint render-deps test-deps demo test test-all test-fast test-rust test-python \
 	test-python-fast test-integration test-integration-fast test-slurm slurm-packages clean gpu-bundle
@@ -118,25 +124,25 @@ test-deps:
 
 # All features: the fake-backend loop tests and the embedded-Python tests (which must not skip).
 test-rust: build
-	PSC_REQUIRE_PYTHON_TESTS=1 PSC_TEST_VENV=$(CURDIR)/$(VENV) cargo test --release --locked --all-features
+	PSC_REQUIRE_PYTHON_TESTS=1 PSC_TEST_VENV=$(CURDIR)/$(VENV) XLA_FLAGS="$(TEST_XLA_FLAGS) $$XLA_FLAGS" cargo test --release --locked --all-features
 
 test-python: venv render-deps
-	cd jax_pipeline && JAX_PLATFORMS=cpu $(VENV_PY) -m pytest -q $(XDIST) tests
+	cd jax_pipeline && $(TEST_JAX_ENV) $(VENV_PY) -m pytest -q $(XDIST) tests
 
 test-python-fast: venv
-	cd jax_pipeline && JAX_PLATFORMS=cpu $(VENV_PY) -m pytest -q $(XDIST) -m "not slow" tests
+	cd jax_pipeline && $(TEST_JAX_ENV) $(VENV_PY) -m pytest -q $(XDIST) -m "not slow" tests
 
 # The real binary driving real CPU JAX (and the fake backend under strace: test-deps). `-P`: don't
 # put the cwd on sys.path (the repo's jax_pipeline/ project dir would shadow the installed package).
 test-integration: build render-deps test-deps
-	PSC_BIN=$(PSC) JAX_PLATFORMS=cpu $(VENV_PY) -P -m pytest -q $(XDIST_INTEGRATION) tests --ignore=tests/slurm
+	PSC_BIN=$(PSC) $(TEST_JAX_ENV) $(VENV_PY) -P -m pytest -q $(XDIST_INTEGRATION) tests --ignore=tests/slurm
 
 # The fake-backend and config tests (no XLA compile), the strace test only where strace is there
 # (test-fast installs nothing).
 HAVE_STRACE := $(shell command -v strace 2>/dev/null || ls /usr/bin/strace 2>/dev/null)
 test-integration-fast: build
 	@$(if $(HAVE_STRACE),:,echo "strace is not installed: leaving out tests/test_fault_injection.py (make test-deps)")
-	PSC_BIN=$(PSC) JAX_PLATFORMS=cpu $(VENV_PY) -P -m pytest -q $(XDIST_INTEGRATION) -m "not slow" tests --ignore=tests/slurm \
+	PSC_BIN=$(PSC) $(TEST_JAX_ENV) $(VENV_PY) -P -m pytest -q $(XDIST_INTEGRATION) -m "not slow" tests --ignore=tests/slurm \
 		$(if $(HAVE_STRACE),,--ignore=tests/test_fault_injection.py)
 
 # Slurm, its accounting daemon and database, installed once (a no-op when they are there).

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from jax_pipeline import config as config_lib
+from jax_pipeline import xla
 from jax_pipeline.api import uniform_plan
 from jax_pipeline.env import RoughTerrainEnv, robot
 from jax_pipeline.env.terrain import height_at
@@ -42,7 +43,8 @@ def _stand(events: dict | None, nominal_start: bool, num_envs: int = NUM_ENVS):
     plan = uniform_plan(tuple(env.dims))
     zeros = jnp.zeros((num_envs, env.action_size))
 
-    @jax.jit
+    # 20 s of 16 or 64 envs: full optimization even where the suite compiles at level 0 (xla.py).
+    @xla.jit_long_running
     def chunk(state):
         def one(s, _):
             s, out = env.step(s, zeros, plan)

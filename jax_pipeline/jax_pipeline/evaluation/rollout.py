@@ -32,6 +32,7 @@ import numpy as np
 from flax import serialization
 
 from jax_pipeline import config as config_lib
+from jax_pipeline import xla
 from jax_pipeline.env.types import PlanArrays, uniform_plan
 from jax_pipeline.evaluation.grid import Condition
 from jax_pipeline.learner import checkpoint as ckpt_lib
@@ -188,7 +189,7 @@ def make_chunk(env: Any, tail_count: int, num_steps: int) -> Callable:
 
         return jax.lax.scan(body, env_state, None, length=num_steps)
 
-    return jax.jit(chunk)
+    return xla.jit_long_running(chunk)  # thousands of steps, even in the test suite (xla.py)
 
 
 def _default_env(cfg: config_lib.Config):
