@@ -5,7 +5,7 @@
 #   make test   fresh machine → venv + build → cargo tests + pytest (pipeline) + pytest (integration)
 #               + `psc sweep --slurm` on a real single-node Slurm (installs the Debian Slurm
 #               packages if missing; needs root or sudo); prints its own duration at the end
-#   make test-fast  the edit-test loop (no root, no apt; docs/testing.md): Rust tests, the pipeline
+#   make test-fast  the edit-test loop (no root, no apt; docs/testing.md): Rust tests (dev profile), the pipeline
 #               tests not marked slow, the fake-backend integration tests
 #
 # Needs only python3 (3.11+, with its shared libpython, as pyenv/Debian provide) and cargo; `make test`
@@ -29,7 +29,7 @@ TEST_XLA_FLAGS ?= --xla_backend_optimization_level=0
 TEST_JAX_ENV = JAX_PLATFORMS=cpu XLA_FLAGS="$(TEST_XLA_FLAGS) $$XLA_FLAGS"
 
 .PHONY: venv build cargo-build setup system-deps lint render-deps test-deps demo test test-all test-fast test-rust test-python \
-	test-python-fast test-integration test-integration-fast test-slurm slurm-packages clean gpu-bundle
+	test-rust-fast test-rust-integration-fast dev-build test-python-fast test-integration test-integration-fast test-slurm slurm-packages clean gpu-bundle
 
 venv: $(VENV)/.installed
 
@@ -83,8 +83,11 @@ test:
 test-all: setup lint test-rust test-python test-integration test-slurm
 
 # The edit-test loop: no root, no apt, no real MJX env (docs/testing.md); make test stays the suite.
+# The pipeline tests (which need only the venv) beside the Rust tests in the dev profile (Cargo.toml)
+# and then the integration tests on the dev binary.
 test-fast:
-	@start=$$(date +%s); $(MAKE) --no-print-directory test-rust test-python-fast test-integration-fast; rc=$$?; \
+	@start=$$(date +%s); $(MAKE) --no-print-directory -j2 --output-sync=target test-python-fast test-rust-integration-fast; \
+	rc=$$?; \
 	echo "make test-fast: $$(( $$(date +%s) - start )) s in all (exit $$rc)"; exit $$rc
 
 # pytest-xdist on every core (`PYTEST_WORKERS=0`: one process). The pipeline tests go out a test file
@@ -126,6 +129,20 @@ test-deps:
 test-rust: build
 	PSC_REQUIRE_PYTHON_TESTS=1 PSC_TEST_VENV=$(CURDIR)/$(VENV) XLA_FLAGS="$(TEST_XLA_FLAGS) $$XLA_FLAGS" cargo test --release --locked --all-features
 
+# The edit-test loop's Rust: the dev profile (Cargo.toml: dependencies optimized, built once; psc at
+# opt-level 1, incremental), so an edit rebuilds in about half a minute, not the release build's two
+# and a half; `make test` keeps the release build CI ships.
+DEV_PSC := $(CARGO_TARGET_DIR)/debug/psc
+dev-build: venv
+	MAKEFLAGS= MFLAGS= cargo build --locked
+
+test-rust-integration-fast: test-rust-fast
+	@$(MAKE) --no-print-directory test-integration-fast
+
+test-rust-fast: venv
+	MAKEFLAGS= MFLAGS= PSC_REQUIRE_PYTHON_TESTS=1 PSC_TEST_VENV=$(CURDIR)/$(VENV) \
+		XLA_FLAGS="$(TEST_XLA_FLAGS) $$XLA_FLAGS" cargo test --locked --all-features
+
 test-python: venv render-deps
 	cd jax_pipeline && $(TEST_JAX_ENV) $(VENV_PY) -m pytest -q $(XDIST) tests
 
@@ -140,9 +157,9 @@ test-integration: build render-deps test-deps
 # The fake-backend and config tests (no XLA compile), the strace test only where strace is there
 # (test-fast installs nothing).
 HAVE_STRACE := $(shell command -v strace 2>/dev/null || ls /usr/bin/strace 2>/dev/null)
-test-integration-fast: build
+test-integration-fast: dev-build
 	@$(if $(HAVE_STRACE),:,echo "strace is not installed: leaving out tests/test_fault_injection.py (make test-deps)")
-	PSC_BIN=$(PSC) $(TEST_JAX_ENV) $(VENV_PY) -P -m pytest -q $(XDIST_INTEGRATION) -m "not slow" tests --ignore=tests/slurm \
+	PSC_BIN=$(DEV_PSC) $(TEST_JAX_ENV) $(VENV_PY) -P -m pytest -q $(XDIST_INTEGRATION) -m "not slow" tests --ignore=tests/slurm \
 		$(if $(HAVE_STRACE),,--ignore=tests/test_fault_injection.py)
 
 # Slurm, its accounting daemon and database, installed once (a no-op when they are there).
