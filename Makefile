@@ -26,7 +26,8 @@ export JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.cache/jax
 # iterations or steps; the long rollouts (evaluation, the standing tests) keep level 3
 # (jax_pipeline/xla.py, docs/testing.md). `make test TEST_XLA_FLAGS=`: XLA's defaults throughout.
 TEST_XLA_FLAGS ?= --xla_backend_optimization_level=0
-TEST_JAX_ENV = JAX_PLATFORMS=cpu XLA_FLAGS="$(TEST_XLA_FLAGS) $$XLA_FLAGS"
+TEST_XLA_ENV = XLA_FLAGS="$(TEST_XLA_FLAGS) $$XLA_FLAGS"
+TEST_JAX_ENV = JAX_PLATFORMS=cpu $(TEST_XLA_ENV)
 
 .PHONY: venv build cargo-build setup system-deps lint render-deps test-deps demo test test-all test-fast test-rust test-python \
 	test-rust-fast test-rust-integration-fast dev-build test-python-fast test-integration test-integration-fast test-slurm slurm-packages clean gpu-bundle
@@ -127,7 +128,7 @@ test-deps:
 
 # All features: the fake-backend loop tests and the embedded-Python tests (which must not skip).
 test-rust: build
-	PSC_REQUIRE_PYTHON_TESTS=1 PSC_TEST_VENV=$(CURDIR)/$(VENV) XLA_FLAGS="$(TEST_XLA_FLAGS) $$XLA_FLAGS" cargo test --release --locked --all-features
+	PSC_REQUIRE_PYTHON_TESTS=1 PSC_TEST_VENV=$(CURDIR)/$(VENV) $(TEST_XLA_ENV) cargo test --release --locked --all-features
 
 # The edit-test loop's Rust: the dev profile (Cargo.toml: dependencies optimized, built once; psc at
 # opt-level 1, incremental), so an edit rebuilds in about half a minute, not the release build's two
@@ -141,7 +142,7 @@ test-rust-integration-fast: test-rust-fast
 
 test-rust-fast: venv
 	MAKEFLAGS= MFLAGS= PSC_REQUIRE_PYTHON_TESTS=1 PSC_TEST_VENV=$(CURDIR)/$(VENV) \
-		XLA_FLAGS="$(TEST_XLA_FLAGS) $$XLA_FLAGS" cargo test --locked --all-features
+		$(TEST_XLA_ENV) cargo test --locked --all-features
 
 test-python: venv render-deps
 	cd jax_pipeline && $(TEST_JAX_ENV) $(VENV_PY) -m pytest -q $(XDIST) tests
