@@ -4,6 +4,7 @@ fit a teacher, and that a few DAgger iterations on the real env reduce the stude
 error (the shipped teacher, models/psc_anymal_d_seed13_it3000, on the quickstart's small terrain)."""
 
 import json
+import tomllib
 from pathlib import Path
 
 import jax
@@ -155,10 +156,15 @@ def test_loss_is_per_dimension_mse_over_unmasked_samples():
 
 
 def test_beta_schedule():
-    d = config_lib.DistillConfig(beta_start=0.8, beta_iterations=4)
-    got = [float(it_lib.beta_at(jnp.asarray(i), d)) for i in range(6)]
+    sched = it_lib.beta_schedule(config_lib.DistillConfig(beta_start=0.8, beta_iterations=4))
+    got = [float(it_lib.beta_at(jnp.asarray(i), sched)) for i in range(6)]
     np.testing.assert_allclose(got, [0.8, 0.6, 0.4, 0.2, 0.0, 0.0], atol=1e-7)
-    assert float(it_lib.beta_at(jnp.asarray(0), config_lib.DistillConfig(beta_iterations=0))) == 0.0
+    off = it_lib.beta_schedule(config_lib.DistillConfig(beta_iterations=0))
+    assert [float(it_lib.beta_at(jnp.asarray(i), off)) for i in range(3)] == [0.0, 0.0, 0.0]
+    # A value of the program, not a constant: one compiled function for every schedule.
+    f = jax.jit(it_lib.beta_at)
+    assert float(f(jnp.asarray(1), sched)) == pytest.approx(0.6) and float(f(jnp.asarray(1), off)) == 0.0
+    assert f._cache_size() == 1
 
 
 def test_student_fits_a_linear_teacher_on_a_fixed_batch():
@@ -217,23 +223,50 @@ def test_teacher_extraction_refuses_a_student_and_a_mismatched_layout(teacher_di
     assert not any(tmp_path.iterdir())
 
 
+def cli_student_dict(num_envs: int = 16) -> dict:
+    """The student config `psc distill --teacher TEACHER --config configs/distill_quickstart.toml
+    --set env.num_envs=16` resolves (cli/src/config.rs `load_over`: the teacher's
+    config.resolved.toml, the distillation file laid over it, today's default for each `legacy` key
+    of [distill] the file leaves out). tests/test_distill_cli.py distils with it, so under make the
+    integration suite's `psc distill` loads the student's programs this test compiled from the
+    persistent cache (docs/testing.md)."""
+    with open(TEACHER / "config.resolved.toml", "rb") as f:
+        base = config_lib._fill_absent(tomllib.load(f), config_lib.LEGACY_DEFAULTS, create_sections=True)
+    with open(ROOT / "configs" / "distill_quickstart.toml", "rb") as f:
+        over = tomllib.load(f)
+    for dotted, _ in config_lib.SECTION_LEGACY_DEFAULTS:
+        if dotted.startswith("distill."):
+            over["distill"].setdefault(dotted.split(".", 1)[1], config_lib.SCHEMA_KEYS[dotted]["default"])
+
+    def lay_over(a: dict, b: dict) -> dict:
+        return {**a, **{k: lay_over(a[k], v) if isinstance(v, dict) and isinstance(a.get(k), dict) else v
+                        for k, v in b.items()}}
+
+    merged = lay_over(base, over)
+    merged["env"]["num_envs"] = num_envs
+    return merged
+
+
+def test_cli_student_config_is_the_distillation_files(teacher_dir):
+    _, tcfg = teacher_dir
+    cfg = config_lib.from_dict(cli_student_dict())
+    assert cfg.distill.scan_noise_model == "miki2022" and cfg.distill.gru_size == 64
+    assert cfg.env.num_envs == 16 and cfg.env.episode_length_s == 3.0 and cfg.env.terrain.num_levels == 3
+    assert cfg.ppo == tcfg.ppo and cfg.safety_critic == tcfg.safety_critic  # the teacher's networks
+
+
 @pytest.mark.slow  # DistillSession on the real MJX env
 def test_dagger_iterations_reduce_the_action_error_on_the_real_env(teacher_dir):
     from jax_pipeline import api
     from jax_pipeline.distill.session import DistillSession
 
-    tdir, tcfg = teacher_dir
-    base = config_lib.to_dict(config_lib.from_toml(ROOT / "configs" / "quickstart.toml"))
-    base["env"]["num_envs"] = 16
-    base["safety_critic"] = config_lib.to_dict(tcfg.safety_critic)
-    # β = 1 throughout: the teacher drives, so the visited states stay the teacher's and the
-    # error measured before each update is on comparable states.
-    # The student reads the miki2022 scan noise here (the probe test below: the legacy model, as
-    # a distill section without scan_noise_model means).
-    base["distill"] = {"gru_size": 32, "head_hidden": [64], "minibatches": 2, "epochs": 4,
-                       "learning_rate": 2e-3, "steps_per_env": 16, "beta_start": 1.0,
-                       "beta_iterations": 100000, "scan_noise_model": "miki2022",
-                       "scan_noise_curriculum_iterations": 4}
+    tdir, _ = teacher_dir
+    # The integration test's student (configs/distill_quickstart.toml over the teacher: miki2022
+    # scan noise, GRU 64), with β = 1 throughout: the teacher drives, so the visited states stay the
+    # teacher's and the error measured before each update is on comparable states. β is a value of
+    # the compiled iteration (it_lib.beta_schedule), so this is the program `psc distill` runs.
+    base = cli_student_dict()
+    base["distill"].update(beta_start=1.0, beta_iterations=100000)
     s = DistillSession(json.dumps(base), str(tdir))
     pa = api.uniform_plan(s.dims)
     plan = {k: np.asarray(getattr(pa, k)) for k in api.PLAN_KEYS}

@@ -10,8 +10,9 @@
       →  episode records, occupancy / resets per context, metrics vector (the learner's format).
 
 `make_distill_iteration(cfg, env, student, safety)` returns
-``iteration(state, plan, teacher_policy) -> (state, IterationOutput)``; the teacher's parameters are
-an argument (not compiled in), so one compiled program serves every teacher of the same sizes.
+``iteration(state, plan, teacher_policy, beta_schedule) -> (state, IterationOutput)``; the teacher's
+parameters and the β schedule (:func:`beta_schedule`) are arguments (not compiled in), so one
+compiled program serves every teacher of the same sizes and every β schedule.
 """
 
 from __future__ import annotations
@@ -96,12 +97,18 @@ def init_distill_state(cfg: config_lib.Config, env: Any, student: student_lib.St
     )
 
 
-def beta_at(iteration: jax.Array, d: config_lib.DistillConfig) -> jax.Array:
-    """β_i = beta_start · max(0, 1 − i / beta_iterations) (0 throughout if beta_iterations is 0)."""
-    if d.beta_iterations <= 0:
-        return jnp.zeros((), jnp.float32)
-    frac = 1.0 - iteration.astype(jnp.float32) / float(d.beta_iterations)
-    return jnp.float32(d.beta_start) * jnp.clip(frac, 0.0, 1.0)
+def beta_schedule(d: config_lib.DistillConfig) -> jax.Array:
+    """f32[2] (beta_start, beta_iterations): the β schedule as the iteration's argument, a value
+    and not a compiled-in constant (students that differ only in it share one program)."""
+    return jnp.asarray([d.beta_start, d.beta_iterations], jnp.float32)
+
+
+def beta_at(iteration: jax.Array, schedule: jax.Array) -> jax.Array:
+    """β_i = beta_start · max(0, 1 − i / beta_iterations) (0 throughout if beta_iterations is 0),
+    for ``schedule`` = :func:`beta_schedule`."""
+    start, iterations = schedule[0], schedule[1]
+    frac = 1.0 - iteration.astype(jnp.float32) / jnp.where(iterations > 0, iterations, 1.0)
+    return jnp.where(iterations > 0, start * jnp.clip(frac, 0.0, 1.0), 0.0).astype(jnp.float32)
 
 
 def probe_envs(num_envs: int, every: int) -> jax.Array:
@@ -220,9 +227,9 @@ def make_distill_iteration(cfg: config_lib.Config, env: Any, student: student_li
             metrics.update(s_metrics)
         return (new_params, opt_state, safety_opt), metrics
 
-    def iteration(state: DistillState, plan: PlanArrays, teacher_policy: dict):
+    def iteration(state: DistillState, plan: PlanArrays, teacher_policy: dict, schedule: jax.Array):
         rng, k_roll, k_perm = jax.random.split(state.rng, 3)
-        beta = beta_at(state.iteration, d)
+        beta = beta_at(state.iteration, schedule)
         env_state, hidden, percept, traj = rollout(state, plan, teacher_policy, k_roll, beta)
         step = traj.step
         ended = step.terminated | step.truncated

@@ -11,6 +11,7 @@ at construction and are not part of the checkpointed state (they never change).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import Any
 
@@ -92,12 +93,16 @@ class DistillSession(DeviceSession):
     def __init__(self, config_json: str, teacher_dir: str, *, env: Any = None) -> None:
         cfg = config_lib.from_json(config_json)
         validate_distill_config(cfg)
-        program = _program_for(cfg, env)
+        # β is the iteration's argument, not part of its program: students that differ only in
+        # their β schedule share one (the key without it).
+        no_beta = dataclasses.replace(cfg.distill, beta_start=0.0, beta_iterations=0)
+        program = _program_for(dataclasses.replace(cfg, distill=no_beta), env)
         names = iteration_lib.metric_names(program.env.reward_names, program.env.cost_names)
         self._attach(cfg, program, names, cfg.distill.steps_per_env)
         self.teacher = teacher_lib.load(teacher_dir)
         check_teacher(cfg, self.env, self.teacher)
+        self._beta_schedule = iteration_lib.beta_schedule(cfg.distill)
         self._init_state(self.teacher)
 
     def _iterate(self, state, plan_arrays):
-        return self._program.iteration(state, plan_arrays, self.teacher["policy"])
+        return self._program.iteration(state, plan_arrays, self.teacher["policy"], self._beta_schedule)
