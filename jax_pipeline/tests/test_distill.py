@@ -1,7 +1,10 @@
 """Distillation: the perception-noise model's statistics, the student's hidden state across resets,
 its observation holding nothing privileged, the DAgger loss and its masking, that the student can
 fit a teacher, and that a few DAgger iterations on the real env reduce the student-teacher action
-error (the shipped teacher, models/psc_anymal_d_seed13_it3000, on the quickstart's small terrain)."""
+error (the shipped teacher, models/psc_anymal_d_seed13_it3000, with the student config `psc distill`
+resolves from configs/distill_quickstart.toml: one compiled program for both real-env tests here
+and for tests/test_distill_cli.py's students). The legacy scan-noise model is tested at the
+function level (its section below, test_perception_miki.py); the real-env tests run miki2022."""
 
 import json
 import tomllib
@@ -287,14 +290,14 @@ def test_teacher_probes_drive_their_envs_and_stay_out_of_the_curriculum(teacher_
 
     assert np.flatnonzero(np.asarray(it_lib.probe_envs(16, 4))).tolist() == [3, 7, 11, 15]
     assert not np.asarray(it_lib.probe_envs(16, 0)).any()
-    tdir, tcfg = teacher_dir
-    base = config_lib.to_dict(config_lib.from_toml(ROOT / "configs" / "quickstart.toml"))
-    base["env"]["num_envs"] = 16
-    base["safety_critic"] = config_lib.to_dict(tcfg.safety_critic)
-    # β = 0: only the probes (every 4th env) run the teacher's action.
-    base["distill"] = {"gru_size": 16, "head_hidden": [32], "minibatches": 2, "steps_per_env": 8,
-                       "beta_start": 0.0, "beta_iterations": 0, "teacher_probe_every": 4}
+    tdir, _ = teacher_dir
+    # The DAgger test's student (the integration test's: its compiled program, β being a value of
+    # it) with β = 0: only the probes (every 8th env of 16: envs 7 and 15) run the teacher's action.
+    base = cli_student_dict()
+    base["distill"].update(beta_start=0.0, beta_iterations=0)
     s = DistillSession(json.dumps(base), str(tdir))
+    every, steps = s.cfg.distill.teacher_probe_every, s.cfg.distill.steps_per_env
+    assert (every, s.env.num_envs) == (8, 16)
     pa = api.uniform_plan(s.dims)
     plan = {k: np.asarray(getattr(pa, k)) for k in api.PLAN_KEYS}
     names = s.metric_names
@@ -308,9 +311,9 @@ def test_teacher_probes_drive_their_envs_and_stay_out_of_the_curriculum(teacher_
     for _ in range(2):
         out = s.step(plan)
         m = dict(zip(names, out["metrics"].tolist()))
-        assert np.isclose(m["distill/teacher_action_fraction"], 0.25) and np.isclose(m["distill/probe_fraction"], 0.25)
-        # The curriculum's occupancy counts the 12 student envs' steps only.
-        assert out["occupancy"].sum() == 8 * 12
+        assert np.isclose(m["distill/teacher_action_fraction"], 2 / 16) and np.isclose(m["distill/probe_fraction"], 2 / 16)
+        # The curriculum's occupancy counts the 14 student envs' steps only.
+        assert out["occupancy"].sum() == steps * 14
         # A student's records carry its action error as action_mse; it has no |GAE|.
         assert "action_mse" in out["episodes"] and "abs_gae" not in out["episodes"]
         assert sorted(out["episodes"]) == sorted(episodes_lib.run_fields("distill"))  # the registry's
