@@ -226,15 +226,14 @@ def test_teacher_extraction_refuses_a_student_and_a_mismatched_layout(teacher_di
     assert not any(tmp_path.iterdir())
 
 
-def cli_student_dict(num_envs: int = 16) -> dict:
+def cli_student_dict() -> dict:
     """The student config `psc distill --teacher TEACHER --config configs/distill_quickstart.toml
     --set env.num_envs=16` resolves (cli/src/config.rs `load_over`: the teacher's
     config.resolved.toml, the distillation file laid over it, today's default for each `legacy` key
     of [distill] the file leaves out). tests/test_distill_cli.py distils with it, so under make the
     integration suite's `psc distill` loads the student's programs this test compiled from the
     persistent cache (docs/testing.md)."""
-    with open(TEACHER / "config.resolved.toml", "rb") as f:
-        base = config_lib._fill_absent(tomllib.load(f), config_lib.LEGACY_DEFAULTS, create_sections=True)
+    base = config_lib.to_dict(config_lib.from_run_toml(TEACHER / "config.resolved.toml"))
     with open(ROOT / "configs" / "distill_quickstart.toml", "rb") as f:
         over = tomllib.load(f)
     for dotted, _ in config_lib.SECTION_LEGACY_DEFAULTS:
@@ -246,7 +245,7 @@ def cli_student_dict(num_envs: int = 16) -> dict:
                         for k, v in b.items()}}
 
     merged = lay_over(base, over)
-    merged["env"]["num_envs"] = num_envs
+    merged["env"]["num_envs"] = 16
     return merged
 
 
