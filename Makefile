@@ -30,7 +30,7 @@ TEST_XLA_ENV = XLA_FLAGS="$(TEST_XLA_FLAGS) $$XLA_FLAGS"
 TEST_JAX_ENV = JAX_PLATFORMS=cpu $(TEST_XLA_ENV)
 
 .PHONY: venv build cargo-build setup system-deps lint render-deps test-deps demo test test-all test-fast test-rust test-python \
-	test-rust-fast test-rust-integration-fast dev-build test-python-fast test-integration test-integration-fast test-slurm slurm-packages clean gpu-bundle
+	test-rust-fast test-rust-integration-fast dev-build test-python-fast test-integration test-integration-fast test-slurm test-integration-slurm slurm-packages clean gpu-bundle
 
 venv: $(VENV)/.installed
 
@@ -81,7 +81,12 @@ test:
 	@start=$$(date +%s); $(MAKE) --no-print-directory test-all; rc=$$?; \
 	echo "make test: $$(( $$(date +%s) - start )) s in all (exit $$rc)"; exit $$rc
 
-test-all: setup lint test-rust test-python test-integration test-slurm
+test-all: setup lint test-rust test-python test-integration-slurm
+
+# The Slurm test (fake backend, 150 ms an iteration: 5 % of the CPU over its 46 s) beside the
+# integration tests, whose last minute leaves a core idle (docs/testing.md "Measured").
+test-integration-slurm: build
+	@$(MAKE) --no-print-directory -j2 --output-sync=target test-integration test-slurm
 
 # The edit-test loop: no root, no apt, no real MJX env (docs/testing.md); make test stays the suite.
 # The pipeline tests (which need only the venv) beside the Rust tests in the dev profile (Cargo.toml)
