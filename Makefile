@@ -85,7 +85,7 @@ test-all: setup lint test-rust test-python test-integration-slurm
 
 # The Slurm test (fake backend, 150 ms an iteration: 5 % of the CPU over its 46 s) beside the
 # integration tests, whose last minute leaves a core idle (docs/testing.md "Measured").
-test-integration-slurm: build
+test-integration-slurm:
 	@$(MAKE) --no-print-directory -j2 --output-sync=target test-integration test-slurm
 
 # The edit-test loop: no root, no apt, no real MJX env (docs/testing.md); make test stays the suite.
