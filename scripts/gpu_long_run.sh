@@ -79,7 +79,12 @@ last=$(python3 -c 'import json,sys; m=json.load(open(sys.argv[1])); print(m.get(
 echo "=== manifest: $(echo "$last" | tail -n 1) (iteration finished)"
 ckpt=$(echo "$last" | head -n 1)
 it=$(echo "$last" | tail -n 1 | cut -d' ' -f1)
-[ -f "$RUN/allocation.jsonl" ] && gzip -c "$RUN/allocation.jsonl" > "$EXTRA/allocation_upto_${it}.jsonl.gz"
+# The allocation log leaves the run dir once packed, so each call's extras hold only its own
+# iterations, on a warm machine too (a carried run dir holds none; `psc resume` then starts a new
+# log at the checkpoint, and a later resume continues it).
+if [ -f "$RUN/allocation.jsonl" ]; then
+  gzip -c "$RUN/allocation.jsonl" > "$EXTRA/allocation_upto_${it}.jsonl.gz" && rm "$RUN/allocation.jsonl"
+fi
 [ -d "$RUN/tb" ] && tar czf "$EXTRA/tb_upto_${it}.tgz" -C "$RUN" tb
 keep=(config.resolved.toml manifest.json metrics.jsonl log.txt)
 [ -d "$RUN/teacher" ] && keep+=(teacher)  # a student's copy of its teacher's parameters

@@ -168,6 +168,54 @@ fn sigterm_checkpoints_and_exits_130_then_resume_matches() {
     );
 }
 
+/// A run dir moved between machines without its allocation log (scripts/gpu_long_run.sh keeps it
+/// out of the archive) resumes, and psc starts a new log at the checkpoint; the next resume keeps
+/// that late-starting log and continues it (it refused it as "iteration N where 0 was expected",
+/// which cost a GPU call on 2026-12-21). The log then equals an uninterrupted run's from there on.
+#[test]
+fn a_resume_without_the_allocation_log_can_be_resumed_again() {
+    let sb = Sandbox::new();
+    let run = sb.path("run");
+    let mut child = spawn_train(&sb, "run", 150);
+    wait_for_lines(&run.join("metrics.jsonl"), 3, &mut child);
+    signal(&child, libc::SIGTERM);
+    assert_eq!(code(&child.wait_with_output().expect("wait")), 130);
+    let first = manifest(&run)["iteration"].as_u64().expect("iteration");
+    std::fs::remove_file(run.join("allocation.jsonl")).expect("rm");
+
+    let mut child = sb
+        .cmd(&["resume", "run"])
+        .env("PSC_FAKE_SLEEP_MS", "150")
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn");
+    wait_for_lines(&run.join("allocation.jsonl"), 2, &mut child);
+    signal(&child, libc::SIGTERM);
+    let o = child.wait_with_output().expect("wait");
+    assert_eq!(code(&o), 130, "{}", stderr(&o));
+    let second = manifest(&run)["iteration"].as_u64().expect("iteration");
+    assert!(second > first, "{first} {second}");
+
+    let o = sb.cmd(&["resume", "run"]).output().expect("resume");
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    assert_eq!(code(&sb.train("straight", &[])), 0);
+    let iterations = |p: &Path| -> Vec<u64> {
+        common::jsonl(&p.join("allocation.jsonl"))
+            .iter()
+            .map(|l| l["iteration"].as_u64().expect("iteration"))
+            .collect()
+    };
+    let straight = iterations(&sb.path("straight"));
+    let total = straight.len() as u64;
+    assert_eq!(iterations(&run), (first..total).collect::<Vec<_>>());
+    let tail = |p: &Path| -> Vec<serde_json::Value> {
+        let lines = common::jsonl(&p.join("allocation.jsonl"));
+        lines[lines.len() - (total - first) as usize..].to_vec()
+    };
+    assert_eq!(tail(&run), tail(&sb.path("straight")));
+    assert_eq!(metrics_without_timing(&run), metrics_without_timing(&sb.path("straight")));
+}
+
 /// `timeout`, Slurm and shells deliver one stop request to the process and to its process group:
 /// the same signal twice within microseconds must still checkpoint (it exited without one, so a
 /// GPU job's `timeout --signal=TERM` lost the whole run), while a real second Ctrl-C, later,

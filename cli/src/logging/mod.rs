@@ -290,7 +290,9 @@ pub enum Coverage {
 /// and line, and the file is left as it is. Rewrites atomically; returns the number of lines kept.
 /// A missing file is fine when nothing is to be kept (`next_iteration == 0`) or `missing_ok`
 /// (`episodes.jsonl` of a run that logs none; `allocation.jsonl`, which a run dir moved between
-/// machines may leave behind: docs/benchmarks.md "Long runs").
+/// machines may leave behind: docs/benchmarks.md "Long runs"); such a log may also start after
+/// iteration 0 (the one a resume without it wrote from its checkpoint on), and is then checked
+/// from its first line.
 pub fn truncate_jsonl(
     path: &Path,
     next_iteration: u64,
@@ -330,12 +332,13 @@ fn plan_cut(
     let (bytes, kept) = if zst {
         let log = decode_zst_frames(&bytes, path)?;
         let shown = format!("{} (decompressed)", path.display());
-        let (kept, count) = cut_lines(&log.text, &shown, next_iteration, coverage, false)?;
+        let (kept, count) =
+            cut_lines(&log.text, &shown, next_iteration, coverage, false, missing_ok)?;
         let frame = if kept.is_empty() { Vec::new() } else { compress_frame(kept.as_bytes())? };
         (frame, count)
     } else {
-        let (kept, count) =
-            cut_lines(&bytes, &path.display().to_string(), next_iteration, coverage, true)?;
+        let shown = path.display().to_string();
+        let (kept, count) = cut_lines(&bytes, &shown, next_iteration, coverage, true, missing_ok)?;
         (kept.into_bytes(), count)
     };
     Ok(LogCut { path: path.to_path_buf(), bytes: Some(bytes), kept })
@@ -361,14 +364,17 @@ fn read_log(path: &Path, next_iteration: u64, missing_ok: bool) -> anyhow::Resul
 }
 
 /// The checks and cut of [`truncate_jsonl`] on a log's text (`shown` names it in errors); a
-/// partial last line is dropped only when `partial_last_ok`. Returns the kept lines and their
-/// number.
+/// partial last line is dropped only when `partial_last_ok`. A log that may be missing
+/// (`late_start_ok`) may also start after iteration 0: the file a resume without it began at its
+/// checkpoint (one line per iteration from there on, checked as any other). Returns the kept
+/// lines and their number.
 fn cut_lines(
     text: &[u8],
     shown: &str,
     next_iteration: u64,
     coverage: Coverage,
     partial_last_ok: bool,
+    late_start_ok: bool,
 ) -> anyhow::Result<(String, usize)> {
     let refuse = |line_no: usize, what: &str| {
         crate::error::bad_input(format!(
@@ -411,7 +417,7 @@ fn cut_lines(
         // Every line to the end of the file is checked, those after the checkpoint too: a line
         // out of order anywhere (a later iteration in the middle) is damage, never a place to cut.
         let in_order = match (coverage, seen) {
-            (Coverage::EveryIteration, None) => it == 0,
+            (Coverage::EveryIteration, None) => it == 0 || late_start_ok,
             (Coverage::EveryIteration, Some(prev)) => it == prev + 1,
             (Coverage::Ordered, None) => true,
             (Coverage::Ordered, Some(prev)) => it >= prev,
@@ -439,9 +445,13 @@ fn cut_lines(
         count += 1;
         last = Some(it);
     }
+    // A late-starting log that keeps nothing (it starts at or after the checkpoint) is as good
+    // as a missing one.
+    let nothing_kept_ok = late_start_ok && last.is_none();
     if coverage == Coverage::EveryIteration
         && next_iteration > 0
         && last != Some(next_iteration - 1)
+        && !nothing_kept_ok
     {
         return Err(crate::error::bad_input(format!(
             "{shown} ends at iteration {}, but the checkpoint is at iteration {next_iteration}: the log \
@@ -707,6 +717,44 @@ mod tests {
         let dir = tmp.path().join("dir.jsonl");
         std::fs::create_dir(&dir).expect("mkdir");
         assert!(truncate_jsonl(&dir, 3, Coverage::Ordered, true).is_err());
+    }
+
+    /// A log that may be missing (`allocation.jsonl`) may start late: a resume without it begins a
+    /// new one at its checkpoint, and the next resume keeps that one (it refused it, 2026-12-21).
+    /// From its first line on it is checked as any other; a log that must be complete may not.
+    #[test]
+    fn truncate_keeps_a_late_starting_log_that_may_be_missing() {
+        let tmp = tempfile::tempdir().expect("tmp");
+        let a = tmp.path().join("allocation.jsonl");
+        let text = "{\"iteration\":3}\n{\"iteration\":4}\n{\"iteration\":5}\n{\"iteration\":6}\n";
+        std::fs::write(&a, text).expect("w");
+        assert_eq!(truncate_jsonl(&a, 5, Coverage::EveryIteration, true).expect("t"), 2);
+        assert_eq!(
+            std::fs::read_to_string(&a).expect("r"),
+            "{\"iteration\":3}\n{\"iteration\":4}\n"
+        );
+        // starting at or after the checkpoint: nothing to keep, as for a missing file
+        std::fs::write(&a, text).expect("w");
+        assert_eq!(truncate_jsonl(&a, 3, Coverage::EveryIteration, true).expect("t"), 0);
+        assert_eq!(std::fs::read_to_string(&a).expect("r"), "");
+        // a gap after the late start is still refused, and so is a late start of a complete log
+        for (text, missing_ok, needle) in [
+            (
+                "{\"iteration\":3}\n{\"iteration\":5}\n{\"iteration\":6}\n",
+                true,
+                "iteration 5 where 4",
+            ),
+            (
+                "{\"iteration\":3}\n{\"iteration\":4}\n{\"iteration\":5}\n",
+                false,
+                "iteration 3 where 0",
+            ),
+        ] {
+            std::fs::write(&a, text).expect("w");
+            let err = truncate_jsonl(&a, 6, Coverage::EveryIteration, missing_ok).expect_err(text);
+            assert!(format!("{err}").contains(needle), "{text:?}: {err}");
+            assert_eq!(std::fs::read_to_string(&a).expect("r"), text, "left as it was");
+        }
     }
 
     fn line(it: u64, x: u64) -> serde_json::Value {
