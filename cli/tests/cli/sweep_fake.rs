@@ -3,7 +3,7 @@
 //! SIGINT forwarding, one run per GPU id, a failing run among good ones, `--dry-run`, and the
 //! Slurm scripts (text, submission through a stand-in `sbatch`, and the task body run for real).
 
-mod common;
+use crate::common;
 
 use std::os::unix::process::CommandExt as _;
 use std::path::{Path, PathBuf};

@@ -1,7 +1,7 @@
 //! The run loop end to end through the real `psc` binary with the fake backend
 //! (`PSC_BACKEND=fake`): checkpoint cadence, NaN stop, SIGTERM, kill + resume, bad input.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Output, Stdio};

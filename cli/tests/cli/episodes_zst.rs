@@ -3,7 +3,7 @@
 //! a kill and a torn last frame on resume, is refused when damaged before its last sync, and
 //! `psc curriculum replay` reads it.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Output, Stdio};
@@ -16,7 +16,7 @@ const ZST: &str = "run.episode_log_format=jsonl.zst";
 use common::FakeSandbox as Sandbox;
 
 impl Sandbox {
-    fn train(&self, out: &str, extra: &[&str]) -> Output {
+    fn train_ok(&self, out: &str, extra: &[&str]) -> Output {
         let mut args = vec!["train", "--config", "cfg.toml", "--out", out];
         for e in extra {
             args.extend_from_slice(&["--set", e]);
@@ -93,8 +93,8 @@ fn replay(sb: &Sandbox, file: &Path, extra: &[&str]) -> Vec<u8> {
 #[test]
 fn zst_log_decompresses_to_the_plain_log_and_replays_the_same() {
     let sb = Sandbox::new();
-    sb.train("plain", &[]);
-    sb.train("zst", &[ZST]);
+    sb.train_ok("plain", &[]);
+    sb.train_ok("zst", &[ZST]);
     let plain = sb.path("plain/episodes.jsonl");
     let zst = sb.path("zst/episodes.jsonl.zst");
     assert!(!sb.path("plain/episodes.jsonl.zst").exists());
@@ -141,7 +141,7 @@ fn zst_log_is_much_smaller_on_the_quickstart() {
 #[test]
 fn stopped_or_killed_then_resumed_matches_an_uninterrupted_run() {
     let sb = Sandbox::new();
-    sb.train("straight", &[]);
+    sb.train_ok("straight", &[]);
     let want = std::fs::read(sb.path("straight/episodes.jsonl")).expect("straight");
 
     let run = stopped_zst_run(&sb, "stopped");
@@ -165,7 +165,7 @@ fn stopped_or_killed_then_resumed_matches_an_uninterrupted_run() {
 #[test]
 fn a_torn_last_frame_is_dropped_on_resume() {
     let sb = Sandbox::new();
-    sb.train("straight", &[]);
+    sb.train_ok("straight", &[]);
     let run = stopped_zst_run(&sb, "run");
     let log = run.join("episodes.jsonl.zst");
     // A frame of lines from after the checkpoint, cut short.
@@ -243,8 +243,8 @@ fn an_unknown_format_is_refused() {
 #[test]
 fn falling_back_to_an_earlier_checkpoint_keeps_the_zst_log_aside() {
     let sb = Sandbox::new();
-    sb.train("straight", &[]);
-    sb.train("run", &[ZST]);
+    sb.train_ok("straight", &[]);
+    sb.train_ok("run", &[ZST]);
     let log = sb.path("run/episodes.jsonl.zst");
     let before = std::fs::read(&log).expect("r");
     let o = sb.cmd(&["resume", "run", "--checkpoint", "3"]).output().expect("resume");

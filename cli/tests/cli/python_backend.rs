@@ -8,7 +8,7 @@
 //! `make test`), where that is a failure.
 #![cfg(feature = "python")]
 
-mod common;
+use crate::common;
 
 use common::{code, stderr, test_venv};
 

@@ -2,7 +2,7 @@
 //! 2 naming the key and nothing is written — not even by `--overwrite` of a finished run, nor by a
 //! sweep, which validates every run's config before its first directory (issue 31).
 
-mod common;
+use crate::common;
 
 use common::{FakeSandbox, code, files_under, stderr};
 

@@ -2,7 +2,7 @@
 //! choice, output location, and every bad-input path (exit 2, nothing written). The real JAX
 //! evaluation is exercised by tests/test_eval_cli.py.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::process::Output;

@@ -34,7 +34,7 @@ fn make_run(
     let Some(success) = success else { return };
     // The schema's example, on the six default conditions.
     let mut summary = psc::eval_summary::EvalSummary::from_json_str(include_str!(
-        "../../docs/data/eval_example/summary.json"
+        "../../../docs/data/eval_example/summary.json"
     ))
     .expect("example");
     let template = summary.conditions[0].1.clone();
