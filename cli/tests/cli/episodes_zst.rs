@@ -7,9 +7,8 @@ use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Output, Stdio};
-use std::time::{Duration, Instant};
 
-use common::{code, stderr};
+use common::{code, stderr, wait_for_lines};
 
 const ZST: &str = "run.episode_log_format=jsonl.zst";
 
@@ -47,21 +46,6 @@ fn decompressed(path: &Path) -> Vec<u8> {
 /// The (offset, size) of each complete frame (the decoder `psc` itself uses).
 fn frames(bytes: &[u8]) -> Vec<(usize, usize)> {
     psc::logging::decode_zst_frames(bytes, Path::new("episodes.jsonl.zst")).expect("decodes").frames
-}
-
-fn wait_for_lines(path: &Path, n: usize, child: &mut Child) {
-    let t0 = Instant::now();
-    loop {
-        let lines = std::fs::read_to_string(path).map(|t| t.lines().count()).unwrap_or(0);
-        if lines >= n {
-            return;
-        }
-        if let Ok(Some(status)) = child.try_wait() {
-            panic!("psc exited early with {status}");
-        }
-        assert!(t0.elapsed() < Duration::from_secs(60), "timed out waiting for {n} lines");
-        std::thread::sleep(Duration::from_millis(20));
-    }
 }
 
 fn signal(child: &Child, sig: i32) {

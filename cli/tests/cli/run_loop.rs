@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{code, files_under, stderr};
+use common::{code, files_under, stderr, wait_for_lines};
 
 use common::FakeSandbox as Sandbox;
 
@@ -105,25 +105,6 @@ fn nan_stops_keeps_last_good_checkpoint() {
     // The bad iteration is not logged.
     assert_eq!(metrics_without_timing(&run).len(), 7);
     assert!(std::fs::read_to_string(run.join("log.txt")).expect("log").contains("iteration 7"));
-}
-
-fn wait_for_lines(path: &Path, n: usize, child: &mut Child) {
-    let t0 = Instant::now();
-    loop {
-        let lines = std::fs::read_to_string(path).map(|t| t.lines().count()).unwrap_or(0);
-        if lines >= n {
-            return;
-        }
-        if let Ok(Some(status)) = child.try_wait() {
-            panic!("psc exited early with {status}");
-        }
-        assert!(
-            t0.elapsed() < Duration::from_secs(60),
-            "timed out waiting for {n} lines in {}",
-            path.display()
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
 }
 
 /// `psc train --out OUT` in the background, each fake iteration taking `sleep_ms`.

@@ -4,7 +4,8 @@
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::{Child, Command, Output};
+use std::time::{Duration, Instant};
 
 /// The fake-backend tests' config: 8 envs on a 2 × 3 terrain, `iterations` iterations with a
 /// checkpoint every `checkpoint_every`.
@@ -260,4 +261,25 @@ pub fn files_under(dir: &Path, skip: Option<&str>) -> std::collections::BTreeMap
         }
     }
     out
+}
+
+/// Wait until `path` holds `n` lines (a live `psc` writing its log); panics if `child` exits first
+/// or after 60 s.
+pub fn wait_for_lines(path: &Path, n: usize, child: &mut Child) {
+    let t0 = Instant::now();
+    loop {
+        let lines = std::fs::read_to_string(path).map(|t| t.lines().count()).unwrap_or(0);
+        if lines >= n {
+            return;
+        }
+        if let Ok(Some(status)) = child.try_wait() {
+            panic!("psc exited early with {status}");
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "timed out waiting for {n} lines in {}",
+            path.display()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
 }
