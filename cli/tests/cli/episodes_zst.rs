@@ -8,7 +8,7 @@ use crate::common;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Output, Stdio};
 
-use common::{code, stderr, wait_for_lines};
+use common::{code, signal, stderr, wait_for_lines};
 
 const ZST: &str = "run.episode_log_format=jsonl.zst";
 
@@ -46,11 +46,6 @@ fn decompressed(path: &Path) -> Vec<u8> {
 /// The (offset, size) of each complete frame (the decoder `psc` itself uses).
 fn frames(bytes: &[u8]) -> Vec<(usize, usize)> {
     psc::logging::decode_zst_frames(bytes, Path::new("episodes.jsonl.zst")).expect("decodes").frames
-}
-
-fn signal(child: &Child, sig: i32) {
-    let rc = unsafe { libc::kill(child.id() as i32, sig) };
-    assert_eq!(rc, 0, "kill failed");
 }
 
 /// SIGTERM a `.zst` run after iteration 4 (it syncs and checkpoints, exit 130).

@@ -207,7 +207,7 @@ fn sigint_during_a_python_step_finishes_it_checkpoints_and_exits_130() {
     }
     // Python is (very likely) inside time.sleep in the next step now.
     std::thread::sleep(std::time::Duration::from_millis(100));
-    assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGINT) }, 0);
+    common::signal(&child, libc::SIGINT);
     let o = child.wait_with_output().expect("wait");
     assert_eq!(code(&o), 130, "{}", stderr(&o));
     assert!(!stderr(&o).contains("KeyboardInterrupt"), "{}", stderr(&o));

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{code, files_under, stderr, wait_for_lines};
+use common::{code, files_under, signal, stderr, wait_for_lines};
 
 use common::FakeSandbox as Sandbox;
 
@@ -107,18 +107,18 @@ fn nan_stops_keeps_last_good_checkpoint() {
     assert!(std::fs::read_to_string(run.join("log.txt")).expect("log").contains("iteration 7"));
 }
 
-/// `psc train --out OUT` in the background, each fake iteration taking `sleep_ms`.
-fn spawn_train(sb: &Sandbox, out: &str, sleep_ms: u64) -> Child {
-    sb.cmd(&["train", "--config", "cfg.toml", "--out", out])
+/// `psc ARGS` in the background, each fake iteration taking `sleep_ms`.
+fn spawn_psc(sb: &Sandbox, args: &[&str], sleep_ms: u64) -> Child {
+    sb.cmd(args)
         .env("PSC_FAKE_SLEEP_MS", sleep_ms.to_string())
         .stderr(Stdio::piped())
         .spawn()
         .expect("spawn")
 }
 
-fn signal(child: &Child, sig: i32) {
-    let rc = unsafe { libc::kill(child.id() as i32, sig) };
-    assert_eq!(rc, 0, "kill failed");
+/// `psc train --out OUT` in the background, each fake iteration taking `sleep_ms`.
+fn spawn_train(sb: &Sandbox, out: &str, sleep_ms: u64) -> Child {
+    spawn_psc(sb, &["train", "--config", "cfg.toml", "--out", out], sleep_ms)
 }
 
 #[test]
@@ -164,12 +164,7 @@ fn a_resume_without_the_allocation_log_can_be_resumed_again() {
     let first = manifest(&run)["iteration"].as_u64().expect("iteration");
     std::fs::remove_file(run.join("allocation.jsonl")).expect("rm");
 
-    let mut child = sb
-        .cmd(&["resume", "run"])
-        .env("PSC_FAKE_SLEEP_MS", "150")
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("spawn");
+    let mut child = spawn_psc(&sb, &["resume", "run"], 150);
     wait_for_lines(&run.join("allocation.jsonl"), 2, &mut child);
     signal(&child, libc::SIGTERM);
     let o = child.wait_with_output().expect("wait");

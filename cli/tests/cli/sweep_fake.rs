@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant, SystemTime};
 
-use common::{code, fake_config, fake_psc, files_under};
+use common::{code, fake_config, fake_psc, files_under, signal};
 
 struct Sandbox {
     dir: tempfile::TempDir,
@@ -253,8 +253,7 @@ fn sigint_is_forwarded_children_checkpoint_and_the_sweep_exits_130() {
     });
     let kids = children_of(child.id());
     assert_eq!(kids.len(), 2, "{kids:?}");
-    // SAFETY: kill(2) on our own child.
-    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    signal(&child, libc::SIGINT);
     let status = wait_exit(&mut child, Duration::from_secs(30));
     assert_eq!(status.code(), Some(130));
     let out = child.wait_with_output().expect("output");
@@ -459,8 +458,7 @@ fn slurm_scripts_are_written_submitted_and_their_task_body_trains_and_requeues()
         .expect("task");
     let run = sb.run_dir("b", 13);
     wait_until("task checkpointed", Duration::from_secs(60), || manifest_iteration(&run) >= 2);
-    // SAFETY: kill(2) on our own child (the batch shell).
-    unsafe { libc::kill(task.id() as i32, libc::SIGUSR1) };
+    signal(&task, libc::SIGUSR1); // the batch shell
     let status = wait_exit(&mut task, Duration::from_secs(30));
     assert_eq!(status.code(), Some(0), "a requeued task exits 0");
     let calls = read(&sb.path("slurm_calls.txt"));
@@ -487,8 +485,7 @@ fn slurm_scripts_are_written_submitted_and_their_task_body_trains_and_requeues()
     wait_until("task resumed and checkpointed", Duration::from_secs(60), || {
         manifest_iteration(&run) >= before + 2
     });
-    // SAFETY: kill(2) on our own child (the batch shell).
-    unsafe { libc::kill(task.id() as i32, libc::SIGTERM) };
+    signal(&task, libc::SIGTERM); // the batch shell
     let status = wait_exit(&mut task, Duration::from_secs(30));
     assert_eq!(status.code(), Some(130), "a terminated task passes psc's exit code on");
     assert!(!sb.path("slurm_calls.txt").exists(), "SIGTERM must not requeue the task");

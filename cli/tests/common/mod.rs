@@ -283,3 +283,10 @@ pub fn wait_for_lines(path: &Path, n: usize, child: &mut Child) {
         std::thread::sleep(Duration::from_millis(20));
     }
 }
+
+/// Send `sig` to `child` (SIGTERM, SIGINT, SIGKILL …); panics if kill(2) fails.
+pub fn signal(child: &Child, sig: i32) {
+    // SAFETY: kill(2) on a child of this process.
+    let rc = unsafe { libc::kill(child.id() as i32, sig) };
+    assert_eq!(rc, 0, "kill failed");
+}
