@@ -17,7 +17,7 @@
 #   METHOD=psc SEED=13 TRAIN_SECONDS=500 scripts/gpu_long_run.sh     carry: [".whl", ".gpu"]
 #
 # MODE=distill does the same for a student (`psc distill`, configs/distill.toml): TEACHER is a
-# teacher run dir or shipped model (default models/psc_anymal_d_seed13_it3000), METHOD the
+# teacher run dir or shipped model (default models/psc_anymal_d_fixed_task_seed13_it3000), METHOD the
 # curriculum during distillation; the run dir travels with its teacher/ parameters.
 #
 #   MODE=distill METHOD=psc SEED=13 TRAIN_SECONDS=500 scripts/gpu_long_run.sh
@@ -31,7 +31,7 @@ METHOD="${METHOD:-psc}" SEED="${SEED:-13}"
 TRAIN_SECONDS="${TRAIN_SECONDS:-500}" EVAL="${EVAL:-0}" EVAL_SECONDS="${EVAL_SECONDS:-400}"
 # Files come back up to 16 MiB each and 8 in all: parts of 15 MB keep a 17 MB checkpoint to two.
 PART_SIZE="${PART_SIZE:-15m}"
-MODE="${MODE:-train}" TEACHER="${TEACHER:-models/psc_anymal_d_seed13_it3000}"
+MODE="${MODE:-train}" TEACHER="${TEACHER:-models/psc_anymal_d_fixed_task_seed13_it3000}"
 case "$MODE" in
   train) default_config=configs/anymal_d_rough.toml name="long_${METHOD}_seed${SEED}" ;;
   distill) default_config=configs/distill.toml name="student_${METHOD}_seed${SEED}" ;;

@@ -571,6 +571,7 @@ mod tests {
     fn shipped_evaluations_parse() {
         for rel in [
             "models/psc_anymal_d_seed13_it3000/eval/summary.json",
+            "models/psc_anymal_d_fixed_task_seed13_it3000/eval/summary.json",
             "docs/data/gpu_long_psc_seed13_eval/summary.json",
             "docs/data/gpu_long_psc_seed13_eval_it2158/summary.json",
         ] {
