@@ -125,13 +125,14 @@ def test_params_load_whatever_the_rest_of_the_saved_state_holds(tmp_path):
         rollout.Evaluator(cfg, path, make_env=ToyEnv)
 
 
-def test_the_shipped_model_loads_under_this_mujoco():
-    """models/: saved under an older mujoco-mjx, whose mjx.Data had fewer fields; its parameters
-    load (`psc eval`, `psc play`, `psc export` of it). About a second: the env is built, nothing
-    is compiled."""
+@pytest.mark.parametrize("name", ["psc_anymal_d_seed13_it3000", "psc_anymal_d_fixed_task_seed13_it3000"])
+def test_the_shipped_model_loads_under_this_mujoco(name):
+    """models/: the older teacher was saved under an older mujoco-mjx, whose mjx.Data had fewer
+    fields, the newer one on the GPU under mujoco-mjx 4.2; the parameters of both load (`psc eval`,
+    `psc play`, `psc export` of them). About a second each: the env is built, nothing is compiled."""
     from pathlib import Path
 
-    model = Path(__file__).resolve().parents[2] / "models" / "psc_anymal_d_seed13_it3000"
+    model = Path(__file__).resolve().parents[2] / "models" / name
     cfg = config.from_run_toml(model / "config.resolved.toml")
     params = rollout.load_params(cfg, rollout.training_env(cfg), model / "checkpoints" / "iter_003000" / "python")
     assert params["policy"]["params"]["mlp"]["hidden_0"]["kernel"].shape == (235, 512)
