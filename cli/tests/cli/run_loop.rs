@@ -247,12 +247,7 @@ fn an_unwritable_stderr_does_not_stop_training() {
 #[test]
 fn sigkill_then_resume_matches_uninterrupted_run() {
     let sb = Sandbox::new();
-    let mut child = sb
-        .cmd(&["train", "--config", "cfg.toml", "--out", "run"])
-        .env("PSC_FAKE_SLEEP_MS", "100")
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("spawn");
+    let mut child = spawn_train(&sb, "run", 100);
     let run = sb.path("run");
     // Past the checkpoint at 3, before the one at 6: iterations 4.. are logged but not checkpointed.
     wait_for_lines(&run.join("metrics.jsonl"), 5, &mut child);
@@ -320,12 +315,7 @@ fn bad_input_exits_2_and_overwrites_nothing() {
 #[test]
 fn corrupt_checkpoint_refuses_resume() {
     let sb = Sandbox::new();
-    let mut child = sb
-        .cmd(&["train", "--config", "cfg.toml", "--out", "run"])
-        .env("PSC_FAKE_SLEEP_MS", "100")
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("spawn");
+    let mut child = spawn_train(&sb, "run", 100);
     let run = sb.path("run");
     wait_for_lines(&run.join("metrics.jsonl"), 4, &mut child);
     signal(&child, libc::SIGKILL);

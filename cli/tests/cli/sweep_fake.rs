@@ -393,6 +393,24 @@ fn fake_slurm_bin(dir: &Path) -> PathBuf {
     bin
 }
 
+/// The array script's body as Slurm would run it for task 2 of job 4001 (b/13), on the fake
+/// backend at 60 ms an iteration, with `path` (the fake `sbatch`/`scontrol` first) as PATH.
+fn array_task(sb: &Sandbox, path: &str) -> Child {
+    Command::new("bash")
+        .arg(sb.path("out/s/slurm/array.sbatch"))
+        .current_dir(sb.dir.path())
+        .env("PATH", path)
+        .env("PSC_BACKEND", "fake")
+        .env("PSC_FAKE_SLEEP_MS", "60")
+        .env("SLURM_ARRAY_TASK_ID", "2")
+        .env("SLURM_ARRAY_JOB_ID", "4001")
+        .env_remove("CUDA_VISIBLE_DEVICES")
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("task")
+}
+
 #[test]
 fn slurm_scripts_are_written_submitted_and_their_task_body_trains_and_requeues() {
     let sb = Sandbox::new(SPEC);
@@ -443,19 +461,7 @@ fn slurm_scripts_are_written_submitted_and_their_task_body_trains_and_requeues()
     // Run the array script's body as Slurm would for task 2 (b/13), then signal it the way
     // `--signal=B:USR1@…` does: psc checkpoints, the task requeues itself.
     std::fs::remove_file(sb.path("slurm_calls.txt")).expect("rm");
-    let mut task = Command::new("bash")
-        .arg(sb.path("out/s/slurm/array.sbatch"))
-        .current_dir(sb.dir.path())
-        .env("PATH", &path)
-        .env("PSC_BACKEND", "fake")
-        .env("PSC_FAKE_SLEEP_MS", "60")
-        .env("SLURM_ARRAY_TASK_ID", "2")
-        .env("SLURM_ARRAY_JOB_ID", "4001")
-        .env_remove("CUDA_VISIBLE_DEVICES")
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("task");
+    let mut task = array_task(&sb, &path);
     let run = sb.run_dir("b", 13);
     wait_until("task checkpointed", Duration::from_secs(60), || manifest_iteration(&run) >= 2);
     signal(&task, libc::SIGUSR1); // the batch shell
@@ -469,19 +475,7 @@ fn slurm_scripts_are_written_submitted_and_their_task_body_trains_and_requeues()
     // itself: a cancelled task stays cancelled, and a preempted one is Slurm's to requeue.
     std::fs::remove_file(sb.path("slurm_calls.txt")).expect("rm");
     let before = manifest_iteration(&run);
-    let mut task = Command::new("bash")
-        .arg(sb.path("out/s/slurm/array.sbatch"))
-        .current_dir(sb.dir.path())
-        .env("PATH", &path)
-        .env("PSC_BACKEND", "fake")
-        .env("PSC_FAKE_SLEEP_MS", "60")
-        .env("SLURM_ARRAY_TASK_ID", "2")
-        .env("SLURM_ARRAY_JOB_ID", "4001")
-        .env_remove("CUDA_VISIBLE_DEVICES")
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("task");
+    let mut task = array_task(&sb, &path);
     wait_until("task resumed and checkpointed", Duration::from_secs(60), || {
         manifest_iteration(&run) >= before + 2
     });
