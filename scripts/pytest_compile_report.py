@@ -18,7 +18,9 @@ printed (`PSC_COMPILE_REPORT_TOP`, default 40) with the totals; `PSC_COMPILE_REP
 one JSON line per test to FILE (under pytest-xdist each worker appends its own lines), and
 `python scripts/pytest_compile_report.py FILE...` prints the table of such files, and
 `python scripts/pytest_compile_report.py --cache DIR` the programs in a compilation cache directory
-with the compile time JAX stored for each.
+with the compile time JAX stored for each. The integration tests' `run_psc` (tests/conftest.py)
+appends one JSON line per `psc` process to `$PSC_TEST_TIMES` when it is set;
+`python scripts/pytest_compile_report.py --psc-times FILE` prints those processes, slowest first.
 """
 
 from __future__ import annotations
@@ -175,9 +177,24 @@ def cache_table(cache_dir: str) -> str:
     return "\n".join(out)
 
 
+def psc_times_table(path: str, top: int) -> str:
+    """The `psc` processes of an integration run ($PSC_TEST_TIMES lines), slowest first, with totals."""
+    recs = [json.loads(line) for line in Path(path).read_text().splitlines() if line]
+    rows = sorted(recs, key=lambda r: -r["seconds"])
+    out = [f"{'seconds':>8} {'exit':>4}  command  test"]
+    out += [f"{r['seconds']:8.1f} {r['code']:4d}  {r['args'][0] if r['args'] else '':8} {r['test'].split('::')[-1]}"
+            for r in rows[:top]]
+    over = [r for r in recs if r["seconds"] >= 3]
+    out.append(f"{sum(r['seconds'] for r in recs):8.1f}       TOTAL over {len(recs)} processes "
+               f"({len(over)} of them ≥ 3 s: {sum(r['seconds'] for r in over):.1f} s)")
+    return "\n".join(out)
+
+
 if __name__ == "__main__":
     if sys.argv[1:2] == ["--cache"]:
         print(cache_table(sys.argv[2]))
+    elif sys.argv[1:2] == ["--psc-times"]:
+        print(psc_times_table(sys.argv[2], int(os.environ.get("PSC_COMPILE_REPORT_TOP", "40"))))
     else:
         recs = [json.loads(line) for p in sys.argv[1:] for line in Path(p).read_text().splitlines() if line]
         print(table(recs, int(os.environ.get("PSC_COMPILE_REPORT_TOP", "40"))))

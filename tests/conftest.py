@@ -11,6 +11,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -82,8 +83,14 @@ def run_psc(psc: Path, *args: str, cwd: Path | None = None, env: dict | None = N
     full_env = dict(os.environ)
     full_env.setdefault("PSC_PROGRESS", "plain")
     full_env.update(env or {})
+    start = time.monotonic()
     proc = subprocess.run([str(psc), *args], cwd=cwd, env=full_env, capture_output=True, text=True,
                           timeout=timeout)
+    if os.environ.get("PSC_TEST_TIMES"):  # one JSON line per psc process (docs/testing.md "Measuring")
+        with open(os.environ["PSC_TEST_TIMES"], "a") as f:
+            f.write(json.dumps({"test": os.environ.get("PYTEST_CURRENT_TEST", "").split(" ")[0],
+                                "args": [str(a) for a in args[:2]], "seconds": round(time.monotonic() - start, 2),
+                                "code": proc.returncode}) + "\n")
     if check_code is not None:
         assert proc.returncode == check_code, (
             f"psc {' '.join(args)} exited {proc.returncode}, expected {check_code}\n"
