@@ -177,13 +177,16 @@ def cache_table(cache_dir: str) -> str:
     return "\n".join(out)
 
 
+def _read_lines(*paths: str) -> list[dict]:
+    return [json.loads(line) for p in paths for line in Path(p).read_text().splitlines() if line]
+
+
 def psc_times_table(path: str, top: int) -> str:
     """The `psc` processes of an integration run ($PSC_TEST_TIMES lines), slowest first, with totals."""
-    recs = [json.loads(line) for line in Path(path).read_text().splitlines() if line]
+    recs = _read_lines(path)
     rows = sorted(recs, key=lambda r: -r["seconds"])
     out = [f"{'seconds':>8} {'exit':>4}  command  test"]
-    out += [f"{r['seconds']:8.1f} {r['code']:4d}  {r['args'][0] if r['args'] else '':8} {r['test'].split('::')[-1]}"
-            for r in rows[:top]]
+    out += [f"{r['seconds']:8.1f} {r['code']:4d}  {r['command']:8} {r['test'].split('::')[-1]}" for r in rows[:top]]
     over = [r for r in recs if r["seconds"] >= 3]
     out.append(f"{sum(r['seconds'] for r in recs):8.1f}       TOTAL over {len(recs)} processes "
                f"({len(over)} of them ≥ 3 s: {sum(r['seconds'] for r in over):.1f} s)")
@@ -196,5 +199,4 @@ if __name__ == "__main__":
     elif sys.argv[1:2] == ["--psc-times"]:
         print(psc_times_table(sys.argv[2], int(os.environ.get("PSC_COMPILE_REPORT_TOP", "40"))))
     else:
-        recs = [json.loads(line) for p in sys.argv[1:] for line in Path(p).read_text().splitlines() if line]
-        print(table(recs, int(os.environ.get("PSC_COMPILE_REPORT_TOP", "40"))))
+        print(table(_read_lines(*sys.argv[1:]), int(os.environ.get("PSC_COMPILE_REPORT_TOP", "40"))))

@@ -89,7 +89,7 @@ def run_psc(psc: Path, *args: str, cwd: Path | None = None, env: dict | None = N
     if os.environ.get("PSC_TEST_TIMES"):  # one JSON line per psc process (docs/testing.md "Measuring")
         with open(os.environ["PSC_TEST_TIMES"], "a") as f:
             f.write(json.dumps({"test": os.environ.get("PYTEST_CURRENT_TEST", "").split(" ")[0],
-                                "args": [str(a) for a in args[:2]], "seconds": round(time.monotonic() - start, 2),
+                                "command": str(args[0]) if args else "", "seconds": round(time.monotonic() - start, 2),
                                 "code": proc.returncode}) + "\n")
     if check_code is not None:
         assert proc.returncode == check_code, (
