@@ -144,6 +144,44 @@ def warp_learn(runs: Path) -> None:
         print(f"| {b} | {len(rows)} | {rows[-1]['env_steps']:,} | " + " | ".join(vals) + " |")
 
 
+def solver(runs: Path) -> None:
+    """scripts/gpu_solver.sh: per solver setting S/L, the paper grid of one model, the env alone and
+    the whole loop (env steps/s), and the eval's seconds per condition."""
+    import re
+
+    def key(p: Path, prefix: str) -> tuple[int, int]:
+        s, l = p.name[len(prefix):].split(".")[0].split("-")
+        return int(s), int(l)
+
+    settings = sorted({key(p, p.name.split("_")[0] + "_") for p in runs.glob("*_*-*")
+                       if re.fullmatch(r"(eval|physics|train)_\d+-\d+(\.txt)?", p.name)})
+    conds = ("clean_v1", "clean_v2", "clean_v3", "noise_v1", "noise_v2", "noise_v3")
+    print("| solver / ls | " + " | ".join(conds) + " | mean | eval s/condition | physics env steps/s "
+          "| whole loop env steps/s | loop s/iteration |")
+    print("|---" * (len(conds) + 6) + "|")
+    for s, l in settings:
+        cells = [""] * len(conds) + [""] * 2
+        ev = runs / f"eval_{s}-{l}" / "summary.json"
+        if ev.exists():
+            d = json.loads(ev.read_text())
+            for i, c in enumerate(conds):
+                v = d["conditions"].get(c, {}).get("success_pct")
+                cells[i] = "" if v is None else f"{v:.2f}"
+            m = d.get("mean_success_pct")
+            cells[len(conds)] = "" if m is None else f"{m:.2f}"
+            secs = d.get("seconds") or {}
+            per = [v for k, v in secs.items() if k in conds[1:]] if isinstance(secs, dict) else []
+            cells[len(conds) + 1] = f"{statistics.mean(per):.1f}" if per else ""
+        phys = ""
+        pt = runs / f"physics_{s}-{l}.txt"
+        if pt.exists():
+            rows = [r for r in pt.read_text().splitlines() if r.startswith("| ") and r[2:3].isdigit()]
+            phys = rows[-1].split("|")[4].strip() if rows else ""
+        tr = train_row(runs / f"train_{s}-{l}" / "metrics.jsonl")
+        loop = (f"{tr['steps_per_s']:,.0f} | {tr['iteration_s']:.3f}" if tr else " | ")
+        print(f"| {s} / {l} | " + " | ".join(cells) + f" | {phys} | {loop} |")
+
+
 def profile(runs: Path) -> None:
     for f in sorted(runs.glob("profile_*_*.md")):
         text(runs, f.name)
@@ -168,6 +206,9 @@ def main(argv: list[str]) -> int:
             warp_learn(runs)
         elif stage == "profile":
             profile(runs)
+        elif stage == "solver":
+            solver(runs)
+            return 0
     tag = "_".join(stages)
     print(f"\npeak GPU memory (nvidia-smi, whole call): {peak_mem(runs / f'gpu_mem_{tag}.txt')}")
     return 0

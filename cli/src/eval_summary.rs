@@ -132,6 +132,19 @@ pub struct ProtocolConfig {
     pub control_dt: f64,
     pub safety_discount: f64,
     pub safety_critic: ProtocolCritic,
+    /// The contact solver the evaluation ran with (`psc eval` may change it: a policy trained in
+    /// less converged physics can be scored in converged physics); absent in summaries written
+    /// before it was recorded (their evaluations ran with the run's own `env.*_iterations`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub solver: Option<ProtocolSolver>,
+}
+
+/// `env.solver_iterations` and `env.ls_iterations` of an evaluation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProtocolSolver {
+    pub iterations: u64,
+    pub ls_iterations: u64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -21,7 +21,7 @@ use crate::checkpoint::CheckpointManifest;
 use crate::config::Config;
 use crate::eval_summary::{
     CheckpointRef, ConditionResult, Diagnostics, EvalSummary, Metric, PooledDiagnostics,
-    ProtocolConfig, ProtocolCritic, ProtocolEval, ProtocolTerrain, SUMMARY_VERSION,
+    ProtocolConfig, ProtocolCritic, ProtocolEval, ProtocolSolver, ProtocolTerrain, SUMMARY_VERSION,
     conditions_csv_columns, diagnostic_names, diagnostics_csv_columns,
 };
 use crate::run_dir::write_atomic;
@@ -172,6 +172,10 @@ fn protocol_config(cfg: &Config) -> ProtocolConfig {
             num_quantiles: u64::from(cfg.safety_critic.num_quantiles),
             alpha: cfg.safety_critic.alpha,
         },
+        solver: Some(ProtocolSolver {
+            iterations: u64::from(cfg.env.solver_iterations),
+            ls_iterations: u64::from(cfg.env.ls_iterations),
+        }),
     }
 }
 

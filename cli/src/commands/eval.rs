@@ -118,11 +118,16 @@ pub fn prepare(args: &EvalArgs) -> anyhow::Result<EvalJob> {
     })
 }
 
-/// Env keys an evaluation may change although a run was trained with another value: the flat
-/// border around the tiles decides only whether a robot that walks far can leave the collision
-/// surface (docs/environment.md "The map's edge"), so an older run (20 m) can be evaluated on
-/// today's 45 m map. Its tiles, their heights and the policy's observations are the same.
-const EVAL_ENV_KEYS: [&str; 1] = ["env.terrain.border_width"];
+/// Env keys an evaluation may change although a run was trained with another value. None of them
+/// changes the task the policy was trained on — its tiles, their heights, its observations:
+/// - the flat border around the tiles decides only whether a robot that walks far can leave the
+///   collision surface (docs/environment.md "The map's edge"), so an older run (20 m) can be
+///   evaluated on today's 45 m map;
+/// - the contact solver's Newton and line-search iteration counts decide how well each physics step
+///   is solved, not what is simulated (docs/environment.md "Solver iterations"), so a policy trained
+///   in less converged physics can be scored in converged physics.
+const EVAL_ENV_KEYS: [&str; 3] =
+    ["env.terrain.border_width", "env.solver_iterations", "env.ls_iterations"];
 
 /// `--set` may change how the evaluation runs (`eval.*`, `runtime.*`, [`EVAL_ENV_KEYS`]), never
 /// the trained model.
@@ -134,8 +139,9 @@ pub fn check_overrides(set: &[String]) -> anyhow::Result<()> {
             || EVAL_ENV_KEYS.contains(&key))
         {
             return Err(bad_input(format!(
-                "psc eval --set `{ov}`: only eval.*, runtime.* and env.terrain.border_width can be \
-                 overridden (the policy was trained with the rest of RUN_DIR/config.resolved.toml)"
+                "psc eval --set `{ov}`: only eval.*, runtime.* and {} can be overridden (the policy \
+                 was trained with the rest of RUN_DIR/config.resolved.toml)",
+                EVAL_ENV_KEYS.join(", ")
             )));
         }
     }
@@ -218,7 +224,17 @@ mod tests {
     #[test]
     fn overrides_limited_to_eval_and_runtime() {
         check_overrides(&["eval.num_envs=10".into(), "runtime.platform=cpu".into()]).expect("ok");
-        for bad in ["seed=19", "env.num_envs=4", "curriculum.method=plr", "evaluation.x=1"] {
+        // The physics solver's accuracy may change; what it simulates may not.
+        check_overrides(&["env.solver_iterations=6".into(), "env.ls_iterations=8".into()])
+            .expect("solver keys");
+        for bad in [
+            "seed=19",
+            "env.num_envs=4",
+            "curriculum.method=plr",
+            "evaluation.x=1",
+            "env.impratio=10",
+            "env.solver_iterations_x=3",
+        ] {
             let e = check_overrides(&[bad.to_string()]).expect_err(bad);
             assert_eq!(exit_code_for(&e), EXIT_BAD_INPUT);
             assert!(format!("{e}").contains("only eval.*, runtime.*"), "{e}");

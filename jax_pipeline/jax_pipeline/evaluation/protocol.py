@@ -78,6 +78,7 @@ def config_summary(cfg: config.Config) -> dict:
         "safety_discount": cfg.env.safety.discount,
         "safety_critic": {"num_quantiles": cfg.safety_critic.num_quantiles,
                           "alpha": cfg.safety_critic.alpha},
+        "solver": {"iterations": cfg.env.solver_iterations, "ls_iterations": cfg.env.ls_iterations},
     }
 
 
