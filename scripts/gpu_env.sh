@@ -4,12 +4,18 @@
 # a development machine (pyo3 stable ABI, abi3-py311) embed this machine's Python, and sets
 #   PSC (the binary), prefix (the venv/prefix to pass as --venv), OUT (results), RUNS (scratch).
 # Prepare on the development machine: `make gpu-bundle` (wheels in .whl/, binary in .gpu/psc).
+# RUNS and the compilation cache come from the environment. On the lent machine they default to
+# /tmp (kept while it stays warm: a later call finds its run dirs and skips compilation); a LOCAL=1
+# rehearsal without RUNS gets a new empty dir of its own, so it never touches another run.
 OUT="${OUT:-$PWD/out}"
 mkdir -p "$OUT"
-RUNS=/tmp/psc_gpu_runs
+if [ "${LOCAL:-0}" = 1 ] && [ -z "${RUNS:-}" ]; then
+  RUNS=$(mktemp -d "${TMPDIR:-/tmp}/psc_rehearsal_runs.XXXXXX")
+  echo "=== LOCAL=1: scratch RUNS=$RUNS" >&2
+fi
+RUNS="${RUNS:-/tmp/psc_gpu_runs}"
 mkdir -p "$RUNS"
-# Kept between calls while the machine stays warm: later calls skip compilation.
-export JAX_COMPILATION_CACHE_DIR=/tmp/psc_jax_cache XLA_PYTHON_CLIENT_PREALLOCATE=false
+export JAX_COMPILATION_CACHE_DIR="${JAX_COMPILATION_CACHE_DIR:-/tmp/psc_jax_cache}" XLA_PYTHON_CLIENT_PREALLOCATE=false
 export PYTHONUNBUFFERED=1
 
 gpu_versions() {  # the card, driver and package versions, into $1

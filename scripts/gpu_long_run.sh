@@ -22,9 +22,17 @@
 #
 #   MODE=distill METHOD=psc SEED=13 TRAIN_SECONDS=500 scripts/gpu_long_run.sh
 #
-# Locally between calls (docs/benchmarks.md "Long runs"):
-#   mkdir -p .gpu/long && cat <files_at>/long_psc_seed13.tgz.part_* > .gpu/long/long_psc_seed13.tgz
+# Locally between calls (docs/cohort.md "One run across jobs"): join the parts beside the sha256
+# the call recorded for the whole archive, check it, and only then let it replace the old carry:
+#   n=long_psc_seed13; mkdir -p .gpu/long/new && cat <files_at>/$n.tgz.part_* > .gpu/long/new/$n.tgz &&
+#     cp <files_at>/$n.tgz.sha256 .gpu/long/new/ && python3 scripts/cohort.py seal --check .gpu/long/new/$n.tgz &&
+#     mv .gpu/long/new/$n.tgz .gpu/long/new/$n.tgz.sha256 .gpu/long/ && rmdir .gpu/long/new
 #   cat <files_at>/extras_*.tgz.part_* | tar xz -C SOMEWHERE   # logs, TensorBoard, eval
+# The next call checks the carried archive again before it resumes (its sha256, that it opens, the
+# run manifest, config and checkpoint: scripts/cohort.py open-carry) and refuses one that does not
+# check, naming it (exit 2); a run dir whose checkpoint does not check is never packed.
+# CARRY_DIR (.gpu/long) is where the carried archive is read from; RUNS (scratch) comes from
+# scripts/gpu_env.sh: a LOCAL=1 rehearsal gets a new dir of its own unless RUNS is set.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 METHOD="${METHOD:-psc}" SEED="${SEED:-13}"
@@ -46,20 +54,38 @@ EXTRA="$RUNS/extras_$name"  # what comes back beside the run archive, packed onc
 rm -rf "$EXTRA" && mkdir -p "$EXTRA"
 gpu_versions "$EXTRA/versions.txt"
 RUN="$RUNS/$name"
-carried=".gpu/long/$name.tgz"
+carried="${CARRY_DIR:-.gpu/long}/$name.tgz"
+cohort() { python3 scripts/cohort.py "$@"; }
+iteration() { python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["iteration"])' "$1/manifest.json"; }
+
+# What to resume: a warm machine's run dir (the call follows the last within its idle window) if
+# it checks, the carried archive if it is further (or the run dir does not check). Each is checked
+# before it is used: a truncated or damaged carry is refused here, before anything is trained.
+warm=-1
+if [ -f "$RUN/manifest.json" ]; then
+  if cohort check-run "$RUN"; then warm=$(iteration "$RUN")
+  else echo "=== this machine's $RUN does not check: not resumed"; fi
+fi
+if [ -f "$carried" ]; then
+  rm -rf "$RUN.carried"
+  cohort open-carry "$carried" "$RUN.carried" || { echo "=== $carried refused: nothing trained, nothing packed"; exit 2; }
+  if [ "$(iteration "$RUN.carried")" -gt "$warm" ]; then
+    [ -e "$RUN" ] && mv "$RUN" "$RUNS/aside_${name}_$(date +%s)"
+    mv "$RUN.carried" "$RUN"
+    echo "=== resuming $name from the carried run dir ($(du -sh "$carried" | cut -f1), sha256 checked)"
+  else
+    rm -rf "$RUN.carried"
+    echo "=== resuming $name from the run dir this warm machine still holds (iteration $warm)"
+  fi
+elif [ -e "$RUN" ] && [ "$warm" -lt 0 ]; then
+  echo "=== $RUN is there but does not check, and nothing is carried: refusing to start over it"; exit 2
+fi
 
 rc=0
 finished() { grep -q '"finished": *true' "$RUN/manifest.json" 2>/dev/null; }
 if finished; then
-  # A warm machine (the call follows the last within its idle window) still holds the run dir.
-  echo "=== $name has finished on this machine: nothing to train" && : > "$RUNS/$name.log"
-elif [ -f "$RUN/manifest.json" ] || [ -f "$carried" ]; then
-  if [ -f "$RUN/manifest.json" ]; then
-    echo "=== resuming $name from the run dir this warm machine still holds"
-  else
-    rm -rf "$RUN" && mkdir -p "$RUN" && tar xzf "$carried" -C "$RUN"
-    echo "=== resuming $name from the carried run dir ($(du -sh "$carried" | cut -f1))"
-  fi
+  echo "=== $name has finished: nothing to train" && : > "$RUNS/$name.log"
+elif [ -f "$RUN/manifest.json" ]; then
   timeout --signal=TERM "$TRAIN_SECONDS" "$PSC" resume "$RUN" --venv "$prefix" > "$RUNS/$name.log" 2>&1 || rc=$?
 else
   echo "=== starting $name"
@@ -89,8 +115,17 @@ fi
 keep=(config.resolved.toml manifest.json metrics.jsonl log.txt)
 [ -d "$RUN/teacher" ] && keep+=(teacher)  # a student's copy of its teacher's parameters
 [ -n "$ckpt" ] && keep+=("$ckpt")
-# Files come back only up to a size limit: the archive travels in PART_SIZE parts (cat them together).
+# Never a good-looking archive of a broken run: it is checked (opens; the run dir in it has its
+# config and a checkpoint whose every file has its recorded sha256) and its sha256 recorded in
+# $name.tgz.sha256 (returned beside the parts) before it is returned.
+rm -f "$RUNS/$name.tgz" "$RUNS/$name.tgz.sha256"
 tar czf "$RUNS/$name.tgz" -C "$RUN" "${keep[@]}"
+if ! cohort seal "$RUNS/$name.tgz"; then
+  echo "=== the packed run does not check: nothing returned to carry on; the previous carry stays the one to resume"
+  exit 1
+fi
+cp "$RUNS/$name.tgz.sha256" "$OUT/$name.tgz.sha256"
+# Files come back only up to a size limit: the archive travels in PART_SIZE parts (cat them together).
 split -b "$PART_SIZE" "$RUNS/$name.tgz" "$OUT/$name.tgz.part_"
 echo "=== $name.tgz: $(du -sh "$RUNS/$name.tgz" | cut -f1) in $(ls "$OUT/$name.tgz.part_"* | wc -l) parts"
 

@@ -9,7 +9,8 @@ nothing), a deadline of a few seconds, and its ``$OUT`` unpacked afterwards into
    training, however loaded the machine); runs stopped at the deadline resume in the next job from the carried archive;
    every job returns before its deadline; the finished runs land in the results layout with the same
    curves and late-training allocation as an uninterrupted run; ``psc report`` over the results
-   has the Table 1 comparison and the paired PSC − Baseline table; a damaged return is refused.
+   has the Table 1 comparison and the paired PSC − Baseline table (what a damaged or out-of-order
+   return does: tests/test_cohort_checks.py).
 2. One real tiny leg (quickstart, real JAX on CPU): train → evaluate → ``psc model`` → unpack →
    ``psc report`` with the per-type / per-command / off-tile tables and the all-runs figure.
 """
@@ -55,7 +56,7 @@ def job(psc: Path, tmp: Path, n: int, spec: Path, deadline: float, env: dict) ->
     shutil.rmtree(work)  # the lent machine goes back
     unpack = subprocess.run([sys.executable, str(COHORT), "unpack", str(out), "--spec", str(spec),
                              "--results", str(tmp / "results"), "--carry", str(tmp / "carry")],
-                            capture_output=True, text=True, timeout=120)
+                            capture_output=True, text=True, timeout=120, env=dict(os.environ, PSC=str(psc)))
     assert unpack.returncode == 0, f"unpack {n}: {unpack.stdout}\n{unpack.stderr}"
     return json.loads((out / "cohort_status.json").read_text()), wall
 
@@ -107,6 +108,9 @@ def test_fake_cohort_across_jobs(psc, tmp_path):
     assert [(leg["run"], leg["from"]) for leg in resumed] == [(leg["run"], leg["to"]) for leg in stopped]
     stopped = [leg for leg in stopped if leg["to"]["state"] == "started"]
     assert not list((tmp_path / "carry" / "active").glob("*.tgz"))  # nothing left in progress
+    # Each job followed the one unpacked before it (the carry's job sequence).
+    assert [s["job"]["seq"] for s in statuses] == list(range(1, len(statuses) + 1))
+    assert json.loads((tmp_path / "carry" / "state.json").read_text())["job"]["seq"] == len(statuses)
 
     results = tmp_path / "results"
     for label, seed in [("baseline", 13), ("psc", 13), ("psc", 19), ("baseline", 19)]:
@@ -149,15 +153,3 @@ def test_fake_cohort_across_jobs(psc, tmp_path):
     alloc = json.loads((report / "figures_data.json").read_text())["allocation"][label][seed]
     alloc_ref = json.loads((report_ref / "figures_data.json").read_text())["allocation"][label][seed]
     assert alloc == alloc_ref
-
-    # A damaged return is refused and the carry dir is left as it was.
-    bad = tmp_path / "bad"
-    shutil.copytree(tmp_path / "job1", bad)
-    (tmp_path / "carry" / "active" / "keep__seed_1.tgz").write_bytes(b"x")
-    part = next(bad.glob("cohort_active_*.part_*"))
-    part.write_bytes(part.read_bytes()[:-1] + b"!")
-    proc = subprocess.run([sys.executable, str(COHORT), "unpack", str(bad), "--spec", str(spec),
-                           "--results", str(results), "--carry", str(tmp_path / "carry")],
-                          capture_output=True, text=True)
-    assert proc.returncode == 2 and "damaged" in proc.stderr, proc.stderr
-    assert (tmp_path / "carry" / "active" / "keep__seed_1.tgz").read_bytes() == b"x"
