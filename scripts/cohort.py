@@ -643,6 +643,10 @@ def drive(args) -> int:
     # or its parts: as many as the largest archive seen, 2 if none) still fits.
     sizes = [a.stat().st_size for a in cohort.active_archives().values()]
     reserve = max([1] + [math.ceil(1.2 * s / args.part_bytes) for s in sizes]) if sizes else 2
+    if sizes and 2 + math.ceil(max(sizes) / args.part_bytes) > args.max_files:
+        raise BadInput(f"the carried run ({max(sizes)} bytes) needs {math.ceil(max(sizes) / args.part_bytes)} "
+                       f"parts of --part-bytes {args.part_bytes}: more than --max-files {args.max_files} "
+                       "leaves beside the log and the status; nothing run")
 
     def carry_it(key) -> bool:
         return run_state(run_dir(*key))["iteration"] > 0  # iteration 0: nothing to carry yet
