@@ -1217,6 +1217,8 @@ def show_status(args) -> int:
         elif (label, seed) in active:
             p = active[(label, seed)]
             what = f"in progress at iteration {archive_iteration(p)} ({p})"
+            if not sidecar(p).is_file():
+                what += f"; no {sidecar(p).name}: `cohort.py seal {p}` before the next job"
         else:
             what = "to do"
         print(f"{label}/{seed}: {what}")
