@@ -310,10 +310,11 @@ def check_checkpoint(run_dir: Path, rel: str, digest: str | None, iteration: int
             raise BadInput(f"{where}: {name} has another sha256 than its manifest records (damaged)")
 
 
-def check_run_dir(run_dir: Path, seed: int | None = None, checkpoint: bool | None = True) -> dict:
+def check_run_dir(run_dir: Path, seed: int | None = None, need_checkpoint: bool = True) -> dict:
     """A run dir as `psc resume` reads it: manifest.json, the config it records (sha256) and the
-    checkpoint it names (with every file's sha256). `checkpoint`: True must have one (iteration > 0),
-    None checks it where present. Returns the manifest."""
+    checkpoint it names (with every file's sha256). Past iteration 0 the checkpoint must be there
+    unless `need_checkpoint` is false (a fake-backend model, which has no parameters to ship): then
+    it is checked where present. Returns the manifest."""
     m = read_json(run_dir / "manifest.json")
     fields = {"iteration": is_int, "iterations_total": is_int, "seed": is_int, "finished":
               lambda v: isinstance(v, bool), "method": lambda v: isinstance(v, str),
@@ -340,13 +341,20 @@ def check_run_dir(run_dir: Path, seed: int | None = None, checkpoint: bool | Non
                        f"{m['iterations_total']} with finished = {m['finished']}")
     last = m.get("last_checkpoint")
     if m["iteration"] == 0 and last is None:
-        if checkpoint:
-            raise BadInput(f"{run_dir}: has no checkpoint yet (iteration 0): nothing to carry")
+        pass  # not trained yet: nothing to check
     elif not isinstance(last, str):
         raise BadInput(f"{run_dir}: manifest.json is at iteration {m['iteration']} but names no checkpoint")
-    elif checkpoint or (run_dir / last).exists():
+    elif need_checkpoint or (run_dir / last).exists():
         digest = m.get("last_checkpoint_sha256")
         check_checkpoint(run_dir, last, digest if isinstance(digest, str) else None, m["iteration"])
+    return m
+
+
+def carried_run(run_dir: Path, seed: int | None = None) -> dict:
+    """check_run_dir of a run to carry: it must have trained (a checkpoint to resume from)."""
+    m = check_run_dir(run_dir, seed)
+    if m["iteration"] < 1:
+        raise BadInput(f"{run_dir}: has no checkpoint yet (iteration 0): nothing to carry")
     return m
 
 
@@ -361,7 +369,7 @@ def open_carry(archive: Path, dest: Path, seed: int | None = None) -> dict:
     try:
         extract(archive, stage)
         try:
-            m = check_run_dir(stage, seed)
+            m = carried_run(stage, seed)
         except BadInput as err:
             raise BadInput(f"{archive}: {err}") from err
         os.replace(stage, dest)
@@ -376,7 +384,7 @@ def seal(archive: Path) -> dict:
     with tempfile.TemporaryDirectory(dir=archive.parent, prefix=".seal_") as tmp:
         extract(archive, Path(tmp))
         try:
-            m = check_run_dir(Path(tmp))
+            m = carried_run(Path(tmp))
         except BadInput as err:
             raise BadInput(f"{archive}: {err}") from err
     write_sidecar(archive, sha256(archive))
@@ -493,7 +501,7 @@ def run_until(cmd: list[str], seconds: float, grace: float, logfile) -> tuple[in
 def pack_active(run_dir: Path, archive: Path) -> dict:
     """The run dir without its bulky logs and with only its last checkpoint → `archive` (checked
     and sealed: it opens and holds a run dir whose checkpoint verifies). Returns the manifest."""
-    check_run_dir(run_dir)  # never pack a broken checkpoint into a good-looking archive
+    carried_run(run_dir)  # never pack a broken checkpoint into a good-looking archive
     manifest = read_json(run_dir / "manifest.json")
     last = manifest.get("last_checkpoint")
     merge_late_allocation(run_dir)
@@ -572,7 +580,7 @@ def take_carried(cohort: Cohort, index: dict, run_dir, work: Path) -> list[tuple
         m = open_carry(archive, incoming, seed=key[1])
         if (d / "manifest.json").is_file():
             try:
-                warm = check_run_dir(d, seed=key[1], checkpoint=None)["iteration"]
+                warm = check_run_dir(d, seed=key[1])["iteration"]
             except BadInput as err:
                 warm = -1
                 log(f"{run_text(key)}: this machine's run dir does not check ({err})")
@@ -841,7 +849,7 @@ def check_finished_run(cohort: Cohort, key: tuple[str, int], model_dir: Path, me
     if not isinstance(summary, dict):
         raise BadInput(f"{summary_path}: not an evaluation summary")
     fake = summary.get("backend") == "fake"
-    m = check_run_dir(model_dir, seed=seed, checkpoint=None if fake else True)
+    m = check_run_dir(model_dir, seed=seed, need_checkpoint=not fake)
     it = m["iteration"]
     if not m["finished"]:
         raise BadInput(f"{model_dir}: trained to iteration {it} of {m['iterations_total']}, not finished")
@@ -1038,6 +1046,22 @@ def archive_iteration(path: Path) -> int | None:
     return it if is_int(it) else None
 
 
+def restore_interrupted(cohort: Cohort) -> None:
+    """An unpack killed between moving the old carry aside (`.old_<archive>`) and removing it:
+    an archive whose place is still empty goes back (the state before that unpack); one whose
+    place holds the new archive is left for the user to remove once `status` shows the carry."""
+    d = cohort.carry / "active"
+    for old in sorted(d.glob(".old_*.tgz")) if d.is_dir() else []:
+        place = d / old.name[len(".old_"):]
+        if place.exists():
+            log(f"carry: {old.name} is left from an interrupted unpack; {place.name} replaced it")
+            continue
+        if old.with_name(old.name + ".sha256").exists():
+            os.replace(old.with_name(old.name + ".sha256"), sidecar(place))
+        os.replace(old, place)
+        log(f"carry: {place.name} restored (an unpack was interrupted after moving it aside)")
+
+
 def unpack(args) -> int:
     """A job's returned files → results/ (finished runs) and the carry dir (the run in progress).
     Everything is checked first; only then is anything replaced, the old carry moved aside until
@@ -1046,6 +1070,7 @@ def unpack(args) -> int:
     src = Path(args.files_at)
     if not src.is_dir():
         raise BadInput(f"{src} is not a directory")
+    restore_interrupted(cohort)
     carried = cohort.active_archives()
     state = read_state(cohort)
     status_path = src / "cohort_status.json"
@@ -1135,7 +1160,7 @@ def unpack(args) -> int:
                 t.mkdir()
                 extract(incoming, t)
                 try:
-                    m = check_run_dir(t, seed=key[1])
+                    m = carried_run(t, seed=key[1])
                 except BadInput as err:
                     raise BadInput(f"the joined {archive_name(*key)}.tgz: {err}") from err
                 if m["iteration"] != a["iteration"]:
@@ -1322,7 +1347,7 @@ def run(argv) -> int:
             with tempfile.TemporaryDirectory(dir=archive.parent, prefix=".check_") as tmp:
                 extract(archive, Path(tmp))
                 try:
-                    m = check_run_dir(Path(tmp))
+                    m = carried_run(Path(tmp))
                 except BadInput as err:
                     raise BadInput(f"{archive}: {err}") from err
             log(f"{archive}: sha256 as recorded, opens, run at iteration {m['iteration']} checks")
@@ -1340,7 +1365,7 @@ def run(argv) -> int:
         log(f"{archive}: sha256 and run dir checked (iteration {m['iteration']}) → {dest}")
         return 0
     if args.cmd == "check-run":
-        m = check_run_dir(Path(args.run_dir), checkpoint=None)
+        m = check_run_dir(Path(args.run_dir))
         print(f"{args.run_dir}: iteration {m['iteration']} of {m['iterations_total']}, checkpoint checked")
         return 0
     return show_status(args)

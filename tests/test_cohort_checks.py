@@ -134,6 +134,17 @@ def test_job_two_unpacks_and_the_carry_moves_on(psc, world):
     assert cohort_cmd(psc, "seal", "--check", str(active / "psc__seed_13.tgz")).returncode == 0
 
 
+def test_an_interrupted_unpack_leaves_the_old_carry_to_restore(psc, world):
+    """Killed after moving the old carry aside: the next unpack puts it back before anything else."""
+    state, spec = world["state"], world["spec"]
+    active = state / "carry" / "active"
+    for name in ("baseline__seed_13.tgz", "baseline__seed_13.tgz.sha256"):
+        os.replace(active / name, active / f".old_{name}")
+    refused(unpack(psc, spec, state, world["job1"]), "the same job again")
+    assert (active / "baseline__seed_13.tgz").is_file() and not list(active.glob(".old_*"))
+    assert cohort_cmd(psc, "seal", "--check", str(active / "baseline__seed_13.tgz")).returncode == 0
+
+
 def test_an_older_job_or_the_same_job_again_is_refused(psc, world):
     state, spec = world["state"], world["spec"]
     before = snapshot(*world["dirs"])
