@@ -20,9 +20,9 @@
 #                                           profile  (jax.profiler trace of PROFILE_ITERS `psc train` iterations
 #                                                     at 8192 envs per PROFILE_PHYSICS backend; top ops summarized)
 #   The warp stages need warp-lang in /tmp/site: carry it first (scripts/gpu_carry_wheel.sh,
-#   docs/benchmarks.md "Carrying warp-lang"); without it the warp rows fail and the jax rows still run.
+#   docs/gpu.md "Carrying warp-lang"); without it the warp rows fail and the jax rows still run.
 #
-# Prepare on the development machine (see docs/benchmarks.md): `make gpu-bundle` puts the wheels in
+# Prepare on the development machine (see docs/gpu.md): `make gpu-bundle` puts the wheels in
 # .whl/ and the release binary in .gpu/psc; carry both (`carry: [".whl", ".gpu"]`).
 set -euo pipefail
 cd "$(dirname "$0")/.."

@@ -22,7 +22,7 @@
 #
 #   MODE=distill METHOD=psc SEED=13 TRAIN_SECONDS=500 scripts/gpu_long_run.sh
 #
-# Locally between calls (docs/benchmarks.md "Long runs"):
+# Locally between calls (docs/gpu.md "A run longer than a call"):
 #   mkdir -p .gpu/long && cat <files_at>/long_psc_seed13.tgz.part_* > .gpu/long/long_psc_seed13.tgz
 #   cat <files_at>/extras_*.tgz.part_* | tar xz -C SOMEWHERE   # logs, TensorBoard, eval
 set -euo pipefail

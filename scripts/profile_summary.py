@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Top XLA ops by time in a jax.profiler trace (docs/benchmarks.md "Profiling").
+"""Top XLA ops by time in a jax.profiler trace (docs/gpu.md "Profiling an iteration").
 
     python3 scripts/profile_summary.py DIR [--top N] [--by op|module|scope] [--depth K]
 

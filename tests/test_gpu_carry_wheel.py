@@ -1,5 +1,5 @@
 """scripts/gpu_carry_wheel.sh: a wheel over one device call's carry limit, split into parts here and
-joined, verified and installed over several "calls" (docs/benchmarks.md "Carrying warp-lang").
+joined, verified and installed over several "calls" (docs/gpu.md "Carrying warp-lang").
 
 Each call is simulated by a carry dir holding one part (and the manifest), as a device call that
 carries only those paths sees it; /tmp/wheel_parts and /tmp/site are the test's own dirs. The wheel

@@ -1,4 +1,4 @@
-"""Profile hook: a ``jax.profiler`` trace of a few training iterations (docs/benchmarks.md "Profiling").
+"""Profile hook: a ``jax.profiler`` trace of a few training iterations (docs/gpu.md "Profiling an iteration").
 
 Set in the environment of ``psc train`` (or of anything that drives ``api.Session.step``):
 

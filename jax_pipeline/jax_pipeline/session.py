@@ -100,7 +100,7 @@ class DeviceSession:
         self.metric_names = metric_names
         self.capacity = episodes_lib.episode_capacity(self.env.num_envs, steps_per_env)
         self.steps_per_iteration = self.env.num_envs * steps_per_env
-        self._profiler = profiling.IterationProfiler()  # PSC_PROFILE_DIR (docs/benchmarks.md)
+        self._profiler = profiling.IterationProfiler()  # PSC_PROFILE_DIR (docs/gpu.md)
 
     def _init_state(self, *args) -> None:
         """The initial state from `program.init(*args, uniform plan, PRNGKey(seed))`."""

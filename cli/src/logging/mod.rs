@@ -290,9 +290,9 @@ pub enum Coverage {
 /// and line, and the file is left as it is. Rewrites atomically; returns the number of lines kept.
 /// A missing file is fine when nothing is to be kept (`next_iteration == 0`) or `missing_ok`
 /// (`episodes.jsonl` of a run that logs none; `allocation.jsonl`, which a run dir moved between
-/// machines may leave behind: docs/benchmarks.md "Long runs"); such a log may also start after
-/// iteration 0 (the one a resume without it wrote from its checkpoint on), and is then checked
-/// from its first line.
+/// machines may leave behind: docs/gpu.md "A run longer than a call"); such a log may also start
+/// after iteration 0 (the one a resume without it wrote from its checkpoint on), and is then
+/// checked from its first line.
 pub fn truncate_jsonl(
     path: &Path,
     next_iteration: u64,
