@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
-"""A cohort of paper-budget runs advanced one short GPU job at a time (docs/benchmarks.md
-"A cohort across jobs"). Standard library only: it runs on the lent machine's Python and here.
+"""A cohort of paper-budget runs advanced one short GPU job at a time (docs/cohort.md).
+Standard library only: it runs on the lent machine's Python and here.
 
     cohort.py drive   [--spec S] [--deadline SECONDS] …   on the lent machine (scripts/gpu_cohort.sh)
     cohort.py unpack  FILES_AT [--spec S]                 here, after each job

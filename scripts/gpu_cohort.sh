@@ -4,7 +4,7 @@
 # One call = one job: resume the run in progress (carried in .gpu/cohort/active/), start the next
 # unfinished run of the cohort's order when it ends, evaluate finished runs on the spec's grid,
 # and, before DEADLINE seconds, return in $OUT exactly what the next job needs (scripts/cohort.py
-# has the details; docs/benchmarks.md "A cohort across jobs" the walk-through):
+# has the details; docs/cohort.md the walk-through):
 #   cohort_status.json                              written last: what ran, what is carried on
 #   cohort_active_<label>__seed_<s>.tgz.part_*      the run in progress (compact checkpoint, 15 MB parts)
 #   cohort_done_<label>__seed_<s>.tgz               each run finished in this job (psc model + curves)
