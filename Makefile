@@ -84,7 +84,7 @@ test:
 test-all: setup lint test-rust test-python test-integration-slurm
 
 # The Slurm test (fake backend, 150 ms an iteration: 5 % of the CPU over its 46 s) beside the
-# integration tests, whose last minute leaves a core idle (docs/testing.md "Measured").
+# integration tests, whose last minute leaves a core idle (docs/testing.md).
 test-integration-slurm:
 	@$(MAKE) --no-print-directory -j2 --output-sync=target test-integration test-slurm
 
@@ -188,7 +188,7 @@ test-slurm: build slurm-packages
 clean:
 	rm -rf $(CARGO_TARGET_DIR) $(VENV) .cache runs
 
-# GPU check (docs/benchmarks.md): wheels for the GPU machine's Python 3.12 in .whl/ and the release
+# GPU check (docs/gpu.md): wheels for the GPU machine's Python 3.12 in .whl/ and the release
 # binary in .gpu/psc; both are git-ignored and carried to the device machine with the working tree.
 # mujoco 4.x is split: `mujoco` (the import shim) + `mujoco-core` (the bindings); mujoco-studio (the
 # viewer) is left out. warp-lang (~143 MiB, over one call's carry) goes by scripts/gpu_carry_wheel.sh.

@@ -86,7 +86,7 @@ def run_psc(psc: Path, *args: str, cwd: Path | None = None, env: dict | None = N
     start = time.monotonic()
     proc = subprocess.run([str(psc), *args], cwd=cwd, env=full_env, capture_output=True, text=True,
                           timeout=timeout)
-    if os.environ.get("PSC_TEST_TIMES"):  # one JSON line per psc process (docs/testing.md "Measuring")
+    if os.environ.get("PSC_TEST_TIMES"):  # one JSON line per psc process (docs/testing.md "Measuring where the time goes")
         with open(os.environ["PSC_TEST_TIMES"], "a") as f:
             f.write(json.dumps({"test": os.environ.get("PYTEST_CURRENT_TEST", "").split(" ")[0],
                                 "command": str(args[0]) if args else "", "seconds": round(time.monotonic() - start, 2),

@@ -1,7 +1,8 @@
 //! The `cli/tests` suites as one test crate: one link and one unit beside the library's own
 //! unit-test harness, which cargo then builds at the same time (as twelve crates the harness
-//! waited for the others and built alone; docs/testing.md "Measured"). `python_call_api.rs` stays
-//! its own crate: it sets process environment variables before starting its interpreter.
+//! waited for the others and built alone; CHANGELOG.md "`cli/tests` is one test crate").
+//! `python_call_api.rs` stays its own crate: it sets process environment variables before
+//! starting its interpreter.
 
 #[path = "../common/mod.rs"]
 mod common;
