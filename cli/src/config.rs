@@ -387,6 +387,16 @@ pub enum LrSchedule {
     Fixed,
 }
 
+/// What the policy learns for its action std (docs/learner.md "Policy").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum StdParam {
+    /// log σ: σ = exp(param).
+    Log,
+    /// σ itself (RSL-RL's `noise_std_type = "scalar"`).
+    Scalar,
+}
+
 /// `[ppo]`: RSL-RL's ANYmal-D rough settings (docs/learner.md).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -408,6 +418,7 @@ pub struct PpoConfig {
     pub lam: f64,
     pub max_grad_norm: f64,
     pub init_std: f64,
+    pub std_param: StdParam,
     pub normalize_advantage: bool,
 }
 

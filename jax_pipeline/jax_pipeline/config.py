@@ -267,6 +267,7 @@ class PPOConfig:
     lam: float
     max_grad_norm: float
     init_std: float
+    std_param: str
     normalize_advantage: bool
 
 

@@ -223,3 +223,31 @@ def test_config_validation():
     cfg = _config(**{"ppo.minibatches": 5})
     with pytest.raises(config_lib.ConfigError, match="divisible"):
         Session(_json(cfg), env=ToyEnv(cfg))
+
+
+def test_scalar_std_param_learns_sigma_itself(toy):
+    """ppo.std_param = "scalar" (RSL-RL's default): the policy's parameter is σ (named `std`,
+    initialized to ppo.init_std), the rollout samples with it, and PPO moves σ itself; the log σ
+    everything else reads (the KL, the metric, evaluation, export) is log(max(σ, STD_FLOOR))."""
+    from jax_pipeline.learner import networks as nets
+
+    cfg = _config(**{"ppo.std_param": "scalar", "ppo.init_std": 0.7})
+    session = Session(_json(cfg), env=toy)
+    p0 = session.state.params["policy"]["params"]
+    assert "log_std" not in p0 and p0["std"].shape == (toy.action_size,)
+    np.testing.assert_allclose(np.asarray(p0["std"]), 0.7)
+    np.testing.assert_allclose(np.asarray(nets.policy_log_std(session.state.params["policy"])), np.log(0.7), rtol=1e-6)
+    plan = uniform_plan(session)
+    res = [session.step(plan) for _ in range(2)]
+    m = dict(zip(session.metric_names, res[-1]["metrics"]))
+    std = np.asarray(session.state.params["policy"]["params"]["std"])
+    assert not np.allclose(std, 0.7)  # σ itself was optimized
+    assert m["ppo/action_std"] == pytest.approx(float(np.mean(std)), rel=1e-5)
+    # The module reads a σ below the floor as the floor (σ stays positive, log σ finite).
+    floor = nets.policy_log_std({"params": {"std": jnp.array([-0.5, 0.2])}})
+    np.testing.assert_allclose(np.asarray(floor), np.log([nets.STD_FLOOR, 0.2]), rtol=1e-6)
+    # A policy of either parametrization is rebuilt from its parameters alone (evaluation, export).
+    obs = jnp.zeros((3, session.env.obs_size))
+    mean, log_std = nets.policy_from_params(session.state.params["policy"]).apply(session.state.params["policy"], obs)
+    np.testing.assert_allclose(np.asarray(log_std), np.log(std), rtol=1e-6)
+    assert mean.shape == (3, toy.action_size)

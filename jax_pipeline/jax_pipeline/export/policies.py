@@ -74,7 +74,8 @@ class TeacherMLP(ExportablePolicy):
     """The PPO teacher: the Gaussian policy's mean MLP (``learner.networks.GaussianPolicy``).
 
     ``params`` is the policy's variables dict as the TrainingState holds it
-    (``{"params": {"mlp": {"hidden_i": {kernel, bias}, "output": ...}, "log_std": f32[A]}}``).
+    (``{"params": {"mlp": {"hidden_i": {kernel, bias}, "output": ...}, "log_std": f32[A]}}``, or
+    ``"std"`` for ``ppo.std_param = "scalar"``; the export writes log σ either way).
     The policy acts on raw observations: the learner has no observation normalizer, so the graph
     has none either.
     """
@@ -111,7 +112,7 @@ class TeacherMLP(ExportablePolicy):
         for name, (kernel, bias) in zip(self.layer_names, self.layers()):
             out[f"mlp.{name}.kernel"] = kernel
             out[f"mlp.{name}.bias"] = bias
-        out["log_std"] = self.params["params"]["log_std"]
+        out["log_std"] = np.asarray(nets.policy_log_std(self.params), np.float32)
         return out
 
     def describe(self) -> dict[str, Any]:
@@ -124,7 +125,7 @@ class TeacherMLP(ExportablePolicy):
             "layers": [f"mlp.{n}" for n in self.layer_names],
             "layer_rule": "y = x @ kernel + bias, elu after every layer but the last",
             "output": "deterministic action = the Gaussian's mean; std = exp(log_std) (training only)",
-            "log_std": self.params["params"]["log_std"].tolist(),
+            "log_std": np.asarray(nets.policy_log_std(self.params), np.float32).tolist(),
         }
 
 

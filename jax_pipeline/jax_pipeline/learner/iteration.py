@@ -119,7 +119,7 @@ def make_iteration(
         carry = update_lib.LearnerCarry(
             params, state.opt_state, state.safety_opt_state, state.learning_rate
         )
-        old_log_std = params["policy"]["params"]["log_std"]
+        old_log_std = nets.policy_log_std(params["policy"])
         carry, learn = update_lib.sgd(
             carry, update_lib.Minibatch(ppo_data, safety_data), k_perm, networks, old_log_std, cfg
         )
@@ -140,7 +140,7 @@ def make_iteration(
             "ppo/kl": learn["kl"],
             "ppo/lr": carry.learning_rate,
             "ppo/entropy": learn["entropy"],
-            "ppo/action_std": jnp.mean(jnp.exp(carry.params["policy"]["params"]["log_std"])),
+            "ppo/action_std": jnp.mean(jnp.exp(nets.policy_log_std(carry.params["policy"]))),
             "ppo/clip_fraction": learn["clip_fraction"],
             "ppo/grad_norm": learn["grad_norm"],
             "ppo/value_mean": jnp.mean(traj.value),

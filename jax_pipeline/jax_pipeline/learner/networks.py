@@ -2,8 +2,10 @@
 
 All three are independent ELU MLPs (flax linen), as RSL-RL's ANYmal-D rough actor-critic:
 - the policy maps the (noisy) policy observation f32[..., 235] to the mean of a Gaussian over the
-  12 joint-position actions; its std is a learned, state-independent parameter (stored as log-std,
-  initialized to log(cfg.ppo.init_std)) so that it stays positive;
+  12 joint-position actions; its std is a learned, state-independent parameter: log σ
+  (``ppo.std_param = "log"``, parameter ``log_std``, initialized to log(cfg.ppo.init_std), always
+  positive) or σ itself (``"scalar"``, RSL-RL's default, parameter ``std``, initialized to
+  cfg.ppo.init_std and read as max(σ, STD_FLOOR));
 - the value critic maps the privileged critic observation f32[..., C] to V(x) f32[...];
 - the safety critic (paper Sec. 2.2, Eq. quantile-critic) maps the same critic observation to the K
   quantiles q_{ψ,i}(x) ≈ F^{-1}_{G^c_t | x}(u_i) of the discounted safety return, f32[..., K].
@@ -59,19 +61,29 @@ class MLP(nn.Module):
                         bias_init=_torch_bias_init(x.shape[-1]))(x)
 
 
-class GaussianPolicy(nn.Module):
-    """π(a | o) = N(μ(o), diag σ²) with σ = exp(log_std) independent of the observation.
+STD_FLOOR = 1e-6  # the smallest σ a "scalar" std parameter is read as
 
-    Returns (mean f32[..., A], log_std f32[A]).
+
+class GaussianPolicy(nn.Module):
+    """π(a | o) = N(μ(o), diag σ²) with σ independent of the observation: σ = exp(log_std)
+    (``std_param = "log"``) or σ = max(std, STD_FLOOR) (``"scalar"``).
+
+    Returns (mean f32[..., A], log σ f32[A]) either way.
     """
 
     hidden: Sequence[int]
     action_size: int
     init_std: float
+    std_param: str = "log"
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
         mean = MLP(self.hidden, self.action_size, name="mlp")(obs)
+        if self.std_param == "scalar":
+            std = self.param("std", nn.initializers.constant(self.init_std), (self.action_size,))
+            return mean, jnp.log(jnp.maximum(std, STD_FLOOR))
+        if self.std_param != "log":
+            raise ValueError(f"ppo.std_param must be 'log' or 'scalar', got {self.std_param!r}")
         log_std = self.param(
             "log_std", nn.initializers.constant(math.log(self.init_std)), (self.action_size,)
         )
@@ -118,7 +130,7 @@ def make_networks(
     if cfg.safety_critic.enabled:
         safety = SafetyCritic(tuple(cfg.safety_critic.hidden), cfg.safety_critic.num_quantiles)
     return Networks(
-        policy=GaussianPolicy(tuple(cfg.ppo.hidden), action_size, cfg.ppo.init_std),
+        policy=GaussianPolicy(tuple(cfg.ppo.hidden), action_size, cfg.ppo.init_std, cfg.ppo.std_param),
         value=ValueCritic(tuple(cfg.ppo.hidden)),
         safety=safety,
         obs_size=obs_size,
@@ -187,9 +199,19 @@ def _hidden_sizes(mlp_params: dict) -> tuple[int, ...]:
 
 
 def policy_from_params(params: dict) -> GaussianPolicy:
-    """The policy module matching a policy params dict ({"params": {"mlp": ..., "log_std": ...}})."""
+    """The policy module matching a policy params dict ({"params": {"mlp": ..., "log_std"|"std": ...}})."""
     p = params["params"]
-    return GaussianPolicy(_hidden_sizes(p["mlp"]), int(p["log_std"].shape[0]), init_std=1.0)
+    std_param = "scalar" if "std" in p else "log"
+    size = int(p["std" if std_param == "scalar" else "log_std"].shape[0])
+    return GaussianPolicy(_hidden_sizes(p["mlp"]), size, init_std=1.0, std_param=std_param)
+
+
+def policy_log_std(params: dict) -> jax.Array:
+    """log σ f32[A] of a policy params dict, whichever parametrization it was trained with."""
+    p = params["params"]
+    if "std" in p:
+        return jnp.log(jnp.maximum(p["std"], STD_FLOOR))
+    return p["log_std"]
 
 
 def safety_from_params(params: dict) -> SafetyCritic:
