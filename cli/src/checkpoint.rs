@@ -115,7 +115,7 @@ pub fn write(
 /// Any failure is [`bad_input`] (a corrupt checkpoint is the user's input to `psc resume`/`eval`).
 pub fn verify(dir: &Path) -> anyhow::Result<CheckpointManifest> {
     let mpath = dir.join(MANIFEST_FILE);
-    let text = std::fs::read_to_string(&mpath).map_err(|e| {
+    let text = crate::files::read_to_string(&mpath).map_err(|e| {
         bad_input(format!("checkpoint {}: cannot read {MANIFEST_FILE}: {e}", dir.display()))
     })?;
     let manifest: CheckpointManifest = serde_json::from_str(&text).map_err(|e| {
@@ -237,7 +237,7 @@ pub(crate) fn hash_files(dir: &Path) -> anyhow::Result<BTreeMap<String, String>>
         let path = dir.join(&rel);
         // A failed fsync (ENOSPC, EIO) means the file may not be on disk: the checkpoint must not
         // be published as if it were (the kernel may have dropped the dirty pages already).
-        std::fs::File::open(&path)
+        crate::files::open_regular(&path)
             .and_then(|f| f.sync_all())
             .with_context(|| format!("syncing {}", path.display()))?;
         files.insert(rel, sha256_file(&path)?);
@@ -274,7 +274,8 @@ fn list_files(root: &Path) -> anyhow::Result<Vec<String>> {
 
 /// sha256 of a file, hex.
 pub fn sha256_file(path: &Path) -> anyhow::Result<String> {
-    let mut f = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
+    let mut f =
+        crate::files::open_regular(path).with_context(|| format!("opening {}", path.display()))?;
     let mut hasher = Sha256::new();
     let mut buf = vec![0u8; 1 << 16];
     loop {
@@ -508,7 +509,7 @@ pub(crate) mod tests {
         write(&run, &meta, &mut fb, "{\"v\": 1}").expect("first");
         let (dir, _) = write(&run, &meta, &mut fb, "{\"v\": 2}").expect("second");
         assert_eq!(
-            std::fs::read_to_string(dir.join("curriculum.json")).expect("read"),
+            crate::files::read_to_string(dir.join("curriculum.json")).expect("read"),
             "{\"v\": 2}"
         );
         verify(&dir).expect("verify");

@@ -563,7 +563,7 @@ impl Config {
     /// Load a run directory's `config.resolved.toml` (train/resume/eval/play/model/info/distill's
     /// teacher): as [`Config::load`], with the [`legacy_defaults`] of keys it predates filled in.
     pub fn load_run(path: &Path, overrides: &[String]) -> anyhow::Result<Config> {
-        let text = read_user_file(path)
+        let text = crate::files::read_to_string(path)
             .map_err(|e| bad_input(format!("cannot read config file {}: {e}", path.display())))?;
         Self::from_run_toml_str(&text, overrides)
             .with_context(|| format!("in config file {}", path.display()))
@@ -582,7 +582,7 @@ impl Config {
     /// Load `path`, apply `--set` overrides (`key=value`, dotted keys), check and type it.
     /// Every failure is a [`crate::error::BadInput`] naming the file and the offending key.
     pub fn load(path: &Path, overrides: &[String]) -> anyhow::Result<Config> {
-        let text = read_user_file(path)
+        let text = crate::files::read_to_string(path)
             .map_err(|e| bad_input(format!("cannot read config file {}: {e}", path.display())))?;
         Self::from_toml_str_with_overrides(&text, overrides)
             .with_context(|| format!("in config file {}", path.display()))
@@ -593,7 +593,7 @@ impl Config {
     /// distillation file `path` laid over it key by key (its keys win), then the `--set` overrides.
     /// The file must have a `[distill]` section. Errors are bad input.
     pub fn load_over(base: &str, path: &Path, overrides: &[String]) -> anyhow::Result<Config> {
-        let text = read_user_file(path)
+        let text = crate::files::read_to_string(path)
             .map_err(|e| bad_input(format!("cannot read config file {}: {e}", path.display())))?;
         let parse = |t: &str, what: &str| -> anyhow::Result<toml::Table> {
             toml::from_str(t).map_err(|e| bad_input(format!("{what}: invalid TOML: {e}")))
@@ -890,7 +890,7 @@ fn apply_override(value: &mut toml::Value, schema: &toml::Value, ov: &str) -> an
 /// run will be on the CPU (`runtime.platform = "cpu"`, or `auto` with no NVIDIA device node).
 /// Nothing is checked where /proc/meminfo cannot be read; GPU memory is not known here.
 pub fn check_memory(cfg: &Config) -> anyhow::Result<()> {
-    let Some(available) = std::fs::read_to_string("/proc/meminfo").ok().and_then(|t| {
+    let Some(available) = crate::files::read_to_string("/proc/meminfo").ok().and_then(|t| {
         t.lines()
             .find_map(|l| l.strip_prefix("MemAvailable:"))
             .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
@@ -920,19 +920,6 @@ pub fn check_memory(cfg: &Config) -> anyhow::Result<()> {
         )));
     }
     Ok(())
-}
-
-/// Read a file the user named (a config, a sweep spec) as text: only a regular file (after
-/// symlinks) is read — a FIFO or a device would block or never end.
-pub fn read_user_file(path: &Path) -> std::io::Result<String> {
-    let meta = std::fs::metadata(path)?;
-    if !meta.is_file() {
-        return Err(std::io::Error::new(
-            std::io::ErrorKind::InvalidInput,
-            if meta.is_dir() { "is a directory" } else { "not a regular file" },
-        ));
-    }
-    std::fs::read_to_string(path)
 }
 
 #[cfg(test)]
@@ -1224,7 +1211,8 @@ mod tests {
     #[test]
     fn anymal_d_rough_lists_every_key() {
         // The paper config is the schema: every key of the default tree appears in it.
-        let text = std::fs::read_to_string(repo_file("configs/anymal_d_rough.toml")).expect("read");
+        let text =
+            crate::files::read_to_string(repo_file("configs/anymal_d_rough.toml")).expect("read");
         let file: toml::Value = toml::Value::Table(toml::from_str(&text).expect("toml"));
         fn walk(schema: &toml::Value, file: &toml::Value, prefix: &str) {
             if let (Some(s), Some(f)) = (schema.as_table(), file.as_table()) {
@@ -1242,7 +1230,7 @@ mod tests {
 
     #[test]
     fn distill_toml_lists_every_distill_key_at_its_default() {
-        let text = std::fs::read_to_string(repo_file("configs/distill.toml")).expect("read");
+        let text = crate::files::read_to_string(repo_file("configs/distill.toml")).expect("read");
         let file: toml::Table = toml::from_str(&text).expect("toml");
         let want = toml::Value::try_from(DistillConfig::default()).expect("tree");
         assert_eq!(file.get("distill"), Some(&want), "configs/distill.toml [distill] = defaults");

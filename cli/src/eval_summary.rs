@@ -514,7 +514,7 @@ mod tests {
     /// Every key of the file is a field of the structs and every field is written back: the
     /// structs are the schema, exactly.
     fn round_trips(path: &Path) -> EvalSummary {
-        let text = std::fs::read_to_string(path).unwrap();
+        let text = crate::files::read_to_string(path).unwrap();
         let s =
             EvalSummary::from_json_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
         let back = serde_json::to_value(&s).unwrap();
@@ -602,7 +602,8 @@ mod tests {
 
     #[test]
     fn other_schemas_are_rejected_with_the_path() {
-        let text = std::fs::read_to_string(repo("docs/data/eval_example/summary.json")).unwrap();
+        let text =
+            crate::files::read_to_string(repo("docs/data/eval_example/summary.json")).unwrap();
         let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
         let clean = v["diagnostics"]["pooled_conditions"][0].as_str().unwrap().to_string();
         // The nested form (`spearman_mean_return`) is not the schema.
@@ -619,7 +620,8 @@ mod tests {
 
     #[test]
     fn condition_order_is_the_files() {
-        let text = std::fs::read_to_string(repo("docs/data/eval_example/summary.json")).unwrap();
+        let text =
+            crate::files::read_to_string(repo("docs/data/eval_example/summary.json")).unwrap();
         let s = EvalSummary::from_json_str(&text).unwrap();
         let v: serde_json::Value = serde_json::from_str(&text).unwrap();
         let names = s.condition_names();
@@ -637,7 +639,8 @@ mod tests {
 
     #[test]
     fn checkpoint_iteration_from_the_id() {
-        let text = std::fs::read_to_string(repo("docs/data/eval_example/summary.json")).unwrap();
+        let text =
+            crate::files::read_to_string(repo("docs/data/eval_example/summary.json")).unwrap();
         let mut s = EvalSummary::from_json_str(&text).unwrap();
         s.checkpoint.iteration = None;
         s.checkpoint_id = "run-x/iter_000012@sha".into();

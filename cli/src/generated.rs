@@ -20,7 +20,7 @@ pub fn check_generated(
     filter: &str,
 ) {
     let path = repo_file(rel);
-    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{rel}: {e}"));
+    let text = crate::files::read_to_string(&path).unwrap_or_else(|e| panic!("{rel}: {e}"));
     let (have, whole) = match markers {
         None => (text.as_str(), want.to_string()),
         Some((begin, end)) => {

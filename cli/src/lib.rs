@@ -4,6 +4,9 @@
 //! checkpoints and resume, logging, sweeps, evaluation and reports. The jitted JAX pipeline is
 //! reached through [`backend::Backend`]; only `backend::python` knows about pyo3.
 
+// Unit tests read their own fixtures directly; the crate reads through `files` (clippy.toml).
+#![cfg_attr(test, allow(clippy::disallowed_methods))]
+
 pub mod backend;
 pub mod checkpoint;
 pub mod cli;
@@ -13,6 +16,7 @@ pub mod curriculum;
 pub mod episode_fields;
 pub mod error;
 pub mod eval_summary;
+pub mod files;
 #[cfg(test)]
 pub mod generated;
 pub mod logging;

@@ -72,6 +72,13 @@ pub fn try_flock(path: &Path, exclusive: bool) -> anyhow::Result<Option<std::fs:
             );
         }
     };
+    // A FIFO or device in its place is not a lock psc made (O_RDWR opened it without blocking).
+    if !file.metadata().is_ok_and(|m| m.is_file()) {
+        return Err(bad_input(format!(
+            "{} is not a regular file; a lock file must be a plain file (remove it)",
+            path.display()
+        )));
+    }
     let mode = if exclusive { libc::LOCK_EX } else { libc::LOCK_SH };
     // SAFETY: flock on a file descriptor this function owns.
     if unsafe { libc::flock(file.as_raw_fd(), mode | libc::LOCK_NB) } != 0 {
@@ -86,7 +93,7 @@ pub fn try_flock(path: &Path, exclusive: bool) -> anyhow::Result<Option<std::fs:
 
 /// The holder line a lock file records (`pid N (command)`), or "pid unknown".
 pub fn lock_holder_line(path: &Path) -> String {
-    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let text = crate::files::read_to_string(path).unwrap_or_default();
     let text = text.trim();
     if text.is_empty() { "pid unknown".to_string() } else { text.to_string() }
 }
@@ -130,11 +137,11 @@ pub(crate) fn is_unstarted_run_dir(root: &Path) -> bool {
     // A run killed after writing its resolved config but before its first manifest: the config
     // is psc's by its content (the header `Config::to_toml_string` writes), and beside it the
     // log psc opened.
-    let psc_config = std::fs::read_to_string(root.join("config.resolved.toml"))
+    let psc_config = crate::files::read_to_string(root.join("config.resolved.toml"))
         .is_ok_and(|t| t.starts_with("# Resolved PSC config"));
     // The log a sweep writes for a run (its step header first: sweep/exec.rs), kept when the
     // step failed before the run's first file.
-    let sweep_log = std::fs::read_to_string(root.join("log.txt"))
+    let sweep_log = crate::files::read_to_string(root.join("log.txt"))
         .is_ok_and(|t| t.starts_with("=== psc sweep "));
     entries.into_iter().all(|entry| {
         let Ok(entry) = entry else { return false };
@@ -301,6 +308,10 @@ impl RunDir {
         if !root.is_dir() {
             return Err(bad_input(format!("{} is not a directory", root.display())));
         }
+        for path in [run.config_resolved(), run.manifest()] {
+            crate::files::check_regular_or_absent(&path)
+                .map_err(|e| bad_input(format!("{}: {e}", path.display())))?;
+        }
         if !run.config_resolved().is_file() || !run.manifest().is_file() {
             // What a `psc train` killed before it wrote its first file leaves behind.
             let again = if is_unstarted_run_dir(root) {
@@ -367,7 +378,7 @@ impl RunDir {
     /// Read `manifest.json`; a missing or unreadable one is [`bad_input`].
     pub fn read_manifest(&self) -> anyhow::Result<RunManifest> {
         let path = self.manifest();
-        let text = std::fs::read_to_string(&path)
+        let text = crate::files::read_to_string(&path)
             .map_err(|e| bad_input(format!("cannot read {}: {e}", path.display())))?;
         let m: RunManifest = serde_json::from_str(&text)
             .map_err(|e| bad_input(format!("{} is corrupt: {e}", path.display())))?;
@@ -465,7 +476,7 @@ impl RunManifest {
 /// [`RunManifest`] (every field of psc's, typed) with a `psc_version` and a sha256 of the config;
 /// None for any other file of that name, or none.
 pub fn psc_manifest(root: &Path) -> Option<RunManifest> {
-    let text = std::fs::read_to_string(root.join("manifest.json")).ok()?;
+    let text = crate::files::read_to_string(root.join("manifest.json")).ok()?;
     let m: RunManifest = serde_json::from_str(&text).ok()?;
     let hex = m.config_sha256.len() == 64 && m.config_sha256.bytes().all(|b| b.is_ascii_hexdigit());
     (!m.psc_version.is_empty() && hex).then_some(m)
@@ -513,7 +524,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
 
 /// fsync a directory so a rename inside it is durable (best effort: not all filesystems allow it).
 pub fn sync_dir(dir: &Path) {
-    if let Ok(f) = std::fs::File::open(dir) {
+    if let Ok(f) = crate::files::open_dir(dir) {
         let _ = f.sync_all();
     }
 }
@@ -628,7 +639,7 @@ mod tests {
         std::os::unix::fs::symlink(&target, root.join(LOCK_FILE)).expect("link");
         let e = lock(&root, "train").expect_err("symlink");
         assert_eq!(crate::error::exit_code_for(&e), crate::error::EXIT_BAD_INPUT);
-        assert_eq!(std::fs::read_to_string(&target).expect("r"), "keep me");
+        assert_eq!(crate::files::read_to_string(&target).expect("r"), "keep me");
     }
 
     #[test]
@@ -723,7 +734,7 @@ mod tests {
         let p = tmp.path().join("m.json");
         write_atomic(&p, b"one").expect("w1");
         write_atomic(&p, b"two").expect("w2");
-        assert_eq!(std::fs::read_to_string(&p).expect("read"), "two");
+        assert_eq!(crate::files::read_to_string(&p).expect("read"), "two");
         let leftovers: Vec<_> = std::fs::read_dir(tmp.path()).expect("ls").collect();
         assert_eq!(leftovers.len(), 1, "no temp files left behind");
         assert_eq!(checkpoint_name(42), "iter_000042");

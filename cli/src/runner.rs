@@ -102,7 +102,7 @@ impl ResumePoint {
                 crate::API_VERSION
             )));
         }
-        let cfg_text = std::fs::read(run.config_resolved()).map_err(|e| {
+        let cfg_text = crate::files::read(run.config_resolved()).map_err(|e| {
             bad_input(format!("cannot read {}: {e}", run.config_resolved().display()))
         })?;
         let cfg_sha = checkpoint::sha256_bytes(&cfg_text);
@@ -230,7 +230,7 @@ impl Trainer {
                     .restore(&dir.join(checkpoint::BACKEND_DIR))
                     .with_context(|| format!("restoring the backend from {}", dir.display()))?;
                 let path = dir.join(checkpoint::CURRICULUM_FILE);
-                let text = std::fs::read_to_string(&path)
+                let text = crate::files::read_to_string(&path)
                     .with_context(|| format!("reading {}", path.display()))?;
                 let curriculum: Curriculum = serde_json::from_str(&text).map_err(|e| {
                     bad_input(format!("{} does not hold a curriculum state: {e}", path.display()))

@@ -2,6 +2,7 @@
 //! string arguments in, `json.dumps` of the result out (numpy values converted), exceptions as
 //! errors with the traceback. One test: one interpreter per process.
 #![cfg(feature = "python")]
+#![allow(clippy::disallowed_methods, clippy::print_stdout)]
 
 mod common;
 

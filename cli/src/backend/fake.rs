@@ -361,7 +361,7 @@ impl Backend for FakeBackend {
 
     fn restore(&mut self, dir: &Path) -> anyhow::Result<()> {
         let path = dir.join(STATE_FILE);
-        let text = std::fs::read_to_string(&path)
+        let text = crate::files::read_to_string(&path)
             .with_context(|| format!("reading {}", path.display()))?;
         let state: FakeState =
             serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;

@@ -294,7 +294,7 @@ mod tests {
         // The same summary through the Rust writer and through the Python one (the golden files):
         // same columns, same rows, same values (numbers compared as numbers).
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/data/eval_example");
-        let read = |name: &str| std::fs::read_to_string(dir.join(name)).unwrap();
+        let read = |name: &str| crate::files::read_to_string(dir.join(name)).unwrap();
         let s = EvalSummary::from_json_str(&read("summary.json")).unwrap();
         for (name, ours) in
             [("conditions.csv", conditions_csv(&s)), ("diagnostics.csv", diagnostics_csv(&s))]

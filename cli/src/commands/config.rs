@@ -33,7 +33,7 @@ pub fn run(args: ConfigArgs) -> anyhow::Result<ExitCode> {
                 "--explain {key}: no such config key or section (`psc config --explain` lists them)"
             ))
         })?;
-        println!("{text}");
+        crate::logging::stdout_line(&text)?;
         return Ok(ExitCode::SUCCESS);
     }
     let Some(path) = &args.config else {
@@ -41,9 +41,9 @@ pub fn run(args: ConfigArgs) -> anyhow::Result<ExitCode> {
     };
     let cfg = Config::load(path, &args.set)?;
     if args.json {
-        println!("{}", cfg.to_json()?);
+        crate::logging::stdout_line(&cfg.to_json()?)?;
     } else {
-        print!("{}", cfg.to_toml_string()?);
+        crate::logging::stdout(&cfg.to_toml_string()?)?;
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -19,7 +19,7 @@
 //! steps per replayed iteration.
 
 use std::collections::BTreeMap;
-use std::io::{BufRead, Write};
+use std::io::BufRead;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -128,12 +128,9 @@ fn replay(args: &ReplayArgs) -> anyhow::Result<ExitCode> {
         Format::Json => serde_json::to_string_pretty(&report)? + "\n",
         Format::Table => table(&report),
     };
-    let mut out = std::io::stdout().lock();
-    match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
-        // `psc curriculum replay … | head` closing the pipe early is not an error.
-        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(e.into()),
-        _ => Ok(ExitCode::SUCCESS),
-    }
+    // `psc curriculum replay … | head` closing the pipe early: exit 141, as every command.
+    crate::logging::stdout(&text)?;
+    Ok(ExitCode::SUCCESS)
 }
 
 /// The records of `path` (`.jsonl`, or `.jsonl.zst` decoded: [`crate::logging::read_jsonl_any`],

@@ -71,7 +71,7 @@ pub fn check_teacher(dir: &Path, iteration: Option<u64>) -> anyhow::Result<Teach
             dir.display()
         )));
     }
-    let config_text = std::fs::read_to_string(run.config_resolved())
+    let config_text = crate::files::read_to_string(run.config_resolved())
         .map_err(|e| bad_input(format!("cannot read {}: {e}", run.config_resolved().display())))?;
     let sha = checkpoint::sha256_bytes(config_text.as_bytes());
     if sha != manifest.config_sha256 {

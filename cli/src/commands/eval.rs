@@ -75,7 +75,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<ExitCode> {
             out_dir: &job.out_dir,
         })?,
     };
-    println!("{}", format_table(&job, &summary));
+    crate::logging::stdout_line(&format_table(&job, &summary))?;
     #[allow(clippy::print_stderr)]
     {
         eprintln!(

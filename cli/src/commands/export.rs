@@ -71,7 +71,7 @@ pub fn run(args: ExportArgs) -> anyhow::Result<ExitCode> {
         return Err(e).with_context(|| format!("publishing {}", args.out.display()));
     }
     crate::run_dir::sync_dir(parent);
-    println!("{}", format_summary(&job, &args.out, &summary));
+    crate::logging::stdout_line(&format_summary(&job, &args.out, &summary))?;
     Ok(ExitCode::SUCCESS)
 }
 
@@ -296,7 +296,7 @@ mod tests {
         assert!(m.contains("already exists"), "{m}");
         // A checkpoint of another API version.
         let manifest = run.checkpoint(2).join(crate::checkpoint::MANIFEST_FILE);
-        let text = std::fs::read_to_string(&manifest).expect("read");
+        let text = crate::files::read_to_string(&manifest).expect("read");
         let mut v: Value = serde_json::from_str(&text).expect("json");
         v["api_version"] = json!(99);
         std::fs::write(&manifest, serde_json::to_string(&v).expect("ser")).expect("write");

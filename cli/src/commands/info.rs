@@ -1,5 +1,6 @@
 //! `psc info RUN_DIR [--json]`: what a run directory holds and how far it got.
 
+use std::fmt::Write as _;
 use std::io::BufRead as _;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -62,28 +63,34 @@ pub fn run(args: InfoArgs) -> anyhow::Result<ExitCode> {
         "last_metrics": last_metrics,
     });
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&info)?);
+        crate::logging::stdout_line(&serde_json::to_string_pretty(&info)?)?;
         return Ok(ExitCode::SUCCESS);
     }
+    // The text, then one write: a closed stdout is one error (exit 141), never a panic.
+    let mut out = String::new();
     let pct = 100.0 * manifest.iteration as f64 / manifest.iterations_total.max(1) as f64;
-    println!("run dir      {}", run.root().display());
-    println!("method       {}   seed {}", manifest.method, manifest.seed);
+    writeln!(out, "run dir      {}", run.root().display())?;
+    writeln!(out, "method       {}   seed {}", manifest.method, manifest.seed)?;
     if manifest.model {
-        println!(
+        writeln!(
+            out,
             "kind         shipped model (`psc model`): parameters only; `psc eval … --out DIR`, not resumable"
-        );
+        )?;
     }
     if let Some(t) = &manifest.teacher {
-        println!(
+        writeln!(
+            out,
             "kind         student (`psc distill`) of a {} teacher (seed {}): {} {}",
             t.method, t.seed, t.run_dir, t.checkpoint
-        );
-        println!(
+        )?;
+        writeln!(
+            out,
             "teacher      config sha256 {}  checkpoint sha256 {}  copy RUN_DIR/teacher/params.msgpack sha256 {}",
             t.config_sha256, t.checkpoint_sha256, t.params_sha256
-        );
+        )?;
     }
-    println!(
+    writeln!(
+        out,
         "config       {} envs, {} levels x {} types, {} command buckets, {} env steps/iteration, platform {}",
         cfg.env.num_envs,
         cfg.env.terrain.num_levels,
@@ -91,24 +98,34 @@ pub fn run(args: InfoArgs) -> anyhow::Result<ExitCode> {
         cfg.env.commands.num_buckets,
         cfg.steps_per_iteration(),
         cfg.runtime.platform.name()
-    );
+    )?;
     if !manifest.device.is_empty() {
-        println!("device       {}", manifest.device);
+        writeln!(out, "device       {}", manifest.device)?;
     }
-    println!(
+    writeln!(
+        out,
         "progress     {}/{} iterations ({pct:.1}%), {} env steps{}",
         manifest.iteration,
         manifest.iterations_total,
         manifest.env_steps,
         if manifest.finished { ", finished" } else { "" }
-    );
-    println!("checkpoint   {} ({last_status})", manifest.last_checkpoint.as_deref().unwrap_or("-"));
+    )?;
+    writeln!(
+        out,
+        "checkpoint   {} ({last_status})",
+        manifest.last_checkpoint.as_deref().unwrap_or("-")
+    )?;
     let list: Vec<String> = checkpoints.iter().map(u64::to_string).collect();
-    println!("checkpoints  {}", if list.is_empty() { "-".to_string() } else { list.join(", ") });
-    println!(
+    writeln!(
+        out,
+        "checkpoints  {}",
+        if list.is_empty() { "-".to_string() } else { list.join(", ") }
+    )?;
+    writeln!(
+        out,
         "eval         {}",
         if eval_summary.is_file() { "present (eval/summary.json)" } else { "none" }
-    );
+    )?;
     if let Some(m) = &last_metrics {
         let it = m.get("iteration").and_then(|v| v.as_u64()).unwrap_or(0);
         // The headline metrics; the rest is one `tail -1 metrics.jsonl` away.
@@ -118,11 +135,12 @@ pub fn run(args: InfoArgs) -> anyhow::Result<ExitCode> {
                 shown.push(format!("{key} {v:.4}"));
             }
         }
-        println!("last metrics iteration {it}: {}", shown.join("  "));
+        writeln!(out, "last metrics iteration {it}: {}", shown.join("  "))?;
     }
     if let Some(rev) = &manifest.git_revision {
-        println!("git          {rev}");
+        writeln!(out, "git          {rev}")?;
     }
+    crate::logging::stdout(&out)?;
     Ok(ExitCode::SUCCESS)
 }
 
@@ -144,7 +162,7 @@ const SHOWN_METRICS: &[&str] = &[
 
 /// The last complete line of a JSONL file, parsed.
 fn last_jsonl_line(path: &std::path::Path) -> Option<serde_json::Value> {
-    let file = std::fs::File::open(path).ok()?;
+    let file = crate::files::open_regular(path).ok()?;
     std::io::BufReader::new(file)
         .lines()
         .map_while(Result::ok)

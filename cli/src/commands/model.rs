@@ -86,7 +86,7 @@ fn assemble(
     let ckpt = out.checkpoint(iteration);
     std::fs::create_dir_all(ckpt.join(checkpoint::BACKEND_DIR))
         .with_context(|| format!("creating {}", tmp.display()))?;
-    std::fs::copy(run.config_resolved(), out.config_resolved())?;
+    crate::files::copy(run.config_resolved(), out.config_resolved())?;
     // No curriculum.json: the curriculum state (score and replay buffers, 11 MB at paper scale) is
     // training state, like the optimizer's; evaluation does not read it.
     let bytes = strip(
@@ -108,14 +108,14 @@ fn assemble(
     let id = checkpoint_name(iteration);
     for eval_dir in [run.eval_dir(), run.eval_dir().join(&id)] {
         let summary = eval_dir.join("summary.json");
-        let Ok(s) = std::fs::read_to_string(&summary) else { continue };
+        let Ok(s) = crate::files::read_to_string(&summary) else { continue };
         let Ok(v) = serde_json::from_str::<serde_json::Value>(&s) else { continue };
         if v.get("checkpoint_id").and_then(|x| x.as_str()) == Some(id.as_str()) {
             std::fs::create_dir_all(out.eval_dir())?;
             for entry in std::fs::read_dir(&eval_dir)? {
                 let path = entry?.path();
                 if path.is_file() {
-                    std::fs::copy(
+                    crate::files::copy(
                         &path,
                         out.eval_dir().join(path.file_name().unwrap_or_default()),
                     )?;

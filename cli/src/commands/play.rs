@@ -92,7 +92,7 @@ pub fn run(args: PlayArgs) -> anyhow::Result<ExitCode> {
             .map_err(|e| bad_input(format!("cannot create {}: {e}", dir.display())))?;
     }
     let summary = play_python(&job, &args)?;
-    println!("{}", format_summary(&job, &summary));
+    crate::logging::stdout_line(&format_summary(&job, &summary))?;
     Ok(ExitCode::SUCCESS)
 }
 
@@ -381,7 +381,7 @@ mod tests {
         a.overwrite = true;
         prepare(&a).expect("overwrite allowed");
         assert!(msg(with(&|a| a.trajectory = Some(tmp.path().join("t.json")))).contains(".npz"));
-        assert_eq!(std::fs::read(&video).expect("read"), b"old");
+        assert_eq!(crate::files::read(&video).expect("read"), b"old");
         assert!(!run.root().join("play").exists());
     }
 

@@ -33,7 +33,7 @@ fn refuse_foreign_out(out: &std::path::Path) -> anyhow::Result<()> {
         )));
     }
     let summary = out.join("summary.json");
-    if let Ok(text) = std::fs::read_to_string(&summary) {
+    if let Ok(text) = crate::files::read_to_string(&summary) {
         let is_report = serde_json::from_str::<serde_json::Value>(&text)
             .is_ok_and(|v| v.get("tables").is_some() && v.get("labels").is_some());
         if !is_report {

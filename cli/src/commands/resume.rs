@@ -207,8 +207,9 @@ fn finish_fallbacks(run: &RunDir, manifest: &crate::run_dir::RunManifest) -> any
     pending.sort();
     for record_path in pending {
         let aside = record_path.parent().map(Path::to_path_buf).unwrap_or_default();
-        let record: Option<FallbackRecord> =
-            std::fs::read_to_string(&record_path).ok().and_then(|t| serde_json::from_str(&t).ok());
+        let record: Option<FallbackRecord> = crate::files::read_to_string(&record_path)
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok());
         let committed = record.as_ref().is_some_and(|r| {
             manifest.last_checkpoint.as_deref()
                 == Some(
@@ -265,7 +266,7 @@ fn fall_back(run: &RunDir, current: ResumePoint, iteration: u64) -> anyhow::Resu
     let zst = run.episodes_in(crate::config::EpisodeLogFormat::JsonlZst);
     for log in [run.metrics(), run.episodes(), zst, run.allocation()] {
         if let Some(name) = log.file_name().filter(|_| log.is_file()) {
-            std::fs::copy(&log, aside.join(name))
+            crate::files::copy(&log, aside.join(name))
                 .with_context(|| format!("cannot copy {} aside", log.display()))?;
         }
     }

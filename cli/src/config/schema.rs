@@ -957,7 +957,7 @@ mod tests {
         );
         // configs/distill.toml: a hand-written head, then the generated [distill] section.
         let text =
-            std::fs::read_to_string(repo_file("configs/distill.toml")).expect("distill.toml");
+            crate::files::read_to_string(repo_file("configs/distill.toml")).expect("distill.toml");
         let (head, _) =
             text.split_once("\n[distill]\n").expect("configs/distill.toml has [distill]");
         let distill = format!("{head}\n{}", distill_section());
@@ -981,7 +981,8 @@ mod tests {
 
     #[test]
     fn the_paper_config_sets_every_key_to_its_schema_default() {
-        let text = std::fs::read_to_string(repo_file("configs/anymal_d_rough.toml")).expect("read");
+        let text =
+            crate::files::read_to_string(repo_file("configs/anymal_d_rough.toml")).expect("read");
         let file = toml::Value::Table(toml::from_str(&text).expect("toml"));
         let mut listed = Vec::new();
         leaves(&file, "", &mut listed);
@@ -995,7 +996,7 @@ mod tests {
             SCHEMA.keys.iter().filter(|k| !k.name.starts_with("distill.")).count()
         );
         // configs/distill.toml's [distill] is the distill defaults.
-        let text = std::fs::read_to_string(repo_file("configs/distill.toml")).expect("read");
+        let text = crate::files::read_to_string(repo_file("configs/distill.toml")).expect("read");
         let file = toml::Value::Table(toml::from_str(&text).expect("toml"));
         for k in SCHEMA.keys.iter().filter(|k| k.name.starts_with("distill.")) {
             assert_eq!(

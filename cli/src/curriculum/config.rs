@@ -187,7 +187,7 @@ mod tests {
 
     #[test]
     fn defaults_match_the_paper_config() -> anyhow::Result<()> {
-        let text = std::fs::read_to_string(concat!(
+        let text = crate::files::read_to_string(concat!(
             env!("CARGO_MANIFEST_DIR"),
             "/../configs/anymal_d_rough.toml"
         ))?;

@@ -11,7 +11,7 @@
 //! log sync (before every checkpoint), so a kill leaves whole frames plus at most one torn last
 //! frame, and [`truncate_jsonl_zst`] cuts it back like the plain log.
 
-use std::fs::{File, OpenOptions};
+use std::fs::File;
 use std::io::{BufWriter, Read as _, Write as _};
 use std::path::{Path, PathBuf};
 
@@ -39,6 +39,27 @@ pub fn stderr_line(msg: &str) {
     }
 }
 
+/// Write a command's result (a table, JSON, a config) to stdout — every result psc prints goes
+/// through here (`clippy::print_stdout` is denied elsewhere). A broken pipe (`psc info RUN | head
+/// -1`) is [`crate::error::StdoutClosed`]: exit 141 without a message or a panic; any other write
+/// error is an error of its own. (A stdout closed outright, `>&-`, is /dev/null to a Rust
+/// program: its output is dropped.)
+pub fn stdout(text: &str) -> anyhow::Result<()> {
+    let mut out = std::io::stdout().lock();
+    match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => {
+            Err(anyhow::Error::new(crate::error::StdoutClosed))
+        }
+        Err(e) => Err(anyhow::Error::new(e).context("writing to stdout")),
+    }
+}
+
+/// [`stdout`] of `text` and a newline.
+pub fn stdout_line(text: &str) -> anyhow::Result<()> {
+    stdout(&format!("{text}\n"))
+}
+
 /// Appends one JSON object per line and flushes each line.
 #[derive(Debug)]
 pub struct JsonlWriter {
@@ -49,10 +70,7 @@ pub struct JsonlWriter {
 impl JsonlWriter {
     /// Open `path` for appending (created if missing).
     pub fn append(path: &Path) -> anyhow::Result<JsonlWriter> {
-        let file = OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(path)
+        let file = crate::files::append_regular(path)
             .with_context(|| format!("opening {}", path.display()))?;
         Ok(JsonlWriter { path: path.to_path_buf(), out: BufWriter::new(file) })
     }
@@ -99,10 +117,7 @@ impl std::fmt::Debug for ZstdJsonlWriter {
 impl ZstdJsonlWriter {
     /// Open `path` for appending frames (created if missing).
     pub fn append(path: &Path) -> anyhow::Result<ZstdJsonlWriter> {
-        let file = OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(path)
+        let file = crate::files::append_regular(path)
             .with_context(|| format!("opening {}", path.display()))?;
         Ok(ZstdJsonlWriter {
             path: path.to_path_buf(),
@@ -255,7 +270,7 @@ pub fn check_logs_cover(
 pub fn read_jsonl_any(path: &Path, note: bool) -> anyhow::Result<Box<dyn std::io::BufRead>> {
     let shown = path.display();
     if path.extension().is_some_and(|e| e == "zst") {
-        let bytes = std::fs::read(path)
+        let bytes = crate::files::read(path)
             .map_err(|e| crate::error::bad_input(format!("cannot open {shown}: {e}")))?;
         let log = decode_zst_frames(&bytes, path)?;
         if let (Some(at), true) = (log.torn_at, note) {
@@ -267,7 +282,7 @@ pub fn read_jsonl_any(path: &Path, note: bool) -> anyhow::Result<Box<dyn std::io
         }
         Ok(Box::new(std::io::Cursor::new(log.text)))
     } else {
-        let file = File::open(path)
+        let file = crate::files::open_regular(path)
             .map_err(|e| crate::error::bad_input(format!("cannot open {shown}: {e}")))?;
         Ok(Box::new(std::io::BufReader::new(file)))
     }
@@ -347,7 +362,7 @@ fn plan_cut(
 /// The bytes of a log to cut back; None when it is missing and that is fine (nothing to keep, or
 /// `missing_ok`).
 fn read_log(path: &Path, next_iteration: u64, missing_ok: bool) -> anyhow::Result<Option<Vec<u8>>> {
-    match std::fs::read(path) {
+    match crate::files::read(path) {
         Ok(t) => Ok(Some(t)),
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
             if next_iteration > 0 && !missing_ok {
@@ -636,11 +651,11 @@ mod tests {
         std::fs::write(&p, "{\"iteration\":0}\n{\"iteration\":1,\"x\":1}\n{\"iteration\":1,\"x\":2}\n{\"iteration\":2}\n{\"iter").expect("w");
         assert_eq!(truncate_jsonl(&p, 2, Coverage::Ordered, true).expect("t"), 3);
         assert_eq!(
-            std::fs::read_to_string(&p).expect("r"),
+            crate::files::read_to_string(&p).expect("r"),
             "{\"iteration\":0}\n{\"iteration\":1,\"x\":1}\n{\"iteration\":1,\"x\":2}\n"
         );
         assert_eq!(truncate_jsonl(&p, 0, Coverage::Ordered, true).expect("t"), 0);
-        assert_eq!(std::fs::read_to_string(&p).expect("r"), "");
+        assert_eq!(crate::files::read_to_string(&p).expect("r"), "");
         let missing = tmp.path().join("missing");
         assert_eq!(truncate_jsonl(&missing, 5, Coverage::Ordered, true).expect("t"), 0);
         let m = tmp.path().join("m.jsonl");
@@ -707,7 +722,7 @@ mod tests {
             assert_eq!(crate::error::exit_code_for(&err), crate::error::EXIT_BAD_INPUT, "{err}");
             assert!(format!("{err}").contains(needle), "{text:?}: {err}");
             assert!(format!("{err}").contains("metrics.jsonl"), "{err}");
-            assert_eq!(std::fs::read_to_string(&m).expect("r"), text, "left as it was");
+            assert_eq!(crate::files::read_to_string(&m).expect("r"), text, "left as it was");
         }
         let err =
             truncate_jsonl(&tmp.path().join("gone.jsonl"), 3, Coverage::EveryIteration, false)
@@ -730,13 +745,13 @@ mod tests {
         std::fs::write(&a, text).expect("w");
         assert_eq!(truncate_jsonl(&a, 5, Coverage::EveryIteration, true).expect("t"), 2);
         assert_eq!(
-            std::fs::read_to_string(&a).expect("r"),
+            crate::files::read_to_string(&a).expect("r"),
             "{\"iteration\":3}\n{\"iteration\":4}\n"
         );
         // starting at or after the checkpoint: nothing to keep, as for a missing file
         std::fs::write(&a, text).expect("w");
         assert_eq!(truncate_jsonl(&a, 3, Coverage::EveryIteration, true).expect("t"), 0);
-        assert_eq!(std::fs::read_to_string(&a).expect("r"), "");
+        assert_eq!(crate::files::read_to_string(&a).expect("r"), "");
         // a gap after the late start is still refused, and so is a late start of a complete log
         for (text, missing_ok, needle) in [
             (
@@ -753,7 +768,7 @@ mod tests {
             std::fs::write(&a, text).expect("w");
             let err = truncate_jsonl(&a, 6, Coverage::EveryIteration, missing_ok).expect_err(text);
             assert!(format!("{err}").contains(needle), "{text:?}: {err}");
-            assert_eq!(std::fs::read_to_string(&a).expect("r"), text, "left as it was");
+            assert_eq!(crate::files::read_to_string(&a).expect("r"), text, "left as it was");
         }
     }
 
@@ -789,17 +804,17 @@ mod tests {
             z.write(&line(6, 0)).expect("w");
             plain.write(&line(6, 0)).expect("w");
         }
-        let bytes = std::fs::read(&zp).expect("r");
+        let bytes = crate::files::read(&zp).expect("r");
         let log = decode_zst_frames(&bytes, &zp).expect("decode");
         assert_eq!((log.frames.len(), log.torn_at), (4, None));
-        assert_eq!(log.text, std::fs::read(&pp).expect("r"));
+        assert_eq!(log.text, crate::files::read(&pp).expect("r"));
         assert_eq!(zstd::stream::decode_all(&bytes[..]).expect("stream"), log.text);
         assert_eq!(frames(&bytes).len(), 4);
         // Appending to an existing file adds frames.
         let mut z = ZstdJsonlWriter::append(&zp).expect("open");
         z.write(&line(7, 0)).expect("w");
         z.sync().expect("sync");
-        let log = decode_zst_frames(&std::fs::read(&zp).expect("r"), &zp).expect("decode");
+        let log = decode_zst_frames(&crate::files::read(&zp).expect("r"), &zp).expect("decode");
         assert_eq!(log.frames.len(), 5);
         assert_eq!(log.text.iter().filter(|b| **b == b'\n').count(), 6 * 3 + 2);
     }
@@ -830,7 +845,7 @@ mod tests {
             let log = decode_zst_frames(&damaged, &zp).expect("decode");
             assert_eq!((log.frames.len(), log.torn_at), (2, Some(bytes.len())), "cut {cut}");
             assert_eq!(truncate_jsonl_zst(&zp, 3, Coverage::Ordered, true).expect("t"), 4);
-            let kept = std::fs::read(&zp).expect("r");
+            let kept = crate::files::read(&zp).expect("r");
             assert_eq!(frames(&kept).len(), 1, "one frame");
             let log = decode_zst_frames(&kept, &zp).expect("decode");
             assert_eq!(log.text, text(&[(0, 0), (1, 0), (1, 1), (2, 0)]));
@@ -841,12 +856,12 @@ mod tests {
         assert_eq!(truncate_jsonl(&pp, 2, Coverage::Ordered, true).expect("t"), 3);
         assert_eq!(truncate_jsonl_zst(&zp, 2, Coverage::Ordered, true).expect("t"), 3);
         assert_eq!(
-            decode_zst_frames(&std::fs::read(&zp).expect("r"), &zp).expect("d").text,
-            std::fs::read(&pp).expect("r")
+            decode_zst_frames(&crate::files::read(&zp).expect("r"), &zp).expect("d").text,
+            crate::files::read(&pp).expect("r")
         );
         // Nothing kept: an empty file (no frames); missing is fine.
         assert_eq!(truncate_jsonl_zst(&zp, 0, Coverage::Ordered, true).expect("t"), 0);
-        assert_eq!(std::fs::read(&zp).expect("r"), b"");
+        assert_eq!(crate::files::read(&zp).expect("r"), b"");
         assert_eq!(truncate_jsonl_zst(&zp, 4, Coverage::Ordered, true).expect("t"), 0);
         let missing = tmp.path().join("missing.jsonl.zst");
         assert_eq!(truncate_jsonl_zst(&missing, 5, Coverage::Ordered, true).expect("t"), 0);
@@ -876,7 +891,7 @@ mod tests {
             assert_eq!(crate::error::exit_code_for(&err), crate::error::EXIT_BAD_INPUT, "{err}");
             let msg = format!("{err}");
             assert!(msg.contains("episodes.jsonl.zst: zstd frame 2 (byte"), "{msg}");
-            assert_eq!(std::fs::read(&zp).expect("r"), damaged, "left as it was");
+            assert_eq!(crate::files::read(&zp).expect("r"), damaged, "left as it was");
         }
         let bad_line = [one(0), compress_frame(b"{\"iteration\":1}\nxx\n").expect("f")].concat();
         std::fs::write(&zp, &bad_line).expect("w");
@@ -900,7 +915,7 @@ mod tests {
         w.write(&serde_json::json!({"iteration": 0})).expect("w");
         w.write(&serde_json::json!({"iteration": 1})).expect("w");
         assert_eq!(
-            std::fs::read_to_string(tmp.path().join("a.jsonl")).expect("r").lines().count(),
+            crate::files::read_to_string(tmp.path().join("a.jsonl")).expect("r").lines().count(),
             2
         );
     }

@@ -5,7 +5,7 @@
 //! `max(1, iterations / 50)` iterations, plus the first and last. Either way the plain lines and
 //! every message also go to `RUN_DIR/log.txt`. `PSC_PROGRESS=plain` forces plain lines.
 
-use std::fs::{File, OpenOptions};
+use std::fs::File;
 use std::io::{IsTerminal as _, Write as _};
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -74,10 +74,7 @@ pub struct Progress {
 impl Progress {
     /// A display for iterations `start..total`; `log_txt` receives the plain lines.
     pub fn new(total: u64, start: u64, log_txt: &Path) -> anyhow::Result<Progress> {
-        let log = OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(log_txt)
+        let log = crate::files::append_regular(log_txt)
             .with_context(|| format!("opening {}", log_txt.display()))?;
         // Under `psc sweep` stderr already is RUN_DIR/log.txt: mirroring would write every
         // line twice (sweep/exec.rs).

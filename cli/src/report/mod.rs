@@ -183,7 +183,7 @@ fn copy_clips(cohort: &Cohort, out: &Path) -> anyhow::Result<Vec<(String, u64, P
             let rel = PathBuf::from("videos").join(format!("{label}_seed{seed}.mp4"));
             std::fs::create_dir_all(out.join("videos"))
                 .with_context(|| format!("cannot create {}", out.join("videos").display()))?;
-            std::fs::copy(&src, out.join(&rel))
+            crate::files::copy(&src, out.join(&rel))
                 .with_context(|| format!("cannot copy {}", src.display()))?;
             clips.push((label.clone(), seed, rel));
         }

@@ -61,13 +61,11 @@ pub struct TeacherInfo {
 fn read_eval(dir: &Path) -> (Option<EvalSummary>, Option<String>) {
     let path = crate::sweep::status::eval_summary_path(dir);
     // A FIFO or device in its place would block the read forever: only a regular file is read.
-    if let Ok(meta) = std::fs::metadata(&path)
-        && !meta.is_file()
-    {
-        return (None, Some("eval/summary.json is not a regular file".to_string()));
-    }
-    match std::fs::read_to_string(&path) {
-        Err(_) => (None, Some("no eval/summary.json".to_string())),
+    match crate::files::read_to_string(&path) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            (None, Some("no eval/summary.json".to_string()))
+        }
+        Err(e) => (None, Some(format!("eval/summary.json: {e}"))),
         Ok(t) => match EvalSummary::from_json_str(&t) {
             // Numbers that contradict one another are stated, never tabled (or bolded as best).
             Ok(s) => match inconsistency(&s) {
@@ -123,7 +121,7 @@ pub fn inconsistency(s: &EvalSummary) -> Option<String> {
 pub fn mixed_label_warnings(runs: &[RunInfo]) -> Vec<String> {
     let training = |dir: &Path| -> Option<toml::Table> {
         let mut t: toml::Table =
-            std::fs::read_to_string(dir.join("config.resolved.toml")).ok()?.parse().ok()?;
+            crate::files::read_to_string(dir.join("config.resolved.toml")).ok()?.parse().ok()?;
         for key in ["seed", "eval", "runtime"] {
             t.remove(key);
         }
@@ -156,7 +154,7 @@ pub fn mixed_label_warnings(runs: &[RunInfo]) -> Vec<String> {
 
 /// `manifest.json`'s `teacher` record of a student run (None for a teacher).
 fn read_teacher(dir: &Path) -> Option<TeacherInfo> {
-    let text = std::fs::read_to_string(dir.join("manifest.json")).ok()?;
+    let text = crate::files::read_to_string(dir.join("manifest.json")).ok()?;
     let v: serde_json::Value = serde_json::from_str(&text).ok()?;
     let t = v.get("teacher")?.as_object()?;
     let teacher_dir = PathBuf::from(t.get("run_dir")?.as_str()?);
@@ -224,7 +222,7 @@ fn walk(d: &Path, found: &mut Vec<RunInfo>, warnings: &mut Vec<String>, depth: u
 
 /// Read one run directory.
 pub fn load_run(dir: &Path) -> anyhow::Result<RunInfo> {
-    let text = std::fs::read_to_string(dir.join("config.resolved.toml"))?;
+    let text = crate::files::read_to_string(dir.join("config.resolved.toml"))?;
     let cfg: toml::Table = text.parse()?;
     let method = crate::sweep::plan::lookup(&cfg, "curriculum.method")
         .and_then(toml::Value::as_str)
@@ -302,7 +300,7 @@ mod tests {
         let (_, warnings) = discover(&[d.path().to_path_buf()]).unwrap();
         assert!(warnings.is_empty(), "{warnings:?}");
         let p = d.path().join("abl/psc_alpha0.01/seed_19/config.resolved.toml");
-        let text = std::fs::read_to_string(&p).unwrap();
+        let text = crate::files::read_to_string(&p).unwrap();
         std::fs::write(&p, text.replace("iterations = 4", "iterations = 4\ncheckpoint_every = 2"))
             .unwrap();
         let (_, warnings) = discover(&[d.path().to_path_buf()]).unwrap();

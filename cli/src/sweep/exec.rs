@@ -9,7 +9,6 @@
 //! and, on Linux, a parent-death signal (SIGTERM), so a sweep that is killed outright does not
 //! leave orphans training on.
 
-use std::fs::OpenOptions;
 use std::io::Write;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
@@ -131,7 +130,7 @@ pub fn clear_for_restart(run_dir: &Path) -> anyhow::Result<()> {
         )));
     }
     let held = crate::run_dir::lock(run_dir, "sweep restart")?;
-    let old_log = std::fs::read(run_dir.join("log.txt")).unwrap_or_default();
+    let old_log = crate::files::read(run_dir.join("log.txt")).unwrap_or_default();
     let clear = || -> std::io::Result<()> {
         for entry in std::fs::read_dir(run_dir)? {
             let entry = entry?;
@@ -153,7 +152,7 @@ pub fn clear_for_restart(run_dir: &Path) -> anyhow::Result<()> {
     drop(held);
     if !old_log.is_empty() {
         let p = partial_log_path(run_dir);
-        let mut f = OpenOptions::new().create(true).append(true).open(&p)?;
+        let mut f = crate::files::append_regular(&p)?;
         f.write_all(&old_log)?;
         writeln!(f, "=== (log of the attempt above ends here; it left no complete checkpoint)")?;
     }
@@ -173,10 +172,7 @@ pub fn spawn(
         .with_context(|| format!("cannot create {}", parent.display()))?;
     let log = run.run_dir.join("log.txt");
     let log_now = if run.run_dir.exists() { log.clone() } else { partial_log_path(&run.run_dir) };
-    let mut file = OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&log_now)
+    let mut file = crate::files::append_regular(&log_now)
         .with_context(|| format!("cannot open log {}", log_now.display()))?;
     let args = step_args(plan, run, step);
     let mut env = slot_env(slot);
@@ -275,7 +271,7 @@ impl RunningStep {
             Some(c) => format!("exit code {c}"),
             None => "killed by a signal".into(),
         };
-        if let Ok(mut f) = OpenOptions::new().append(true).open(&self.log_now) {
+        if let Ok(mut f) = crate::files::append_regular(&self.log_now) {
             let _ = writeln!(
                 f,
                 "=== {} finished: {status} after {secs:.1} s ({})",

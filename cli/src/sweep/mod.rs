@@ -60,6 +60,7 @@ pub fn run(opts: &SweepOptions, figures: &dyn FigureRenderer) -> anyhow::Result<
     plan.venv = opts.venv.as_ref().map(|v| std::path::absolute(v).unwrap_or_else(|_| v.clone()));
     let mut printer = Printer::new();
     let program = std::env::current_exe().context("cannot locate the psc binary")?;
+    check_utf8_paths(&plan, &program)?;
 
     if opts.dry_run {
         printer.result(&plan_table(&plan));
@@ -129,6 +130,36 @@ pub fn run(opts: &SweepOptions, figures: &dyn FigureRenderer) -> anyhow::Result<
         }
     }
     finish(&outcome)
+}
+
+/// Bad input unless every path the sweep hands its children or records is UTF-8: the spec and its
+/// base config (after symlinks), each run dir, teacher, the venv and this binary. The arguments
+/// and the current directory are checked before any command (`crate::cli::check_utf8`); these are
+/// the paths derived from them and from the spec, checked before the first run.
+fn check_utf8_paths(plan: &SweepPlan, program: &Path) -> anyhow::Result<()> {
+    let mut paths: Vec<(&str, &Path)> = vec![
+        ("the sweep spec", &plan.spec.path),
+        ("its base config", &plan.spec.base),
+        ("the sweep dir", &plan.sweep_dir),
+        ("the psc binary", program),
+    ];
+    if let Some(v) = &plan.venv {
+        paths.push(("--venv", v));
+    }
+    for r in &plan.runs {
+        paths.push(("a run dir", &r.run_dir));
+        if let Some(t) = &r.teacher {
+            paths.push(("a teacher", t));
+        }
+    }
+    match paths.into_iter().find(|(_, p)| p.to_str().is_none()) {
+        None => Ok(()),
+        Some((what, p)) => Err(bad_input(format!(
+            "{what} {} is not a valid UTF-8 path; a sweep passes paths to its runs as text, so \
+             nothing is run — rename the file or directory",
+            p.display()
+        ))),
+    }
 }
 
 /// Bad input when any existing run dir of the plan holds a config other than the one this

@@ -96,7 +96,7 @@ pub fn expand(
             // distill` will read, else the one its sweep will give it) with the base laid over it.
             let seeded = match teacher {
                 Some(t) => {
-                    let text = std::fs::read_to_string(t.run_dir.join("config.resolved.toml"))
+                    let text = crate::files::read_to_string(t.run_dir.join("config.resolved.toml"))
                         .unwrap_or_else(|_| t.resolved_config.clone());
                     Config::load_over(&text, &spec.base, &args)
                 }

@@ -136,7 +136,7 @@ pub fn current_iteration(run_dir: &Path) -> Option<u64> {
 
 /// The last complete JSON line of a JSON-lines file, reading only its tail.
 pub fn last_jsonl_value(path: &Path) -> Option<serde_json::Value> {
-    let mut f = std::fs::File::open(path).ok()?;
+    let mut f = crate::files::open_regular(path).ok()?;
     let len = f.metadata().ok()?.len();
     let start = len.saturating_sub(64 * 1024);
     f.seek(SeekFrom::Start(start)).ok()?;

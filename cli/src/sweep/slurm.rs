@@ -359,9 +359,9 @@ mod tests {
         assert!(s.ends_with(&expected), "{s}");
         let scripts =
             write_scripts(&p, &[0, 2], Path::new("/x/psc"), &d.path().join("out"), &dirs).unwrap();
-        let submit = std::fs::read_to_string(&scripts.submit).unwrap();
+        let submit = crate::files::read_to_string(&scripts.submit).unwrap();
         assert!(submit.contains("sbatch --parsable --dependency=afterany:$jid"), "{submit}");
-        let tsv = std::fs::read_to_string(scripts.dir.join("plan.tsv")).unwrap();
+        let tsv = crate::files::read_to_string(scripts.dir.join("plan.tsv")).unwrap();
         assert_eq!(tsv.lines().count(), 5);
         assert!(tsv.contains("3\tpsc\t19\t"));
         assert_eq!(array_ranges(&[0, 1, 2, 5, 7, 8]), "0-2,5,7-8");

@@ -280,7 +280,7 @@ pub struct SweepSpec {
 impl SweepSpec {
     /// Read and validate a sweep spec. Any problem is bad input (exit code 2).
     pub fn load(path: &Path) -> anyhow::Result<SweepSpec> {
-        let text = crate::config::read_user_file(path)
+        let text = crate::files::read_to_string(path)
             .map_err(|e| bad_input(format!("cannot read sweep spec {}: {e}", path.display())))?;
         let abs = std::path::absolute(path)
             .map_err(|e| bad_input(format!("sweep spec {}: {e}", path.display())))?;
@@ -344,7 +344,7 @@ impl SweepSpec {
                 let shown = rel.display().to_string();
                 let teacher_path = std::path::absolute(spec_dir.join(rel))
                     .map_err(|e| err(format!("teachers = {shown:?}: {e}")))?;
-                let text = std::fs::read_to_string(&teacher_path).map_err(|e| {
+                let text = crate::files::read_to_string(&teacher_path).map_err(|e| {
                     err(format!(
                         "teachers = {shown:?}: cannot read {}: {e}",
                         teacher_path.display()

@@ -52,7 +52,7 @@ impl RunStatus {
 /// Completed (and checkpointed) iterations recorded in `RUN_DIR/manifest.json` (`iteration`),
 /// if readable.
 pub fn manifest_iteration(run_dir: &Path) -> Option<u64> {
-    let text = std::fs::read_to_string(run_dir.join("manifest.json")).ok()?;
+    let text = crate::files::read_to_string(run_dir.join("manifest.json")).ok()?;
     let v: serde_json::Value = serde_json::from_str(&text).ok()?;
     v.get("iteration").and_then(serde_json::Value::as_u64)
 }
@@ -78,7 +78,7 @@ pub fn eval_summary_path(run_dir: &Path) -> PathBuf {
 /// Whether the run has a readable evaluation summary of its last checkpoint: a summary of an
 /// earlier (intermediate) checkpoint — `psc eval RUN --checkpoint N` — does not count.
 pub fn is_evaluated(run_dir: &Path) -> bool {
-    let Some(v) = std::fs::read_to_string(eval_summary_path(run_dir))
+    let Some(v) = crate::files::read_to_string(eval_summary_path(run_dir))
         .ok()
         .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
         .filter(serde_json::Value::is_object)
@@ -133,7 +133,7 @@ pub fn inspect(run: &PlannedRun, eval: bool) -> RunStatus {
 /// Why the teacher run at `dir` cannot be distilled from yet (`None`: it finished, or is a
 /// shipped model).
 fn teacher_unfinished(dir: &Path) -> Option<String> {
-    let text = match std::fs::read_to_string(dir.join("manifest.json")) {
+    let text = match crate::files::read_to_string(dir.join("manifest.json")) {
         Ok(t) => t,
         Err(_) => return Some(format!("{} has not started", dir.display())),
     };
@@ -155,7 +155,7 @@ fn teacher_unfinished(dir: &Path) -> Option<String> {
 /// so, naming every differing key.
 fn config_conflict(run: &PlannedRun) -> Option<String> {
     let reason = first_conflict(run)?;
-    let keys = std::fs::read_to_string(run.run_dir.join("config.resolved.toml"))
+    let keys = crate::files::read_to_string(run.run_dir.join("config.resolved.toml"))
         .ok()
         .and_then(|t| t.parse::<toml::Table>().ok())
         .zip(run.resolved_config.parse::<toml::Table>().ok())
@@ -192,7 +192,7 @@ pub fn differences(have: &toml::Table, want: &toml::Table, prefix: &str, out: &m
 
 /// The first way the run dir's config disagrees with the spec's, in words.
 fn first_conflict(run: &PlannedRun) -> Option<String> {
-    let text = std::fs::read_to_string(run.run_dir.join("config.resolved.toml")).ok()?;
+    let text = crate::files::read_to_string(run.run_dir.join("config.resolved.toml")).ok()?;
     let Ok(resolved) = text.parse::<toml::Table>() else {
         return Some("config.resolved.toml is not valid TOML".into());
     };

@@ -3,6 +3,9 @@
 //! waited for the others and built alone; docs/testing.md "Measured"). `python_call_api.rs` stays
 //! its own crate: it sets process environment variables before starting its interpreter.
 
+// The tests read their fixtures and psc's outputs directly (clippy.toml is for the crate's readers).
+#![allow(clippy::disallowed_methods, clippy::print_stdout)]
+
 #[path = "../common/mod.rs"]
 mod common;
 
@@ -15,5 +18,6 @@ mod eval_cli;
 mod module_graph;
 mod python_backend;
 mod report_tables;
+mod robustness;
 mod run_loop;
 mod sweep_fake;

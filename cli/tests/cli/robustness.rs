@@ -1,0 +1,208 @@
+//! Issue 46 item 5: what a careful user can do to `psc` that it must survive — a closed stdout,
+//! non-UTF-8 paths, a FIFO where a run file belongs, an edited config under `psc eval`, a summary
+//! copied from another run, `--set` of a whole section, two `--only-index` tasks racing on a fresh
+//! sweep dir, a read-only shipped model. Each test failed (panic, hang, silent wrong result) before
+//! its fix. Fake backend throughout.
+
+use crate::common;
+
+use std::os::unix::ffi::OsStrExt as _;
+use std::path::Path;
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{code, fake_config, fake_psc, output_text as text};
+
+/// A temp dir with `cfg.toml` (4 iterations, a checkpoint every 2) and the run `run` trained and
+/// evaluated from it.
+fn evaluated() -> tempfile::TempDir {
+    let tmp = tempfile::tempdir().expect("tmp");
+    std::fs::write(tmp.path().join("cfg.toml"), fake_config(4, 2)).expect("cfg");
+    for args in [&["train", "--config", "cfg.toml", "--out", "run"][..], &["eval", "run"]] {
+        let o = fake_psc(tmp.path(), args).output().expect("psc");
+        assert_eq!(code(&o), 0, "{}", text(&o));
+    }
+    tmp
+}
+
+/// Run `cmd` (stdin closed), killing it and failing the test if it is not done in `secs`: a hang
+/// is a failure, not a stuck test suite.
+fn output_within(mut cmd: Command, secs: u64) -> Output {
+    let mut child = cmd
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn psc");
+    let deadline = Instant::now() + Duration::from_secs(secs);
+    while child.try_wait().expect("wait").is_none() {
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            let o = child.wait_with_output().expect("output");
+            panic!("psc hung (killed after {secs} s): {:?}\n{}", cmd, text(&o));
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child.wait_with_output().expect("output")
+}
+
+/// The write end of a pipe whose read end is already closed: every write to it is EPIPE (what
+/// `psc … | head -0` gives, without the race of `head` closing before or after psc writes).
+fn closed_pipe() -> Stdio {
+    use std::os::fd::FromRawFd as _;
+    let mut fds = [0; 2];
+    // SAFETY: pipe(2) fills the two descriptors; this function owns both.
+    assert_eq!(unsafe { libc::pipe(fds.as_mut_ptr()) }, 0);
+    // SAFETY: closing the read end this function owns.
+    unsafe { libc::close(fds[0]) };
+    // SAFETY: the write end is an open descriptor owned by nothing else.
+    Stdio::from(unsafe { std::os::fd::OwnedFd::from_raw_fd(fds[1]) })
+}
+
+fn mkfifo(path: &Path) {
+    let c = std::ffi::CString::new(path.as_os_str().as_bytes()).expect("path");
+    // SAFETY: mkfifo on a NUL-terminated path this test owns.
+    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o644) }, 0, "mkfifo {}", path.display());
+}
+
+/// Every command that prints a result, with the reader of its stdout gone: exit 141 (what a shell
+/// reports for a program killed by SIGPIPE), no panic, no message; what it wrote to files stays.
+#[test]
+fn a_closed_stdout_is_exit_141_never_a_panic() {
+    let tmp = evaluated();
+    let cases: [&[&str]; 7] = [
+        &["info", "run"],
+        &["info", "run", "--json"],
+        &["config", "cfg.toml"],
+        &["config", "cfg.toml", "--json"],
+        &["config", "--explain"],
+        &["config", "--explain", "ppo.clip"],
+        &["eval", "run", "--out", "again"],
+    ];
+    for args in cases {
+        let o = fake_psc(tmp.path(), args)
+            .stdout(closed_pipe())
+            .stderr(Stdio::piped())
+            .output()
+            .expect("psc");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(code(&o), 141, "psc {args:?}: {err}");
+        assert!(!err.contains("panicked") && !err.contains("error:"), "psc {args:?}: {err}");
+    }
+    assert!(tmp.path().join("again/summary.json").is_file(), "eval's files are written");
+}
+
+/// A non-UTF-8 argument, current directory or path a sweep derives (a base config symlinked into
+/// a non-UTF-8 directory) is exit 2 before anything is written — `psc sweep` used to train every
+/// run (into a second, lossily named directory) and then panic writing its summary.
+#[test]
+fn non_utf8_paths_are_exit_2_before_any_work() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let d = tmp.path();
+    std::fs::write(d.join("cfg.toml"), fake_config(2, 1)).expect("cfg");
+    let spec = "name = \"mini\"\nbase = \"cfg.toml\"\nseeds = [1]\neval = true\n\
+                [methods.baseline]\n\"curriculum.method\" = \"baseline\"\n";
+    std::fs::write(d.join("sw.toml"), spec).expect("spec");
+    let bad = std::ffi::OsStr::from_bytes(b"out\xff").to_os_string();
+    let before = common::files_under(d, None);
+    let runs: [Vec<std::ffi::OsString>; 3] = [
+        vec![
+            "sweep".into(),
+            "sw.toml".into(),
+            "--gpus".into(),
+            "none".into(),
+            "--out".into(),
+            bad.clone(),
+        ],
+        vec!["train".into(), "--config".into(), "cfg.toml".into(), "--out".into(), bad.clone()],
+        vec!["sweep".into(), bad.clone(), "--gpus".into(), "none".into()],
+    ];
+    for args in runs {
+        let mut c = fake_psc(d, &[]);
+        c.args(&args);
+        let o = output_within(c, 60);
+        assert_eq!(code(&o), 2, "{args:?}: {}", text(&o));
+        assert!(text(&o).contains("not valid UTF-8"), "{}", text(&o));
+        assert_eq!(common::files_under(d, None), before, "{args:?} wrote something");
+    }
+    // The current directory.
+    let cwd = d.join(std::ffi::OsStr::from_bytes(b"cwd\xff"));
+    std::fs::create_dir(&cwd).expect("mkdir");
+    let o = output_within(fake_psc(&cwd, &["train", "--config", "../cfg.toml", "--out", "r"]), 60);
+    assert_eq!(code(&o), 2, "{}", text(&o));
+    assert!(std::fs::read_dir(&cwd).expect("ls").next().is_none(), "nothing written");
+    // A path the sweep derives from its spec: the base config, a symlink into that directory.
+    std::fs::rename(d.join("cfg.toml"), cwd.join("cfg.toml")).expect("mv");
+    std::os::unix::fs::symlink(cwd.join("cfg.toml"), d.join("cfg.toml")).expect("ln");
+    let before = common::files_under(d, None);
+    let o = output_within(fake_psc(d, &["sweep", "sw.toml", "--gpus", "none", "--out", "o"]), 60);
+    assert_eq!(code(&o), 2, "{}", text(&o));
+    assert!(text(&o).contains("base config") && text(&o).contains("UTF-8"), "{}", text(&o));
+    assert_eq!(common::files_under(d, None), before, "nothing written");
+}
+
+/// A FIFO where a run file, a config or a spec belongs is refused at once (exit 2, naming it as a
+/// FIFO) by every command that would read or append to it — never opened blocking (each of these
+/// hung before: a FIFO without a writer blocks the open forever). Each file is put back after.
+#[test]
+fn a_fifo_where_a_run_file_belongs_is_refused_never_read() {
+    let tmp = evaluated();
+    let d = tmp.path();
+    std::fs::write(
+        d.join("sw.toml"),
+        "name = \"s\"\nbase = \"cfg.toml\"\nseeds = [1]\n\
+                   [methods.b]\n\"curriculum.method\" = \"baseline\"\n",
+    )
+    .expect("spec");
+    // Resume needs an unfinished run: `short` stops at its checkpoint of iteration 2 of 4.
+    let o = fake_psc(d, &["train", "--config", "cfg.toml", "--out", "short"])
+        .env("PSC_FAKE_NAN_AT", "3")
+        .output()
+        .expect("psc");
+    assert_eq!(code(&o), 1, "{}", text(&o));
+    let cases: &[(&str, &[&str])] = &[
+        ("cfg.toml", &["train", "--config", "cfg.toml", "--out", "new"]),
+        ("cfg.toml", &["config", "cfg.toml"]),
+        ("sw.toml", &["sweep", "sw.toml", "--dry-run"]),
+        ("run/config.resolved.toml", &["info", "run"]),
+        ("run/config.resolved.toml", &["eval", "run", "--out", "e"]),
+        ("run/manifest.json", &["info", "run"]),
+        ("run/manifest.json", &["eval", "run", "--out", "e"]),
+        ("run/checkpoints/iter_000004/manifest.json", &["eval", "run", "--out", "e"]),
+        ("run/checkpoints/iter_000004/curriculum.json", &["eval", "run", "--out", "e"]),
+        ("run/checkpoints/iter_000004/python/fake_state.json", &["eval", "run", "--out", "e"]),
+        ("short/config.resolved.toml", &["resume", "short"]),
+        ("short/manifest.json", &["resume", "short"]),
+        ("short/metrics.jsonl", &["resume", "short"]),
+        ("short/checkpoints/iter_000002/curriculum.json", &["resume", "short"]),
+        ("short/log.txt", &["resume", "short"]),
+        ("short/.psc.lock", &["resume", "short"]),
+        ("run/.psc.eval.lock", &["eval", "run"]),
+    ];
+    for (rel, args) in cases {
+        let path = d.join(rel);
+        let kept = std::fs::read(&path).ok();
+        let _ = std::fs::remove_file(&path);
+        mkfifo(&path);
+        let o = output_within(fake_psc(d, args), 30);
+        std::fs::remove_file(&path).expect("rm fifo");
+        if let Some(bytes) = kept {
+            std::fs::write(&path, bytes).expect("restore");
+        }
+        assert_eq!(code(&o), 2, "{rel} under psc {args:?}: {}", text(&o));
+        assert!(
+            text(&o).contains("FIFO") || text(&o).contains("not a regular file"),
+            "{rel} under psc {args:?}: {}",
+            text(&o)
+        );
+    }
+    // The reports read a run's summary only if it is a regular file: stated, not tabled, no hang.
+    mkfifo(&d.join("run/eval/summary.json.fifo"));
+    let summary = d.join("run/eval/summary.json");
+    std::fs::rename(&summary, d.join("summary.kept")).expect("mv");
+    std::fs::rename(d.join("run/eval/summary.json.fifo"), &summary).expect("mv");
+    let o = output_within(fake_psc(d, &["report", "run", "--out", "rep"]), 60);
+    let md = std::fs::read_to_string(d.join("rep/report.md")).unwrap_or_default();
+    assert!(md.contains("FIFO"), "{}\n{md}", text(&o));
+    assert!(!d.join("new").exists(), "nothing trained");
+}
