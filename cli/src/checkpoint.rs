@@ -397,6 +397,44 @@ pub fn select_checkpoint(
     }
 }
 
+/// The run's `config.resolved.toml` as its manifest records it: the text, or bad input when its
+/// sha256 is not the manifest's `config_sha256` — a config edited, cut short or replaced after the
+/// run started. Every command that continues or reads a trained policy (`psc resume`, `eval`,
+/// `export`, `play`, `model`, `distill --teacher`) reads the config through here: a policy is used
+/// only with the config it was trained with (a command's own `--set` overrides come on top).
+pub fn verified_config_text(
+    run: &RunDir,
+    manifest: &crate::run_dir::RunManifest,
+) -> anyhow::Result<String> {
+    let path = run.config_resolved();
+    let bytes = crate::files::read(&path)
+        .map_err(|e| bad_input(format!("cannot read {}: {e}", path.display())))?;
+    let sha = sha256_bytes(&bytes);
+    if sha != manifest.config_sha256 {
+        return Err(bad_input(format!(
+            "{} was edited after the run started (sha256 {sha}, manifest records {}); a run is \
+             resumed, evaluated, exported or played only with the config it was trained with — \
+             restore the file (a command's --set overrides what it may change), or start a new \
+             run with `psc train`",
+            path.display(),
+            manifest.config_sha256
+        )));
+    }
+    String::from_utf8(bytes).map_err(|e| bad_input(format!("{}: not UTF-8: {e}", path.display())))
+}
+
+/// [`verified_config_text`] as the run's [`crate::config::Config`], with `overrides` applied.
+pub fn load_run_config(
+    run: &RunDir,
+    manifest: &crate::run_dir::RunManifest,
+    overrides: &[String],
+) -> anyhow::Result<crate::config::Config> {
+    let text = verified_config_text(run, manifest)?;
+    let path = run.config_resolved();
+    crate::config::Config::from_run_toml_str(&text, overrides)
+        .map_err(|e| bad_input(format!("in config file {}: {e:#}", path.display())))
+}
+
 /// `psc resume` of a student: its teacher copy must be the one the manifest records.
 pub fn verify_teacher_copy(run: &RunDir, record: &TeacherRecord) -> anyhow::Result<PathBuf> {
     let dir = run.teacher_dir();

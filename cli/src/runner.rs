@@ -102,19 +102,7 @@ impl ResumePoint {
                 crate::API_VERSION
             )));
         }
-        let cfg_text = crate::files::read(run.config_resolved()).map_err(|e| {
-            bad_input(format!("cannot read {}: {e}", run.config_resolved().display()))
-        })?;
-        let cfg_sha = checkpoint::sha256_bytes(&cfg_text);
-        if cfg_sha != manifest.config_sha256 {
-            return Err(bad_input(format!(
-                "{} was edited after the run started (sha256 {cfg_sha}, manifest records {}); \
-                 a resumed run must use the config it was trained with — restore the file, or \
-                 start a new run with `psc train`",
-                run.config_resolved().display(),
-                manifest.config_sha256
-            )));
-        }
+        checkpoint::verified_config_text(run, &manifest)?;
         let checkpoint = match &manifest.last_checkpoint {
             // A run killed after its first checkpoint dir was renamed into place but before the
             // manifest named it still says iteration 0: it starts over, as it would have (that

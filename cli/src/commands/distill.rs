@@ -71,17 +71,8 @@ pub fn check_teacher(dir: &Path, iteration: Option<u64>) -> anyhow::Result<Teach
             dir.display()
         )));
     }
-    let config_text = crate::files::read_to_string(run.config_resolved())
-        .map_err(|e| bad_input(format!("cannot read {}: {e}", run.config_resolved().display())))?;
-    let sha = checkpoint::sha256_bytes(config_text.as_bytes());
-    if sha != manifest.config_sha256 {
-        return Err(bad_input(format!(
-            "--teacher {}: its config.resolved.toml was edited after training (sha256 {sha}, the \
-             manifest records {})",
-            dir.display(),
-            manifest.config_sha256
-        )));
-    }
+    let config_text = checkpoint::verified_config_text(&run, &manifest)
+        .map_err(|e| bad_input(format!("--teacher {}: {e:#}", dir.display())))?;
     let config = Config::from_run_toml_str(&config_text, &[])
         .map_err(|e| bad_input(format!("--teacher {}: its config: {e:#}", dir.display())))?;
     if config.distill.is_some() {

@@ -97,7 +97,7 @@ pub fn prepare(args: &EvalArgs) -> anyhow::Result<EvalJob> {
             run.root().display()
         )));
     }
-    let cfg = Config::load_run(&run.config_resolved(), &args.set)?;
+    let cfg = crate::checkpoint::load_run_config(&run, &run_manifest, &args.set)?;
     let (iteration, dir, manifest, is_last) =
         resolve_checkpoint(&run, &run_manifest, args.source.checkpoint)?;
     check_checkpoint(&dir, iteration, &manifest)?;

@@ -95,7 +95,7 @@ pub fn prepare(args: &ExportArgs) -> anyhow::Result<ExportJob> {
             available(&run)
         )));
     }
-    let cfg = Config::load(&run.config_resolved(), &args.set)?;
+    let cfg = crate::checkpoint::load_run_config(&run, &manifest, &args.set)?;
     let (iteration, dir, ckpt, _) = resolve_checkpoint(&run, &manifest, args.source.checkpoint)?;
     check_checkpoint(&dir, iteration, &ckpt)?;
     Ok(ExportJob { run, cfg, iteration, checkpoint_dir: dir, manifest })

@@ -43,7 +43,7 @@ pub fn run(args: ModelArgs) -> anyhow::Result<ExitCode> {
             args.out.display()
         )));
     }
-    let cfg = Config::load_run(&run.config_resolved(), &[])?;
+    let cfg = crate::checkpoint::load_run_config(&run, &manifest, &[])?;
     let (iteration, dir, src, _) = resolve_checkpoint(&run, &manifest, args.checkpoint)?;
 
     let parent = args.out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));

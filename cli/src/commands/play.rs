@@ -148,7 +148,7 @@ fn check_target(
 pub fn prepare(args: &PlayArgs) -> anyhow::Result<PlayJob> {
     let (run, manifest) = args.source.open()?;
     check_runtime_overrides("play", &args.set)?;
-    let cfg = Config::load_run(&run.config_resolved(), &args.set)?;
+    let cfg = crate::checkpoint::load_run_config(&run, &manifest, &args.set)?;
     let command = parse_command(&args.command)?;
     if !(args.seconds.is_finite() && args.seconds > 0.0 && args.seconds <= MAX_SECONDS) {
         return Err(bad_input(format!(

@@ -7,7 +7,6 @@ use anyhow::Context as _;
 use std::process::ExitCode;
 
 use crate::backend::{self, PythonChoice};
-use crate::config::Config;
 use crate::run_dir::RunDir;
 use crate::runner::{self, ResumePoint, Trainer};
 
@@ -43,7 +42,7 @@ pub fn run(args: ResumeArgs) -> anyhow::Result<ExitCode> {
     // checkpoint, the logs, the Python env. Only then may `--checkpoint N` move later checkpoints
     // aside, or an interrupted fall-back be finished.
     let current = ResumePoint::load(&run)?; // reads only: the config's sha256, the last checkpoint
-    let cfg = Config::load_run(&run.config_resolved(), &[])?;
+    let cfg = crate::checkpoint::load_run_config(&run, &current.manifest, &[])?;
     let manifest = current.manifest.clone();
     if args.checkpoint.is_none() {
         let at = &current;

@@ -59,6 +59,16 @@ fn closed_pipe() -> Stdio {
     Stdio::from(unsafe { std::os::fd::OwnedFd::from_raw_fd(fds[1]) })
 }
 
+/// Every file under `d` with the sha256 of its bytes, the lock files left out (psc records its pid
+/// in them whenever it takes one) — to assert that a refused command wrote nothing.
+fn snapshot(d: &Path) -> std::collections::BTreeMap<std::path::PathBuf, String> {
+    common::files_under(d, None)
+        .into_iter()
+        .filter(|(p, _)| !p.file_name().is_some_and(|n| n.to_string_lossy().starts_with(".psc")))
+        .map(|(p, bytes)| (p, psc::checkpoint::sha256_bytes(&bytes)))
+        .collect()
+}
+
 fn mkfifo(path: &Path) {
     let c = std::ffi::CString::new(path.as_os_str().as_bytes()).expect("path");
     // SAFETY: mkfifo on a NUL-terminated path this test owns.
@@ -104,7 +114,7 @@ fn non_utf8_paths_are_exit_2_before_any_work() {
                 [methods.baseline]\n\"curriculum.method\" = \"baseline\"\n";
     std::fs::write(d.join("sw.toml"), spec).expect("spec");
     let bad = std::ffi::OsStr::from_bytes(b"out\xff").to_os_string();
-    let before = common::files_under(d, None);
+    let before = snapshot(d);
     let runs: [Vec<std::ffi::OsString>; 3] = [
         vec![
             "sweep".into(),
@@ -123,7 +133,7 @@ fn non_utf8_paths_are_exit_2_before_any_work() {
         let o = output_within(c, 60);
         assert_eq!(code(&o), 2, "{args:?}: {}", text(&o));
         assert!(text(&o).contains("not valid UTF-8"), "{}", text(&o));
-        assert_eq!(common::files_under(d, None), before, "{args:?} wrote something");
+        assert_eq!(snapshot(d), before, "{args:?} wrote something");
     }
     // The current directory.
     let cwd = d.join(std::ffi::OsStr::from_bytes(b"cwd\xff"));
@@ -134,11 +144,11 @@ fn non_utf8_paths_are_exit_2_before_any_work() {
     // A path the sweep derives from its spec: the base config, a symlink into that directory.
     std::fs::rename(d.join("cfg.toml"), cwd.join("cfg.toml")).expect("mv");
     std::os::unix::fs::symlink(cwd.join("cfg.toml"), d.join("cfg.toml")).expect("ln");
-    let before = common::files_under(d, None);
+    let before = snapshot(d);
     let o = output_within(fake_psc(d, &["sweep", "sw.toml", "--gpus", "none", "--out", "o"]), 60);
     assert_eq!(code(&o), 2, "{}", text(&o));
     assert!(text(&o).contains("base config") && text(&o).contains("UTF-8"), "{}", text(&o));
-    assert_eq!(common::files_under(d, None), before, "nothing written");
+    assert_eq!(snapshot(d), before, "nothing written");
 }
 
 /// A FIFO where a run file, a config or a spec belongs is refused at once (exit 2, naming it as a
@@ -205,4 +215,41 @@ fn a_fifo_where_a_run_file_belongs_is_refused_never_read() {
     let md = std::fs::read_to_string(d.join("rep/report.md")).unwrap_or_default();
     assert!(md.contains("FIFO"), "{}\n{md}", text(&o));
     assert!(!d.join("new").exists(), "nothing trained");
+}
+
+/// `psc eval` (and `resume`, `export`, `play`, `model`, `distill --teacher`) use a run only with the config it was trained
+/// with: an edited or cut-short `config.resolved.toml` is refused by its sha256 in the manifest,
+/// exit 2, nothing written — `psc eval` used to evaluate under whatever the file said, defaults
+/// filling what was cut. Its own `--set` of the keys it may change keeps working.
+#[test]
+fn eval_refuses_an_edited_or_incomplete_config_as_resume_does() {
+    let tmp = evaluated();
+    let d = tmp.path();
+    let args = ["eval", "run", "--out", "solver", "--set", "env.solver_iterations=3"];
+    let o = fake_psc(d, &[&args[..], &["--set", "env.ls_iterations=5"]].concat())
+        .output()
+        .expect("psc");
+    assert_eq!(code(&o), 0, "{}", text(&o));
+    let s = common::read_json(&d.join("solver/summary.json"));
+    assert_eq!(s["config"]["solver"], serde_json::json!({"iterations": 3, "ls_iterations": 5}));
+    let path = d.join("run/config.resolved.toml");
+    let original = std::fs::read_to_string(&path).expect("cfg");
+    let cut = original.find("[eval]").expect("[eval]");
+    for edited in
+        [original.replace("num_envs = 8\n", "num_envs = 16\n"), original[..cut].to_string()]
+    {
+        assert_ne!(edited, original);
+        std::fs::write(&path, &edited).expect("edit");
+        let before = snapshot(d);
+        // (`export` and `play` read it the same way, before they need the JAX pipeline.)
+        for args in [&["eval", "run", "--out", "e"][..], &["eval", "run"], &["resume", "run"]] {
+            let o = fake_psc(d, args).output().expect("psc");
+            assert_eq!(code(&o), 2, "psc {args:?}: {}", text(&o));
+            assert!(text(&o).contains("was edited after the run started"), "{}", text(&o));
+        }
+        assert_eq!(snapshot(d), before, "nothing written");
+    }
+    std::fs::write(&path, &original).expect("restore");
+    let o = fake_psc(d, &["eval", "run", "--out", "e"]).output().expect("psc");
+    assert_eq!(code(&o), 0, "{}", text(&o));
 }
