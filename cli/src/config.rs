@@ -826,14 +826,25 @@ fn edit_distance(a: &str, b: &str) -> usize {
     prev[b.len()]
 }
 
-/// Parse a `--set` value: as a TOML value if it is one (`3`, `0.5`, `true`, `[1, 2]`, `"x"`),
-/// else as a plain string (`plr`, `cpu`).
-pub fn parse_override_value(raw: &str) -> toml::Value {
+/// Parse a `--set` value: one TOML value (`3`, `0.5`, `true`, `[1, 2]`, `"x"`, `{a = 1}`), else
+/// the text as a plain string (`plr`, `cpu`, `/tmp/x y`). A TOML value with more text after it
+/// (`3 x`, `true false`, `"a" b`, `3 # c`) is an error, never read as a string or as its first part.
+pub fn parse_override_value(raw: &str) -> Result<toml::Value, String> {
     let raw = raw.trim();
-    match toml::from_str::<toml::Table>(&format!("v = {raw}")) {
-        Ok(mut t) => t.remove("v").unwrap_or_else(|| toml::Value::String(raw.to_string())),
-        Err(_) => toml::Value::String(raw.to_string()),
+    if let Ok(v) = raw.parse::<toml::Value>() {
+        return Ok(v);
     }
+    // A value, then more text: some head of it up to a blank or `#` is a whole TOML value.
+    let trailing = raw.char_indices().any(|(i, c)| {
+        (c.is_whitespace() || c == '#') && raw[..i].trim_end().parse::<toml::Value>().is_ok()
+    });
+    if trailing {
+        return Err(format!(
+            "`{raw}` is a value with more text after it; give one value, and quote a string \
+             that has spaces ('key=\"a b\"')"
+        ));
+    }
+    Ok(toml::Value::String(raw.to_string()))
 }
 
 /// Apply one `key=value` override to the value tree; the key must exist in the schema.
@@ -865,7 +876,18 @@ fn apply_override(value: &mut toml::Value, schema: &toml::Value, ov: &str) -> an
             }
         }
     }
-    let new_value = parse_override_value(raw);
+    let new_value =
+        parse_override_value(raw).map_err(|e| bad_input(format!("--set `{ov}`: {e}")))?;
+    // A whole section (`env.terrain={num_levels = 3}`) is merged key by key into what the file
+    // has, as that many `--set env.terrain.KEY=…` would be — never a replacement that drops the
+    // file's other keys of the section for their defaults. Anything but a table there is refused.
+    let section = node.is_table();
+    if section && !new_value.is_table() {
+        return Err(bad_input(format!(
+            "--set `{ov}`: `{key}` is a section; set one of its keys (`--set {key}.KEY=VALUE`) or \
+             give an inline table of them (`--set '{key}={{KEY = VALUE}}'`)"
+        )));
+    }
     // Walk the user's tree, creating the sections the file left out.
     let mut target = value;
     for part in &parts[..parts.len() - 1] {
@@ -881,7 +903,13 @@ fn apply_override(value: &mut toml::Value, schema: &toml::Value, ov: &str) -> an
     let table = target.as_table_mut().ok_or_else(|| {
         bad_input(format!("--set `{ov}`: the config file has a value where a section belongs"))
     })?;
-    table.insert(parts[parts.len() - 1].to_string(), new_value);
+    let last = parts[parts.len() - 1].to_string();
+    match table.get_mut(&last) {
+        Some(existing) if section && existing.is_table() => merge_into(existing, new_value),
+        _ => {
+            table.insert(last, new_value);
+        }
+    }
     Ok(())
 }
 
@@ -1424,6 +1452,51 @@ mod tests {
         assert_eq!(cfg.env.sim_dt, 0.01);
         assert_eq!(cfg.runtime.cache_dir, "/tmp/x y");
         assert_eq!(cfg.runtime.xla_flags, "--a=b");
+    }
+
+    /// `--set` of a whole section merges its keys into the file's section (it used to replace
+    /// the section, the file's other keys falling back to defaults without a word); anything but
+    /// a table there, and text after a value, are bad input.
+    #[test]
+    fn set_of_a_section_merges_and_text_after_a_value_is_refused() {
+        let file = "seed = 1\n[env.terrain]\nnum_levels = 3\nnum_types = 2\nmax_init_level = 1\n";
+        let cfg =
+            Config::from_toml_str_with_overrides(file, &["env.terrain={num_levels = 4}".into()])
+                .expect("merged");
+        let t = &cfg.env.terrain;
+        assert_eq!(
+            (t.num_levels, t.num_types, t.max_init_level),
+            (4, 2, 1),
+            "the file's keys stay"
+        );
+        let same = Config::from_toml_str_with_overrides(file, &["env.terrain.num_levels=4".into()])
+            .expect("one key");
+        assert_eq!(cfg.to_toml_string().expect("toml"), same.to_toml_string().expect("toml"));
+        // An unknown key inside the table is named.
+        let e = err_text(Config::from_toml_str_with_overrides(
+            file,
+            &["env.terrain={nope = 1}".into()],
+        ));
+        assert!(e.contains("env.terrain.nope"), "{e}");
+        for (ov, says) in [
+            ("env.terrain=3", "is a section"),
+            ("seed=3 x", "more text after it"),
+            ("run.iterations=3 4", "more text after it"),
+            ("curriculum.method=\"psc\" lp", "more text after it"),
+            ("env.terrain.proportions=[1, 0, 0, 0, 0, 0] x", "more text after it"),
+            ("seed=3 # three", "more text after it"),
+            ("runtime.cache_dir=true false", "more text after it"),
+        ] {
+            let r = Config::from_toml_str_with_overrides(file, &[ov.into()]);
+            let e = r.as_ref().map(|_| ()).expect_err(ov);
+            assert_eq!(crate::error::exit_code_for(e), crate::error::EXIT_BAD_INPUT, "{ov}");
+            assert!(err_text(r).contains(says), "{ov}");
+        }
+        // Bare words and quoted strings stay strings; TOML values stay values.
+        assert_eq!(parse_override_value("plr"), Ok(toml::Value::String("plr".into())));
+        assert_eq!(parse_override_value("/tmp/x y"), Ok(toml::Value::String("/tmp/x y".into())));
+        assert_eq!(parse_override_value("\"a b\""), Ok(toml::Value::String("a b".into())));
+        assert_eq!(parse_override_value(" 3 "), Ok(toml::Value::Integer(3)));
     }
 
     #[test]

@@ -152,10 +152,35 @@ pub fn same_value(a: &toml::Value, b: &toml::Value) -> bool {
     }
 }
 
+/// Whether the resolved value `have` holds what an override `want` sets: [`same_value`], and for a
+/// table (`--set 'env.terrain={num_levels = 3}'`, merged key by key) each of its keys.
+pub fn holds(have: &toml::Value, want: &toml::Value) -> bool {
+    match (have, want) {
+        (toml::Value::Table(h), toml::Value::Table(w)) => {
+            w.iter().all(|(k, wv)| h.get(k).is_some_and(|hv| holds(hv, wv)))
+        }
+        _ => same_value(have, want),
+    }
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+
+    /// A run made with `--set 'env.terrain={num_levels = 4}'` holds that override (its terrain
+    /// has more keys): a re-run of the same sweep is not a conflict; another value is.
+    #[test]
+    fn a_section_override_holds_key_by_key() {
+        let have: toml::Value = toml::from_str::<toml::Table>("num_levels = 4\nnum_types = 2\n")
+            .map(toml::Value::Table)
+            .unwrap();
+        let want = |t: &str| toml::Value::Table(toml::from_str::<toml::Table>(t).unwrap());
+        assert!(holds(&have, &want("num_levels = 4")));
+        assert!(!holds(&have, &want("num_levels = 5")));
+        assert!(!holds(&have, &want("nope = 1")));
+        assert!(holds(&toml::Value::Float(1.0), &toml::Value::Integer(1)));
+    }
 
     #[test]
     fn runs_are_indexed_condition_major_and_take_their_iterations_from_the_overrides() {

@@ -51,7 +51,7 @@ impl Override {
         let key = key.trim();
         validate_key(key).map_err(|e| bad_input(format!("--set {arg:?}: {e}")))?;
         let raw = raw.trim();
-        let value = parse_value(raw);
+        let value = parse_value(raw).map_err(|e| bad_input(format!("--set {arg:?}: {e}")))?;
         Ok(Override { key: key.to_string(), value })
     }
 
@@ -64,7 +64,7 @@ impl Override {
 
 /// Read a `--set` value: a TOML value if it parses as one, else the bare string (the rule of
 /// `psc train --set`, [`crate::config::parse_override_value`]).
-pub fn parse_value(raw: &str) -> toml::Value {
+pub fn parse_value(raw: &str) -> Result<toml::Value, String> {
     crate::config::parse_override_value(raw)
 }
 
@@ -73,7 +73,7 @@ pub fn value_to_arg(v: &toml::Value) -> String {
     match v {
         toml::Value::String(s) => {
             // Bare when reading it back gives the same string; quoted otherwise ("13", "true").
-            if !s.is_empty() && parse_value(s) == toml::Value::String(s.clone()) {
+            if !s.is_empty() && parse_value(s) == Ok(toml::Value::String(s.clone())) {
                 s.clone()
             } else {
                 toml_inline(v)

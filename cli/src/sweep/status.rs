@@ -216,7 +216,7 @@ fn first_conflict(run: &PlannedRun) -> Option<String> {
             continue;
         }
         match lookup(&resolved, &o.key) {
-            Some(v) if same_value(v, &o.value) => {}
+            Some(v) if crate::sweep::plan::holds(v, &o.value) => {}
             Some(v) => {
                 return Some(format!(
                     "its config has {} = {}, the sweep asks for {}",
