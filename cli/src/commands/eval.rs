@@ -63,7 +63,15 @@ pub struct EvalJob {
 pub fn run(args: EvalArgs) -> anyhow::Result<ExitCode> {
     let kind = BackendKind::from_env()?;
     let job = prepare(&args)?;
-    let _lock = crate::run_dir::lock(job.run.root(), "eval")?;
+    // The lock guards what is written: RUN_DIR/eval/ (RUN_DIR/.psc.eval.lock), or `--out DIR`
+    // (DIR/.psc.eval.lock) — never the run dir then, which may be a read-only shipped model.
+    let _lock = match &args.out {
+        None => crate::run_dir::lock(job.run.root(), "eval")?,
+        Some(out) => {
+            crate::run_dir::create_out_dir(out)?;
+            crate::run_dir::lock(out, "eval")?
+        }
+    };
     let summary = match kind {
         BackendKind::Python => evaluate_python(&job, args.source.venv())?,
         BackendKind::Fake => crate::backend::fake_eval::evaluate(&fake_eval::EvalInput {

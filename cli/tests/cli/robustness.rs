@@ -253,3 +253,39 @@ fn eval_refuses_an_edited_or_incomplete_config_as_resume_does() {
     let o = fake_psc(d, &["eval", "run", "--out", "e"]).output().expect("psc");
     assert_eq!(code(&o), 0, "{}", text(&o));
 }
+
+/// A shipped model copied read-only (`chmod -R a-w`) is evaluated with `--out` elsewhere, and
+/// nothing in it changes — no lock file either: `psc eval` used to take its lock in the model dir
+/// (EACCES for a user without write permission there). The lock now guards what is written: the
+/// `--out` dir.
+#[test]
+fn a_read_only_shipped_model_is_evaluated_with_out_elsewhere() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let model = tmp.path().join("model");
+    let src = common::repo_root().join("models/psc_anymal_d_seed13_it3000");
+    let copy = Command::new("cp").arg("-r").arg(&src).arg(&model).status().expect("cp");
+    assert!(copy.success());
+    let listing = |d: &Path| -> Vec<String> {
+        let out =
+            Command::new("find").arg(d).arg("-printf").arg("%P %m %s\n").output().expect("find");
+        let mut lines: Vec<String> =
+            String::from_utf8_lossy(&out.stdout).lines().map(String::from).collect();
+        lines.sort();
+        lines
+    };
+    let chmod = |mode: &str| {
+        assert!(
+            Command::new("chmod").args(["-R", mode]).arg(&model).status().expect("chmod").success()
+        );
+    };
+    chmod("a-w");
+    let before = (listing(&model), common::files_under(&model, None));
+    let o = fake_psc(tmp.path(), &["eval", "--model", "model", "--out", "elsewhere"])
+        .output()
+        .expect("psc");
+    let after = (listing(&model), common::files_under(&model, None));
+    chmod("u+w");
+    assert_eq!(code(&o), 0, "{}", text(&o));
+    assert!(tmp.path().join("elsewhere/summary.json").is_file());
+    assert_eq!(after, before, "the model dir is left exactly as it was");
+}
