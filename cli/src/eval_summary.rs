@@ -42,6 +42,9 @@ pub struct DiagnosticSpec {
     pub short: String,
     /// Decimals `psc report` prints.
     pub decimals: usize,
+    /// The lowest and highest value a defined metric can take (`None`: unbounded): Spearman's ρ in
+    /// [−1, 1], an AUPRC gain (AP − prevalence) in [−1, 1], a lift ≥ 0.
+    pub range: [Option<f64>; 2],
 }
 
 #[derive(Debug, Deserialize)]
@@ -400,6 +403,44 @@ pub struct Metric {
 impl Metric {
     pub fn value(x: f64) -> Metric {
         Metric { value: Some(x), ..Metric::default() }
+    }
+}
+
+/// The [`ProtocolConfig`] an evaluation of `cfg` records (the fake evaluation writes it; `psc
+/// report` compares a summary's with its run's).
+pub fn protocol_config(cfg: &crate::config::Config) -> ProtocolConfig {
+    let ev = &cfg.eval;
+    ProtocolConfig {
+        seed: cfg.seed,
+        method: cfg.curriculum.method.name().to_string(),
+        eval: ProtocolEval {
+            num_envs: ev.num_envs as u64,
+            steps: ev.steps,
+            timeout_s: ev.timeout_s,
+            seed: ev.seed,
+            noise_multiplier: ev.noise_multiplier,
+            clean_noise_scale: ev.clean_noise_scale,
+            nominal_noise_scale: cfg.env.noise_scale,
+            occupancy: ev.occupancy.clone(),
+            horizon: ev.horizon,
+            commands: ev.commands.clone(),
+            pushes: Some(ev.pushes),
+        },
+        terrain: ProtocolTerrain {
+            num_levels: cfg.env.terrain.num_levels as u64,
+            num_types: cfg.env.terrain.num_types as u64,
+            seed: cfg.env.terrain.seed,
+        },
+        control_dt: cfg.env.sim_dt * f64::from(cfg.env.decimation),
+        safety_discount: cfg.env.safety.discount,
+        safety_critic: ProtocolCritic {
+            num_quantiles: u64::from(cfg.safety_critic.num_quantiles),
+            alpha: cfg.safety_critic.alpha,
+        },
+        solver: Some(ProtocolSolver {
+            iterations: u64::from(cfg.env.solver_iterations),
+            ls_iterations: u64::from(cfg.env.ls_iterations),
+        }),
     }
 }
 

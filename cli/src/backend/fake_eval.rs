@@ -21,8 +21,7 @@ use crate::checkpoint::CheckpointManifest;
 use crate::config::Config;
 use crate::eval_summary::{
     CheckpointRef, ConditionResult, Diagnostics, EvalSummary, Metric, PooledDiagnostics,
-    ProtocolConfig, ProtocolCritic, ProtocolEval, ProtocolSolver, ProtocolTerrain, SUMMARY_VERSION,
-    conditions_csv_columns, diagnostic_names, diagnostics_csv_columns,
+    SUMMARY_VERSION, conditions_csv_columns, diagnostic_names, diagnostics_csv_columns,
 };
 use crate::run_dir::write_atomic;
 
@@ -132,7 +131,7 @@ fn fake_summary(job: &EvalInput<'_>) -> anyhow::Result<EvalSummary> {
             iteration: Some(job.manifest.iteration),
             env_steps: Some(job.manifest.env_steps),
         },
-        config: protocol_config(cfg),
+        config: crate::eval_summary::protocol_config(cfg),
         mean_success_pct: (!pcts.is_empty()).then(|| pcts.iter().sum::<f64>() / pcts.len() as f64),
         diagnostics: (!clean.is_empty()).then(|| PooledDiagnostics {
             clean_pooled: fake_diagnostics(&|what| unit(&key("clean_pooled", what))),
@@ -141,42 +140,6 @@ fn fake_summary(job: &EvalInput<'_>) -> anyhow::Result<EvalSummary> {
         conditions,
         seconds,
     })
-}
-
-fn protocol_config(cfg: &Config) -> ProtocolConfig {
-    let ev = &cfg.eval;
-    ProtocolConfig {
-        seed: cfg.seed,
-        method: cfg.curriculum.method.name().to_string(),
-        eval: ProtocolEval {
-            num_envs: ev.num_envs as u64,
-            steps: ev.steps,
-            timeout_s: ev.timeout_s,
-            seed: ev.seed,
-            noise_multiplier: ev.noise_multiplier,
-            clean_noise_scale: ev.clean_noise_scale,
-            nominal_noise_scale: cfg.env.noise_scale,
-            occupancy: ev.occupancy.clone(),
-            horizon: ev.horizon,
-            commands: ev.commands.clone(),
-            pushes: Some(ev.pushes),
-        },
-        terrain: ProtocolTerrain {
-            num_levels: cfg.env.terrain.num_levels as u64,
-            num_types: cfg.env.terrain.num_types as u64,
-            seed: cfg.env.terrain.seed,
-        },
-        control_dt: cfg.env.sim_dt * f64::from(cfg.env.decimation),
-        safety_discount: cfg.env.safety.discount,
-        safety_critic: ProtocolCritic {
-            num_quantiles: u64::from(cfg.safety_critic.num_quantiles),
-            alpha: cfg.safety_critic.alpha,
-        },
-        solver: Some(ProtocolSolver {
-            iterations: u64::from(cfg.env.solver_iterations),
-            ls_iterations: u64::from(cfg.env.ls_iterations),
-        }),
-    }
 }
 
 /// The fake's value of each diagnostic: (name, label of its random draw, lowest value, span).

@@ -368,8 +368,10 @@ impl Cohort {
                             eval.conditions.iter().map(|(_, c)| (b.counts)(c, i)).collect();
                         let Some(counts) = counts else { continue };
                         let (e, f) = counts.iter().fold((0, 0), |a, c| (a.0 + c.0, a.1 + c.1));
-                        if e > 0 {
-                            pcts.push(100.0 * (e - f) as f64 / e as f64);
+                        // `psc report` tables only consistent summaries (runs::inconsistency: no
+                        // row has more failures than episodes); never an underflow regardless.
+                        if let Some(ok) = e.checked_sub(f).filter(|_| e > 0) {
+                            pcts.push(100.0 * ok as f64 / e as f64);
                         }
                         eps += e;
                         fails += f;

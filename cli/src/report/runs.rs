@@ -68,21 +68,34 @@ fn read_eval(dir: &Path) -> (Option<EvalSummary>, Option<String>) {
         Err(e) => (None, Some(format!("eval/summary.json: {e}"))),
         Ok(t) => match EvalSummary::from_json_str(&t) {
             // Numbers that contradict one another are stated, never tabled (or bolded as best).
-            Ok(s) => match inconsistency(&s) {
-                None => (Some(s), None),
-                Some(why) => (None, Some(format!("eval/summary.json is inconsistent: {why}"))),
+            Ok(s) => match (inconsistency(&s), not_its_own(dir, &s)) {
+                (None, None) => (Some(s), None),
+                (Some(why), _) => (None, Some(format!("eval/summary.json is inconsistent: {why}"))),
+                // A summary copied from another run: its numbers are not this run's.
+                (None, Some(why)) => {
+                    (None, Some(format!("eval/summary.json is not this run's: {why}")))
+                }
             },
             Err(e) => (None, Some(format!("eval/summary.json is unreadable: {e:#}"))),
         },
     }
 }
 
-/// Where an evaluation summary's numbers contradict one another (None: they agree): per
-/// condition `successes + failures = episodes`, `success_pct` = 100 · successes / episodes (absent
-/// exactly when there are no episodes) within 0–100, and `mean_success_pct` within 0–100.
+/// Where an evaluation summary's numbers contradict one another or leave their range (None: they
+/// agree): per condition `successes + failures = episodes`, `success_pct` = 100 · successes /
+/// episodes (absent exactly when there are no episodes) within 0–100, `mean_success_pct` within
+/// 0–100; in each breakdown (per level, sub-terrain kind, command) no row with more failures than
+/// episodes (or successes + failures ≠ episodes where it counts both); every critic diagnostic
+/// within its registry range (Spearman in [−1, 1], …) and its prevalence and AP within [0, 1].
 pub fn inconsistency(s: &EvalSummary) -> Option<String> {
     let in_range = |p: f64| p.is_finite() && (0.0..=100.0).contains(&p);
     for (name, c) in &s.conditions {
+        if let Some(why) = breakdown_problem(c) {
+            return Some(format!("condition {name}: {why}"));
+        }
+        if let Some(why) = c.diagnostics.as_ref().and_then(diagnostics_problem) {
+            return Some(format!("condition {name}: {why}"));
+        }
         if c.successes.checked_add(c.failures) != Some(c.episodes) {
             return Some(format!(
                 "condition {name}: {} successes + {} failures ≠ {} episodes",
@@ -112,7 +125,163 @@ pub fn inconsistency(s: &EvalSummary) -> Option<String> {
     {
         return Some(format!("mean_success_pct {m} is outside 0–100"));
     }
+    if let Some(why) = s.diagnostics.as_ref().and_then(|d| diagnostics_problem(&d.clean_pooled)) {
+        return Some(format!("clean_pooled: {why}"));
+    }
     None
+}
+
+/// A breakdown row with more failures (or successes) than episodes, or a level's success rate
+/// outside 0–100.
+fn breakdown_problem(c: &crate::eval_summary::ConditionResult) -> Option<String> {
+    // Per breakdown: its rows as (label, episodes, failures, successes where it has them).
+    type Rows = Vec<(String, u64, u64, Option<u64>)>;
+    let mut tables: Vec<(&str, Rows)> = Vec::new();
+    if let Some(f) = &c.failures_by_level {
+        if f.len() != c.episodes_by_level.len() {
+            return Some(format!(
+                "failures_by_level has {} levels, episodes_by_level {}",
+                f.len(),
+                c.episodes_by_level.len()
+            ));
+        }
+        let rows = c.episodes_by_level.iter().zip(f);
+        tables.push((
+            "level",
+            rows.enumerate().map(|(i, (&e, &f))| (i.to_string(), e, f, None)).collect(),
+        ));
+    }
+    if let Some(t) = &c.by_type {
+        tables.push((
+            "type",
+            t.iter().map(|t| (t.kind.clone(), t.episodes, t.failures, Some(t.successes))).collect(),
+        ));
+    }
+    if let Some(t) = &c.by_command {
+        let rows = t
+            .iter()
+            .map(|t| (format!("{:?}", t.command), t.episodes, t.failures, Some(t.successes)));
+        tables.push(("command", rows.collect()));
+    }
+    for (what, rows) in tables {
+        for (row, e, f, s) in rows {
+            if f > e || s.is_some_and(|s| s.checked_add(f) != Some(e)) {
+                let s = s.map_or_else(String::new, |s| format!("{s} successes + "));
+                return Some(format!("{what} {row}: {s}{f} failures of {e} episodes"));
+            }
+        }
+    }
+    let bad_pct = c
+        .success_pct_by_level
+        .iter()
+        .flatten()
+        .find(|p| !(p.is_finite() && (0.0..=100.0).contains(*p)));
+    bad_pct.map(|p| format!("a level's success_pct {p} is outside 0–100"))
+}
+
+/// A defined diagnostic outside its registry range (or not finite), or a prevalence or AP outside
+/// [0, 1].
+fn diagnostics_problem(d: &crate::eval_summary::Diagnostics) -> Option<String> {
+    for spec in crate::eval_summary::diagnostics() {
+        let Some(m) = d.metric(&spec.name) else { continue };
+        let [lo, hi] = spec.range;
+        if let Some(v) = m.value
+            && !(v.is_finite() && lo.is_none_or(|lo| v >= lo) && hi.is_none_or(|hi| v <= hi))
+        {
+            let show =
+                |b: Option<f64>, inf: &str| b.map_or_else(|| inf.to_string(), |b| b.to_string());
+            return Some(format!(
+                "{} = {v} is outside its range [{}, {}]",
+                spec.name,
+                show(lo, "−∞"),
+                show(hi, "∞")
+            ));
+        }
+        for (what, x) in [("prevalence", m.prevalence), ("auprc", m.auprc)] {
+            if let Some(x) = x
+                && !(x.is_finite() && (0.0..=1.0).contains(&x))
+            {
+                return Some(format!("{} {what} {x} is outside [0, 1]", spec.name));
+            }
+        }
+    }
+    None
+}
+
+/// Why a parsed summary is not the run's own evaluation (None: it is, or the run dir has no psc
+/// manifest to check it against): of a checkpoint the run has, by the sha256 of that checkpoint's
+/// manifest (the file's, or the digest the run manifest records for its last checkpoint, whose
+/// files may be gone: results/ keeps none); and of the run's config — seed, method, terrain, control
+/// step, safety discount and critic (what `psc eval --set` cannot change). A shipped model's
+/// summary is its training run's (`psc model` copies it; the model's checkpoint is rewritten with
+/// the parameters only): for a model the checkpoint's iteration and env steps are compared.
+pub fn not_its_own(dir: &Path, s: &EvalSummary) -> Option<String> {
+    let manifest = crate::run_dir::psc_manifest(dir)?;
+    let rel = format!("checkpoints/{}", s.checkpoint_id);
+    if manifest.model {
+        if manifest.last_checkpoint.as_deref() != Some(rel.as_str())
+            || s.checkpoint.iteration.is_some_and(|i| i != manifest.iteration)
+            || s.checkpoint.env_steps.is_some_and(|e| e != manifest.env_steps)
+        {
+            return Some(format!(
+                "it evaluates {} ({} env steps), the model is {} ({} env steps)",
+                s.checkpoint_id,
+                s.checkpoint.env_steps.map_or_else(|| "?".into(), |e| e.to_string()),
+                manifest.last_checkpoint.as_deref().unwrap_or("no checkpoint"),
+                manifest.env_steps
+            ));
+        }
+    } else if let Some(got) = &s.checkpoint_manifest_sha256 {
+        let file = dir.join(&rel).join(crate::checkpoint::MANIFEST_FILE);
+        let want = match crate::files::read(&file) {
+            Ok(bytes) => Some(crate::checkpoint::sha256_bytes(&bytes)),
+            Err(_) if manifest.last_checkpoint.as_deref() == Some(rel.as_str()) => {
+                manifest.last_checkpoint_sha256.clone()
+            }
+            Err(_) => None,
+        };
+        match want {
+            None => {
+                return Some(format!(
+                    "it evaluates {}, a checkpoint this run does not have",
+                    s.checkpoint_id
+                ));
+            }
+            Some(want) if &want != got => {
+                return Some(format!(
+                    "it evaluates a checkpoint whose manifest has sha256 {got}; this run's {} has {want}",
+                    s.checkpoint_id
+                ));
+            }
+            Some(_) => {}
+        }
+    }
+    let text = crate::files::read_to_string(dir.join("config.resolved.toml")).ok()?;
+    let cfg = crate::config::Config::from_run_toml_str(&text, &[]).ok()?;
+    let want = crate::eval_summary::protocol_config(&cfg);
+    let have = &s.config;
+    let differs: Vec<&str> = [
+        ("seed", have.seed == want.seed),
+        ("method", have.method == want.method),
+        ("terrain", have.terrain == want.terrain),
+        ("control_dt", (have.control_dt - want.control_dt).abs() <= 1e-9),
+        ("safety_discount", (have.safety_discount - want.safety_discount).abs() <= 1e-12),
+        ("safety_critic", have.safety_critic == want.safety_critic),
+    ]
+    .into_iter()
+    .filter_map(|(k, same)| (!same).then_some(k))
+    .collect();
+    (!differs.is_empty()).then(|| {
+        format!(
+            "its config differs from the run's config.resolved.toml in {} (seed {} / method {} in \
+             the summary, {} / {} in the run)",
+            differs.join(", "),
+            have.seed,
+            have.method,
+            want.seed,
+            want.method
+        )
+    })
 }
 
 /// Warnings for runs of one label whose training configs differ (anything but `seed`, `[eval]`

@@ -289,3 +289,76 @@ fn a_read_only_shipped_model_is_evaluated_with_out_elsewhere() {
     assert!(tmp.path().join("elsewhere/summary.json").is_file());
     assert_eq!(after, before, "the model dir is left exactly as it was");
 }
+
+/// `psc report` tables a run's evaluation only if it is the run's own and its numbers hold: a
+/// summary copied from another run (same config: its checkpoint manifest's sha256 differs; another
+/// seed: its config differs), a diagnostic outside its range (a Spearman of 5.0 was tabled) and a
+/// breakdown with more failures than episodes (printed `699800609776538240.0 ± …`) are each stated
+/// as that run's problem in report.md, never tabled.
+#[test]
+fn report_states_a_foreign_or_impossible_summary_instead_of_tabling_it() {
+    let tmp = evaluated();
+    let d = tmp.path();
+    for (name, seed) in [("twin", "7"), ("other", "8")] {
+        for args in [
+            &["train", "--config", "cfg.toml", "--out", name, "--set", &format!("seed={seed}")][..],
+            &["eval", name],
+        ] {
+            let o = fake_psc(d, args).output().expect("psc");
+            assert_eq!(code(&o), 0, "{}", text(&o));
+        }
+    }
+    let own = std::fs::read_to_string(d.join("run/eval/summary.json")).expect("summary");
+    let report = |what: &str| -> String {
+        let o = fake_psc(d, &["report", "run", "--out", "rep"]).output().expect("psc");
+        let md = std::fs::read_to_string(d.join("rep/report.md")).unwrap_or_default();
+        assert!(md.contains("run"), "{what}: {}\n{md}", text(&o));
+        md
+    };
+    assert!(!report("own").contains("eval/summary.json is"), "the run's own summary is tabled");
+    let edit = |f: &dyn Fn(&mut serde_json::Value)| {
+        let mut v: serde_json::Value = serde_json::from_str(&own).expect("json");
+        f(&mut v);
+        std::fs::write(d.join("run/eval/summary.json"), v.to_string()).expect("write");
+    };
+    type Edit<'a> = Box<dyn Fn(&mut serde_json::Value) + 'a>;
+    let cases: [(&str, Edit, &str); 4] = [
+        (
+            "copied from a twin",
+            Box::new(|v| *v = common::read_json(&d.join("twin/eval/summary.json"))),
+            "not this run's",
+        ),
+        (
+            "copied from another seed",
+            Box::new(|v| {
+                *v = common::read_json(&d.join("other/eval/summary.json"));
+                // Even with this run's checkpoint digest, its config is another run's.
+                v["checkpoint_manifest_sha256"] = serde_json::from_str::<serde_json::Value>(&own)
+                    .expect("json")["checkpoint_manifest_sha256"]
+                    .clone();
+            }),
+            "differs from the run's config.resolved.toml in seed",
+        ),
+        (
+            "a Spearman of 5",
+            Box::new(|v| v["diagnostics"]["clean_pooled"]["spearman"]["value"] = 5.0.into()),
+            "spearman = 5 is outside its range [-1, 1]",
+        ),
+        (
+            "more failures than episodes in a level",
+            Box::new(|v| {
+                let c = &mut v["conditions"]["clean_v1"];
+                c["episodes_by_level"] = serde_json::json!([10, 5]);
+                c["success_pct_by_level"] = serde_json::json!([null, 100.0]);
+                c["failures_by_level"] = serde_json::json!([20, 0]);
+            }),
+            "level 0: 20 failures of 10 episodes",
+        ),
+    ];
+    for (what, change, says) in cases {
+        edit(&*change);
+        let md = report(what);
+        assert!(md.contains(says), "{what}: {md}");
+        assert!(!md.contains("699800609776538240"), "{what}: {md}");
+    }
+}
