@@ -44,12 +44,8 @@ pub struct RunLock {
     _file: std::fs::File,
 }
 
-/// Open `path` for locking — created if missing, never through a symlink (O_NOFOLLOW: a lock file
-/// that is a link would let psc truncate whatever it points to) — and `flock` it without waiting,
-/// exclusively or shared. `Ok(None)`: another process holds it in a conflicting mode. The OS
-/// releases the lock when the returned file is closed or the process ends, however it ends.
-pub fn try_flock(path: &Path, exclusive: bool) -> anyhow::Result<Option<std::fs::File>> {
-    use std::os::fd::AsRawFd;
+/// The lock file at `path` opened for [`try_flock`] / [`flock_wait`] (see there).
+fn open_lock(path: &Path) -> anyhow::Result<std::fs::File> {
     use std::os::unix::fs::OpenOptionsExt as _;
     let file = match std::fs::OpenOptions::new()
         .read(true)
@@ -79,6 +75,16 @@ pub fn try_flock(path: &Path, exclusive: bool) -> anyhow::Result<Option<std::fs:
             path.display()
         )));
     }
+    Ok(file)
+}
+
+/// Open `path` for locking — created if missing, never through a symlink (O_NOFOLLOW: a lock file
+/// that is a link would let psc truncate whatever it points to) — and `flock` it without waiting,
+/// exclusively or shared. `Ok(None)`: another process holds it in a conflicting mode. The OS
+/// releases the lock when the returned file is closed or the process ends, however it ends.
+pub fn try_flock(path: &Path, exclusive: bool) -> anyhow::Result<Option<std::fs::File>> {
+    use std::os::fd::AsRawFd;
+    let file = open_lock(path)?;
     let mode = if exclusive { libc::LOCK_EX } else { libc::LOCK_SH };
     // SAFETY: flock on a file descriptor this function owns.
     if unsafe { libc::flock(file.as_raw_fd(), mode | libc::LOCK_NB) } != 0 {
@@ -89,6 +95,20 @@ pub fn try_flock(path: &Path, exclusive: bool) -> anyhow::Result<Option<std::fs:
         return Err(anyhow::Error::new(err).context(format!("locking {}", path.display())));
     }
     Ok(Some(file))
+}
+
+/// [`try_flock`] exclusively, waiting for the holder (for a lock held a moment: a sweep's claim).
+pub fn flock_wait(path: &Path) -> anyhow::Result<std::fs::File> {
+    use std::os::fd::AsRawFd;
+    let file = open_lock(path)?;
+    // SAFETY: flock on a descriptor this function owns; EINTR (a signal) is tried again.
+    while unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX) } != 0 {
+        let err = std::io::Error::last_os_error();
+        if err.kind() != std::io::ErrorKind::Interrupted {
+            return Err(anyhow::Error::new(err).context(format!("locking {}", path.display())));
+        }
+    }
+    Ok(file)
 }
 
 /// The holder line a lock file records (`pid N (command)`), or "pid unknown".

@@ -66,10 +66,12 @@ pub fn run(opts: &SweepOptions, figures: &dyn FigureRenderer) -> anyhow::Result<
         printer.result(&plan_table(&plan));
         return Ok(ExitCode::from(EXIT_OK));
     }
-    // A cohort has one config: an existing run trained under another one refuses the whole
-    // invocation, before its first write (no new run joins a mixed cohort).
-    refuse_mixed_cohort(&plan)?;
+    // A cohort has one config: an existing run trained under another one, or a run another
+    // invocation already claimed under another one, refuses the whole invocation before its first
+    // run (no new run joins a mixed cohort) — checked and claimed atomically ([`claim_cohort`]),
+    // once the sweep dir's writer lock is held (a refused invocation writes nothing).
     if opts.slurm {
+        claim_cohort(&plan)?;
         return run_slurm(&plan, &program, &opts.out, &printer);
     }
 
@@ -91,7 +93,7 @@ pub fn run(opts: &SweepOptions, figures: &dyn FigureRenderer) -> anyhow::Result<
         }
         std::fs::create_dir_all(&plan.sweep_dir)
             .with_context(|| format!("cannot create {}", plan.sweep_dir.display()))?;
-        let _lock = SweepLock::acquire(&plan.sweep_dir, false)?;
+        let _lock = SweepLock::acquire_checked(&plan.sweep_dir, false, || claim_cohort(&plan))?;
         let slots = devices::make_slots(&gpus, Some(1), &devices::allowed_cpus());
         let stop = schedule::install_stop_flag()?;
         let outcome = schedule::execute(&program, &plan, &[i], &slots, &mut printer, &stop);
@@ -101,7 +103,7 @@ pub fn run(opts: &SweepOptions, figures: &dyn FigureRenderer) -> anyhow::Result<
 
     std::fs::create_dir_all(&plan.sweep_dir)
         .with_context(|| format!("cannot create {}", plan.sweep_dir.display()))?;
-    let _lock = SweepLock::acquire(&plan.sweep_dir, true)?;
+    let _lock = SweepLock::acquire_checked(&plan.sweep_dir, true, || claim_cohort(&plan))?;
     let slots = devices::make_slots(&gpus, opts.jobs, &devices::allowed_cpus());
     printer.status(&format!(
         "sweep {}: {} runs in {} on {}",
@@ -160,6 +162,87 @@ fn check_utf8_paths(plan: &SweepPlan, program: &Path) -> anyhow::Result<()> {
             p.display()
         ))),
     }
+}
+
+/// The record of the configs a sweep dir's runs were claimed with: `SWEEP_DIR/.sweep.cohort.json`,
+/// `{"runs": {"<label>/seed_<s>": "<resolved config TOML>"}}`.
+pub const COHORT_FILE: &str = ".sweep.cohort.json";
+/// Held (exclusively, briefly) while an invocation checks and claims its runs' configs.
+pub const CLAIM_LOCK_FILE: &str = ".sweep.claim.lock";
+
+/// Check and claim this invocation's configs, atomically: under the sweep dir's claim lock (taken
+/// by every local sweep, `--only-index` task and `--slurm` submission, waiting for one another),
+/// refuse (bad input) when an existing run dir holds another config ([`refuse_mixed_cohort`]) or
+/// when [`COHORT_FILE`] records another config for a run of the plan; otherwise record the configs
+/// of the plan's runs not yet recorded. Two `--only-index` tasks of different `--set` started
+/// together on a fresh sweep dir both passed the run-dir check (neither run dir existed yet);
+/// now the second finds the first's record. A run's record stays when its dir is removed: another
+/// cohort in the same place needs another `--out` (or the record removed by hand).
+fn claim_cohort(plan: &SweepPlan) -> anyhow::Result<()> {
+    std::fs::create_dir_all(&plan.sweep_dir)
+        .with_context(|| format!("cannot create {}", plan.sweep_dir.display()))?;
+    let _claim = crate::run_dir::flock_wait(&plan.sweep_dir.join(CLAIM_LOCK_FILE))?;
+    refuse_mixed_cohort(plan)?;
+    let path = plan.sweep_dir.join(COHORT_FILE);
+    let mut record: serde_json::Map<String, serde_json::Value> =
+        match crate::files::read_to_string(&path) {
+            Ok(text) => serde_json::from_str::<serde_json::Value>(&text)
+                .ok()
+                .and_then(|v| v.get("runs").and_then(|r| r.as_object()).cloned())
+                .ok_or_else(|| {
+                    bad_input(format!(
+                        "{} is not psc's record of this sweep's configs; restore or remove it",
+                        path.display()
+                    ))
+                })?,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => serde_json::Map::new(),
+            Err(e) => return Err(bad_input(format!("cannot read {}: {e}", path.display()))),
+        };
+    let mut conflicts = Vec::new();
+    let mut added = false;
+    for r in &plan.runs {
+        match record.get(&r.name()).and_then(|v| v.as_str()) {
+            Some(claimed) => {
+                let (Ok(have), Ok(want)) =
+                    (claimed.parse::<toml::Table>(), r.resolved_config.parse::<toml::Table>())
+                else {
+                    conflicts.push(format!("{}: its recorded config does not parse", r.name()));
+                    continue;
+                };
+                let mut keys = Vec::new();
+                status::differences(&have, &want, "", &mut keys);
+                if !keys.is_empty() {
+                    conflicts.push(format!(
+                        "{}: claimed by an earlier invocation under another config; differing \
+                         keys: {}",
+                        r.name(),
+                        keys.join(", ")
+                    ));
+                }
+            }
+            None => {
+                record.insert(r.name(), serde_json::Value::String(r.resolved_config.clone()));
+                added = true;
+            }
+        }
+    }
+    if !conflicts.is_empty() {
+        return Err(bad_input(format!(
+            "sweep {}: {} of its {} runs were claimed (recorded in {}) under another config than \
+             this invocation resolves; a cohort has one config, so nothing is run — re-run with \
+             the base config and --set they were claimed with, or use another --out:\n  {}",
+            plan.spec.name,
+            conflicts.len(),
+            plan.runs.len(),
+            path.display(),
+            conflicts.join("\n  ")
+        )));
+    }
+    if added {
+        let text = serde_json::to_string_pretty(&serde_json::json!({ "runs": record }))?;
+        crate::run_dir::write_atomic(&path, format!("{text}\n").as_bytes())?;
+    }
+    Ok(())
 }
 
 /// Bad input when any existing run dir of the plan holds a config other than the one this
@@ -358,6 +441,16 @@ impl SweepLock {
     /// Take the sweep dir's lock (`exclusive` for a whole sweep, shared for `--only-index`), or
     /// bad input naming who holds it.
     pub fn acquire(sweep_dir: &Path, exclusive: bool) -> anyhow::Result<SweepLock> {
+        Self::acquire_checked(sweep_dir, exclusive, || Ok(()))
+    }
+
+    /// [`SweepLock::acquire`], then `check` with the lock held and before the lock file records
+    /// its holder: a refused invocation (by the lock or by `check`) writes nothing.
+    pub fn acquire_checked(
+        sweep_dir: &Path,
+        exclusive: bool,
+        check: impl FnOnce() -> anyhow::Result<()>,
+    ) -> anyhow::Result<SweepLock> {
         use std::io::Write as _;
         let path = sweep_dir.join(SWEEP_LOCK_FILE);
         let Some(mut file) = crate::run_dir::try_flock(&path, exclusive)? else {
@@ -377,6 +470,7 @@ impl SweepLock {
                 )
             }));
         };
+        check()?;
         if exclusive {
             file.set_len(0)?;
             writeln!(file, "pid {} (sweep)", std::process::id())?;

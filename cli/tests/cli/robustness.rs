@@ -362,3 +362,49 @@ fn report_states_a_foreign_or_impossible_summary_instead_of_tabling_it() {
         assert!(!md.contains("699800609776538240"), "{what}: {md}");
     }
 }
+
+/// Two `psc sweep --only-index` tasks with different `--set`, started together on a fresh sweep
+/// dir: exactly one passes the one-config check, the other is refused (exit 2) — both used to pass
+/// (neither run dir existed yet when each looked), mixing two configs in one cohort. The claim is
+/// recorded, so a task whose sibling's run dir does not exist yet is refused as well.
+#[test]
+fn only_index_tasks_of_different_configs_cannot_both_claim_a_fresh_sweep() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let d = tmp.path();
+    std::fs::write(d.join("cfg.toml"), fake_config(2, 1)).expect("cfg");
+    std::fs::write(
+        d.join("sw.toml"),
+        "name = \"race\"\nbase = \"cfg.toml\"\nseeds = [1, 2]\n\
+         [methods.baseline]\n\"curriculum.method\" = \"baseline\"\n",
+    )
+    .expect("spec");
+    let task = |out: &str, index: &str, iterations: &str| {
+        let mut c =
+            fake_psc(d, &["sweep", "sw.toml", "--gpus", "none", "--no-report", "--out", out]);
+        c.args(["--only-index", index, "--set", &format!("run.iterations={iterations}")]);
+        c.stdout(Stdio::piped()).stderr(Stdio::piped());
+        c
+    };
+    for round in 0..4 {
+        let out = format!("out{round}");
+        let a = task(&out, "0", "2").spawn().expect("spawn");
+        let b = task(&out, "1", "3").spawn().expect("spawn");
+        let (a, b) = (a.wait_with_output().expect("a"), b.wait_with_output().expect("b"));
+        let mut codes = [code(&a), code(&b)];
+        codes.sort();
+        assert_eq!(codes, [0, 2], "round {round}:\n{}\n{}", text(&a), text(&b));
+        let refused = if code(&a) == 2 { &a } else { &b };
+        assert!(text(refused).contains("another config"), "{}", text(refused));
+    }
+    // Deterministic: the first task's run dir is gone (as if not created yet); its claim is not.
+    let a = task("det", "0", "2").output().expect("a");
+    assert_eq!(code(&a), 0, "{}", text(&a));
+    std::fs::remove_dir_all(d.join("det/race/baseline/seed_1")).expect("rm");
+    let b = task("det", "1", "3").output().expect("b");
+    assert_eq!(code(&b), 2, "{}", text(&b));
+    assert!(text(&b).contains("run.iterations"), "{}", text(&b));
+    assert!(!d.join("det/race/baseline/seed_2").exists(), "nothing run");
+    // The same config is no conflict: the second task of the first one's --set runs.
+    let c = task("det", "1", "2").output().expect("c");
+    assert_eq!(code(&c), 0, "{}", text(&c));
+}
