@@ -574,7 +574,7 @@ impl Config {
     /// Load a run directory's `config.resolved.toml` (train/resume/eval/play/model/info/distill's
     /// teacher): as [`Config::load`], with the [`legacy_defaults`] of keys it predates filled in.
     pub fn load_run(path: &Path, overrides: &[String]) -> anyhow::Result<Config> {
-        let text = read_user_file(path)
+        let text = crate::files::read_to_string(path)
             .map_err(|e| bad_input(format!("cannot read config file {}: {e}", path.display())))?;
         Self::from_run_toml_str(&text, overrides)
             .with_context(|| format!("in config file {}", path.display()))
@@ -593,7 +593,7 @@ impl Config {
     /// Load `path`, apply `--set` overrides (`key=value`, dotted keys), check and type it.
     /// Every failure is a [`crate::error::BadInput`] naming the file and the offending key.
     pub fn load(path: &Path, overrides: &[String]) -> anyhow::Result<Config> {
-        let text = read_user_file(path)
+        let text = crate::files::read_to_string(path)
             .map_err(|e| bad_input(format!("cannot read config file {}: {e}", path.display())))?;
         Self::from_toml_str_with_overrides(&text, overrides)
             .with_context(|| format!("in config file {}", path.display()))
@@ -604,7 +604,7 @@ impl Config {
     /// distillation file `path` laid over it key by key (its keys win), then the `--set` overrides.
     /// The file must have a `[distill]` section. Errors are bad input.
     pub fn load_over(base: &str, path: &Path, overrides: &[String]) -> anyhow::Result<Config> {
-        let text = read_user_file(path)
+        let text = crate::files::read_to_string(path)
             .map_err(|e| bad_input(format!("cannot read config file {}: {e}", path.display())))?;
         let parse = |t: &str, what: &str| -> anyhow::Result<toml::Table> {
             toml::from_str(t).map_err(|e| bad_input(format!("{what}: invalid TOML: {e}")))
@@ -837,14 +837,25 @@ fn edit_distance(a: &str, b: &str) -> usize {
     prev[b.len()]
 }
 
-/// Parse a `--set` value: as a TOML value if it is one (`3`, `0.5`, `true`, `[1, 2]`, `"x"`),
-/// else as a plain string (`plr`, `cpu`).
-pub fn parse_override_value(raw: &str) -> toml::Value {
+/// Parse a `--set` value: one TOML value (`3`, `0.5`, `true`, `[1, 2]`, `"x"`, `{a = 1}`), else
+/// the text as a plain string (`plr`, `cpu`, `/tmp/x y`). A TOML value with more text after it
+/// (`3 x`, `true false`, `"a" b`, `3 # c`) is an error, never read as a string or as its first part.
+pub fn parse_override_value(raw: &str) -> Result<toml::Value, String> {
     let raw = raw.trim();
-    match toml::from_str::<toml::Table>(&format!("v = {raw}")) {
-        Ok(mut t) => t.remove("v").unwrap_or_else(|| toml::Value::String(raw.to_string())),
-        Err(_) => toml::Value::String(raw.to_string()),
+    if let Ok(v) = raw.parse::<toml::Value>() {
+        return Ok(v);
     }
+    // A value, then more text: some head of it up to a blank or `#` is a whole TOML value.
+    let trailing = raw.char_indices().any(|(i, c)| {
+        (c.is_whitespace() || c == '#') && raw[..i].trim_end().parse::<toml::Value>().is_ok()
+    });
+    if trailing {
+        return Err(format!(
+            "`{raw}` is a value with more text after it; give one value, and quote a string \
+             that has spaces ('key=\"a b\"')"
+        ));
+    }
+    Ok(toml::Value::String(raw.to_string()))
 }
 
 /// Apply one `key=value` override to the value tree; the key must exist in the schema.
@@ -876,7 +887,18 @@ fn apply_override(value: &mut toml::Value, schema: &toml::Value, ov: &str) -> an
             }
         }
     }
-    let new_value = parse_override_value(raw);
+    let new_value =
+        parse_override_value(raw).map_err(|e| bad_input(format!("--set `{ov}`: {e}")))?;
+    // A whole section (`env.terrain={num_levels = 3}`) is merged key by key into what the file
+    // has, as that many `--set env.terrain.KEY=…` would be — never a replacement that drops the
+    // file's other keys of the section for their defaults. Anything but a table there is refused.
+    let section = node.is_table();
+    if section && !new_value.is_table() {
+        return Err(bad_input(format!(
+            "--set `{ov}`: `{key}` is a section; set one of its keys (`--set {key}.KEY=VALUE`) or \
+             give an inline table of them (`--set '{key}={{KEY = VALUE}}'`)"
+        )));
+    }
     // Walk the user's tree, creating the sections the file left out.
     let mut target = value;
     for part in &parts[..parts.len() - 1] {
@@ -892,7 +914,13 @@ fn apply_override(value: &mut toml::Value, schema: &toml::Value, ov: &str) -> an
     let table = target.as_table_mut().ok_or_else(|| {
         bad_input(format!("--set `{ov}`: the config file has a value where a section belongs"))
     })?;
-    table.insert(parts[parts.len() - 1].to_string(), new_value);
+    let last = parts[parts.len() - 1].to_string();
+    match table.get_mut(&last) {
+        Some(existing) if section && existing.is_table() => merge_into(existing, new_value),
+        _ => {
+            table.insert(last, new_value);
+        }
+    }
     Ok(())
 }
 
@@ -901,7 +929,7 @@ fn apply_override(value: &mut toml::Value, schema: &toml::Value, ov: &str) -> an
 /// run will be on the CPU (`runtime.platform = "cpu"`, or `auto` with no NVIDIA device node).
 /// Nothing is checked where /proc/meminfo cannot be read; GPU memory is not known here.
 pub fn check_memory(cfg: &Config) -> anyhow::Result<()> {
-    let Some(available) = std::fs::read_to_string("/proc/meminfo").ok().and_then(|t| {
+    let Some(available) = crate::files::read_to_string("/proc/meminfo").ok().and_then(|t| {
         t.lines()
             .find_map(|l| l.strip_prefix("MemAvailable:"))
             .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
@@ -931,19 +959,6 @@ pub fn check_memory(cfg: &Config) -> anyhow::Result<()> {
         )));
     }
     Ok(())
-}
-
-/// Read a file the user named (a config, a sweep spec) as text: only a regular file (after
-/// symlinks) is read — a FIFO or a device would block or never end.
-pub fn read_user_file(path: &Path) -> std::io::Result<String> {
-    let meta = std::fs::metadata(path)?;
-    if !meta.is_file() {
-        return Err(std::io::Error::new(
-            std::io::ErrorKind::InvalidInput,
-            if meta.is_dir() { "is a directory" } else { "not a regular file" },
-        ));
-    }
-    std::fs::read_to_string(path)
 }
 
 #[cfg(test)]
@@ -1235,7 +1250,8 @@ mod tests {
     #[test]
     fn anymal_d_rough_lists_every_key() {
         // The paper config is the schema: every key of the default tree appears in it.
-        let text = std::fs::read_to_string(repo_file("configs/anymal_d_rough.toml")).expect("read");
+        let text =
+            crate::files::read_to_string(repo_file("configs/anymal_d_rough.toml")).expect("read");
         let file: toml::Value = toml::Value::Table(toml::from_str(&text).expect("toml"));
         fn walk(schema: &toml::Value, file: &toml::Value, prefix: &str) {
             if let (Some(s), Some(f)) = (schema.as_table(), file.as_table()) {
@@ -1253,7 +1269,7 @@ mod tests {
 
     #[test]
     fn distill_toml_lists_every_distill_key_at_its_default() {
-        let text = std::fs::read_to_string(repo_file("configs/distill.toml")).expect("read");
+        let text = crate::files::read_to_string(repo_file("configs/distill.toml")).expect("read");
         let file: toml::Table = toml::from_str(&text).expect("toml");
         let want = toml::Value::try_from(DistillConfig::default()).expect("tree");
         assert_eq!(file.get("distill"), Some(&want), "configs/distill.toml [distill] = defaults");
@@ -1447,6 +1463,51 @@ mod tests {
         assert_eq!(cfg.env.sim_dt, 0.01);
         assert_eq!(cfg.runtime.cache_dir, "/tmp/x y");
         assert_eq!(cfg.runtime.xla_flags, "--a=b");
+    }
+
+    /// `--set` of a whole section merges its keys into the file's section (it used to replace
+    /// the section, the file's other keys falling back to defaults without a word); anything but
+    /// a table there, and text after a value, are bad input.
+    #[test]
+    fn set_of_a_section_merges_and_text_after_a_value_is_refused() {
+        let file = "seed = 1\n[env.terrain]\nnum_levels = 3\nnum_types = 2\nmax_init_level = 1\n";
+        let cfg =
+            Config::from_toml_str_with_overrides(file, &["env.terrain={num_levels = 4}".into()])
+                .expect("merged");
+        let t = &cfg.env.terrain;
+        assert_eq!(
+            (t.num_levels, t.num_types, t.max_init_level),
+            (4, 2, 1),
+            "the file's keys stay"
+        );
+        let same = Config::from_toml_str_with_overrides(file, &["env.terrain.num_levels=4".into()])
+            .expect("one key");
+        assert_eq!(cfg.to_toml_string().expect("toml"), same.to_toml_string().expect("toml"));
+        // An unknown key inside the table is named.
+        let e = err_text(Config::from_toml_str_with_overrides(
+            file,
+            &["env.terrain={nope = 1}".into()],
+        ));
+        assert!(e.contains("env.terrain.nope"), "{e}");
+        for (ov, says) in [
+            ("env.terrain=3", "is a section"),
+            ("seed=3 x", "more text after it"),
+            ("run.iterations=3 4", "more text after it"),
+            ("curriculum.method=\"psc\" lp", "more text after it"),
+            ("env.terrain.proportions=[1, 0, 0, 0, 0, 0] x", "more text after it"),
+            ("seed=3 # three", "more text after it"),
+            ("runtime.cache_dir=true false", "more text after it"),
+        ] {
+            let r = Config::from_toml_str_with_overrides(file, &[ov.into()]);
+            let e = r.as_ref().map(|_| ()).expect_err(ov);
+            assert_eq!(crate::error::exit_code_for(e), crate::error::EXIT_BAD_INPUT, "{ov}");
+            assert!(err_text(r).contains(says), "{ov}");
+        }
+        // Bare words and quoted strings stay strings; TOML values stay values.
+        assert_eq!(parse_override_value("plr"), Ok(toml::Value::String("plr".into())));
+        assert_eq!(parse_override_value("/tmp/x y"), Ok(toml::Value::String("/tmp/x y".into())));
+        assert_eq!(parse_override_value("\"a b\""), Ok(toml::Value::String("a b".into())));
+        assert_eq!(parse_override_value(" 3 "), Ok(toml::Value::Integer(3)));
     }
 
     #[test]

@@ -42,6 +42,9 @@ pub struct DiagnosticSpec {
     pub short: String,
     /// Decimals `psc report` prints.
     pub decimals: usize,
+    /// The lowest and highest value a defined metric can take (`None`: unbounded): Spearman's ρ in
+    /// [−1, 1], an AUPRC gain (AP − prevalence) in [−1, 1], a lift ≥ 0.
+    pub range: [Option<f64>; 2],
 }
 
 #[derive(Debug, Deserialize)]
@@ -403,6 +406,44 @@ impl Metric {
     }
 }
 
+/// The [`ProtocolConfig`] an evaluation of `cfg` records (the fake evaluation writes it; `psc
+/// report` compares a summary's with its run's).
+pub fn protocol_config(cfg: &crate::config::Config) -> ProtocolConfig {
+    let ev = &cfg.eval;
+    ProtocolConfig {
+        seed: cfg.seed,
+        method: cfg.curriculum.method.name().to_string(),
+        eval: ProtocolEval {
+            num_envs: ev.num_envs as u64,
+            steps: ev.steps,
+            timeout_s: ev.timeout_s,
+            seed: ev.seed,
+            noise_multiplier: ev.noise_multiplier,
+            clean_noise_scale: ev.clean_noise_scale,
+            nominal_noise_scale: cfg.env.noise_scale,
+            occupancy: ev.occupancy.clone(),
+            horizon: ev.horizon,
+            commands: ev.commands.clone(),
+            pushes: Some(ev.pushes),
+        },
+        terrain: ProtocolTerrain {
+            num_levels: cfg.env.terrain.num_levels as u64,
+            num_types: cfg.env.terrain.num_types as u64,
+            seed: cfg.env.terrain.seed,
+        },
+        control_dt: cfg.env.sim_dt * f64::from(cfg.env.decimation),
+        safety_discount: cfg.env.safety.discount,
+        safety_critic: ProtocolCritic {
+            num_quantiles: u64::from(cfg.safety_critic.num_quantiles),
+            alpha: cfg.safety_critic.alpha,
+        },
+        solver: Some(ProtocolSolver {
+            iterations: u64::from(cfg.env.solver_iterations),
+            ls_iterations: u64::from(cfg.env.ls_iterations),
+        }),
+    }
+}
+
 impl EvalSummary {
     /// Parse and check a summary: the schema, its version, and that the pooled conditions are
     /// conditions of the summary.
@@ -514,7 +555,7 @@ mod tests {
     /// Every key of the file is a field of the structs and every field is written back: the
     /// structs are the schema, exactly.
     fn round_trips(path: &Path) -> EvalSummary {
-        let text = std::fs::read_to_string(path).unwrap();
+        let text = crate::files::read_to_string(path).unwrap();
         let s =
             EvalSummary::from_json_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
         let back = serde_json::to_value(&s).unwrap();
@@ -602,7 +643,8 @@ mod tests {
 
     #[test]
     fn other_schemas_are_rejected_with_the_path() {
-        let text = std::fs::read_to_string(repo("docs/data/eval_example/summary.json")).unwrap();
+        let text =
+            crate::files::read_to_string(repo("docs/data/eval_example/summary.json")).unwrap();
         let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
         let clean = v["diagnostics"]["pooled_conditions"][0].as_str().unwrap().to_string();
         // The nested form (`spearman_mean_return`) is not the schema.
@@ -619,7 +661,8 @@ mod tests {
 
     #[test]
     fn condition_order_is_the_files() {
-        let text = std::fs::read_to_string(repo("docs/data/eval_example/summary.json")).unwrap();
+        let text =
+            crate::files::read_to_string(repo("docs/data/eval_example/summary.json")).unwrap();
         let s = EvalSummary::from_json_str(&text).unwrap();
         let v: serde_json::Value = serde_json::from_str(&text).unwrap();
         let names = s.condition_names();
@@ -637,7 +680,8 @@ mod tests {
 
     #[test]
     fn checkpoint_iteration_from_the_id() {
-        let text = std::fs::read_to_string(repo("docs/data/eval_example/summary.json")).unwrap();
+        let text =
+            crate::files::read_to_string(repo("docs/data/eval_example/summary.json")).unwrap();
         let mut s = EvalSummary::from_json_str(&text).unwrap();
         s.checkpoint.iteration = None;
         s.checkpoint_id = "run-x/iter_000012@sha".into();

@@ -102,19 +102,7 @@ impl ResumePoint {
                 crate::API_VERSION
             )));
         }
-        let cfg_text = std::fs::read(run.config_resolved()).map_err(|e| {
-            bad_input(format!("cannot read {}: {e}", run.config_resolved().display()))
-        })?;
-        let cfg_sha = checkpoint::sha256_bytes(&cfg_text);
-        if cfg_sha != manifest.config_sha256 {
-            return Err(bad_input(format!(
-                "{} was edited after the run started (sha256 {cfg_sha}, manifest records {}); \
-                 a resumed run must use the config it was trained with — restore the file, or \
-                 start a new run with `psc train`",
-                run.config_resolved().display(),
-                manifest.config_sha256
-            )));
-        }
+        checkpoint::verified_config_text(run, &manifest)?;
         let checkpoint = match &manifest.last_checkpoint {
             // A run killed after its first checkpoint dir was renamed into place but before the
             // manifest named it still says iteration 0: it starts over, as it would have (that
@@ -230,7 +218,7 @@ impl Trainer {
                     .restore(&dir.join(checkpoint::BACKEND_DIR))
                     .with_context(|| format!("restoring the backend from {}", dir.display()))?;
                 let path = dir.join(checkpoint::CURRICULUM_FILE);
-                let text = std::fs::read_to_string(&path)
+                let text = crate::files::read_to_string(&path)
                     .with_context(|| format!("reading {}", path.display()))?;
                 let curriculum: Curriculum = serde_json::from_str(&text).map_err(|e| {
                     bad_input(format!("{} does not hold a curriculum state: {e}", path.display()))

@@ -63,7 +63,15 @@ pub struct EvalJob {
 pub fn run(args: EvalArgs) -> anyhow::Result<ExitCode> {
     let kind = BackendKind::from_env()?;
     let job = prepare(&args)?;
-    let _lock = crate::run_dir::lock(job.run.root(), "eval")?;
+    // The lock guards what is written: RUN_DIR/eval/ (RUN_DIR/.psc.eval.lock), or `--out DIR`
+    // (DIR/.psc.eval.lock) — never the run dir then, which may be a read-only shipped model.
+    let _lock = match &args.out {
+        None => crate::run_dir::lock(job.run.root(), "eval")?,
+        Some(out) => {
+            crate::run_dir::create_out_dir(out)?;
+            crate::run_dir::lock(out, "eval")?
+        }
+    };
     let summary = match kind {
         BackendKind::Python => evaluate_python(&job, args.source.venv())?,
         BackendKind::Fake => crate::backend::fake_eval::evaluate(&fake_eval::EvalInput {
@@ -75,7 +83,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<ExitCode> {
             out_dir: &job.out_dir,
         })?,
     };
-    println!("{}", format_table(&job, &summary));
+    crate::logging::stdout_line(&format_table(&job, &summary))?;
     #[allow(clippy::print_stderr)]
     {
         eprintln!(
@@ -97,7 +105,7 @@ pub fn prepare(args: &EvalArgs) -> anyhow::Result<EvalJob> {
             run.root().display()
         )));
     }
-    let cfg = Config::load_run(&run.config_resolved(), &args.set)?;
+    let cfg = crate::checkpoint::load_run_config(&run, &run_manifest, &args.set)?;
     let (iteration, dir, manifest, is_last) =
         resolve_checkpoint(&run, &run_manifest, args.source.checkpoint)?;
     check_checkpoint(&dir, iteration, &manifest)?;

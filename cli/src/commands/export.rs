@@ -71,7 +71,7 @@ pub fn run(args: ExportArgs) -> anyhow::Result<ExitCode> {
         return Err(e).with_context(|| format!("publishing {}", args.out.display()));
     }
     crate::run_dir::sync_dir(parent);
-    println!("{}", format_summary(&job, &args.out, &summary));
+    crate::logging::stdout_line(&format_summary(&job, &args.out, &summary))?;
     Ok(ExitCode::SUCCESS)
 }
 
@@ -95,7 +95,7 @@ pub fn prepare(args: &ExportArgs) -> anyhow::Result<ExportJob> {
             available(&run)
         )));
     }
-    let cfg = Config::load(&run.config_resolved(), &args.set)?;
+    let cfg = crate::checkpoint::load_run_config(&run, &manifest, &args.set)?;
     let (iteration, dir, ckpt, _) = resolve_checkpoint(&run, &manifest, args.source.checkpoint)?;
     check_checkpoint(&dir, iteration, &ckpt)?;
     Ok(ExportJob { run, cfg, iteration, checkpoint_dir: dir, manifest })
@@ -296,7 +296,7 @@ mod tests {
         assert!(m.contains("already exists"), "{m}");
         // A checkpoint of another API version.
         let manifest = run.checkpoint(2).join(crate::checkpoint::MANIFEST_FILE);
-        let text = std::fs::read_to_string(&manifest).expect("read");
+        let text = crate::files::read_to_string(&manifest).expect("read");
         let mut v: Value = serde_json::from_str(&text).expect("json");
         v["api_version"] = json!(99);
         std::fs::write(&manifest, serde_json::to_string(&v).expect("ser")).expect("write");

@@ -7,7 +7,6 @@ use anyhow::Context as _;
 use std::process::ExitCode;
 
 use crate::backend::{self, PythonChoice};
-use crate::config::Config;
 use crate::run_dir::RunDir;
 use crate::runner::{self, ResumePoint, Trainer};
 
@@ -43,7 +42,7 @@ pub fn run(args: ResumeArgs) -> anyhow::Result<ExitCode> {
     // checkpoint, the logs, the Python env. Only then may `--checkpoint N` move later checkpoints
     // aside, or an interrupted fall-back be finished.
     let current = ResumePoint::load(&run)?; // reads only: the config's sha256, the last checkpoint
-    let cfg = Config::load_run(&run.config_resolved(), &[])?;
+    let cfg = crate::checkpoint::load_run_config(&run, &current.manifest, &[])?;
     let manifest = current.manifest.clone();
     if args.checkpoint.is_none() {
         let at = &current;
@@ -207,8 +206,9 @@ fn finish_fallbacks(run: &RunDir, manifest: &crate::run_dir::RunManifest) -> any
     pending.sort();
     for record_path in pending {
         let aside = record_path.parent().map(Path::to_path_buf).unwrap_or_default();
-        let record: Option<FallbackRecord> =
-            std::fs::read_to_string(&record_path).ok().and_then(|t| serde_json::from_str(&t).ok());
+        let record: Option<FallbackRecord> = crate::files::read_to_string(&record_path)
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok());
         let committed = record.as_ref().is_some_and(|r| {
             manifest.last_checkpoint.as_deref()
                 == Some(
@@ -265,7 +265,7 @@ fn fall_back(run: &RunDir, current: ResumePoint, iteration: u64) -> anyhow::Resu
     let zst = run.episodes_in(crate::config::EpisodeLogFormat::JsonlZst);
     for log in [run.metrics(), run.episodes(), zst, run.allocation()] {
         if let Some(name) = log.file_name().filter(|_| log.is_file()) {
-            std::fs::copy(&log, aside.join(name))
+            crate::files::copy(&log, aside.join(name))
                 .with_context(|| format!("cannot copy {} aside", log.display()))?;
         }
     }
