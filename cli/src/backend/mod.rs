@@ -17,6 +17,8 @@ pub mod plan_delta;
 #[cfg(feature = "python")]
 pub mod python;
 pub mod python_api;
+pub mod synthetic;
+pub mod wire;
 
 /// One training session: env + learner state living on the device, behind an opaque handle.
 pub trait Backend {

@@ -22,23 +22,21 @@
 //! adds an rpath to the libpython found at build time (`PYO3_PYTHON`); elsewhere put that
 //! interpreter's `lib/` on `LD_LIBRARY_PATH`. A version mismatch is detected and explained.
 
-use std::collections::BTreeMap;
 use std::ffi::CString;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
 use anyhow::Context as _;
-use ndarray::{Array3, ArrayD, IxDyn};
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyList, PyTuple};
 use serde::Deserialize;
 
 use crate::backend::Backend;
-use crate::backend::plan_delta::{EventTables, EventTablesSent};
+use crate::backend::plan_delta::EventTablesSent;
+use crate::backend::wire::EventBytes;
 use crate::config::{Config, Platform};
-use crate::episode_fields::Dtype;
 use crate::error::bad_input;
-use crate::types::{Carried, EpisodeRecord, EventRealization, Plan, Scalars, Spec, StepResult};
+use crate::types::{Plan, Spec, StepResult};
 
 /// How to start the interpreter: which venv, and the JAX/XLA settings of `[runtime]`.
 #[derive(Debug, Clone, PartialEq)]
@@ -502,95 +500,6 @@ fn repo_pipeline_dir() -> Option<(PathBuf, bool)> {
     .map(|p| (std::path::absolute(&p).unwrap_or(p), false))
 }
 
-/// Header of the arrays the bridge returns from `step`.
-#[derive(Debug, Deserialize)]
-struct StepHeader {
-    python_seconds: f64,
-    arrays: Vec<ArrayHeader>,
-}
-
-#[derive(Debug, Deserialize)]
-struct ArrayHeader {
-    name: String,
-    dtype: String,
-    shape: Vec<usize>,
-}
-
-/// A decoded array of the step result.
-#[derive(Debug, Clone)]
-enum Blob {
-    F32(ArrayD<f32>),
-    I32(ArrayD<i32>),
-    Bool(ArrayD<bool>),
-}
-
-impl Blob {
-    /// Its element type in the episode-field registry's terms, and its shape.
-    fn dtype_and_shape(&self) -> (Dtype, Vec<usize>) {
-        match self {
-            Blob::F32(a) => (Dtype::F32, a.shape().to_vec()),
-            Blob::I32(a) => (Dtype::I32, a.shape().to_vec()),
-            Blob::Bool(a) => (Dtype::Bool, a.shape().to_vec()),
-        }
-    }
-}
-
-fn decode(h: &ArrayHeader, bytes: &[u8]) -> anyhow::Result<Blob> {
-    let n: usize = h.shape.iter().product();
-    let shape = IxDyn(&h.shape);
-    let width = if h.dtype == "|u1" { 1 } else { 4 };
-    anyhow::ensure!(
-        bytes.len() == n * width,
-        "`{}`: {} bytes for shape {:?} of {}",
-        h.name,
-        bytes.len(),
-        h.shape,
-        h.dtype
-    );
-    let four = |c: &[u8]| [c[0], c[1], c[2], c[3]];
-    Ok(match h.dtype.as_str() {
-        "<f4" => Blob::F32(ArrayD::from_shape_vec(
-            shape,
-            bytes.chunks_exact(4).map(|c| f32::from_le_bytes(four(c))).collect(),
-        )?),
-        "<i4" => Blob::I32(ArrayD::from_shape_vec(
-            shape,
-            bytes.chunks_exact(4).map(|c| i32::from_le_bytes(four(c))).collect(),
-        )?),
-        "|u1" => {
-            Blob::Bool(ArrayD::from_shape_vec(shape, bytes.iter().map(|b| *b != 0).collect())?)
-        }
-        other => anyhow::bail!("`{}`: unexpected dtype {other}", h.name),
-    })
-}
-
-/// The arrays of one step result by name, with typed accessors that name what is wrong.
-struct Blobs(BTreeMap<String, Blob>);
-
-impl Blobs {
-    fn get(&self, name: &str) -> anyhow::Result<&Blob> {
-        self.0.get(name).with_context(|| format!("Session.step() result lacks `{name}`"))
-    }
-    fn f32(&self, name: &str) -> anyhow::Result<&ArrayD<f32>> {
-        match self.get(name)? {
-            Blob::F32(a) => Ok(a),
-            _ => anyhow::bail!("`{name}` must be a float array"),
-        }
-    }
-    fn i32(&self, name: &str) -> anyhow::Result<&ArrayD<i32>> {
-        match self.get(name)? {
-            Blob::I32(a) => Ok(a),
-            _ => anyhow::bail!("`{name}` must be an integer array"),
-        }
-    }
-    fn bool(&self, name: &str) -> anyhow::Result<&ArrayD<bool>> {
-        match self.get(name)? {
-            Blob::Bool(a) => Ok(a),
-            _ => anyhow::bail!("`{name}` must be a boolean array"),
-        }
-    }
-}
-
 /// `jax_pipeline.api.Session`: one training session living on the device.
 pub struct PythonSession {
     session: Py<PyAny>,
@@ -663,132 +572,37 @@ impl PythonSession {
         })
     }
 
+    /// A session that replays `batches` (`jax_pipeline.bench_rust_side.ReplaySession`) through
+    /// the real interpreter and bridge: the rust-side benchmark's transfer (`psc bench-rust-side`).
+    pub fn replay(
+        rt: &PythonRuntime,
+        spec: Spec,
+        batches: &[crate::backend::synthetic::WireBatch],
+    ) -> anyhow::Result<PythonSession> {
+        let spec_json = serde_json::to_string(&spec)?;
+        let session = Python::attach(|py| -> PyResult<Py<PyAny>> {
+            let items: Vec<(String, Vec<Bound<'_, PyBytes>>)> = batches
+                .iter()
+                .map(|b| (b.header.clone(), b.blobs.iter().map(|x| PyBytes::new(py, x)).collect()))
+                .collect();
+            let cls = py.import("jax_pipeline.bench_rust_side")?.getattr("ReplaySession")?;
+            Ok(cls.call1((spec_json, items))?.unbind())
+        })
+        .map_err(|e| Python::attach(|py| py_error(py, e)))
+        .context("creating jax_pipeline.bench_rust_side.ReplaySession")?;
+        Ok(PythonSession {
+            session,
+            bridge: rt.bridge.clone_ref_attached(),
+            spec,
+            sent: EventTablesSent::default(),
+        })
+    }
+
     fn call_path(&self, method: &str, dir: &Path) -> anyhow::Result<()> {
         let path = dir.to_string_lossy().into_owned();
         Python::attach(|py| self.session.bind(py).call_method1(method, (path,)).map(|_| ()))
             .map_err(|e| Python::attach(|py| py_error(py, e)))
             .with_context(|| format!("Session.{method}({})", dir.display()))
-    }
-
-    fn episodes(&self, blobs: &Blobs) -> anyhow::Result<Vec<EpisodeRecord>> {
-        // Which arrays, their dtypes and shapes: the registry's (learner/episode_fields.json).
-        let arrays: BTreeMap<&str, (Dtype, Vec<usize>)> = blobs
-            .0
-            .iter()
-            .filter_map(|(k, b)| Some((k.strip_prefix("episodes/")?, b.dtype_and_shape())))
-            .collect();
-        let n =
-            crate::episode_fields::check_arrays(&arrays, self.spec.events.len(), self.spec.dims.p)?;
-        let f = |k: &str| blobs.f32(&format!("episodes/{k}"));
-        let i = |k: &str| blobs.i32(&format!("episodes/{k}"));
-        let b = |k: &str| blobs.bool(&format!("episodes/{k}"));
-        let env = i("env")?;
-        let (terrain_type, level, bucket, length) =
-            (i("terrain_type")?, i("level")?, i("bucket")?, i("length")?);
-        let (ret, safety_return) = (f("return")?, f("safety_return")?);
-        let (score_cvar, score_mean) = (f("score_cvar")?, f("score_mean")?);
-        // PLR's signal: |GAE| in training, the action error in a student's records.
-        let optional = |k: &str| -> anyhow::Result<Option<&ArrayD<f32>>> {
-            let name = format!("episodes/{k}");
-            blobs.0.contains_key(&name).then(|| blobs.f32(&name)).transpose()
-        };
-        let (abs_gae, action_mse) = (optional("abs_gae")?, optional("action_mse")?);
-        let graduated = b("graduated")?;
-        // Every other field of the registry is carried as it is (psc reads none of them).
-        let carried: Vec<(&'static str, Column<'_>)> = crate::episode_fields::fields()?
-            .iter()
-            .filter(|f| EpisodeRecord::carries(f) && f.crosses())
-            .filter(|f| blobs.0.contains_key(&format!("episodes/{}", f.name)))
-            .map(|f| {
-                let name = format!("episodes/{}", f.name);
-                let column = match f.dtype {
-                    Dtype::F32 => Column::F32(blobs.f32(&name)?),
-                    Dtype::I32 => Column::I32(blobs.i32(&name)?),
-                    Dtype::Bool => Column::Bool(blobs.bool(&name)?),
-                    Dtype::U64 => anyhow::bail!("{name}: psc reads no u64 arrays"),
-                };
-                Ok((f.name.as_str(), column))
-            })
-            .collect::<anyhow::Result<_>>()?;
-        let payload = f("payload")?;
-        let replayed = i("replayed_slot")?;
-        let u = |v: i32, what: &str| -> anyhow::Result<u32> {
-            u32::try_from(v).map_err(|_| anyhow::anyhow!("episodes/{what} = {v} is negative"))
-        };
-        let mut out = Vec::with_capacity(n);
-        for k in 0..n {
-            let mut events = BTreeMap::new();
-            for (ei, ev) in self.spec.events.iter().enumerate() {
-                let slot = replayed[[k, ei]];
-                events.insert(
-                    ev.name.clone(),
-                    EventRealization {
-                        payload: (0..ev.payload_size).map(|j| payload[[k, ei, j]]).collect(),
-                        replayed_slot: u32::try_from(slot).ok(),
-                    },
-                );
-            }
-            out.push(EpisodeRecord {
-                iteration: 0, // stamped by the run loop
-                env: u(env[k], "env")?,
-                terrain_type: u(terrain_type[k], "terrain_type")?,
-                level: u(level[k], "level")?,
-                bucket: u(bucket[k], "bucket")?,
-                length: u(length[k], "length")?,
-                ret: ret[k],
-                safety_return: safety_return[k],
-                score_cvar: score_cvar[k],
-                score_mean: score_mean[k],
-                abs_gae: abs_gae.map(|a| a[k]),
-                action_mse: action_mse.map(|a| a[k]),
-                graduated: graduated[k],
-                events,
-                carried: carried
-                    .iter()
-                    .map(|(name, column)| Ok((*name, column.row(k, name)?)))
-                    .collect::<anyhow::Result<_>>()?,
-            });
-        }
-        Ok(out)
-    }
-}
-
-/// One carried field's array of a step result ([`EpisodeRecord::carried`]).
-enum Column<'a> {
-    F32(&'a ArrayD<f32>),
-    I32(&'a ArrayD<i32>),
-    Bool(&'a ArrayD<bool>),
-}
-
-impl Column<'_> {
-    /// Episode `k`'s value: the row's scalars in row-major order, its shape after the episode
-    /// axis. An `i32` is a count or an index: a negative one is refused.
-    fn row(&self, k: usize, name: &str) -> anyhow::Result<Carried> {
-        fn take<T: Copy>(a: &ArrayD<T>, k: usize) -> (Vec<usize>, Vec<T>) {
-            let row = a.index_axis(ndarray::Axis(0), k);
-            (row.shape().to_vec(), row.iter().copied().collect())
-        }
-        Ok(match self {
-            Column::F32(a) => {
-                let (shape, v) = take(a, k);
-                Carried { shape, values: Scalars::F32(v) }
-            }
-            Column::Bool(a) => {
-                let (shape, v) = take(a, k);
-                Carried { shape, values: Scalars::Bool(v) }
-            }
-            Column::I32(a) => {
-                let (shape, v) = take(a, k);
-                let v = v
-                    .into_iter()
-                    .map(|x| {
-                        u32::try_from(x)
-                            .map_err(|_| anyhow::anyhow!("episodes/{name} = {x} is negative"))
-                    })
-                    .collect::<anyhow::Result<_>>()?;
-                Carried { shape, values: Scalars::Count(v) }
-            }
-        })
     }
 }
 
@@ -803,53 +617,39 @@ impl<T> CloneRefAttached for Py<T> {
     }
 }
 
-/// Little-endian bytes of `values` (what the bridge's `np.frombuffer(..., "<f4")` reads).
-fn le_bytes(values: &[f32]) -> Vec<u8> {
-    let mut out = Vec::with_capacity(values.len() * 4);
-    for v in values {
-        out.extend_from_slice(&v.to_le_bytes());
-    }
-    out
-}
-
 impl Backend for PythonSession {
     fn spec(&self) -> &Spec {
         &self.spec
     }
 
     fn step(&mut self, plan: &Plan) -> anyhow::Result<StepResult> {
-        let ctx = le_bytes(&plan.ctx_probs.iter().copied().collect::<Vec<f32>>());
         let d = self.spec.dims;
-        let tables = self.sent.next(plan);
+        let bytes = crate::backend::wire::plan_bytes(plan, &mut self.sent);
         let called = Python::attach(|py| -> PyResult<(String, Vec<Vec<u8>>)> {
-            let evt = match &tables {
-                EventTables::Whole { payload, probs } => (
+            let evt = match &bytes.events {
+                EventBytes::Whole { payload, probs } => (
                     "whole",
-                    PyBytes::new(py, &le_bytes(payload)),
+                    PyBytes::new(py, payload),
                     plan.evt_payload.shape().to_vec(),
-                    PyBytes::new(py, &le_bytes(probs)),
+                    PyBytes::new(py, probs),
                     plan.evt_probs.shape().to_vec(),
                 )
                     .into_pyobject(py)?
                     .into_any(),
-                EventTables::Rows { contexts, payload, probs } => {
-                    let idx: Vec<u8> = contexts.iter().flat_map(|c| c.to_le_bytes()).collect();
-                    let n = contexts.len();
-                    (
-                        "rows",
-                        PyBytes::new(py, &idx),
-                        PyBytes::new(py, &le_bytes(payload)),
-                        vec![n, d.e, d.r, d.p],
-                        PyBytes::new(py, &le_bytes(probs)),
-                        vec![n, d.e, d.r],
-                    )
-                        .into_pyobject(py)?
-                        .into_any()
-                }
+                EventBytes::Rows { contexts, rows, payload, probs } => (
+                    "rows",
+                    PyBytes::new(py, contexts),
+                    PyBytes::new(py, payload),
+                    vec![*rows, d.e, d.r, d.p],
+                    PyBytes::new(py, probs),
+                    vec![*rows, d.e, d.r],
+                )
+                    .into_pyobject(py)?
+                    .into_any(),
             };
             let args = (
                 self.session.bind(py),
-                PyBytes::new(py, &ctx),
+                PyBytes::new(py, &bytes.ctx),
                 plan.ctx_probs.shape().to_vec(),
                 evt,
                 plan.evt_replay_prob,
@@ -868,43 +668,7 @@ impl Backend for PythonSession {
         }
         let (header, blobs) =
             called.map_err(|e| Python::attach(|py| py_error(py, e))).context("Session.step")?;
-        let header: StepHeader =
-            serde_json::from_str(&header).context("parsing the step header")?;
-        anyhow::ensure!(
-            header.arrays.len() == blobs.len(),
-            "step header lists {} arrays, got {}",
-            header.arrays.len(),
-            blobs.len()
-        );
-        let mut map = BTreeMap::new();
-        for (h, bytes) in header.arrays.iter().zip(&blobs) {
-            map.insert(h.name.clone(), decode(h, bytes)?);
-        }
-        let blobs = Blobs(map);
-        let grid = |a: &ArrayD<f32>| -> anyhow::Result<Array3<f32>> {
-            a.clone()
-                .into_dimensionality()
-                .with_context(|| format!("occupancy has shape {:?}", a.shape()))
-        };
-        let occupancy = grid(blobs.f32("occupancy")?)?;
-        let resets: Array3<i32> = blobs
-            .i32("resets")?
-            .clone()
-            .into_dimensionality()
-            .context("resets must be [T, L, B]")?;
-        anyhow::ensure!(
-            occupancy.shape() == [d.t, d.l, d.b],
-            "occupancy has shape {:?}",
-            occupancy.shape()
-        );
-        anyhow::ensure!(resets.shape() == [d.t, d.l, d.b], "resets has shape {:?}", resets.shape());
-        Ok(StepResult {
-            metrics: blobs.f32("metrics")?.iter().copied().collect(),
-            episodes: self.episodes(&blobs)?,
-            occupancy,
-            resets,
-            python_seconds: header.python_seconds,
-        })
+        crate::backend::wire::step_result(&self.spec, &header, &blobs)
     }
 
     fn save(&mut self, dir: &Path) -> anyhow::Result<()> {

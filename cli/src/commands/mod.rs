@@ -3,6 +3,7 @@
 //! struct lives next to its behaviour in `<name>.rs`; a new command is that file, its `mod` line,
 //! its variant and its line in [`run`] here, and its line in the README's "Usage".
 
+pub mod bench_rust_side;
 pub mod config;
 pub mod curriculum;
 pub mod distill;
@@ -52,6 +53,9 @@ pub enum Command {
     Terrain(terrain::TerrainArgs),
     /// Print the resolved config (file + --set overrides + defaults).
     Config(config::ConfigArgs),
+    /// What the run loop spends between two Python step calls (docs/perf_rust_side.md).
+    #[command(hide = true)]
+    BenchRustSide(bench_rust_side::BenchRustSideArgs),
 }
 
 /// Run the subcommand the user asked for.
@@ -70,5 +74,6 @@ pub fn run(command: Command) -> anyhow::Result<ExitCode> {
         Command::Play(args) => play::run(args),
         Command::Terrain(args) => terrain::run(args),
         Command::Config(args) => config::run(args),
+        Command::BenchRustSide(args) => bench_rust_side::run(args),
     }
 }
