@@ -161,6 +161,9 @@ pub struct SyntheticBackend {
     batches: Vec<WireBatch>,
     next: usize,
     sent: EventTablesSent,
+    /// crc32c of every plan so far, when asked for (`save` writes it: a check that two builds plan
+    /// alike; it costs a copy of the tables per step, so timings leave it off).
+    plans_crc: Option<u32>,
 }
 
 impl std::fmt::Debug for SyntheticBackend {
@@ -170,9 +173,20 @@ impl std::fmt::Debug for SyntheticBackend {
 }
 
 impl SyntheticBackend {
-    pub fn new(spec: Spec, batches: Vec<WireBatch>) -> anyhow::Result<SyntheticBackend> {
+    /// `digest_plans`: keep the checksum of every plan (see [`SyntheticBackend::plans_crc`]).
+    pub fn new(
+        spec: Spec,
+        batches: Vec<WireBatch>,
+        digest_plans: bool,
+    ) -> anyhow::Result<SyntheticBackend> {
         anyhow::ensure!(!batches.is_empty(), "no batches to replay");
-        Ok(SyntheticBackend { spec, batches, next: 0, sent: EventTablesSent::default() })
+        Ok(SyntheticBackend {
+            spec,
+            batches,
+            next: 0,
+            sent: EventTablesSent::default(),
+            plans_crc: digest_plans.then_some(0),
+        })
     }
 }
 
@@ -182,8 +196,16 @@ impl Backend for SyntheticBackend {
     }
 
     fn step(&mut self, plan: &Plan) -> anyhow::Result<StepResult> {
-        // What the embedded backend builds for the bridge, dropped here.
-        std::hint::black_box(wire::plan_bytes(plan, &mut self.sent));
+        // What the embedded backend builds for the bridge (only its checksum is kept).
+        let bytes = wire::plan_bytes(plan, &mut self.sent);
+        if let Some(crc) = self.plans_crc {
+            let mut crc = crc32c::crc32c_append(crc, &bytes.ctx);
+            let payload: Vec<f32> = plan.evt_payload.iter().copied().collect();
+            let probs: Vec<f32> = plan.evt_probs.iter().copied().collect();
+            crc = crc32c::crc32c_append(crc, &wire::le_bytes(&payload));
+            crc = crc32c::crc32c_append(crc, &wire::le_bytes(&probs));
+            self.plans_crc = Some(crc32c::crc32c_append(crc, &plan.evt_replay_prob.to_le_bytes()));
+        }
         let b = &self.batches[self.next % self.batches.len()];
         self.next += 1;
         wire::step_result(&self.spec, &b.header, &b.blobs)
@@ -191,8 +213,15 @@ impl Backend for SyntheticBackend {
 
     fn save(&mut self, dir: &Path) -> anyhow::Result<()> {
         let path = dir.join("synthetic.json");
-        std::fs::write(&path, format!("{{\"next\": {}}}\n", self.next))
-            .map_err(|e| anyhow::anyhow!("writing {}: {e}", path.display()))
+        std::fs::write(
+            &path,
+            format!(
+                "{{\"next\": {}, \"plans_crc32c\": {}}}\n",
+                self.next,
+                self.plans_crc.map_or("null".to_string(), |c| c.to_string())
+            ),
+        )
+        .map_err(|e| anyhow::anyhow!("writing {}: {e}", path.display()))
     }
 
     fn restore(&mut self, _dir: &Path) -> anyhow::Result<()> {

@@ -53,6 +53,10 @@ pub struct BenchRustSideArgs {
     /// Keep the run dirs here (default: a temporary dir, removed).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
+    /// Keep a checksum of every plan (in each checkpoint's python/synthetic.json; costs time):
+    /// with --out, a check that two builds plan alike.
+    #[arg(long)]
+    pub digest_plans: bool,
     /// Distinct synthetic batches replayed in turn.
     #[arg(long, default_value_t = 8)]
     pub batches: u64,
@@ -84,7 +88,7 @@ pub fn run(args: BenchRustSideArgs) -> anyhow::Result<ExitCode> {
         let backend: Box<dyn Backend> = if args.python {
             python_backend(&cfg, &args, spec, &batches)?
         } else {
-            Box::new(SyntheticBackend::new(spec, batches)?)
+            Box::new(SyntheticBackend::new(spec, batches, args.digest_plans)?)
         };
         let marks = Arc::new(Mutex::new(Vec::new()));
         let backend = Box::new(Marked { inner: backend, marks: Arc::clone(&marks) });
