@@ -376,9 +376,9 @@ impl Trainer {
                 names: &names,
                 values: &values,
             };
-            logs.write(&IterationRecord {
+            logs.write(IterationRecord {
                 metrics: metrics.clone(),
-                episodes: &result.episodes,
+                episodes: std::mem::take(&mut result.episodes),
                 occupancy: &result.occupancy,
                 resets: &result.resets,
             })?;

@@ -30,9 +30,11 @@ def _arrays(header: str, blobs) -> dict:
 
 
 class ReplaySession:
-    """`spec_json` the spec to announce; `batches` a list of (header JSON, [bytes]) step results."""
+    """`spec_json` the spec to announce; `batches` a list of (header JSON, [bytes]) step results;
+    `step_seconds` how long each step sleeps (stands for the device's iteration)."""
 
-    def __init__(self, spec_json: str, batches) -> None:
+    def __init__(self, spec_json: str, batches, step_seconds: float = 0.0) -> None:
+        self._step_seconds = step_seconds
         self._spec = json.loads(spec_json)
         self._batches = [_arrays(h, blobs) for h, blobs in batches]
         self._next = 0
@@ -42,6 +44,7 @@ class ReplaySession:
 
     def step(self, plan: dict) -> dict:
         start = time.perf_counter()
+        time.sleep(self._step_seconds)
         out = dict(self._batches[self._next % len(self._batches)])
         self._next += 1
         out["python_seconds"] = time.perf_counter() - start

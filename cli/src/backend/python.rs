@@ -578,6 +578,7 @@ impl PythonSession {
         rt: &PythonRuntime,
         spec: Spec,
         batches: &[crate::backend::synthetic::WireBatch],
+        step_seconds: f64,
     ) -> anyhow::Result<PythonSession> {
         let spec_json = serde_json::to_string(&spec)?;
         let session = Python::attach(|py| -> PyResult<Py<PyAny>> {
@@ -586,7 +587,7 @@ impl PythonSession {
                 .map(|b| (b.header.clone(), b.blobs.iter().map(|x| PyBytes::new(py, x)).collect()))
                 .collect();
             let cls = py.import("jax_pipeline.bench_rust_side")?.getattr("ReplaySession")?;
-            Ok(cls.call1((spec_json, items))?.unbind())
+            Ok(cls.call1((spec_json, items, step_seconds))?.unbind())
         })
         .map_err(|e| Python::attach(|py| py_error(py, e)))
         .context("creating jax_pipeline.bench_rust_side.ReplaySession")?;

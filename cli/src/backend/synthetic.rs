@@ -161,6 +161,8 @@ pub struct SyntheticBackend {
     batches: Vec<WireBatch>,
     next: usize,
     sent: EventTablesSent,
+    /// How long a step takes on the device (slept: the loop's other threads run meanwhile).
+    step_time: std::time::Duration,
     /// crc32c of every plan so far, when asked for (`save` writes it: a check that two builds plan
     /// alike; it costs a copy of the tables per step, so timings leave it off).
     plans_crc: Option<u32>,
@@ -173,10 +175,12 @@ impl std::fmt::Debug for SyntheticBackend {
 }
 
 impl SyntheticBackend {
-    /// `digest_plans`: keep the checksum of every plan (see [`SyntheticBackend::plans_crc`]).
+    /// `step_time`: how long each step sleeps (stands for the device's iteration, reported as
+    /// the Python call's own time); `digest_plans`: keep the checksum of every plan.
     pub fn new(
         spec: Spec,
         batches: Vec<WireBatch>,
+        step_time: std::time::Duration,
         digest_plans: bool,
     ) -> anyhow::Result<SyntheticBackend> {
         anyhow::ensure!(!batches.is_empty(), "no batches to replay");
@@ -185,6 +189,7 @@ impl SyntheticBackend {
             batches,
             next: 0,
             sent: EventTablesSent::default(),
+            step_time,
             plans_crc: digest_plans.then_some(0),
         })
     }
@@ -206,9 +211,14 @@ impl Backend for SyntheticBackend {
             crc = crc32c::crc32c_append(crc, &wire::le_bytes(&probs));
             self.plans_crc = Some(crc32c::crc32c_append(crc, &plan.evt_replay_prob.to_le_bytes()));
         }
+        let started = std::time::Instant::now();
+        std::thread::sleep(self.step_time);
+        let device = started.elapsed().as_secs_f64();
         let b = &self.batches[self.next % self.batches.len()];
         self.next += 1;
-        wire::step_result(&self.spec, &b.header, &b.blobs)
+        let mut result = wire::step_result(&self.spec, &b.header, &b.blobs)?;
+        result.python_seconds = device;
+        Ok(result)
     }
 
     fn save(&mut self, dir: &Path) -> anyhow::Result<()> {

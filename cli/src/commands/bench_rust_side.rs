@@ -53,6 +53,11 @@ pub struct BenchRustSideArgs {
     /// Keep the run dirs here (default: a temporary dir, removed).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
+    /// Seconds each step spends on the device (slept, reported as the Python call's own time):
+    /// the time the loop's other threads (the episode log's) have to finish their part. The
+    /// default is the Python share of a paper-scale iteration on an H200 (issue 47).
+    #[arg(long, default_value_t = 0.5)]
+    pub step_seconds: f64,
     /// Keep a checksum of every plan (in each checkpoint's python/synthetic.json; costs time):
     /// with --out, a check that two builds plan alike.
     #[arg(long)]
@@ -88,7 +93,12 @@ pub fn run(args: BenchRustSideArgs) -> anyhow::Result<ExitCode> {
         let backend: Box<dyn Backend> = if args.python {
             python_backend(&cfg, &args, spec, &batches)?
         } else {
-            Box::new(SyntheticBackend::new(spec, batches, args.digest_plans)?)
+            Box::new(SyntheticBackend::new(
+                spec,
+                batches,
+                std::time::Duration::from_secs_f64(args.step_seconds.max(0.0)),
+                args.digest_plans,
+            )?)
         };
         let marks = Arc::new(Mutex::new(Vec::new()));
         let backend = Box::new(Marked { inner: backend, marks: Arc::clone(&marks) });
@@ -213,7 +223,7 @@ fn python_backend(
 ) -> anyhow::Result<Box<dyn Backend>> {
     use crate::backend::python::{PythonRuntime, PythonSession, RuntimeSettings};
     let rt = PythonRuntime::start(&RuntimeSettings::new(cfg, args.venv.as_deref())?)?;
-    Ok(Box::new(PythonSession::replay(&rt, spec, batches)?))
+    Ok(Box::new(PythonSession::replay(&rt, spec, batches, args.step_seconds.max(0.0))?))
 }
 
 #[cfg(not(feature = "python"))]

@@ -57,6 +57,24 @@ impl JsonlWriter {
         Ok(JsonlWriter { path: path.to_path_buf(), out: BufWriter::new(file) })
     }
 
+    /// [`Self::append`] with a write buffer of `capacity` bytes.
+    pub fn append_buffered(path: &Path, capacity: usize) -> anyhow::Result<JsonlWriter> {
+        let JsonlWriter { path, out } = Self::append(path)?;
+        let file = out.into_inner().map_err(|e| e.into_error())?;
+        Ok(JsonlWriter { path, out: BufWriter::with_capacity(capacity, file) })
+    }
+
+    /// Write lines, flushing after the last: what reaches the file is whole lines (but for the
+    /// last one a kill interrupts).
+    pub fn write_lines<T: Serialize>(&mut self, values: &[T]) -> anyhow::Result<()> {
+        let err = || format!("writing {}", self.path.display());
+        for value in values {
+            serde_json::to_writer(&mut self.out, value).with_context(err)?;
+            self.out.write_all(b"\n").with_context(err)?;
+        }
+        self.out.flush().with_context(err)
+    }
+
     /// Write one line.
     pub fn write<T: Serialize>(&mut self, value: &T) -> anyhow::Result<()> {
         serde_json::to_writer(&mut self.out, value)
@@ -160,23 +178,142 @@ enum EpisodeWriter {
     Zstd(ZstdJsonlWriter),
 }
 
+/// Buffer of the plain episode log's writer: an iteration's lines (6 MB at 9,000 episodes) reach
+/// the file in a few large writes instead of one per line.
+const EPISODE_BUFFER: usize = 1 << 20;
+
 impl EpisodeWriter {
     fn append(path: &Path, format: EpisodeLogFormat) -> anyhow::Result<EpisodeWriter> {
         Ok(match format {
-            EpisodeLogFormat::Jsonl => EpisodeWriter::Plain(JsonlWriter::append(path)?),
+            EpisodeLogFormat::Jsonl => {
+                EpisodeWriter::Plain(JsonlWriter::append_buffered(path, EPISODE_BUFFER)?)
+            }
             EpisodeLogFormat::JsonlZst => EpisodeWriter::Zstd(ZstdJsonlWriter::append(path)?),
         })
     }
-    fn write<T: Serialize>(&mut self, value: &T) -> anyhow::Result<()> {
+    /// One iteration's lines; the plain log is flushed once after the last (whole lines).
+    fn write_all<T: Serialize>(&mut self, values: &[T]) -> anyhow::Result<()> {
         match self {
-            EpisodeWriter::Plain(w) => w.write(value),
-            EpisodeWriter::Zstd(w) => w.write(value),
+            EpisodeWriter::Plain(w) => w.write_lines(values),
+            EpisodeWriter::Zstd(w) => values.iter().try_for_each(|v| w.write(v)),
         }
     }
     fn sync(&mut self) -> anyhow::Result<()> {
         match self {
             EpisodeWriter::Plain(w) => w.sync(),
             EpisodeWriter::Zstd(w) => w.sync(),
+        }
+    }
+}
+
+/// What the run loop hands the episode log's thread.
+enum EpisodeJob {
+    /// One iteration's records, to append in order.
+    Write(Vec<crate::types::EpisodeRecord>),
+    /// Make everything written so far durable, then answer.
+    Sync(std::sync::mpsc::SyncSender<anyhow::Result<()>>),
+}
+
+/// Iterations of records the run loop may be ahead of the episode log's thread.
+const EPISODE_QUEUE: usize = 2;
+
+/// The episode log, serialized, compressed and written on its own thread: at 9,000 episodes an
+/// iteration the lines are 6 MB, most of the run loop's own time when written inline
+/// (docs/perf_rust_side.md). The file's bytes are exactly those of an inline writer: the
+/// records go over in order, one iteration at a time, and [`Self::sync`] returns once everything
+/// handed over is written and durable (before a checkpoint). A write error is returned by the
+/// next [`Self::write`] or [`Self::sync`]; dropping the log writes what was handed over (the thread
+/// is joined).
+struct EpisodeLog {
+    jobs: Option<std::sync::mpsc::SyncSender<EpisodeJob>>,
+    thread: Option<std::thread::JoinHandle<()>>,
+    /// The first error of the thread, not yet returned.
+    failed: std::sync::Arc<std::sync::Mutex<Option<anyhow::Error>>>,
+    path: PathBuf,
+}
+
+impl std::fmt::Debug for EpisodeLog {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("EpisodeLog").field("path", &self.path).finish()
+    }
+}
+
+impl EpisodeLog {
+    fn open(path: &Path, format: EpisodeLogFormat) -> anyhow::Result<EpisodeLog> {
+        let mut writer = EpisodeWriter::append(path, format)?;
+        let (jobs, queue) = std::sync::mpsc::sync_channel::<EpisodeJob>(EPISODE_QUEUE);
+        let failed = std::sync::Arc::new(std::sync::Mutex::new(None::<anyhow::Error>));
+        let failed_in_thread = std::sync::Arc::clone(&failed);
+        let thread = std::thread::Builder::new()
+            .name("psc-episode-log".to_string())
+            .spawn(move || {
+                // After an error nothing more is written (the records are only dropped).
+                let mut broken = false;
+                let fail = |e: anyhow::Error| {
+                    if let Ok(mut slot) = failed_in_thread.lock() {
+                        slot.get_or_insert(e);
+                    }
+                };
+                for job in queue {
+                    match job {
+                        EpisodeJob::Write(records) if !broken => {
+                            if let Err(e) = writer.write_all(&records) {
+                                broken = true;
+                                fail(e);
+                            }
+                        }
+                        EpisodeJob::Write(_) => {}
+                        EpisodeJob::Sync(answer) => {
+                            let result = if broken {
+                                Err(anyhow::anyhow!("an earlier write failed"))
+                            } else {
+                                writer.sync()
+                            };
+                            let _ = answer.send(result);
+                        }
+                    }
+                }
+            })
+            .with_context(|| format!("starting the thread that writes {}", path.display()))?;
+        Ok(EpisodeLog { jobs: Some(jobs), thread: Some(thread), failed, path: path.to_path_buf() })
+    }
+
+    /// The thread's first error, if it had one.
+    fn check(&self) -> anyhow::Result<()> {
+        let failed = self.failed.lock().ok().and_then(|mut slot| slot.take());
+        match failed {
+            Some(e) => Err(e),
+            None => Ok(()),
+        }
+    }
+
+    fn gone(&self) -> anyhow::Error {
+        anyhow::anyhow!("writing {}: the episode log's thread stopped", self.path.display())
+    }
+
+    /// Hand one iteration's records over (waits while the thread is [`EPISODE_QUEUE`] behind).
+    fn write(&mut self, records: Vec<crate::types::EpisodeRecord>) -> anyhow::Result<()> {
+        self.check()?;
+        let jobs = self.jobs.as_ref().ok_or_else(|| self.gone())?;
+        jobs.send(EpisodeJob::Write(records)).map_err(|_| self.gone())
+    }
+
+    /// Wait until everything handed over is written, then make it durable.
+    fn sync(&mut self) -> anyhow::Result<()> {
+        let (answer, answered) = std::sync::mpsc::sync_channel(1);
+        let jobs = self.jobs.as_ref().ok_or_else(|| self.gone())?;
+        jobs.send(EpisodeJob::Sync(answer)).map_err(|_| self.gone())?;
+        let synced = answered.recv().map_err(|_| self.gone())?;
+        self.check()?;
+        synced
+    }
+}
+
+impl Drop for EpisodeLog {
+    fn drop(&mut self) {
+        self.jobs = None; // the thread's queue ends once it has written what it holds
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
         }
     }
 }
@@ -910,7 +1047,7 @@ mod tests {
 #[derive(Debug)]
 pub struct RunLogs {
     metrics: JsonlWriter,
-    episodes: Option<EpisodeWriter>,
+    episodes: Option<EpisodeLog>,
     allocation: JsonlWriter,
     tb: tensorboard::EventWriter,
 }
@@ -919,7 +1056,8 @@ pub struct RunLogs {
 #[derive(Debug)]
 pub struct IterationRecord<'a> {
     pub metrics: MetricsLine<'a>,
-    pub episodes: &'a [crate::types::EpisodeRecord],
+    /// Handed over to the episode log's thread.
+    pub episodes: Vec<crate::types::EpisodeRecord>,
     pub occupancy: &'a ndarray::Array3<f32>,
     pub resets: &'a ndarray::Array3<i32>,
 }
@@ -948,11 +1086,7 @@ impl RunLogs {
         }
         Ok(RunLogs {
             metrics: JsonlWriter::append(&run.metrics())?,
-            episodes: if episode_log {
-                Some(EpisodeWriter::append(&episodes, format)?)
-            } else {
-                None
-            },
+            episodes: if episode_log { Some(EpisodeLog::open(&episodes, format)?) } else { None },
             allocation: JsonlWriter::append(&run.allocation())?,
             tb,
         })
@@ -970,13 +1104,12 @@ impl RunLogs {
     }
 
     /// Write one iteration to every log.
-    pub fn write(&mut self, rec: &IterationRecord<'_>) -> anyhow::Result<()> {
+    pub fn write(&mut self, rec: IterationRecord<'_>) -> anyhow::Result<()> {
         let m = &rec.metrics;
         self.metrics.write(m)?;
+        let episodes = rec.episodes.len();
         if let Some(w) = &mut self.episodes {
-            for ep in rec.episodes {
-                w.write(ep)?;
-            }
+            w.write(rec.episodes)?;
         }
         self.allocation.write(&allocation_line(m.iteration, rec.occupancy, rec.resets))?;
         let mut scalars: Vec<(&str, f32)> =
@@ -984,7 +1117,7 @@ impl RunLogs {
         scalars.push(("perf/steps_per_s", m.steps_per_s as f32));
         scalars.push(("perf/python_seconds", m.python_seconds as f32));
         scalars.push(("perf/rust_seconds", m.rust_seconds as f32));
-        scalars.push(("perf/episodes", rec.episodes.len() as f32));
+        scalars.push(("perf/episodes", episodes as f32));
         self.tb.add_scalars(m.iteration as i64, m.wall_time, &scalars)?;
         self.tb.flush()
     }
