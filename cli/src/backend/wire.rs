@@ -150,39 +150,54 @@ fn episodes(spec: &Spec, blobs: &Blobs) -> anyhow::Result<Vec<EpisodeRecord>> {
         .filter_map(|(k, b)| Some((k.strip_prefix("episodes/")?, b.dtype_and_shape())))
         .collect();
     let n = crate::episode_fields::check_arrays(&arrays, spec.events.len(), spec.dims.p)?;
-    let f = |k: &str| blobs.f32(&format!("episodes/{k}"));
-    let i = |k: &str| blobs.i32(&format!("episodes/{k}"));
-    let b = |k: &str| blobs.bool(&format!("episodes/{k}"));
+    // Every array as its flat row-major values (each was built from a Vec: contiguous).
+    fn flat<'a, T>(a: &'a ArrayD<T>, name: &str) -> anyhow::Result<&'a [T]> {
+        a.as_slice().with_context(|| format!("`episodes/{name}` is not contiguous"))
+    }
+    let f = |k: &str| flat(blobs.f32(&format!("episodes/{k}"))?, k);
+    let i = |k: &str| flat(blobs.i32(&format!("episodes/{k}"))?, k);
+    let b = |k: &str| flat(blobs.bool(&format!("episodes/{k}"))?, k);
     let env = i("env")?;
     let (terrain_type, level, bucket, length) =
         (i("terrain_type")?, i("level")?, i("bucket")?, i("length")?);
     let (ret, safety_return) = (f("return")?, f("safety_return")?);
     let (score_cvar, score_mean) = (f("score_cvar")?, f("score_mean")?);
     // PLR's signal: |GAE| in training, the action error in a student's records.
-    let optional = |k: &str| -> anyhow::Result<Option<&ArrayD<f32>>> {
+    let optional = |k: &str| -> anyhow::Result<Option<&[f32]>> {
         let name = format!("episodes/{k}");
-        blobs.0.contains_key(&name).then(|| blobs.f32(&name)).transpose()
+        blobs.0.contains_key(&name).then(|| f(k)).transpose()
     };
     let (abs_gae, action_mse) = (optional("abs_gae")?, optional("action_mse")?);
     let graduated = b("graduated")?;
     // Every other field of the registry is carried as it is (psc reads none of them).
-    let carried: Vec<(&'static str, Column<'_>)> = crate::episode_fields::fields()?
+    let carried: Vec<Column<'_>> = crate::episode_fields::fields()?
         .iter()
         .filter(|f| EpisodeRecord::carries(f) && f.crosses())
         .filter(|f| blobs.0.contains_key(&format!("episodes/{}", f.name)))
         .map(|f| {
             let name = format!("episodes/{}", f.name);
-            let column = match f.dtype {
-                Dtype::F32 => Column::F32(blobs.f32(&name)?),
-                Dtype::I32 => Column::I32(blobs.i32(&name)?),
-                Dtype::Bool => Column::Bool(blobs.bool(&name)?),
+            let (values, shape) = match f.dtype {
+                Dtype::F32 => {
+                    let a = blobs.f32(&name)?;
+                    (Values::F32(flat(a, &f.name)?), a.shape())
+                }
+                Dtype::I32 => {
+                    let a = blobs.i32(&name)?;
+                    (Values::I32(flat(a, &f.name)?), a.shape())
+                }
+                Dtype::Bool => {
+                    let a = blobs.bool(&name)?;
+                    (Values::Bool(flat(a, &f.name)?), a.shape())
+                }
                 Dtype::U64 => anyhow::bail!("{name}: psc reads no u64 arrays"),
             };
-            Ok((f.name.as_str(), column))
+            let shape = shape.get(1..).unwrap_or(&[]).to_vec();
+            Ok(Column { name: f.name.as_str(), per: shape.iter().product(), shape, values })
         })
         .collect::<anyhow::Result<_>>()?;
     let payload = f("payload")?;
     let replayed = i("replayed_slot")?;
+    let (e, p) = (spec.events.len(), spec.dims.p);
     let u = |v: i32, what: &str| -> anyhow::Result<u32> {
         u32::try_from(v).map_err(|_| anyhow::anyhow!("episodes/{what} = {v} is negative"))
     };
@@ -190,11 +205,12 @@ fn episodes(spec: &Spec, blobs: &Blobs) -> anyhow::Result<Vec<EpisodeRecord>> {
     for k in 0..n {
         let mut events = BTreeMap::new();
         for (ei, ev) in spec.events.iter().enumerate() {
-            let slot = replayed[[k, ei]];
+            let slot = replayed[k * e + ei];
+            let at = (k * e + ei) * p;
             events.insert(
                 ev.name.clone(),
                 EventRealization {
-                    payload: (0..ev.payload_size).map(|j| payload[[k, ei, j]]).collect(),
+                    payload: payload[at..at + ev.payload_size].to_vec(),
                     replayed_slot: u32::try_from(slot).ok(),
                 },
             );
@@ -216,49 +232,49 @@ fn episodes(spec: &Spec, blobs: &Blobs) -> anyhow::Result<Vec<EpisodeRecord>> {
             events,
             carried: carried
                 .iter()
-                .map(|(name, column)| Ok((*name, column.row(k, name)?)))
+                .map(|column| Ok((column.name, column.row(k)?)))
                 .collect::<anyhow::Result<_>>()?,
         });
     }
     Ok(out)
 }
 
-/// One carried field's array of a step result ([`EpisodeRecord::carried`]).
-enum Column<'a> {
-    F32(&'a ArrayD<f32>),
-    I32(&'a ArrayD<i32>),
-    Bool(&'a ArrayD<bool>),
+/// One carried field's values in a step result ([`EpisodeRecord::carried`]): `per` scalars an
+/// episode, of the shape `shape` after the episode axis.
+struct Column<'a> {
+    name: &'static str,
+    shape: Vec<usize>,
+    per: usize,
+    values: Values<'a>,
+}
+
+/// The flat row-major values of a [`Column`], by dtype.
+enum Values<'a> {
+    F32(&'a [f32]),
+    I32(&'a [i32]),
+    Bool(&'a [bool]),
 }
 
 impl Column<'_> {
     /// Episode `k`'s value: the row's scalars in row-major order, its shape after the episode
     /// axis. An `i32` is a count or an index: a negative one is refused.
-    fn row(&self, k: usize, name: &str) -> anyhow::Result<Carried> {
-        fn take<T: Copy>(a: &ArrayD<T>, k: usize) -> (Vec<usize>, Vec<T>) {
-            let row = a.index_axis(ndarray::Axis(0), k);
-            (row.shape().to_vec(), row.iter().copied().collect())
-        }
-        Ok(match self {
-            Column::F32(a) => {
-                let (shape, v) = take(a, k);
-                Carried { shape, values: Scalars::F32(v) }
-            }
-            Column::Bool(a) => {
-                let (shape, v) = take(a, k);
-                Carried { shape, values: Scalars::Bool(v) }
-            }
-            Column::I32(a) => {
-                let (shape, v) = take(a, k);
-                let v = v
-                    .into_iter()
-                    .map(|x| {
-                        u32::try_from(x)
-                            .map_err(|_| anyhow::anyhow!("episodes/{name} = {x} is negative"))
+    fn row(&self, k: usize) -> anyhow::Result<Carried> {
+        let rows = k * self.per..(k + 1) * self.per;
+        let values = match self.values {
+            Values::F32(v) => Scalars::F32(v[rows].to_vec()),
+            Values::Bool(v) => Scalars::Bool(v[rows].to_vec()),
+            Values::I32(v) => Scalars::Count(
+                v[rows]
+                    .iter()
+                    .map(|&x| {
+                        u32::try_from(x).map_err(|_| {
+                            anyhow::anyhow!("episodes/{} = {x} is negative", self.name)
+                        })
                     })
-                    .collect::<anyhow::Result<_>>()?;
-                Carried { shape, values: Scalars::Count(v) }
-            }
-        })
+                    .collect::<anyhow::Result<_>>()?,
+            ),
+        };
+        Ok(Carried { shape: self.shape.clone(), values })
     }
 }
 
