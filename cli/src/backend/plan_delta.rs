@@ -3,13 +3,16 @@
 //! contexts whose episodes ended change (none before any env has graduated). [`EventTablesSent`]
 //! remembers what the backend holds and gives the rows of the contexts that changed since.
 
+use std::borrow::Cow;
+
 use crate::types::Plan;
 
 /// The event tables of one plan as the backend must receive them.
 #[derive(Debug, Clone, PartialEq)]
-pub enum EventTables {
-    /// Both tables whole (the first plan, or when most contexts changed).
-    Whole { payload: Vec<f32>, probs: Vec<f32> },
+pub enum EventTables<'a> {
+    /// Both tables whole (the first plan, or when most contexts changed), row-major: borrowed
+    /// from the plan (copied only from tables that are not in standard layout).
+    Whole { payload: Cow<'a, [f32]>, probs: Cow<'a, [f32]> },
     /// The rows of the flat contexts (τ·L + ℓ)·B + b that changed, in increasing order:
     /// `payload` holds `contexts.len() × E·R·P` values, `probs` `contexts.len() × E·R`.
     Rows { contexts: Vec<i32>, payload: Vec<f32>, probs: Vec<f32> },
@@ -24,14 +27,17 @@ pub struct EventTablesSent {
 impl EventTablesSent {
     /// What to send for `plan`, remembering its tables as held by the backend. Call
     /// [`EventTablesSent::forget`] if the send then fails, so the next one is whole again.
-    pub fn next(&mut self, plan: &Plan) -> EventTables {
-        let payload = plan.evt_payload.as_standard_layout();
-        let probs = plan.evt_probs.as_standard_layout();
-        let (Some(payload), Some(probs)) = (payload.as_slice(), probs.as_slice()) else {
-            unreachable!("as_standard_layout gives contiguous arrays")
-        };
+    pub fn next<'a>(&mut self, plan: &'a Plan) -> EventTables<'a> {
+        fn row_major<'a, D: ndarray::Dimension>(a: &'a ndarray::Array<f32, D>) -> Cow<'a, [f32]> {
+            match a.as_slice() {
+                Some(values) => Cow::Borrowed(values),
+                None => Cow::Owned(a.iter().copied().collect()),
+            }
+        }
+        let (payload, probs) = (row_major(&plan.evt_payload), row_major(&plan.evt_probs));
         let contexts = plan.ctx_probs.len();
-        let whole = || EventTables::Whole { payload: payload.to_vec(), probs: probs.to_vec() };
+        let (payload, probs) = (&payload, &probs);
+        let whole = || EventTables::Whole { payload: payload.clone(), probs: probs.clone() };
         let Some((held_payload, held_probs)) =
             self.held.as_mut().filter(|(p, q)| p.len() == payload.len() && q.len() == probs.len())
         else {
@@ -102,7 +108,7 @@ mod tests {
     fn apply(tables: &EventTables, held: &mut (Vec<f32>, Vec<f32>), d: &Dims) {
         let (pr, qr) = (d.e * d.r * d.p, d.e * d.r);
         match tables {
-            EventTables::Whole { payload, probs } => *held = (payload.clone(), probs.clone()),
+            EventTables::Whole { payload, probs } => *held = (payload.to_vec(), probs.to_vec()),
             EventTables::Rows { contexts, payload, probs } => {
                 for (i, &c) in contexts.iter().enumerate() {
                     let c = c as usize;

@@ -230,10 +230,14 @@ fn episodes(spec: &Spec, blobs: &Blobs) -> anyhow::Result<Vec<EpisodeRecord>> {
             action_mse: action_mse.map(|a| a[k]),
             graduated: graduated[k],
             events,
-            carried: carried
-                .iter()
-                .map(|column| Ok((column.name, column.row(k)?)))
-                .collect::<anyhow::Result<_>>()?,
+            carried: {
+                // Inserted one by one (collecting would sort a temporary vector per record).
+                let mut row = BTreeMap::new();
+                for column in &carried {
+                    row.insert(column.name, column.row(k)?);
+                }
+                row
+            },
         });
     }
     Ok(out)
@@ -280,9 +284,10 @@ impl Column<'_> {
 
 /// Little-endian bytes of `values` (what the bridge's `np.frombuffer(..., "<f4")` reads).
 pub fn le_bytes(values: &[f32]) -> Vec<u8> {
-    let mut out = Vec::with_capacity(values.len() * 4);
-    for v in values {
-        out.extend_from_slice(&v.to_le_bytes());
+    // Into a sized buffer (a plain copy on a little-endian machine), not pushed value by value.
+    let mut out = vec![0u8; values.len() * 4];
+    for (bytes, v) in out.chunks_exact_mut(4).zip(values) {
+        bytes.copy_from_slice(&v.to_le_bytes());
     }
     out
 }

@@ -44,26 +44,36 @@ impl EventReplay {
         self.buffers[ctx * self.num_events + event].push(realization);
     }
 
-    /// Store a realization an episode of `ctx` used. A replayed one (`replayed_slot`) that still
-    /// sits in its slot gets the new score there instead of a second copy in a new slot; one whose
-    /// slot has since been overwritten, and every fresh draw, is pushed (evicting the oldest).
+    /// Store a realization (`payload`, with the episode's `score`) an episode of `ctx` used. A
+    /// replayed one (`replayed_slot`) that still sits in its slot gets the new score there instead
+    /// of a second copy in a new slot; one whose slot has since been overwritten, and every fresh
+    /// draw, is pushed (evicting the oldest, whose allocation it reuses).
     pub fn store(
         &mut self,
         ctx: usize,
         event: usize,
-        realization: StoredRealization,
+        payload: &[f32],
+        score: Option<f32>,
         replayed_slot: Option<u32>,
     ) {
         let idx = ctx * self.num_events + event;
         if let Some(slot) = replayed_slot {
             if let Some(stored) = self.buffers[idx].get_mut(slot as usize) {
-                if stored.payload == realization.payload {
-                    stored.score = realization.score;
+                if stored.payload == payload {
+                    stored.score = score;
                     return;
                 }
             }
         }
-        self.buffers[idx].push(realization);
+        self.buffers[idx].push_with(|evicted| match evicted {
+            Some(oldest) => {
+                oldest.payload.clear();
+                oldest.payload.extend_from_slice(payload);
+                oldest.score = score;
+                None
+            }
+            None => Some(StoredRealization { payload: payload.to_vec(), score }),
+        });
     }
 
     /// The buffer of (ctx, event), slots in physical order.

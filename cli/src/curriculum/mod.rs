@@ -595,10 +595,8 @@ impl State {
                     self.event_replay.store(
                         ctx,
                         e,
-                        StoredRealization {
-                            payload: realization.payload.clone(),
-                            score: method.event_score(r),
-                        },
+                        &realization.payload,
+                        method.event_score(r),
                         realization.replayed_slot,
                     );
                 }

@@ -46,6 +46,22 @@ impl<T> Ring<T> {
         self.next = (self.next + 1) % self.capacity;
     }
 
+    /// [`Self::push`] of the item `fill` writes: into the slot of the item it evicts when the ring
+    /// is full (`Some(oldest)`, to overwrite in place, keeping its allocations), else into a new
+    /// one (`None`: `fill` returns the item).
+    pub fn push_with(&mut self, fill: impl FnOnce(Option<&mut T>) -> Option<T>) {
+        if self.items.len() < self.capacity {
+            if let Some(item) = fill(None) {
+                self.items.push(item);
+            } else {
+                return;
+            }
+        } else {
+            fill(Some(&mut self.items[self.next]));
+        }
+        self.next = (self.next + 1) % self.capacity;
+    }
+
     /// The item in physical slot `slot`, if filled.
     pub fn get_mut(&mut self, slot: usize) -> Option<&mut T> {
         self.items.get_mut(slot)
