@@ -177,7 +177,7 @@ pub struct RunConfig {
 /// How `RUN_DIR/episodes.jsonl*` is written (`run.episode_log_format`); fixed for a run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum EpisodeLogFormat {
-    /// `episodes.jsonl`: one JSON object per line, flushed per line.
+    /// `episodes.jsonl`: one JSON object per line, flushed after each iteration's last line.
     Jsonl,
     /// `episodes.jsonl.zst`: the same lines as a sequence of independent zstd frames, one finished
     /// (and fsynced) at every log sync.

@@ -238,3 +238,33 @@ impl Backend for SyntheticBackend {
         anyhow::bail!("the synthetic backend is not resumable")
     }
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    /// A batch decodes, as the embedded backend decodes the bridge's, to `episodes` records in
+    /// the config's contexts carrying every registry field; the same seed gives the same bytes.
+    #[test]
+    fn a_batch_decodes_to_its_records() {
+        let cfg = Config::from_toml_str("").unwrap();
+        let spec = spec(&cfg, 2, 1).unwrap();
+        let b = batch(&spec, 3, 50, 7).unwrap();
+        assert_eq!(batch(&spec, 3, 50, 7).unwrap().blobs, b.blobs);
+        let r = wire::step_result(&spec, &b.header, &b.blobs).unwrap();
+        assert_eq!(r.episodes.len(), 50);
+        assert_eq!(r.metrics.len(), spec.metric_names.len());
+        let d = spec.dims;
+        for e in &r.episodes {
+            assert!((e.terrain_type as usize) < d.t && (e.level as usize) < d.l);
+            assert_eq!(e.events.len(), d.e);
+            for (name, ev) in &e.events {
+                let size = spec.events.iter().find(|s| &s.name == name).unwrap().payload_size;
+                assert_eq!(ev.payload.len(), size);
+            }
+            assert!(e.carried.contains_key("command"));
+        }
+        assert_eq!(r.resets.iter().map(|&x| x as usize).sum::<usize>(), 50);
+    }
+}

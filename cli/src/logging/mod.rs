@@ -2,7 +2,8 @@
 //! TensorBoard scalars, and the progress shown to the user (bar on a TTY, plain lines otherwise,
 //! mirrored into `log.txt`). Formats are documented in docs/runs.md.
 //!
-//! Every JSONL line carries an `iteration` field and is flushed as it is written, so a killed run
+//! Every JSONL line carries an `iteration` field and is flushed as it is written (the episode
+//! log's a thread encodes, and they are appended an iteration at a time: [`EpisodeLog`]), so a killed run
 //! leaves whole lines (plus at most one partial last line), and [`truncate_jsonl`] can cut a log
 //! back to a checkpoint on resume.
 //!
@@ -55,24 +56,6 @@ impl JsonlWriter {
             .open(path)
             .with_context(|| format!("opening {}", path.display()))?;
         Ok(JsonlWriter { path: path.to_path_buf(), out: BufWriter::new(file) })
-    }
-
-    /// [`Self::append`] with a write buffer of `capacity` bytes.
-    pub fn append_buffered(path: &Path, capacity: usize) -> anyhow::Result<JsonlWriter> {
-        let JsonlWriter { path, out } = Self::append(path)?;
-        let file = out.into_inner().map_err(|e| e.into_error())?;
-        Ok(JsonlWriter { path, out: BufWriter::with_capacity(capacity, file) })
-    }
-
-    /// Write lines, flushing after the last: what reaches the file is whole lines (but for the
-    /// last one a kill interrupts).
-    pub fn write_lines<T: Serialize>(&mut self, values: &[T]) -> anyhow::Result<()> {
-        let err = || format!("writing {}", self.path.display());
-        for value in values {
-            serde_json::to_writer(&mut self.out, value).with_context(err)?;
-            self.out.write_all(b"\n").with_context(err)?;
-        }
-        self.out.flush().with_context(err)
     }
 
     /// Write one line.
@@ -171,32 +154,22 @@ impl Drop for ZstdJsonlWriter {
     }
 }
 
-/// The episode log in the run's format (`run.episode_log_format`).
+/// The episode log in the run's format (`run.episode_log_format`): the inline writers, which the
+/// run loop's [`EpisodeLog`] reproduces byte for byte (a test compares them).
+#[cfg(test)]
 #[derive(Debug)]
 enum EpisodeWriter {
     Plain(JsonlWriter),
     Zstd(ZstdJsonlWriter),
 }
 
-/// Buffer of the plain episode log's writer: an iteration's lines (6 MB at 9,000 episodes) reach
-/// the file in a few large writes instead of one per line.
-const EPISODE_BUFFER: usize = 1 << 20;
-
+#[cfg(test)]
 impl EpisodeWriter {
     fn append(path: &Path, format: EpisodeLogFormat) -> anyhow::Result<EpisodeWriter> {
         Ok(match format {
-            EpisodeLogFormat::Jsonl => {
-                EpisodeWriter::Plain(JsonlWriter::append_buffered(path, EPISODE_BUFFER)?)
-            }
+            EpisodeLogFormat::Jsonl => EpisodeWriter::Plain(JsonlWriter::append(path)?),
             EpisodeLogFormat::JsonlZst => EpisodeWriter::Zstd(ZstdJsonlWriter::append(path)?),
         })
-    }
-    /// One iteration's lines; the plain log is flushed once after the last (whole lines).
-    fn write_all<T: Serialize>(&mut self, values: &[T]) -> anyhow::Result<()> {
-        match self {
-            EpisodeWriter::Plain(w) => w.write_lines(values),
-            EpisodeWriter::Zstd(w) => values.iter().try_for_each(|v| w.write(v)),
-        }
     }
     fn sync(&mut self) -> anyhow::Result<()> {
         match self {
@@ -206,30 +179,68 @@ impl EpisodeWriter {
     }
 }
 
-/// What the run loop hands the episode log's thread.
+/// What the run loop asks of the episode log's encoding thread; each job is answered with the
+/// bytes to append to the file.
 enum EpisodeJob {
-    /// One iteration's records, to append in order.
-    Write(Vec<crate::types::EpisodeRecord>),
-    /// Make everything written so far durable, then answer.
-    Sync(std::sync::mpsc::SyncSender<anyhow::Result<()>>),
+    /// One iteration's records, as lines (zstd: the compressed output they produced so far).
+    Encode(Vec<crate::types::EpisodeRecord>),
+    /// zstd: finish the open frame (nothing for the plain log).
+    Finish,
 }
 
-/// Iterations of records the run loop may be ahead of the episode log's thread.
-const EPISODE_QUEUE: usize = 2;
+/// Turns records into the log's bytes on the encoding thread: lines, or a zstd frame over them.
+struct EpisodeEncoder {
+    zstd: bool,
+    frame: Option<zstd::stream::write::Encoder<'static, Vec<u8>>>,
+}
 
-/// The episode log, serialized, compressed and written on its own thread: at 9,000 episodes an
-/// iteration the lines are 6 MB, most of the run loop's own time when written inline
-/// (docs/perf_rust_side.md). The file's bytes are exactly those of an inline writer: the
-/// records go over in order, one iteration at a time, and [`Self::sync`] returns once everything
-/// handed over is written and durable (before a checkpoint). A write error is returned by the
-/// next [`Self::write`] or [`Self::sync`]; dropping the log writes what was handed over (the thread
-/// is joined).
+impl EpisodeEncoder {
+    fn encode(&mut self, records: &[crate::types::EpisodeRecord]) -> anyhow::Result<Vec<u8>> {
+        let mut lines = Vec::with_capacity(records.len() * 700);
+        for r in records {
+            serde_json::to_writer(&mut lines, r)?;
+            lines.push(b'\n');
+        }
+        if !self.zstd {
+            return Ok(lines);
+        }
+        if records.is_empty() {
+            return Ok(Vec::new());
+        }
+        let enc = match &mut self.frame {
+            Some(enc) => enc,
+            frame => frame.insert(frame_encoder(Vec::new()).context("starting a zstd frame")?),
+        };
+        enc.write_all(&lines).context("compressing")?;
+        Ok(std::mem::take(enc.get_mut()))
+    }
+
+    fn finish(&mut self) -> anyhow::Result<Vec<u8>> {
+        match self.frame.take() {
+            Some(enc) => enc.finish().context("finishing a zstd frame"),
+            None => Ok(Vec::new()),
+        }
+    }
+}
+
+/// The episode log. At 9,000 episodes an iteration its lines are 6 MB, most of the run loop's own
+/// time when serialized (and compressed) inline (docs/perf_rust_side.md): a thread of its own
+/// encodes each iteration's records while the next iteration runs, and the run loop appends the
+/// bytes at its next write or sync. Every file-system call stays on the loop's thread, in a fixed
+/// order (tests/test_fault_injection.py kills and fails each one), and the file's bytes are exactly
+/// those of writing each line as it comes (`episodes.jsonl`: flushed per iteration rather than per
+/// line; `.zst`: one frame per log sync, as [`ZstdJsonlWriter`] writes). Dropping the log appends
+/// what was handed over (and finishes the open frame), best effort.
 struct EpisodeLog {
-    jobs: Option<std::sync::mpsc::SyncSender<EpisodeJob>>,
-    thread: Option<std::thread::JoinHandle<()>>,
-    /// The first error of the thread, not yet returned.
-    failed: std::sync::Arc<std::sync::Mutex<Option<anyhow::Error>>>,
     path: PathBuf,
+    file: File,
+    jobs: Option<std::sync::mpsc::Sender<EpisodeJob>>,
+    done: std::sync::mpsc::Receiver<anyhow::Result<Vec<u8>>>,
+    /// Jobs handed over whose bytes are not yet in the file.
+    pending: usize,
+    thread: Option<std::thread::JoinHandle<()>>,
+    /// After a failed write nothing more is written.
+    broken: bool,
 }
 
 impl std::fmt::Debug for EpisodeLog {
@@ -240,78 +251,94 @@ impl std::fmt::Debug for EpisodeLog {
 
 impl EpisodeLog {
     fn open(path: &Path, format: EpisodeLogFormat) -> anyhow::Result<EpisodeLog> {
-        let mut writer = EpisodeWriter::append(path, format)?;
-        let (jobs, queue) = std::sync::mpsc::sync_channel::<EpisodeJob>(EPISODE_QUEUE);
-        let failed = std::sync::Arc::new(std::sync::Mutex::new(None::<anyhow::Error>));
-        let failed_in_thread = std::sync::Arc::clone(&failed);
+        let file = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)
+            .with_context(|| format!("opening {}", path.display()))?;
+        let (jobs, queue) = std::sync::mpsc::channel::<EpisodeJob>();
+        let (answers, done) = std::sync::mpsc::channel();
+        let mut encoder =
+            EpisodeEncoder { zstd: format == EpisodeLogFormat::JsonlZst, frame: None };
         let thread = std::thread::Builder::new()
             .name("psc-episode-log".to_string())
             .spawn(move || {
-                // After an error nothing more is written (the records are only dropped).
-                let mut broken = false;
-                let fail = |e: anyhow::Error| {
-                    if let Ok(mut slot) = failed_in_thread.lock() {
-                        slot.get_or_insert(e);
-                    }
-                };
                 for job in queue {
-                    match job {
-                        EpisodeJob::Write(records) if !broken => {
-                            if let Err(e) = writer.write_all(&records) {
-                                broken = true;
-                                fail(e);
-                            }
-                        }
-                        EpisodeJob::Write(_) => {}
-                        EpisodeJob::Sync(answer) => {
-                            let result = if broken {
-                                Err(anyhow::anyhow!("an earlier write failed"))
-                            } else {
-                                writer.sync()
-                            };
-                            let _ = answer.send(result);
-                        }
+                    let bytes = match job {
+                        EpisodeJob::Encode(records) => encoder.encode(&records),
+                        EpisodeJob::Finish => encoder.finish(),
+                    };
+                    if answers.send(bytes).is_err() {
+                        break;
                     }
                 }
             })
-            .with_context(|| format!("starting the thread that writes {}", path.display()))?;
-        Ok(EpisodeLog { jobs: Some(jobs), thread: Some(thread), failed, path: path.to_path_buf() })
+            .with_context(|| format!("starting the thread that encodes {}", path.display()))?;
+        Ok(EpisodeLog {
+            path: path.to_path_buf(),
+            file,
+            jobs: Some(jobs),
+            done,
+            pending: 0,
+            thread: Some(thread),
+            broken: false,
+        })
     }
 
-    /// The thread's first error, if it had one.
-    fn check(&self) -> anyhow::Result<()> {
-        let failed = self.failed.lock().ok().and_then(|mut slot| slot.take());
-        match failed {
-            Some(e) => Err(e),
-            None => Ok(()),
+    fn broken(&self) -> anyhow::Error {
+        anyhow::anyhow!("{}: not writable after an earlier error", self.path.display())
+    }
+
+    fn send(&mut self, job: EpisodeJob) -> anyhow::Result<()> {
+        let gone = || anyhow::anyhow!("{}: the episode log's thread stopped", self.path.display());
+        self.jobs.as_ref().ok_or_else(gone)?.send(job).map_err(|_| gone())?;
+        self.pending += 1;
+        Ok(())
+    }
+
+    /// Append the bytes of every job handed over (waiting for the thread).
+    fn drain(&mut self) -> anyhow::Result<()> {
+        if self.broken {
+            return Err(self.broken());
         }
+        while self.pending > 0 {
+            let what = || format!("writing {}", self.path.display());
+            let bytes = self
+                .done
+                .recv()
+                .map_err(|_| anyhow::anyhow!("the episode log's thread stopped"))
+                .and_then(|b| b)
+                .with_context(what);
+            self.pending -= 1;
+            let written = bytes.and_then(|b| (&self.file).write_all(&b).with_context(what));
+            if written.is_err() {
+                self.broken = true;
+            }
+            written?;
+        }
+        Ok(())
     }
 
-    fn gone(&self) -> anyhow::Error {
-        anyhow::anyhow!("writing {}: the episode log's thread stopped", self.path.display())
-    }
-
-    /// Hand one iteration's records over (waits while the thread is [`EPISODE_QUEUE`] behind).
+    /// Append the last iteration's lines, then hand this one's over.
     fn write(&mut self, records: Vec<crate::types::EpisodeRecord>) -> anyhow::Result<()> {
-        self.check()?;
-        let jobs = self.jobs.as_ref().ok_or_else(|| self.gone())?;
-        jobs.send(EpisodeJob::Write(records)).map_err(|_| self.gone())
+        self.drain()?;
+        self.send(EpisodeJob::Encode(records))
     }
 
-    /// Wait until everything handed over is written, then make it durable.
+    /// Append everything handed over (finishing the open zstd frame), then fsync.
     fn sync(&mut self) -> anyhow::Result<()> {
-        let (answer, answered) = std::sync::mpsc::sync_channel(1);
-        let jobs = self.jobs.as_ref().ok_or_else(|| self.gone())?;
-        jobs.send(EpisodeJob::Sync(answer)).map_err(|_| self.gone())?;
-        let synced = answered.recv().map_err(|_| self.gone())?;
-        self.check()?;
-        synced
+        self.send(EpisodeJob::Finish)?;
+        self.drain()?;
+        self.file.sync_data().with_context(|| format!("syncing {}", self.path.display()))
     }
 }
 
 impl Drop for EpisodeLog {
     fn drop(&mut self) {
-        self.jobs = None; // the thread's queue ends once it has written what it holds
+        if !self.broken && self.send(EpisodeJob::Finish).is_ok() {
+            let _ = self.drain();
+        }
+        self.jobs = None; // the thread's queue ends
         if let Some(thread) = self.thread.take() {
             let _ = thread.join();
         }
@@ -1026,6 +1053,56 @@ mod tests {
         std::fs::write(&zp, &partial).expect("w");
         let err = truncate_jsonl_zst(&zp, 2, Coverage::Ordered, true).expect_err("partial line");
         assert!(format!("{err}").contains("line 2: not JSON (a partial last line"), "{err}");
+    }
+
+    /// Records of a fake run's iterations (every registry field, events included).
+    fn fake_records(iterations: u64) -> Vec<Vec<crate::types::EpisodeRecord>> {
+        use crate::backend::Backend as _;
+        let cfg = crate::config::Config::from_toml_str("").expect("default config");
+        let mut fake =
+            crate::backend::fake::FakeBackend::new(&cfg, Default::default()).expect("fake");
+        let plan = crate::types::Plan::uniform(&fake.spec().dims);
+        (0..iterations).map(|_| fake.step(&plan).expect("step").episodes).collect()
+    }
+
+    /// The episode log's thread writes exactly the bytes of writing each line in place, in both
+    /// formats; `sync` returns once they are in the file, and dropping the log writes the rest.
+    #[test]
+    fn the_episode_log_thread_writes_the_inline_bytes() {
+        let tmp = tempfile::tempdir().expect("tmp");
+        let iterations = fake_records(6);
+        for format in [EpisodeLogFormat::Jsonl, EpisodeLogFormat::JsonlZst] {
+            let (inline, threaded) = (tmp.path().join("inline"), tmp.path().join("threaded"));
+            {
+                let mut w = EpisodeWriter::append(&inline, format).expect("open");
+                let mut log = EpisodeLog::open(&threaded, format).expect("open");
+                for (i, records) in iterations.iter().enumerate() {
+                    for r in records {
+                        match &mut w {
+                            EpisodeWriter::Plain(p) => p.write(r).expect("w"),
+                            EpisodeWriter::Zstd(z) => z.write(r).expect("w"),
+                        }
+                    }
+                    log.write(records.clone()).expect("hand over");
+                    if i == 2 {
+                        w.sync().expect("sync");
+                        log.sync().expect("sync");
+                        assert_eq!(
+                            std::fs::read(&threaded).expect("r"),
+                            std::fs::read(&inline).expect("r"),
+                            "{format:?} after a sync"
+                        );
+                    }
+                }
+            }
+            assert_eq!(
+                std::fs::read(&threaded).expect("r"),
+                std::fs::read(&inline).expect("r"),
+                "{format:?} after drop"
+            );
+            std::fs::remove_file(&inline).expect("rm");
+            std::fs::remove_file(&threaded).expect("rm");
+        }
     }
 
     #[test]
