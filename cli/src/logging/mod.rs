@@ -2,7 +2,8 @@
 //! TensorBoard scalars, and the progress shown to the user (bar on a TTY, plain lines otherwise,
 //! mirrored into `log.txt`). Formats are documented in docs/runs.md.
 //!
-//! Every JSONL line carries an `iteration` field and is flushed as it is written, so a killed run
+//! Every JSONL line carries an `iteration` field and is flushed as it is written (the episode
+//! log's a thread encodes, and they are appended an iteration at a time: [`EpisodeLog`]), so a killed run
 //! leaves whole lines (plus at most one partial last line), and [`truncate_jsonl`] can cut a log
 //! back to a checkpoint on resume.
 //!
@@ -168,13 +169,16 @@ impl Drop for ZstdJsonlWriter {
     }
 }
 
-/// The episode log in the run's format (`run.episode_log_format`).
+/// The episode log in the run's format (`run.episode_log_format`): the inline writers, which the
+/// run loop's [`EpisodeLog`] reproduces byte for byte (a test compares them).
+#[cfg(test)]
 #[derive(Debug)]
 enum EpisodeWriter {
     Plain(JsonlWriter),
     Zstd(ZstdJsonlWriter),
 }
 
+#[cfg(test)]
 impl EpisodeWriter {
     fn append(path: &Path, format: EpisodeLogFormat) -> anyhow::Result<EpisodeWriter> {
         Ok(match format {
@@ -182,16 +186,176 @@ impl EpisodeWriter {
             EpisodeLogFormat::JsonlZst => EpisodeWriter::Zstd(ZstdJsonlWriter::append(path)?),
         })
     }
-    fn write<T: Serialize>(&mut self, value: &T) -> anyhow::Result<()> {
-        match self {
-            EpisodeWriter::Plain(w) => w.write(value),
-            EpisodeWriter::Zstd(w) => w.write(value),
-        }
-    }
     fn sync(&mut self) -> anyhow::Result<()> {
         match self {
             EpisodeWriter::Plain(w) => w.sync(),
             EpisodeWriter::Zstd(w) => w.sync(),
+        }
+    }
+}
+
+/// What the run loop asks of the episode log's encoding thread; each job is answered with the
+/// bytes to append to the file.
+enum EpisodeJob {
+    /// One iteration's records, as lines (zstd: the compressed output they produced so far).
+    Encode(Vec<crate::types::EpisodeRecord>),
+    /// zstd: finish the open frame (nothing for the plain log).
+    Finish,
+}
+
+/// Turns records into the log's bytes on the encoding thread: lines, or a zstd frame over them.
+struct EpisodeEncoder {
+    zstd: bool,
+    frame: Option<zstd::stream::write::Encoder<'static, Vec<u8>>>,
+}
+
+impl EpisodeEncoder {
+    fn encode(&mut self, records: &[crate::types::EpisodeRecord]) -> anyhow::Result<Vec<u8>> {
+        let mut lines = Vec::with_capacity(records.len() * 700);
+        for r in records {
+            serde_json::to_writer(&mut lines, r)?;
+            lines.push(b'\n');
+        }
+        if !self.zstd {
+            return Ok(lines);
+        }
+        if records.is_empty() {
+            return Ok(Vec::new());
+        }
+        let enc = match &mut self.frame {
+            Some(enc) => enc,
+            frame => frame.insert(frame_encoder(Vec::new()).context("starting a zstd frame")?),
+        };
+        enc.write_all(&lines).context("compressing")?;
+        Ok(std::mem::take(enc.get_mut()))
+    }
+
+    fn finish(&mut self) -> anyhow::Result<Vec<u8>> {
+        match self.frame.take() {
+            Some(enc) => enc.finish().context("finishing a zstd frame"),
+            None => Ok(Vec::new()),
+        }
+    }
+}
+
+/// The episode log. At 9,000 episodes an iteration its lines are 6 MB, most of the run loop's own
+/// time when serialized (and compressed) inline (docs/perf_rust_side.md): a thread of its own
+/// encodes each iteration's records while the next iteration runs, and the run loop appends the
+/// bytes at its next write or sync. Every file-system call stays on the loop's thread, in a fixed
+/// order (tests/test_fault_injection.py kills and fails each one), and the file's bytes are exactly
+/// those of writing each line as it comes (`episodes.jsonl`: flushed per iteration rather than per
+/// line; `.zst`: one frame per log sync, as [`ZstdJsonlWriter`] writes). Dropping the log appends
+/// what was handed over (and finishes the open frame), best effort.
+struct EpisodeLog {
+    path: PathBuf,
+    file: File,
+    jobs: Option<std::sync::mpsc::Sender<EpisodeJob>>,
+    done: std::sync::mpsc::Receiver<anyhow::Result<Vec<u8>>>,
+    /// Jobs handed over whose bytes are not yet in the file.
+    pending: usize,
+    thread: Option<std::thread::JoinHandle<()>>,
+    /// After a failed write nothing more is written.
+    broken: bool,
+}
+
+impl std::fmt::Debug for EpisodeLog {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("EpisodeLog").field("path", &self.path).finish()
+    }
+}
+
+impl EpisodeLog {
+    fn open(path: &Path, format: EpisodeLogFormat) -> anyhow::Result<EpisodeLog> {
+        let file = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)
+            .with_context(|| format!("opening {}", path.display()))?;
+        let (jobs, queue) = std::sync::mpsc::channel::<EpisodeJob>();
+        let (answers, done) = std::sync::mpsc::channel();
+        let mut encoder =
+            EpisodeEncoder { zstd: format == EpisodeLogFormat::JsonlZst, frame: None };
+        let thread = std::thread::Builder::new()
+            .name("psc-episode-log".to_string())
+            .spawn(move || {
+                for job in queue {
+                    let bytes = match job {
+                        EpisodeJob::Encode(records) => encoder.encode(&records),
+                        EpisodeJob::Finish => encoder.finish(),
+                    };
+                    if answers.send(bytes).is_err() {
+                        break;
+                    }
+                }
+            })
+            .with_context(|| format!("starting the thread that encodes {}", path.display()))?;
+        Ok(EpisodeLog {
+            path: path.to_path_buf(),
+            file,
+            jobs: Some(jobs),
+            done,
+            pending: 0,
+            thread: Some(thread),
+            broken: false,
+        })
+    }
+
+    fn broken(&self) -> anyhow::Error {
+        anyhow::anyhow!("{}: not writable after an earlier error", self.path.display())
+    }
+
+    fn send(&mut self, job: EpisodeJob) -> anyhow::Result<()> {
+        let gone = || anyhow::anyhow!("{}: the episode log's thread stopped", self.path.display());
+        self.jobs.as_ref().ok_or_else(gone)?.send(job).map_err(|_| gone())?;
+        self.pending += 1;
+        Ok(())
+    }
+
+    /// Append the bytes of every job handed over (waiting for the thread).
+    fn drain(&mut self) -> anyhow::Result<()> {
+        if self.broken {
+            return Err(self.broken());
+        }
+        while self.pending > 0 {
+            let what = || format!("writing {}", self.path.display());
+            let bytes = self
+                .done
+                .recv()
+                .map_err(|_| anyhow::anyhow!("the episode log's thread stopped"))
+                .and_then(|b| b)
+                .with_context(what);
+            self.pending -= 1;
+            let written = bytes.and_then(|b| (&self.file).write_all(&b).with_context(what));
+            if written.is_err() {
+                self.broken = true;
+            }
+            written?;
+        }
+        Ok(())
+    }
+
+    /// Append the last iteration's lines, then hand this one's over.
+    fn write(&mut self, records: Vec<crate::types::EpisodeRecord>) -> anyhow::Result<()> {
+        self.drain()?;
+        self.send(EpisodeJob::Encode(records))
+    }
+
+    /// Append everything handed over (finishing the open zstd frame), then fsync.
+    fn sync(&mut self) -> anyhow::Result<()> {
+        self.send(EpisodeJob::Finish)?;
+        self.drain()?;
+        self.file.sync_data().with_context(|| format!("syncing {}", self.path.display()))
+    }
+}
+
+impl Drop for EpisodeLog {
+    fn drop(&mut self) {
+        if !self.broken && self.send(EpisodeJob::Finish).is_ok() {
+            let _ = self.drain();
+        }
+        self.jobs = None; // the thread's queue ends
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
         }
     }
 }
@@ -906,6 +1070,56 @@ mod tests {
         assert!(format!("{err}").contains("line 2: not JSON (a partial last line"), "{err}");
     }
 
+    /// Records of a fake run's iterations (every registry field, events included).
+    fn fake_records(iterations: u64) -> Vec<Vec<crate::types::EpisodeRecord>> {
+        use crate::backend::Backend as _;
+        let cfg = crate::config::Config::from_toml_str("").expect("default config");
+        let mut fake =
+            crate::backend::fake::FakeBackend::new(&cfg, Default::default()).expect("fake");
+        let plan = crate::types::Plan::uniform(&fake.spec().dims);
+        (0..iterations).map(|_| fake.step(&plan).expect("step").episodes).collect()
+    }
+
+    /// The episode log's thread writes exactly the bytes of writing each line in place, in both
+    /// formats; `sync` returns once they are in the file, and dropping the log writes the rest.
+    #[test]
+    fn the_episode_log_thread_writes_the_inline_bytes() {
+        let tmp = tempfile::tempdir().expect("tmp");
+        let iterations = fake_records(6);
+        for format in [EpisodeLogFormat::Jsonl, EpisodeLogFormat::JsonlZst] {
+            let (inline, threaded) = (tmp.path().join("inline"), tmp.path().join("threaded"));
+            {
+                let mut w = EpisodeWriter::append(&inline, format).expect("open");
+                let mut log = EpisodeLog::open(&threaded, format).expect("open");
+                for (i, records) in iterations.iter().enumerate() {
+                    for r in records {
+                        match &mut w {
+                            EpisodeWriter::Plain(p) => p.write(r).expect("w"),
+                            EpisodeWriter::Zstd(z) => z.write(r).expect("w"),
+                        }
+                    }
+                    log.write(records.clone()).expect("hand over");
+                    if i == 2 {
+                        w.sync().expect("sync");
+                        log.sync().expect("sync");
+                        assert_eq!(
+                            std::fs::read(&threaded).expect("r"),
+                            std::fs::read(&inline).expect("r"),
+                            "{format:?} after a sync"
+                        );
+                    }
+                }
+            }
+            assert_eq!(
+                std::fs::read(&threaded).expect("r"),
+                std::fs::read(&inline).expect("r"),
+                "{format:?} after drop"
+            );
+            std::fs::remove_file(&inline).expect("rm");
+            std::fs::remove_file(&threaded).expect("rm");
+        }
+    }
+
     #[test]
     fn nested3_layout() {
         let a = ndarray::Array3::from_shape_fn((2, 1, 3), |(t, l, b)| (t * 10 + l * 3 + b) as i32);
@@ -925,7 +1139,7 @@ mod tests {
 #[derive(Debug)]
 pub struct RunLogs {
     metrics: JsonlWriter,
-    episodes: Option<EpisodeWriter>,
+    episodes: Option<EpisodeLog>,
     allocation: JsonlWriter,
     tb: tensorboard::EventWriter,
 }
@@ -934,7 +1148,8 @@ pub struct RunLogs {
 #[derive(Debug)]
 pub struct IterationRecord<'a> {
     pub metrics: MetricsLine<'a>,
-    pub episodes: &'a [crate::types::EpisodeRecord],
+    /// Handed over to the episode log's thread.
+    pub episodes: Vec<crate::types::EpisodeRecord>,
     pub occupancy: &'a ndarray::Array3<f32>,
     pub resets: &'a ndarray::Array3<i32>,
 }
@@ -963,11 +1178,7 @@ impl RunLogs {
         }
         Ok(RunLogs {
             metrics: JsonlWriter::append(&run.metrics())?,
-            episodes: if episode_log {
-                Some(EpisodeWriter::append(&episodes, format)?)
-            } else {
-                None
-            },
+            episodes: if episode_log { Some(EpisodeLog::open(&episodes, format)?) } else { None },
             allocation: JsonlWriter::append(&run.allocation())?,
             tb,
         })
@@ -985,13 +1196,12 @@ impl RunLogs {
     }
 
     /// Write one iteration to every log.
-    pub fn write(&mut self, rec: &IterationRecord<'_>) -> anyhow::Result<()> {
+    pub fn write(&mut self, rec: IterationRecord<'_>) -> anyhow::Result<()> {
         let m = &rec.metrics;
         self.metrics.write(m)?;
+        let episodes = rec.episodes.len();
         if let Some(w) = &mut self.episodes {
-            for ep in rec.episodes {
-                w.write(ep)?;
-            }
+            w.write(rec.episodes)?;
         }
         self.allocation.write(&allocation_line(m.iteration, rec.occupancy, rec.resets))?;
         let mut scalars: Vec<(&str, f32)> =
@@ -999,7 +1209,7 @@ impl RunLogs {
         scalars.push(("perf/steps_per_s", m.steps_per_s as f32));
         scalars.push(("perf/python_seconds", m.python_seconds as f32));
         scalars.push(("perf/rust_seconds", m.rust_seconds as f32));
-        scalars.push(("perf/episodes", rec.episodes.len() as f32));
+        scalars.push(("perf/episodes", episodes as f32));
         self.tb.add_scalars(m.iteration as i64, m.wall_time, &scalars)?;
         self.tb.flush()
     }
