@@ -251,7 +251,7 @@ class RoughTerrainEnv:
                 raise ValueError(f"plan.{name} has shape {got}, the env expects {shape} (dims {d})")
 
     # ----------------------------------------------------------------------------------------------
-    # Physics (per env; vmapped)
+    # Physics (contact forces per env, vmapped, or from Warp's pool; the substep loop over the batch)
 
     def _body_contact_forces(self, d: mjx.Data) -> jax.Array:
         """Norm of the net contact force on every body, f32[nbody] (Isaac Lab's ContactSensor
@@ -291,28 +291,6 @@ class RoughTerrainEnv:
                                   num_segments=self.num_envs * nbody)
         return net.reshape(self.num_envs, nbody, 3)
 
-    def _physics_warp(self, fields: dict, d: mjx.Data, target: jax.Array):
-        """_physics for all N envs at once under Warp (same returns, each with the N axis): the
-        substep scan runs over the batch, each substep one vmapped mjx.step (Warp steps all envs
-        in one launch) and the contact readout over the shared contact pool."""
-        env_cfg = self.cfg.env
-        thr = env_cfg.safety.contact_threshold
-        step = jax.vmap(lambda f, dd: mjx.step(self._mx.tree_replace(f), dd))
-
-        def substep(carry, _):
-            d, base_hit, und_hit = carry
-            torque = robot.actuator_torques(env_cfg, target, d.qpos[:, 7:], d.qvel[:, 6:])
-            d = step(fields, d.replace(ctrl=torque))
-            force = self._body_contact_forces_warp(d)
-            und_hit = und_hit | (force[:, self._und_ids] > thr)
-            base_hit = base_hit | jax.vmap(self._base_touches)(d.qpos)
-            return (d, base_hit, und_hit), force[:, self._foot_ids]
-
-        n = self.num_envs
-        init = (d, jnp.zeros(n, bool), jnp.zeros((n, len(self._und_ids)), bool))
-        (d, base_hit, und_hit), foot_force = jax.lax.scan(substep, init, None, length=env_cfg.decimation)
-        return d, base_hit, und_hit, foot_force[-1]
-
     def _base_touches(self, qpos: jax.Array) -> jax.Array:
         """Geometric base contact: any sample point of the base box at or below the terrain."""
         rot = observations.quat_to_mat(qpos[3:7])
@@ -320,28 +298,34 @@ class RoughTerrainEnv:
         return jnp.any(pts[:, 2] <= height_at(self._heights, self.terrain.scale, pts[:, :2]))
 
     def _physics(self, fields: dict, d: mjx.Data, target: jax.Array):
-        """One control step of one env towards the joint targets f32[12]: ``decimation`` mjx.step
-        calls in a scan, the actuator torques recomputed before each (robot.actuator_torques).
+        """One control step of all N envs towards the joint targets f32[N, 12]: ``decimation``
+        substeps in a scan, each recomputing the actuator torques (robot.actuator_torques) and
+        making one vmapped mjx.step (under Warp, one launch for all envs).
 
-        Returns the reached data, base contact in any substep
-        (bool[]), thigh/shank contact > threshold in any substep (bool[8]), the norms of the feet's net
-        contact forces in the last substep (f32[4]).
+        Returns the reached data, base contact in any substep (bool[N]), thigh/shank contact >
+        threshold in any substep (bool[N, 8]), the norms of the feet's net contact forces in the last
+        substep (f32[N, 4]). The two physics backends differ only in where the contact forces are
+        read: per env from its own contacts (MJX, ``_body_contact_forces``, vmapped) or from Warp's
+        pool of all envs' contacts (``_body_contact_forces_warp``).
         """
-        m = self._mx.tree_replace(fields)
         env_cfg = self.cfg.env
         thr = env_cfg.safety.contact_threshold
+        step = jax.vmap(lambda f, dd: mjx.step(self._mx.tree_replace(f), dd))
+        body_forces = (jax.vmap(self._body_contact_forces) if self.physics == "jax"
+                       else self._body_contact_forces_warp)
 
         def substep(carry, _):
             d, base_hit, und_hit = carry
-            torque = robot.actuator_torques(env_cfg, target, d.qpos[7:], d.qvel[6:])
-            d = mjx.step(m, d.replace(ctrl=torque))
-            force = self._body_contact_forces(d)
-            und_hit = und_hit | (force[self._und_ids] > thr)
-            base_hit = base_hit | self._base_touches(d.qpos)
-            return (d, base_hit, und_hit), force[self._foot_ids]
+            torque = robot.actuator_torques(env_cfg, target, d.qpos[:, 7:], d.qvel[:, 6:])
+            d = step(fields, d.replace(ctrl=torque))
+            force = body_forces(d)
+            und_hit = und_hit | (force[:, self._und_ids] > thr)
+            base_hit = base_hit | jax.vmap(self._base_touches)(d.qpos)
+            return (d, base_hit, und_hit), force[:, self._foot_ids]
 
-        init = (d, jnp.zeros((), bool), jnp.zeros(len(self._und_ids), bool))
-        (d, base_hit, und_hit), foot_force = jax.lax.scan(substep, init, None, length=self.cfg.env.decimation)
+        n = self.num_envs
+        init = (d, jnp.zeros(n, bool), jnp.zeros((n, len(self._und_ids)), bool))
+        (d, base_hit, und_hit), foot_force = jax.lax.scan(substep, init, None, length=env_cfg.decimation)
         return d, base_hit, und_hit, foot_force[-1]
 
     # ----------------------------------------------------------------------------------------------
@@ -545,10 +529,7 @@ class RoughTerrainEnv:
 
         # --- physics -----------------------------------------------------------------------------
         target = self._default + ec.action_scale * action
-        if self.physics == "jax":
-            data, base_hit, und_hit, foot_force = jax.vmap(self._physics)(state.events.model_fields, state.data, target)
-        else:
-            data, base_hit, und_hit, foot_force = self._physics_warp(state.events.model_fields, state.data, target)
+        data, base_hit, und_hit, foot_force = self._physics(state.events.model_fields, state.data, target)
 
         # --- the reached state: rewards, cost, terminations ------------------------------------------
         qpos, qvel = data.qpos, data.qvel
