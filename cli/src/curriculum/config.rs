@@ -65,17 +65,24 @@ impl Method {
 
     /// The score attached to every event realization of the episode (Sec. 2.5). LP has no
     /// per-episode priority (its signal is a difference between stages), so it replays uniformly;
-    /// the Baseline never replays.
+    /// the Baseline never replays. Every method is named (no `_` arm): a new one is a compile
+    /// error here until its choice is written.
     pub fn event_score(self, record: &EpisodeRecord) -> Option<f32> {
         match self {
             Method::Baseline | Method::Lp => None,
-            _ => self.episode_score(record),
+            Method::Plr | Method::Psc | Method::QcMean | Method::EmpiricalCvar => {
+                self.episode_score(record)
+            }
         }
     }
 
-    /// Whether the method uses the event-replay pathway at all.
+    /// Whether the method uses the event-replay pathway at all (stores realizations and sets
+    /// `evt_replay_prob`); every method is named, so a new one must choose.
     pub fn replays_events(self) -> bool {
-        self != Method::Baseline
+        match self {
+            Method::Baseline => false,
+            Method::Plr | Method::Lp | Method::Psc | Method::QcMean | Method::EmpiricalCvar => true,
+        }
     }
 
     /// How a context's buffered episode scores become its score (the `score` signal of

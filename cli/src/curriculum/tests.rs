@@ -421,14 +421,8 @@ fn busy_iteration(it: u64) -> Vec<EpisodeRecord> {
 #[test]
 fn serde_round_trip_restores_the_state_exactly() {
     let d = dims(2, 3, 2);
-    for method in [
-        Method::Baseline,
-        Method::Plr,
-        Method::Lp,
-        Method::Psc,
-        Method::QcMean,
-        Method::EmpiricalCvar,
-    ] {
+    use clap::ValueEnum as _;
+    for &method in Method::value_variants() {
         let cfg = CurriculumConfig { lp_stage_iterations: 2, ..config(method) };
         let mut a = Curriculum::new(&cfg, 0.05, d, &events(), 96).unwrap();
         for it in 0..4 {

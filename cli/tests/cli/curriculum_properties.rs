@@ -11,8 +11,11 @@ use psc::curriculum::priority::{ContextSignals, Transform, context_distribution}
 use psc::curriculum::{Curriculum, CurriculumConfig, Method};
 use psc::types::{Dims, EpisodeRecord, EventRealization, EventSpec, Plan};
 
-const METHODS: [Method; 6] =
-    [Method::Baseline, Method::Plr, Method::Lp, Method::Psc, Method::QcMean, Method::EmpiricalCvar];
+/// Every method, as the enum declares them (a new method is drawn here without an edit).
+fn methods() -> Vec<Method> {
+    use clap::ValueEnum as _;
+    Method::value_variants().to_vec()
+}
 
 fn events() -> Vec<EventSpec> {
     vec![
@@ -89,7 +92,7 @@ struct Setup {
 
 fn setup() -> impl Strategy<Value = Setup> {
     (
-        prop::sample::select(METHODS.to_vec()),
+        prop::sample::select(methods()),
         (1usize..=2, 1usize..=4, 1usize..=3, 1usize..=4),
         (0.0f64..=1.0, 0.0f64..1.0, 0.0f64..1.0, 0.0f64..1.0),
         (0.05f64..2.0, 0.0f64..=1.0, 0.1f64..2.0, 1u64..=3, 1usize..=5),
@@ -139,7 +142,8 @@ fn arrays(d: &Dims, mask: &[(bool, bool)]) -> (Array3<f32>, Array3<i32>) {
 }
 
 /// Every `[L, B]` slice sums to 1 over the admissible contexts and is 0 outside them; every
-/// non-empty replay row sums to 1; the Baseline never replays.
+/// non-empty replay row sums to 1; a method that does not replay events (`replays_events`: the
+/// Baseline) has an empty replay table, the others replay with the config's probability.
 fn check_plan(c: &Curriculum, plan: &Plan) -> Result<(), TestCaseError> {
     let d = c.dims();
     let rows = c.contexts();
@@ -162,7 +166,7 @@ fn check_plan(c: &Curriculum, plan: &Plan) -> Result<(), TestCaseError> {
         prop_assert!(row.iter().all(|&p| p >= 0.0));
         prop_assert!(s == 0.0 || (s - 1.0).abs() < 1e-5, "replay row sums to {}", s);
     }
-    if c.method() == Method::Baseline {
+    if !c.method().replays_events() {
         prop_assert_eq!(plan.evt_replay_prob, 0.0);
         prop_assert!(plan.evt_probs.iter().all(|&p| p == 0.0));
     } else {

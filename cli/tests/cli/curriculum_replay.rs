@@ -130,12 +130,9 @@ fn replay_uses_the_same_bookkeeping_as_the_library() {
     let events = [EventSpec { name: "friction".into(), payload_size: 1 }];
     let steps =
         (records.iter().map(|r| u64::from(r.length)).sum::<u64>() as f64 / 7.0).round() as u64;
-    for (method, name) in [
-        (Method::Plr, "plr"),
-        (Method::Lp, "lp"),
-        (Method::EmpiricalCvar, "empirical_cvar"),
-        (Method::Baseline, "baseline"),
-    ] {
+    use clap::ValueEnum as _;
+    for &method in Method::value_variants() {
+        let name = method.name();
         // Without --config the command uses the default settings.
         let cfg = CurriculumConfig { method, ..CurriculumConfig::default() };
         let mut c = Curriculum::new(&cfg, 0.05, dims, &events, steps).unwrap();

@@ -56,7 +56,8 @@ fn paper_scale_costs() {
         .collect();
     let occ = Array3::from_elem((d.t, d.l, d.b), 327.68f32);
     let resets = Array3::from_elem((d.t, d.l, d.b), 1);
-    for method in [Method::Psc, Method::EmpiricalCvar, Method::Plr, Method::Lp] {
+    use clap::ValueEnum as _;
+    for &method in Method::value_variants() {
         let cfg = CurriculumConfig { method, ..CurriculumConfig::default() };
         let mut c = Curriculum::new(&cfg, 0.05, d, &events, 196_608).unwrap();
         // Fill every score ring (128) and event ring (64): 600 contexts × 128 episodes.
