@@ -966,25 +966,27 @@ mod tests {
         assert_eq!(carried_names(&r), names);
         assert_eq!(r.get("lin_vel_z"), Some(&Value::Float(-2.0)));
         assert_eq!(r.get("lin_vel_zz"), None);
-        // Written in the schema's order whatever the order read; a round trip is the identity.
-        let shuffled: RewardConfig =
-            toml::from_str("tracking_std = 0.25\nlin_vel_z = -1.0\ntrack_lin_vel_xy = 1.0\ntrack_ang_vel_z = 0.5\nang_vel_xy = -0.05\njoint_torques = -1e-5\njoint_acc = -2.5e-7\naction_rate = -0.01\nfeet_air_time = 0.125\nundesired_contacts = -1.0\nfeet_air_time_threshold = 0.5\n")
-                .expect("parses");
+        // Written in the schema's order whatever the order read (here: every key of the schema,
+        // last first, each at its default + 1); a round trip is the identity.
+        let reversed: String = names
+            .iter()
+            .rev()
+            .map(|n| match r.get(n) {
+                Some(Value::Float(x)) => format!("{n} = {:?}\n", x + 1.0),
+                other => panic!("env.rewards.{n} is {other:?}, not a float"),
+            })
+            .collect();
+        let shuffled: RewardConfig = toml::from_str(&reversed).expect("parses");
         assert_eq!(carried_names(&shuffled), names);
-        assert_eq!(
-            (shuffled.get("tracking_std"), shuffled.get("lin_vel_z")),
-            (Some(&Value::Float(0.25)), Some(&Value::Float(-1.0)))
-        );
+        assert_eq!(shuffled.get("lin_vel_z"), Some(&Value::Float(-1.0)));
         let text = toml::to_string(&shuffled).expect("writes");
         assert_eq!(toml::from_str::<RewardConfig>(&text).expect("reads"), shuffled);
         // An unknown or a missing name is serde's error, as for the typed sections.
         let e = toml::from_str::<RewardConfig>("wind = 1.0").expect_err("unknown");
-        assert!(
-            e.to_string().contains("unknown field `wind`, expected one of `track_lin_vel_xy`"),
-            "{e}"
-        );
-        let e = toml::from_str::<RewardConfig>("lin_vel_z = 1.0").expect_err("missing");
-        assert!(e.to_string().contains("missing field `track_lin_vel_xy`"), "{e}");
+        let want = format!("unknown field `wind`, expected one of `{}`", names[0]);
+        assert!(e.to_string().contains(&want), "{e}");
+        let e = toml::from_str::<RewardConfig>(&format!("{} = 1.0", names[1])).expect_err("missing");
+        assert!(e.to_string().contains(&format!("missing field `{}`", names[0])), "{e}");
         // The section is a table of weights: neither another value nor an array of them.
         for (toml, got) in [("rewards = 3", "integer `3`"), ("rewards = [1.0]", "sequence")] {
             let msg = err_text(Config::from_toml_str(&format!("[env]\n{toml}\n")));

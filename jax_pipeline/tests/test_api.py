@@ -15,6 +15,7 @@ import pytest
 
 from jax_pipeline import api
 from jax_pipeline import config as config_lib
+from jax_pipeline.env import safety
 from jax_pipeline.env.types import uniform_plan_host
 from jax_pipeline.learner import checkpoint
 
@@ -72,9 +73,14 @@ def test_spec_contract(run):
         assert required in names
     # The one list psc's fake backend and progress display read too (cli/src/metric_names.rs).
     registry = json.loads((ROOT / "jax_pipeline" / "jax_pipeline" / "learner" / "metric_names.json").read_text())
-    env = session.env
-    assert names == (registry["training_head"] + [f"reward/{n}" for n in env.reward_names] + ["reward/total"]
-                     + [f"cost/{n}" for n in env.cost_names] + ["cost/total"] + registry["tail"])
+    # One reward/ metric per weight of the config schema (the env.rewards keys of unit 1/s, in the
+    # schema's order) and one cost/ metric per cost term: what the env computes, read from the
+    # sources rather than from the env.
+    weights = [k.removeprefix("env.rewards.") for k, v in config_lib.SCHEMA_KEYS.items()
+               if k.startswith("env.rewards.") and v["unit"] == "1/s"]
+    assert weights and "tracking_std" not in weights
+    assert names == (registry["training_head"] + [f"reward/{n}" for n in weights] + ["reward/total"]
+                     + [f"cost/{n}" for n in safety.COST_NAMES] + ["cost/total"] + registry["tail"])
 
 
 def test_one_iteration_changes_params_and_metrics_are_finite(run):

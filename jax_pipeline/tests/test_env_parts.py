@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import re
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -11,9 +13,9 @@ import numpy as np
 import pytest
 
 from jax_pipeline.config import CommandConfig, EnvConfig, EventConfig, RewardConfig, SafetyConfig
-from jax_pipeline.env import commands, contexts, events, observations, robot
+from jax_pipeline.env import commands, contexts, events, observations, rewards, robot
 from jax_pipeline.env.rewards import REWARD_NAMES, reward_terms
-from jax_pipeline.env.safety import cost_terms, distance_cost, orientation_cost, undesired_contact_cost
+from jax_pipeline.env.safety import COST_NAMES, cost_terms, distance_cost, orientation_cost, undesired_contact_cost
 
 
 # --- contexts ---------------------------------------------------------------------------------------
@@ -261,20 +263,67 @@ def test_reward_terms_hand_computed():
               air_time_at_touchdown=jnp.array([[0.7, 0.0, 0.3, 0.0]] * 2),
               thigh_contact=jnp.array([[True, True, False, False]] * 2))
     r = reward_terms(cfg, dt, **kw)
-    assert set(r) == set(REWARD_NAMES)
-    np.testing.assert_allclose(r["track_lin_vel_xy"][0], np.exp(-0.25 / 0.25) * 1.0 * dt, rtol=1e-6)
-    np.testing.assert_allclose(r["track_ang_vel_z"][0], np.exp(-0.25 / 0.25) * 0.5 * dt, rtol=1e-6)
-    np.testing.assert_allclose(r["lin_vel_z"][0], 0.01 * -2.0 * dt, rtol=1e-6)
-    np.testing.assert_allclose(r["ang_vel_xy"][0], 0.05 * -0.05 * dt, rtol=1e-6)
-    np.testing.assert_allclose(r["joint_torques"][0], 1200 * -1e-5 * dt, rtol=1e-6)
-    np.testing.assert_allclose(r["joint_acc"][0], 120000 * -2.5e-7 * dt, rtol=1e-6)
-    np.testing.assert_allclose(r["action_rate"][0], 12 * -0.01 * dt, rtol=1e-6)
-    # (0.7 − 0.5) + (0.3 − 0.5) = 0 … with weights: 0.125·dt·0.0; the slow command zeroes it anyway.
-    np.testing.assert_allclose(r["feet_air_time"][0], 0.0, atol=1e-7)
-    np.testing.assert_allclose(r["undesired_contacts"][0], 2 * -1.0 * dt, rtol=1e-6)
+    # Env 0's value of every term, by hand (raw value × weight × dt). A new term needs its line
+    # here: the comparison below names the terms without one.
+    expected = {
+        "track_lin_vel_xy": np.exp(-0.25 / 0.25) * 1.0 * dt,
+        "track_ang_vel_z": np.exp(-0.25 / 0.25) * 0.5 * dt,
+        "lin_vel_z": 0.01 * -2.0 * dt,
+        "ang_vel_xy": 0.05 * -0.05 * dt,
+        "joint_torques": 1200 * -1e-5 * dt,
+        "joint_acc": 120000 * -2.5e-7 * dt,
+        "action_rate": 12 * -0.01 * dt,
+        # (0.7 − 0.5) + (0.3 − 0.5) = 0 … with weights: 0.125·dt·0.0.
+        "feet_air_time": 0.0,
+        # Two thighs in contact (the shanks count in the safety cost only).
+        "undesired_contacts": 2 * -1.0 * dt,
+    }
+    assert list(r) == list(REWARD_NAMES)
+    assert sorted(expected) == sorted(REWARD_NAMES), "terms without a hand-computed value: " \
+        f"{sorted(set(REWARD_NAMES) - set(expected))}"
+    for name, value in expected.items():
+        np.testing.assert_allclose(r[name][0], value, rtol=1e-6, atol=1e-9, err_msg=name)
     kw["air_time_at_touchdown"] = jnp.array([[0.9, 0.0, 0.6, 0.0]] * 2)
     r = reward_terms(cfg, dt, **kw)
     np.testing.assert_allclose(r["feet_air_time"], [0.5 * 0.125 * dt, 0.0], rtol=1e-5)  # |cmd| ≤ 0.1 → 0
+
+
+def test_a_weight_without_a_term_or_a_term_without_a_weight_is_named(monkeypatch):
+    # The schema's reward weights (env.rewards keys of unit 1/s) are the terms: neither side can be
+    # dropped silently (a weight the env never applies, a term no weight scales).
+    kw = dict(command=jnp.zeros((1, 3)), base_lin_vel=jnp.zeros((1, 3)), base_ang_vel=jnp.zeros((1, 3)),
+              joint_torque=jnp.zeros((1, 12)), joint_acc=jnp.zeros((1, 12)), action=jnp.zeros((1, 12)),
+              last_action=jnp.zeros((1, 12)), first_contact=jnp.zeros((1, 4), bool),
+              air_time_at_touchdown=jnp.zeros((1, 4)), thigh_contact=jnp.zeros((1, 4), bool))
+    assert list(reward_terms(RewardConfig(), 0.02, **kw)) == list(REWARD_NAMES)
+    monkeypatch.setattr(rewards, "REWARD_NAMES", REWARD_NAMES + ("feet_slip",))
+    with pytest.raises(ValueError, match=r"weights without a term in reward_terms: \['feet_slip'\]"):
+        reward_terms(RewardConfig(), 0.02, **kw)
+    monkeypatch.setattr(rewards, "REWARD_NAMES", REWARD_NAMES[1:])
+    with pytest.raises(ValueError, match=rf"reward terms without a weight .*: \['{REWARD_NAMES[0]}'\]"):
+        reward_terms(RewardConfig(), 0.02, **kw)
+
+
+def _doc_section(page: str, heading: str) -> str:
+    text = (Path(__file__).resolve().parents[2] / "docs" / page).read_text(encoding="utf-8")
+    start = text.index(f"\n## {heading}\n")
+    end = text.find("\n## ", start + 1)
+    return text[start:end if end > 0 else len(text)]
+
+
+def test_the_docs_name_every_reward_and_cost_term_in_order():
+    # docs/environment.md "Rewards" gives each term's formula and weight in env.reward_names order;
+    # docs/learner.md "Metrics" lists the reward/ and cost/ terms (both pages are written by hand).
+    rewards_md = _doc_section("environment.md", "Rewards")
+    in_order = [n for n in re.findall(r"`([a-z_]+)`", rewards_md) if n in REWARD_NAMES]
+    assert sorted(set(in_order)) == sorted(REWARD_NAMES), (
+        f"docs/environment.md \"Rewards\" lacks {sorted(set(REWARD_NAMES) - set(in_order))}")
+    assert list(dict.fromkeys(in_order)) == list(REWARD_NAMES), in_order
+    metrics_md = _doc_section("learner.md", "Metrics")
+    listed = re.search(r"reward/<term> for term in env\.reward_names, reward/total\s*\(([^)]*)\)", metrics_md)
+    assert listed and listed.group(1).split() == list(REWARD_NAMES), listed and listed.group(1)
+    listed = re.search(r"cost/<term> for term in env\.cost_names, cost/total\s*\(([^)]*)\)", metrics_md)
+    assert listed and listed.group(1).split() == list(COST_NAMES), listed and listed.group(1)
 
 
 # --- robot and observations ------------------------------------------------------------------------------

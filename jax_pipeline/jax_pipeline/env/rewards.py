@@ -3,6 +3,12 @@
 Responsible for the named reward terms, each already multiplied by weight × control dt (Isaac Lab's
 reward manager computes func · weight · dt). The safety cost is elsewhere (safety.py) and never enters
 the reward.
+
+The terms are the reward weights of the config schema: every ``env.rewards.*`` key of unit ``1/s``
+(weights are per second) names one, in the schema's order (``REWARD_NAMES``); the section's other
+keys are the terms' parameters (``tracking_std``, ``feet_air_time_threshold``). ``reward_terms``
+computes a raw value for each and fails, naming it, on a weight without a term or a term without a
+weight — neither can be dropped silently.
 """
 
 from __future__ import annotations
@@ -10,19 +16,13 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from jax_pipeline.config import RewardConfig
+from jax_pipeline.config import SCHEMA_KEYS, RewardConfig
 
-REWARD_NAMES = (
-    "track_lin_vel_xy",
-    "track_ang_vel_z",
-    "lin_vel_z",
-    "ang_vel_xy",
-    "joint_torques",
-    "joint_acc",
-    "action_rate",
-    "feet_air_time",
-    "undesired_contacts",
-)
+# The unit of a reward weight in the schema (term × weight × dt is a reward per step).
+WEIGHT_UNIT = "1/s"
+REWARD_NAMES: tuple[str, ...] = tuple(
+    name.removeprefix("env.rewards.") for name, key in SCHEMA_KEYS.items()
+    if name.startswith("env.rewards.") and key["unit"] == WEIGHT_UNIT)
 
 
 def reward_terms(cfg: RewardConfig, dt: float, *, command: jax.Array, base_lin_vel: jax.Array,
@@ -53,4 +53,9 @@ def reward_terms(cfg: RewardConfig, dt: float, *, command: jax.Array, base_lin_v
         "feet_air_time": jnp.where(moving, air, 0.0),
         "undesired_contacts": jnp.sum(thigh_contact.astype(jnp.float32), axis=-1),
     }
+    if set(raw) != set(REWARD_NAMES):
+        raise ValueError(
+            f"rewards.py: reward terms without a weight (an env.rewards key of unit {WEIGHT_UNIT} in "
+            f"config_schema.toml): {sorted(set(raw) - set(REWARD_NAMES))}; weights without a term in "
+            f"reward_terms: {sorted(set(REWARD_NAMES) - set(raw))}")
     return {name: raw[name] * getattr(cfg, name) * dt for name in REWARD_NAMES}
