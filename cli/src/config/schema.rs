@@ -858,16 +858,26 @@ mod tests {
         let names = |v: Vec<(&str, &toml::Value)>| -> Vec<String> {
             v.iter().map(|(k, val)| format!("{k}={val}")).collect()
         };
-        assert_eq!(
-            names(legacy_values(false)),
-            [
-                "env.shank_colliders=\"mid\"",
-                "env.terrain.stairs=\"legacy\"",
-                "env.commands.law=\"disc\"",
-                "eval.pushes=true"
-            ]
-        );
-        assert_eq!(names(legacy_values(true)), ["distill.scan_noise_model=\"legacy\""]);
+        // Every key with a `legacy` entry, in schema order, falls on exactly one side: the
+        // optional sections' (`[distill]`) or the others'. Derived from the schema, so a new
+        // legacy value needs no edit here.
+        let optional = |name: &str| {
+            SCHEMA.optional_sections.iter().any(|o| name.split('.').next() == Some(o.as_str()))
+        };
+        let with_legacy = |want_optional: bool| -> Vec<String> {
+            SCHEMA
+                .keys
+                .iter()
+                .filter(|k| optional(&k.name) == want_optional)
+                .filter_map(|k| Some(format!("{}={}", k.name, k.legacy.as_ref()?)))
+                .collect()
+        };
+        let (required, optional_keys) = (names(legacy_values(false)), names(legacy_values(true)));
+        assert_eq!(required, with_legacy(false));
+        assert_eq!(optional_keys, with_legacy(true));
+        assert!(!required.is_empty() && !optional_keys.is_empty(), "{required:?} {optional_keys:?}");
+        assert!(required.iter().all(|k| !k.starts_with("distill.")), "{required:?}");
+        assert!(optional_keys.iter().all(|k| k.starts_with("distill.")), "{optional_keys:?}");
         // A legacy value is checked like a default.
         let bad = SCHEMA_TOML.replacen("legacy = \"mid\"", "legacy = \"half\"", 1);
         let err = Schema::parse(&bad).expect_err("a legacy value outside the key's values");
@@ -1019,6 +1029,31 @@ mod tests {
             schema, env,
             "config_schema.toml's events vs jax_pipeline/env/event_payloads.json"
         );
+    }
+
+    /// docs/runs.md "Older runs" lists, in the schema's order, every key of a required section
+    /// that has a `legacy` value, with its default and that value (each row's second and third
+    /// cells hold them in backquotes; the rest of a cell is prose).
+    #[test]
+    fn runs_md_lists_every_legacy_value() {
+        let text = std::fs::read_to_string(crate::generated::repo_file("docs/runs.md"))
+            .expect("docs/runs.md");
+        let section = text.split_once("## Older runs").expect("an \"Older runs\" section").1;
+        let section = section.split_once("\n## ").map_or(section, |(s, _)| s);
+        let rows: Vec<Vec<&str>> = section
+            .lines()
+            .filter(|l| l.starts_with("| `"))
+            .map(|l| l.trim_matches('|').split(" | ").map(str::trim).collect())
+            .collect();
+        let listed: Vec<&str> = rows.iter().map(|r| r[0].trim_matches('`')).collect();
+        let legacy = legacy_values(false);
+        let want: Vec<&str> = legacy.iter().map(|(k, _)| *k).collect();
+        assert_eq!(listed, want, "docs/runs.md \"Older runs\" vs the schema's legacy values");
+        for (row, (key, value)) in rows.iter().zip(&legacy) {
+            let default = &SCHEMA.key(key).expect("a schema key").default;
+            assert!(row[1].contains(&format!("`{default}`")), "{key}: default {default} in {row:?}");
+            assert!(row[2].contains(&format!("`{value}`")), "{key}: legacy {value} in {row:?}");
+        }
     }
 
     /// docs/config.md's table is generated: `PSC_BLESS=1 cargo test … docs_table` rewrites it.
