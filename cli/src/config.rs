@@ -324,6 +324,8 @@ pub struct TerrainConfig {
     pub difficulty_range: Vec<f64>,
     /// Initial levels are drawn from U{0..max_init_level}.
     pub max_init_level: usize,
+    /// Promotion distance as a fraction of the tile edge (Isaac Lab: 0.5); the rule runs in JAX.
+    pub promote_fraction: f64,
     /// Pyramid-stairs layout: "isaac" (Isaac Lab's ring count and platform) or "legacy" (one ring
     /// fewer and a wider platform: runs trained before this key existed).
     pub stairs: String,

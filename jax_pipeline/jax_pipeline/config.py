@@ -168,6 +168,9 @@ class TerrainConfig:
     # Tile difficulty d = lo + (hi − lo)·(level + U(0, 1))/num_levels (Isaac Lab's difficulty_range).
     difficulty_range: tuple[float, float]
     max_init_level: int
+    # Promote an env when its episode's final distance from spawn exceeds promote_fraction × tile_size
+    # (Isaac Lab: 0.5, half a tile; env/contexts.py terrain_progression).
+    promote_fraction: float
     # "isaac": Isaac Lab's pyramid-stairs layout (ring count from its formula, platform at the top);
     # "legacy": the layout of runs trained before (one ring fewer, a wider platform).
     stairs: str

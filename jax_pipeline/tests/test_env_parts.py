@@ -28,10 +28,11 @@ def test_terrain_type_of_env_is_floor_i_t_over_n():
 
 def test_terrain_progression_rule():
     level = jnp.array([3, 3, 3, 3, 0])
-    # tile 8 m, episode 20 s: promote if d > 4; demote if d < 0.5·|cmd|·20 = 10·|cmd| and not promoted.
+    # promotion at 4 m (half an 8 m tile), episode 20 s: promote if d > 4; demote if
+    # d < 0.5·|cmd|·20 = 10·|cmd| and not promoted.
     distance = jnp.array([4.5, 2.0, 6.0, 0.0, 0.1])
     cmd = jnp.array([1.0, 0.5, 1.0, 0.0, 0.5])
-    got = contexts.terrain_progression(level, distance, cmd, 8.0, 20.0)
+    got = contexts.terrain_progression(level, distance, cmd, 4.0, 20.0)
     # 4.5 > 4 → up (the demotion test 4.5 < 10 is overridden); 2 < 5 → down; 6 > 4 → up;
     # zero command never demotes; the floor clip happens later (−1 here).
     np.testing.assert_array_equal(got, [4, 2, 4, 3, -1])
@@ -46,7 +47,7 @@ def test_next_contexts_graduation_and_ctx_probs():
     graduated = jnp.array([False, True, False, False])
     distance = jnp.array([5.0, 0.0, 0.0, 5.0])  # env 0 and 3 clear the top level
     draw = jax.jit(contexts.next_contexts, static_argnums=(7, 8))(jax.random.PRNGKey(0), tau, level, graduated, distance, jnp.zeros(4),
-                                  jnp.asarray(ctx_probs), 8.0, 20.0)
+                                  jnp.asarray(ctx_probs), 4.0, 20.0)
     np.testing.assert_array_equal(draw.graduated, [True, True, False, True])
     assert (draw.level[0], draw.bucket[0]) == (1, 1) and (draw.level[1], draw.bucket[1]) == (1, 1)
     assert draw.level[2] == 0  # not promoted, not demoted (zero command)
@@ -199,7 +200,7 @@ def test_baseline_past_the_top_level_goes_to_a_random_level_and_never_graduates(
     distance = jnp.where(jnp.arange(n) < n // 2, 0.0, 5.0)  # first half: demoted; second: passes the top
     draw = jax.jit(contexts.next_contexts, static_argnums=(7, 8, 9))(
         jax.random.PRNGKey(0), jnp.zeros(n, jnp.int32), level, jnp.zeros(n, bool), distance,
-        jnp.full(n, 1.0), ctx_probs, 8.0, 20.0, False)
+        jnp.full(n, 1.0), ctx_probs, 4.0, 20.0, False)
     assert not np.any(np.asarray(draw.graduated))
     passed = np.asarray(draw.level[n // 2:])
     assert set(passed.tolist()) == set(range(L))  # uniform over every level, not ctx_probs' cell
@@ -208,7 +209,7 @@ def test_baseline_past_the_top_level_goes_to_a_random_level_and_never_graduates(
     # the same envs under a prioritized method graduate and follow ctx_probs
     draw = jax.jit(contexts.next_contexts, static_argnums=(7, 8, 9))(
         jax.random.PRNGKey(0), jnp.zeros(n, jnp.int32), level, jnp.zeros(n, bool), distance,
-        jnp.full(n, 1.0), ctx_probs, 8.0, 20.0, True)
+        jnp.full(n, 1.0), ctx_probs, 4.0, 20.0, True)
     assert np.all(np.asarray(draw.graduated[n // 2:])) and np.all(np.asarray(draw.level[n // 2:]) == 1)
 
 

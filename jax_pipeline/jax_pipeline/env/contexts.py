@@ -29,13 +29,14 @@ def flat_context(terrain_type: jax.Array, level: jax.Array, bucket: jax.Array,
 
 
 def terrain_progression(level: jax.Array, distance: jax.Array, command_xy_norm: jax.Array,
-                        tile_size: float, episode_length_s: float) -> jax.Array:
+                        promote_distance: float, episode_length_s: float) -> jax.Array:
     """Isaac Lab's ``terrain_levels_vel`` rule: the level after an episode, i32[N] (unclipped).
 
-    promote if distance > tile_size / 2; demote if distance < 0.5·|cmd_xy|·episode_length_s and not
+    promote if distance > promote_distance (Isaac Lab: half the tile edge; ``env.terrain.
+    promote_fraction`` × ``tile_size``); demote if distance < 0.5·|cmd_xy|·episode_length_s and not
     promoted. The result may be −1 (clip at 0) or L (the env cleared the top level: it graduates).
     """
-    up = distance > tile_size / 2
+    up = distance > promote_distance
     down = (distance < 0.5 * command_xy_norm * episode_length_s) & ~up
     return level + up.astype(jnp.int32) - down.astype(jnp.int32)
 
@@ -63,7 +64,7 @@ class ContextDraw(NamedTuple):
 
 def next_contexts(key: jax.Array, terrain_type: jax.Array, level: jax.Array, graduated: jax.Array,
                   distance: jax.Array, command_xy_norm: jax.Array, ctx_probs: jax.Array,
-                  tile_size: float, episode_length_s: float, graduate: bool = True) -> ContextDraw:
+                  promote_distance: float, episode_length_s: float, graduate: bool = True) -> ContextDraw:
     """The next episode's context for every env (the caller keeps it only where an episode ended).
 
     A non-graduated env moves by the progression rule. With ``graduate`` (every prioritized
@@ -74,7 +75,7 @@ def next_contexts(key: jax.Array, terrain_type: jax.Array, level: jax.Array, gra
     """
     _, num_levels, num_buckets = ctx_probs.shape
     k_ctx, k_bucket = jax.random.split(key)
-    progressed = terrain_progression(level, distance, command_xy_norm, tile_size, episode_length_s)
+    progressed = terrain_progression(level, distance, command_xy_norm, promote_distance, episode_length_s)
     passed = progressed >= num_levels
     u_bucket = jax.random.randint(k_bucket, level.shape, 0, num_buckets, dtype=jnp.int32)
     if not graduate:

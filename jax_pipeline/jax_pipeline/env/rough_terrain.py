@@ -349,7 +349,8 @@ class RoughTerrainEnv:
             graduated = jnp.zeros(n, bool)
         else:
             draw = contexts.next_contexts(k_ctx, ctx.terrain_type, ctx.level, ctx.graduated, distance,
-                                          command_xy_norm, plan.ctx_probs, self.terrain.tile_size,
+                                          command_xy_norm, plan.ctx_probs,
+                                          ec.terrain.promote_fraction * self.terrain.tile_size,
                                           self.episode_length_s,
                                           graduate=self.cfg.curriculum.method != "baseline")
             level, bucket, graduated = draw.level, draw.bucket, draw.graduated
