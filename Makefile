@@ -1,7 +1,8 @@
 # PSC — the two commands of the README, and their parts.
 #
-#   make demo   fresh machine → venv + build → the quickstart cohort (4 curricula × 2 seeds, CPU JAX):
-#               trained, evaluated and reported under runs/quickstart/
+#   make demo   fresh machine → venv + build → the demo cohort (4 curricula × 2 seeds, CPU JAX, on the
+#               demo task where envs graduate early: configs/demo.toml): trained, evaluated and
+#               reported under runs/demo/, the shipped teacher evaluated, the allocation per method
 #   make test   fresh machine → venv + build → cargo tests + pytest (pipeline) + pytest (integration)
 #               + `psc sweep --slurm` on a real single-node Slurm (installs the Debian Slurm
 #               packages if missing; needs root or sudo); prints its own duration at the end
@@ -29,7 +30,7 @@ TEST_XLA_FLAGS ?= --xla_backend_optimization_level=0
 TEST_XLA_ENV = XLA_FLAGS="$(TEST_XLA_FLAGS) $$XLA_FLAGS"
 TEST_JAX_ENV = JAX_PLATFORMS=cpu $(TEST_XLA_ENV)
 
-.PHONY: venv build cargo-build setup system-deps lint render-deps test-deps demo test test-all test-fast test-rust test-python \
+.PHONY: venv build cargo-build setup system-deps lint render-deps test-deps demo demo-all demo-setup test test-all test-fast test-rust test-python \
 	test-rust-fast test-rust-integration-fast dev-build test-python-fast test-integration test-integration-fast test-slurm test-integration-slurm slurm-packages clean gpu-bundle
 
 venv: $(VENV)/.installed
@@ -67,14 +68,23 @@ system-deps:
 	@$(MAKE) --no-print-directory render-deps && $(MAKE) --no-print-directory test-deps && \
 		$(MAKE) --no-print-directory slurm-packages
 
-# The shipped model on a CPU-sized grid (≈ 6 min on 2 cores), next to the quickstart cohort.
-MODEL := models/psc_anymal_d_seed13_it3000
-demo: build
-	$(PSC) sweep sweeps/quickstart.toml --out runs
+# The demo cohort (sweeps/demo.toml), then the shipped fixed-task teacher on a CPU-sized grid (≈ 5 min
+# on 2 cores), then scripts/demo_summary.py: per method where the late env steps went (the top level,
+# replayed and risky events). Set-up as make setup's: pip and the release build at once.
+MODEL := models/psc_anymal_d_fixed_task_seed13_it3000
+demo:
+	@start=$$(date +%s); $(MAKE) --no-print-directory demo-all; rc=$$?; \
+	echo "make demo: $$(( $$(date +%s) - start )) s in all (exit $$rc)"; exit $$rc
+
+demo-all: demo-setup
+	$(PSC) sweep sweeps/demo.toml --out runs
 	$(PSC) eval $(MODEL) --out runs/model_eval --set runtime.platform=cpu \
 		--set eval.num_envs=200 --set eval.steps=300 --set eval.timeout_s=4
 	@$(VENV_PY) scripts/demo_summary.py runs runs/model_eval
-	@echo "report: runs/quickstart/report/report.md"
+	@echo "report: runs/demo/report/report.md"
+
+demo-setup: $(VENV)/bin/python
+	@$(MAKE) --no-print-directory -j2 --output-sync=target venv cargo-build
 
 # The whole suite, timed (the budget and how to measure it: docs/testing.md).
 test:
