@@ -39,7 +39,7 @@ pub fn check_generated(
     } else {
         panic!(
             "{rel}'s {what} differs from {source}; regenerate it with \
-             `PSC_BLESS=1 cargo test --release --locked --all-features {filter}`"
+             `PSC_BLESS=1 cargo test --locked --all-features {filter}`"
         );
     }
 }

@@ -736,7 +736,7 @@ pub fn markdown_table() -> String {
 
 /// `configs/anymal_d_rough.toml`, the paper config: every key of a teacher's config (the optional
 /// sections left out) at its default, one table per section in the schema's order, each key under
-/// a comment with its meaning and unit. Generated: `PSC_BLESS=1 cargo test --release --locked
+/// a comment with its meaning and unit. Generated: `PSC_BLESS=1 cargo test --locked
 /// --all-features generated_configs` rewrites the file (and configs/distill.toml's section,
 /// [`distill_section`]), and the test fails while they differ.
 pub fn paper_config() -> String {
@@ -768,7 +768,7 @@ pub fn paper_config() -> String {
          #\n\
          # Generated from {SCHEMA_PATH}: change a default or a\n\
          # meaning there, then\n\
-         # `PSC_BLESS=1 cargo test --release --locked --all-features generated_configs` rewrites\n\
+         # `PSC_BLESS=1 cargo test --locked --all-features generated_configs` rewrites\n\
          # this file.\n\n",
         thousands(envs * steps * iterations)
     );
