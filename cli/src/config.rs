@@ -987,7 +987,8 @@ mod tests {
         let e = toml::from_str::<RewardConfig>("wind = 1.0").expect_err("unknown");
         let want = format!("unknown field `wind`, expected one of `{}`", names[0]);
         assert!(e.to_string().contains(&want), "{e}");
-        let e = toml::from_str::<RewardConfig>(&format!("{} = 1.0", names[1])).expect_err("missing");
+        let e =
+            toml::from_str::<RewardConfig>(&format!("{} = 1.0", names[1])).expect_err("missing");
         assert!(e.to_string().contains(&format!("missing field `{}`", names[0])), "{e}");
         // The section is a table of weights: neither another value nor an array of them.
         for (toml, got) in [("rewards = 3", "integer `3`"), ("rewards = [1.0]", "sequence")] {

@@ -253,9 +253,9 @@ def test_undesired_contact_cost_and_switches():
 
 # --- rewards -------------------------------------------------------------------------------------------
 
-def test_reward_terms_hand_computed():
-    cfg, dt = RewardConfig(), 0.02
-    kw = dict(command=jnp.array([[1.0, 0.0, 0.5], [0.05, 0.0, 0.0]]),
+def reward_inputs():
+    """A hand-made state of two envs, every input of ``reward_terms`` (a new input goes here once)."""
+    return dict(command=jnp.array([[1.0, 0.0, 0.5], [0.05, 0.0, 0.0]]),
               base_lin_vel=jnp.array([[0.5, 0.0, 0.1], [0.0, 0.0, 0.0]]),
               base_ang_vel=jnp.array([[0.1, 0.2, 0.0], [0.0, 0.0, 0.0]]),
               joint_torque=jnp.full((2, 12), 10.0), joint_acc=jnp.full((2, 12), 100.0),
@@ -263,6 +263,10 @@ def test_reward_terms_hand_computed():
               first_contact=jnp.array([[True, False, True, False]] * 2),
               air_time_at_touchdown=jnp.array([[0.7, 0.0, 0.3, 0.0]] * 2),
               thigh_contact=jnp.array([[True, True, False, False]] * 2))
+
+
+def test_reward_terms_hand_computed():
+    cfg, dt, kw = RewardConfig(), 0.02, reward_inputs()
     r = reward_terms(cfg, dt, **kw)
     # Env 0's value of every term, by hand (raw value × weight × dt). A new term needs its line
     # here: the comparison below names the terms without one.
@@ -292,13 +296,10 @@ def test_reward_terms_hand_computed():
 def test_a_weight_without_a_term_or_a_term_without_a_weight_is_named(monkeypatch):
     # The schema's reward weights (env.rewards keys of unit 1/s) are the terms: neither side can be
     # dropped silently (a weight the env never applies, a term no weight scales).
-    kw = dict(command=jnp.zeros((1, 3)), base_lin_vel=jnp.zeros((1, 3)), base_ang_vel=jnp.zeros((1, 3)),
-              joint_torque=jnp.zeros((1, 12)), joint_acc=jnp.zeros((1, 12)), action=jnp.zeros((1, 12)),
-              last_action=jnp.zeros((1, 12)), first_contact=jnp.zeros((1, 4), bool),
-              air_time_at_touchdown=jnp.zeros((1, 4)), thigh_contact=jnp.zeros((1, 4), bool))
+    kw = reward_inputs()
     assert list(reward_terms(RewardConfig(), 0.02, **kw)) == list(REWARD_NAMES)
-    monkeypatch.setattr(rewards, "REWARD_NAMES", REWARD_NAMES + ("feet_slip",))
-    with pytest.raises(ValueError, match=r"weights without a term in reward_terms: \['feet_slip'\]"):
+    monkeypatch.setattr(rewards, "REWARD_NAMES", REWARD_NAMES + ("not_a_term",))
+    with pytest.raises(ValueError, match=r"weights without a term in reward_terms: \['not_a_term'\]"):
         reward_terms(RewardConfig(), 0.02, **kw)
     monkeypatch.setattr(rewards, "REWARD_NAMES", REWARD_NAMES[1:])
     with pytest.raises(ValueError, match=rf"reward terms without a weight .*: \['{REWARD_NAMES[0]}'\]"):

@@ -875,7 +875,10 @@ mod tests {
         let (required, optional_keys) = (names(legacy_values(false)), names(legacy_values(true)));
         assert_eq!(required, with_legacy(false));
         assert_eq!(optional_keys, with_legacy(true));
-        assert!(!required.is_empty() && !optional_keys.is_empty(), "{required:?} {optional_keys:?}");
+        assert!(
+            !required.is_empty() && !optional_keys.is_empty(),
+            "{required:?} {optional_keys:?}"
+        );
         assert!(required.iter().all(|k| !k.starts_with("distill.")), "{required:?}");
         assert!(optional_keys.iter().all(|k| k.starts_with("distill.")), "{optional_keys:?}");
         // A legacy value is checked like a default.
@@ -1051,7 +1054,10 @@ mod tests {
         assert_eq!(listed, want, "docs/runs.md \"Older runs\" vs the schema's legacy values");
         for (row, (key, value)) in rows.iter().zip(&legacy) {
             let default = &SCHEMA.key(key).expect("a schema key").default;
-            assert!(row[1].contains(&format!("`{default}`")), "{key}: default {default} in {row:?}");
+            assert!(
+                row[1].contains(&format!("`{default}`")),
+                "{key}: default {default} in {row:?}"
+            );
             assert!(row[2].contains(&format!("`{value}`")), "{key}: legacy {value} in {row:?}");
         }
     }

@@ -121,7 +121,7 @@ impl std::fmt::Display for Method {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CurriculumConfig {
-    /// baseline | plr | lp | psc | qc_mean | empirical_cvar.
+    /// The method: a [`Method`], spelled as the schema's `curriculum.method` values.
     pub method: Method,
     /// ε of Eq. 9: mass of the uniform distribution over the admissible support.
     pub epsilon: f64,

@@ -540,3 +540,20 @@ fn methods_are_the_schemas_values() {
     let values: Vec<&str> = spec.values.iter().map(String::as_str).collect();
     assert_eq!(methods, values, "Method vs config_schema.toml's curriculum.method");
 }
+
+/// docs/curriculum.md, written by hand, has a row per method in its table of what each buffers
+/// (in any order).
+#[test]
+fn the_docs_name_every_method() {
+    use clap::ValueEnum;
+    let methods: Vec<&str> = Method::value_variants().iter().map(|m| m.name()).collect();
+    let curriculum = std::fs::read_to_string(crate::generated::repo_file("docs/curriculum.md"))
+        .expect("docs/curriculum.md");
+    let rows: Vec<&str> = curriculum
+        .lines()
+        .filter_map(|l| l.trim_start().strip_prefix("| `")?.split_once('`').map(|(name, _)| name))
+        .filter(|name| methods.contains(name))
+        .collect();
+    let missing: Vec<&&str> = methods.iter().filter(|m| !rows.contains(m)).collect();
+    assert!(missing.is_empty(), "docs/curriculum.md has no table row for {missing:?}");
+}
