@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import re
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -11,9 +13,9 @@ import numpy as np
 import pytest
 
 from jax_pipeline.config import CommandConfig, EnvConfig, EventConfig, RewardConfig, SafetyConfig
-from jax_pipeline.env import commands, contexts, events, observations, robot
+from jax_pipeline.env import commands, contexts, events, observations, rewards, robot
 from jax_pipeline.env.rewards import REWARD_NAMES, reward_terms
-from jax_pipeline.env.safety import cost_terms, distance_cost, orientation_cost, undesired_contact_cost
+from jax_pipeline.env.safety import COST_NAMES, cost_terms, distance_cost, orientation_cost, undesired_contact_cost
 
 
 # --- contexts ---------------------------------------------------------------------------------------
@@ -26,10 +28,11 @@ def test_terrain_type_of_env_is_floor_i_t_over_n():
 
 def test_terrain_progression_rule():
     level = jnp.array([3, 3, 3, 3, 0])
-    # tile 8 m, episode 20 s: promote if d > 4; demote if d < 0.5·|cmd|·20 = 10·|cmd| and not promoted.
+    # promotion at 4 m (half an 8 m tile), episode 20 s: promote if d > 4; demote if
+    # d < 0.5·|cmd|·20 = 10·|cmd| and not promoted.
     distance = jnp.array([4.5, 2.0, 6.0, 0.0, 0.1])
     cmd = jnp.array([1.0, 0.5, 1.0, 0.0, 0.5])
-    got = contexts.terrain_progression(level, distance, cmd, 8.0, 20.0)
+    got = contexts.terrain_progression(level, distance, cmd, 4.0, 20.0)
     # 4.5 > 4 → up (the demotion test 4.5 < 10 is overridden); 2 < 5 → down; 6 > 4 → up;
     # zero command never demotes; the floor clip happens later (−1 here).
     np.testing.assert_array_equal(got, [4, 2, 4, 3, -1])
@@ -44,7 +47,7 @@ def test_next_contexts_graduation_and_ctx_probs():
     graduated = jnp.array([False, True, False, False])
     distance = jnp.array([5.0, 0.0, 0.0, 5.0])  # env 0 and 3 clear the top level
     draw = jax.jit(contexts.next_contexts, static_argnums=(7, 8))(jax.random.PRNGKey(0), tau, level, graduated, distance, jnp.zeros(4),
-                                  jnp.asarray(ctx_probs), 8.0, 20.0)
+                                  jnp.asarray(ctx_probs), 4.0, 20.0)
     np.testing.assert_array_equal(draw.graduated, [True, True, False, True])
     assert (draw.level[0], draw.bucket[0]) == (1, 1) and (draw.level[1], draw.bucket[1]) == (1, 1)
     assert draw.level[2] == 0  # not promoted, not demoted (zero command)
@@ -197,7 +200,7 @@ def test_baseline_past_the_top_level_goes_to_a_random_level_and_never_graduates(
     distance = jnp.where(jnp.arange(n) < n // 2, 0.0, 5.0)  # first half: demoted; second: passes the top
     draw = jax.jit(contexts.next_contexts, static_argnums=(7, 8, 9))(
         jax.random.PRNGKey(0), jnp.zeros(n, jnp.int32), level, jnp.zeros(n, bool), distance,
-        jnp.full(n, 1.0), ctx_probs, 8.0, 20.0, False)
+        jnp.full(n, 1.0), ctx_probs, 4.0, 20.0, False)
     assert not np.any(np.asarray(draw.graduated))
     passed = np.asarray(draw.level[n // 2:])
     assert set(passed.tolist()) == set(range(L))  # uniform over every level, not ctx_probs' cell
@@ -206,7 +209,7 @@ def test_baseline_past_the_top_level_goes_to_a_random_level_and_never_graduates(
     # the same envs under a prioritized method graduate and follow ctx_probs
     draw = jax.jit(contexts.next_contexts, static_argnums=(7, 8, 9))(
         jax.random.PRNGKey(0), jnp.zeros(n, jnp.int32), level, jnp.zeros(n, bool), distance,
-        jnp.full(n, 1.0), ctx_probs, 8.0, 20.0, True)
+        jnp.full(n, 1.0), ctx_probs, 4.0, 20.0, True)
     assert np.all(np.asarray(draw.graduated[n // 2:])) and np.all(np.asarray(draw.level[n // 2:]) == 1)
 
 
@@ -250,9 +253,9 @@ def test_undesired_contact_cost_and_switches():
 
 # --- rewards -------------------------------------------------------------------------------------------
 
-def test_reward_terms_hand_computed():
-    cfg, dt = RewardConfig(), 0.02
-    kw = dict(command=jnp.array([[1.0, 0.0, 0.5], [0.05, 0.0, 0.0]]),
+def reward_inputs():
+    """A hand-made state of two envs, every input of ``reward_terms`` (a new input goes here once)."""
+    return dict(command=jnp.array([[1.0, 0.0, 0.5], [0.05, 0.0, 0.0]]),
               base_lin_vel=jnp.array([[0.5, 0.0, 0.1], [0.0, 0.0, 0.0]]),
               base_ang_vel=jnp.array([[0.1, 0.2, 0.0], [0.0, 0.0, 0.0]]),
               joint_torque=jnp.full((2, 12), 10.0), joint_acc=jnp.full((2, 12), 100.0),
@@ -260,21 +263,69 @@ def test_reward_terms_hand_computed():
               first_contact=jnp.array([[True, False, True, False]] * 2),
               air_time_at_touchdown=jnp.array([[0.7, 0.0, 0.3, 0.0]] * 2),
               thigh_contact=jnp.array([[True, True, False, False]] * 2))
+
+
+def test_reward_terms_hand_computed():
+    cfg, dt, kw = RewardConfig(), 0.02, reward_inputs()
     r = reward_terms(cfg, dt, **kw)
-    assert set(r) == set(REWARD_NAMES)
-    np.testing.assert_allclose(r["track_lin_vel_xy"][0], np.exp(-0.25 / 0.25) * 1.0 * dt, rtol=1e-6)
-    np.testing.assert_allclose(r["track_ang_vel_z"][0], np.exp(-0.25 / 0.25) * 0.5 * dt, rtol=1e-6)
-    np.testing.assert_allclose(r["lin_vel_z"][0], 0.01 * -2.0 * dt, rtol=1e-6)
-    np.testing.assert_allclose(r["ang_vel_xy"][0], 0.05 * -0.05 * dt, rtol=1e-6)
-    np.testing.assert_allclose(r["joint_torques"][0], 1200 * -1e-5 * dt, rtol=1e-6)
-    np.testing.assert_allclose(r["joint_acc"][0], 120000 * -2.5e-7 * dt, rtol=1e-6)
-    np.testing.assert_allclose(r["action_rate"][0], 12 * -0.01 * dt, rtol=1e-6)
-    # (0.7 − 0.5) + (0.3 − 0.5) = 0 … with weights: 0.125·dt·0.0; the slow command zeroes it anyway.
-    np.testing.assert_allclose(r["feet_air_time"][0], 0.0, atol=1e-7)
-    np.testing.assert_allclose(r["undesired_contacts"][0], 2 * -1.0 * dt, rtol=1e-6)
+    # Env 0's value of every term, by hand (raw value × weight × dt). A new term needs its line
+    # here: the comparison below names the terms without one.
+    expected = {
+        "track_lin_vel_xy": np.exp(-0.25 / 0.25) * 1.0 * dt,
+        "track_ang_vel_z": np.exp(-0.25 / 0.25) * 0.5 * dt,
+        "lin_vel_z": 0.01 * -2.0 * dt,
+        "ang_vel_xy": 0.05 * -0.05 * dt,
+        "joint_torques": 1200 * -1e-5 * dt,
+        "joint_acc": 120000 * -2.5e-7 * dt,
+        "action_rate": 12 * -0.01 * dt,
+        # (0.7 − 0.5) + (0.3 − 0.5) = 0 … with weights: 0.125·dt·0.0.
+        "feet_air_time": 0.0,
+        # Two thighs in contact (the shanks count in the safety cost only).
+        "undesired_contacts": 2 * -1.0 * dt,
+    }
+    assert list(r) == list(REWARD_NAMES)
+    assert sorted(expected) == sorted(REWARD_NAMES), "terms without a hand-computed value: " \
+        f"{sorted(set(REWARD_NAMES) - set(expected))}"
+    for name, value in expected.items():
+        np.testing.assert_allclose(r[name][0], value, rtol=1e-6, atol=1e-9, err_msg=name)
     kw["air_time_at_touchdown"] = jnp.array([[0.9, 0.0, 0.6, 0.0]] * 2)
     r = reward_terms(cfg, dt, **kw)
     np.testing.assert_allclose(r["feet_air_time"], [0.5 * 0.125 * dt, 0.0], rtol=1e-5)  # |cmd| ≤ 0.1 → 0
+
+
+def test_a_weight_without_a_term_or_a_term_without_a_weight_is_named(monkeypatch):
+    # The schema's reward weights (env.rewards keys of unit 1/s) are the terms: neither side can be
+    # dropped silently (a weight the env never applies, a term no weight scales).
+    kw = reward_inputs()
+    assert list(reward_terms(RewardConfig(), 0.02, **kw)) == list(REWARD_NAMES)
+    monkeypatch.setattr(rewards, "REWARD_NAMES", REWARD_NAMES + ("not_a_term",))
+    with pytest.raises(ValueError, match=r"weights without a term in reward_terms: \['not_a_term'\]"):
+        reward_terms(RewardConfig(), 0.02, **kw)
+    monkeypatch.setattr(rewards, "REWARD_NAMES", REWARD_NAMES[1:])
+    with pytest.raises(ValueError, match=rf"reward terms without a weight .*: \['{REWARD_NAMES[0]}'\]"):
+        reward_terms(RewardConfig(), 0.02, **kw)
+
+
+def _doc_section(page: str, heading: str) -> str:
+    text = (Path(__file__).resolve().parents[2] / "docs" / page).read_text(encoding="utf-8")
+    start = text.index(f"\n## {heading}\n")
+    end = text.find("\n## ", start + 1)
+    return text[start:end if end > 0 else len(text)]
+
+
+def test_the_docs_name_every_reward_and_cost_term_in_order():
+    # docs/environment.md "Rewards" gives each term's formula and weight in env.reward_names order;
+    # docs/learner.md "Metrics" lists the reward/ and cost/ terms (both pages are written by hand).
+    rewards_md = _doc_section("environment.md", "Rewards")
+    in_order = [n for n in re.findall(r"`([a-z_]+)`", rewards_md) if n in REWARD_NAMES]
+    assert sorted(set(in_order)) == sorted(REWARD_NAMES), (
+        f"docs/environment.md \"Rewards\" lacks {sorted(set(REWARD_NAMES) - set(in_order))}")
+    assert list(dict.fromkeys(in_order)) == list(REWARD_NAMES), in_order
+    metrics_md = _doc_section("learner.md", "Metrics")
+    listed = re.search(r"reward/<term> for term in env\.reward_names, reward/total\s*\(([^)]*)\)", metrics_md)
+    assert listed and listed.group(1).split() == list(REWARD_NAMES), listed and listed.group(1)
+    listed = re.search(r"cost/<term> for term in env\.cost_names, cost/total\s*\(([^)]*)\)", metrics_md)
+    assert listed and listed.group(1).split() == list(COST_NAMES), listed and listed.group(1)
 
 
 # --- robot and observations ------------------------------------------------------------------------------

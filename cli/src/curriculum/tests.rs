@@ -421,14 +421,8 @@ fn busy_iteration(it: u64) -> Vec<EpisodeRecord> {
 #[test]
 fn serde_round_trip_restores_the_state_exactly() {
     let d = dims(2, 3, 2);
-    for method in [
-        Method::Baseline,
-        Method::Plr,
-        Method::Lp,
-        Method::Psc,
-        Method::QcMean,
-        Method::EmpiricalCvar,
-    ] {
+    use clap::ValueEnum as _;
+    for &method in Method::value_variants() {
         let cfg = CurriculumConfig { lp_stage_iterations: 2, ..config(method) };
         let mut a = Curriculum::new(&cfg, 0.05, d, &events(), 96).unwrap();
         for it in 0..4 {
@@ -545,4 +539,21 @@ fn methods_are_the_schemas_values() {
     let methods: Vec<&str> = Method::value_variants().iter().map(|m| m.name()).collect();
     let values: Vec<&str> = spec.values.iter().map(String::as_str).collect();
     assert_eq!(methods, values, "Method vs config_schema.toml's curriculum.method");
+}
+
+/// docs/curriculum.md, written by hand, has a row per method in its table of what each buffers
+/// (in any order).
+#[test]
+fn the_docs_name_every_method() {
+    use clap::ValueEnum;
+    let methods: Vec<&str> = Method::value_variants().iter().map(|m| m.name()).collect();
+    let curriculum = std::fs::read_to_string(crate::generated::repo_file("docs/curriculum.md"))
+        .expect("docs/curriculum.md");
+    let rows: Vec<&str> = curriculum
+        .lines()
+        .filter_map(|l| l.trim_start().strip_prefix("| `")?.split_once('`').map(|(name, _)| name))
+        .filter(|name| methods.contains(name))
+        .collect();
+    let missing: Vec<&&str> = methods.iter().filter(|m| !rows.contains(m)).collect();
+    assert!(missing.is_empty(), "docs/curriculum.md has no table row for {missing:?}");
 }
