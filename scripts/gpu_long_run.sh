@@ -40,11 +40,13 @@ TRAIN_SECONDS="${TRAIN_SECONDS:-500}" EVAL="${EVAL:-0}" EVAL_SECONDS="${EVAL_SEC
 # Files come back up to 16 MiB each and 8 in all: parts of 15 MB keep a 17 MB checkpoint to two.
 PART_SIZE="${PART_SIZE:-15m}"
 MODE="${MODE:-train}" TEACHER="${TEACHER:-models/psc_anymal_d_fixed_task_seed13_it3000}"
+# TAG names a variant of the same method and seed (an A/B of SETS), so each carries on separately.
 case "$MODE" in
-  train) default_config=configs/anymal_d_rough.toml name="long_${METHOD}_seed${SEED}" ;;
-  distill) default_config=configs/distill.toml name="student_${METHOD}_seed${SEED}" ;;
+  train) default_config=configs/anymal_d_rough.toml name="long_${METHOD}_seed${SEED}${TAG:+_$TAG}" ;;
+  distill) default_config=configs/distill.toml name="student_${METHOD}_seed${SEED}${TAG:+_$TAG}" ;;
   *) echo "MODE=$MODE: expected train or distill" >&2; exit 2 ;;
 esac
+[[ "${TAG:-}" =~ ^[A-Za-z0-9_-]*$ ]] || { echo "TAG=$TAG: letters, digits, '_' and '-' only (it names files)" >&2; exit 2; }
 CONFIG="${CONFIG:-$default_config}"  # LOCAL=1 CONFIG=configs/quickstart.toml: a CPU dry run
 extra=()  # SETS="k=v k=v": more overrides of a new run
 for kv in ${SETS:-}; do extra+=(--set "$kv"); done

@@ -121,28 +121,28 @@ pub fn run(args: BenchRustSideArgs) -> anyhow::Result<ExitCode> {
         });
     }
     let how = if args.python { "embedded Python + bridge" } else { "synthetic, no Python" };
-    println!(
+    crate::logging::stdout_line(&format!(
         "rust side per iteration at {} episodes ({how}; iterations {}..{} of {}):",
         args.episodes, args.warmup, args.iterations, args.iterations
-    );
-    println!(
+    ))?;
+    crate::logging::stdout_line(&format!(
         "{:>10}  {:>12}  {:>14}  {:>12}  {:>15}",
         "method", "wall mean ms", "wall median ms", "loop CPU ms", "process CPU ms"
-    );
+    ))?;
     for r in &rows {
         let mean = r.wall.iter().sum::<f64>() / r.wall.len().max(1) as f64;
         let mut sorted = r.wall.clone();
         sorted.sort_by(f64::total_cmp);
         let median = sorted.get(sorted.len() / 2).copied().unwrap_or(f64::NAN);
-        println!(
+        crate::logging::stdout_line(&format!(
             "{:>10}  {mean:>12.2}  {median:>14.2}  {:>12.2}  {:>15.2}",
             r.method, r.thread_cpu, r.process_cpu
-        );
+        ))?;
     }
-    println!(
+    crate::logging::stdout_line(&format!(
         "wall: metrics.jsonl's rust_seconds; loop CPU: the run loop's thread between two step \
          calls (the step's Rust part included); process CPU: every thread of psc"
-    );
+    ))?;
     if temporary {
         std::fs::remove_dir_all(&root).ok();
     }
@@ -201,8 +201,8 @@ impl Backend for Marked {
 
 /// `rust_seconds` of metrics.jsonl's iterations from `warmup` on, in ms.
 fn rust_ms(path: &std::path::Path, warmup: u64) -> anyhow::Result<Vec<f64>> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let text = crate::files::read_to_string(path)
+        .with_context(|| format!("reading {}", path.display()))?;
     let mut out = Vec::new();
     for line in text.lines() {
         let v: serde_json::Value = serde_json::from_str(line)?;

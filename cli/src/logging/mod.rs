@@ -266,10 +266,7 @@ impl std::fmt::Debug for EpisodeLog {
 
 impl EpisodeLog {
     fn open(path: &Path, format: EpisodeLogFormat) -> anyhow::Result<EpisodeLog> {
-        let file = OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(path)
+        let file = crate::files::append_regular(path)
             .with_context(|| format!("opening {}", path.display()))?;
         let (jobs, queue) = std::sync::mpsc::channel::<EpisodeJob>();
         let (answers, done) = std::sync::mpsc::channel();

@@ -59,7 +59,7 @@ def warp_capacity(m: mujoco.MjModel) -> tuple[int, int]:
 def put_model(m: mujoco.MjModel, backend: str) -> mjx.Model:
     """The device model for ``backend`` (refused by check_backend where it cannot run).
 
-    Under Warp the solver-iteration warnings are off: ``env.solver_iterations`` = 2 is the chosen
+    Under Warp the solver-iteration warnings are off: ``env.solver_iterations`` is the chosen
     budget (the JAX implementation stops there silently too); the overflow warnings stay on.
     """
     check_backend(backend)
