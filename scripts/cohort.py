@@ -378,15 +378,21 @@ def open_carry(archive: Path, dest: Path, seed: int | None = None) -> dict:
         shutil.rmtree(stage, ignore_errors=True)
 
 
+def archived_run(archive: Path) -> dict:
+    """The run manifest of the run dir in a carry archive, once the archive opens and that run dir
+    checks (in a scratch dir beside it, removed after)."""
+    with tempfile.TemporaryDirectory(dir=archive.parent, prefix=".check_") as tmp:
+        extract(archive, Path(tmp))
+        try:
+            return carried_run(Path(tmp))
+        except BadInput as err:
+            raise BadInput(f"{archive}: {err}") from err
+
+
 def seal(archive: Path) -> dict:
     """Check a freshly made carry archive (it opens; the run dir in it checks) and record its
     sha256 beside it. Returns the run manifest."""
-    with tempfile.TemporaryDirectory(dir=archive.parent, prefix=".seal_") as tmp:
-        extract(archive, Path(tmp))
-        try:
-            m = carried_run(Path(tmp))
-        except BadInput as err:
-            raise BadInput(f"{archive}: {err}") from err
+    m = archived_run(archive)
     write_sidecar(archive, sha256(archive))
     return m
 
@@ -1344,12 +1350,7 @@ def run(argv) -> int:
             raise BadInput(f"{archive} does not exist")
         if args.check:
             check_sha256(archive, recorded_sha256(archive), sidecar(archive).name)
-            with tempfile.TemporaryDirectory(dir=archive.parent, prefix=".check_") as tmp:
-                extract(archive, Path(tmp))
-                try:
-                    m = carried_run(Path(tmp))
-                except BadInput as err:
-                    raise BadInput(f"{archive}: {err}") from err
+            m = archived_run(archive)
             log(f"{archive}: sha256 as recorded, opens, run at iteration {m['iteration']} checks")
             return 0
         m = seal(archive)
