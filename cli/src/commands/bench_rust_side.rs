@@ -139,10 +139,10 @@ pub fn run(args: BenchRustSideArgs) -> anyhow::Result<ExitCode> {
             r.method, r.thread_cpu, r.process_cpu
         ))?;
     }
-    crate::logging::stdout_line(&format!(
+    crate::logging::stdout_line(
         "wall: metrics.jsonl's rust_seconds; loop CPU: the run loop's thread between two step \
-         calls (the step's Rust part included); process CPU: every thread of psc"
-    ))?;
+         calls (the step's Rust part included); process CPU: every thread of psc",
+    )?;
     if temporary {
         std::fs::remove_dir_all(&root).ok();
     }
