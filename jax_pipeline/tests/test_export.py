@@ -157,7 +157,10 @@ class _LeakyRecurrent(ExportablePolicy):
         self.obs_size, self.action_size = obs_size, action_size
         self.wx = (rng.normal(size=(obs_size, 8)) * 0.1).astype(np.float32)
         self.wh = (rng.normal(size=(8, 8)) * 0.5).astype(np.float32)
-        self.wo = (rng.normal(size=(8, action_size))).astype(np.float32)
+        # Outputs of a real policy's size (|a| ≲ 1): with N(0, 1) weights the actions reached ±5 and
+        # float32's summation-order differences between XLA and onnxruntime (≈ 3e-6 relative)
+        # exceeded the verifier's 1e-5 absolute tolerance on some CPUs (1.48e-5 on the 2-core VM).
+        self.wo = (rng.normal(size=(8, action_size)) * 0.25).astype(np.float32)
         self.forget_state = forget_state
 
     def jax_step(self, obs, state):
