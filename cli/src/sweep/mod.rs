@@ -176,7 +176,8 @@ pub const CLAIM_LOCK_FILE: &str = ".sweep.claim.lock";
 /// when [`COHORT_FILE`] records another config for a run of the plan; otherwise record the configs
 /// of the plan's runs not yet recorded. Two `--only-index` tasks of different `--set` started
 /// together on a fresh sweep dir both passed the run-dir check (neither run dir existed yet);
-/// now the second finds the first's record. A run's record stays when its dir is removed: another
+/// now the second finds the first's record. A student waiting for its teacher is not recorded (its
+/// config is the teacher's env's, known once the teacher is). A run's record stays when its dir is removed: another
 /// cohort in the same place needs another `--out` (or the record removed by hand).
 fn claim_cohort(plan: &SweepPlan) -> anyhow::Result<()> {
     std::fs::create_dir_all(&plan.sweep_dir)
@@ -220,6 +221,12 @@ fn claim_cohort(plan: &SweepPlan) -> anyhow::Result<()> {
                     ));
                 }
             }
+            // A student waiting for its teacher is not claimed: its config takes the teacher's
+            // env, so it resolves to its final config only once the teacher has finished.
+            None if matches!(
+                status::inspect(r, plan.spec.eval),
+                status::RunStatus::WaitingForTeacher { .. }
+            ) => {}
             None => {
                 record.insert(r.name(), serde_json::Value::String(r.resolved_config.clone()));
                 added = true;
