@@ -33,7 +33,7 @@ def test_term_slices_follow_the_observation_layout():
 
 def test_assignment_cycles_over_the_chosen_cells():
     cfg = config_lib.from_toml(ROOT / "configs" / "anymal_d_rough.toml")
-    level, column = probe.assignment(cfg, ["pyramid_stairs"], [6, 7], (0.5, 0.0, 0.0), 10)
+    level, column = probe.assignment(cfg, ["pyramid_stairs"], [6, 7], 10)
     from jax_pipeline.env.terrain import TERRAIN_TYPES, column_types
 
     kinds = column_types(cfg.env.terrain)
@@ -41,9 +41,9 @@ def test_assignment_cycles_over_the_chosen_cells():
     assert set(column) == set(stairs) and set(level) == {6, 7}
     assert list(zip(level[:len(stairs) * 2], column)) == [(lv, c) for lv in (6, 7) for c in stairs][:10]
     with pytest.raises(ValueError, match="unknown terrain"):
-        probe.assignment(cfg, ["lava"], [6], (0.5, 0, 0), 4)
+        probe.assignment(cfg, ["lava"], [6], 4)
     with pytest.raises(ValueError, match="outside"):
-        probe.assignment(cfg, ["boxes"], [10], (0.5, 0, 0), 4)
+        probe.assignment(cfg, ["boxes"], [10], 4)
 
 
 def _episode(steps, speed, tilt_from=None, slip=False):

@@ -86,7 +86,7 @@ def _levels(text: str) -> list[int]:
     return list(range(int(lo), int(hi or lo) + 1))
 
 
-def assignment(cfg: config_lib.Config, types: list[str], levels: list[int], command: tuple[float, float, float],
+def assignment(cfg: config_lib.Config, types: list[str], levels: list[int],
                num_envs: int) -> tuple[np.ndarray, np.ndarray]:
     """(level i32[N], column i32[N]): envs cycle over every (column of the chosen types, level)."""
     from jax_pipeline.env.terrain import TERRAIN_TYPES, column_types
@@ -213,7 +213,7 @@ def probe(run_dir: str | Path, types: list[str], levels: list[int], command: tup
     from jax_pipeline.env.terrain import TERRAIN_TYPES, column_types
 
     env = RoughTerrainEnv(eval_env_config(cfg))
-    level, column = assignment(cfg, types, levels, command, num_envs)
+    level, column = assignment(cfg, types, levels, num_envs)
     pin = EvalAssignment(level=jnp.asarray(level), terrain_type=jnp.asarray(column),
                          command=jnp.tile(jnp.asarray(command, jnp.float32), (num_envs, 1)))
     from jax_pipeline.env.types import uniform_plan
@@ -285,15 +285,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--variants", default="obs=0,obs=2,act=1,last=0.1")
     ap.add_argument("--seed", type=int, default=42)
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--json", help="write every failure record here")
+    ap.epilog = "--set KEY=VALUE (repeatable): an env key of the probe's env, e.g. env.solver_iterations=6"
+    try:  # --set KEY=VALUE, read as psc reads it
+        argv, overrides = config_lib.split_set_args(sys.argv[1:] if argv is None else argv)
+    except config_lib.ConfigError as err:
+        ap.error(str(err))
     a = ap.parse_args(argv)
-    import tomllib
-
-    overrides = {}
-    for s in a.set:
-        k, _, v = s.partition("=")
-        overrides[k] = tomllib.loads(f"v = {v}")["v"]
     command = tuple(float(x) for x in a.command.split(","))
     if len(command) != 3:
         ap.error("--command takes vx,vy,wz")
